@@ -1,0 +1,157 @@
+"""Running dask work with progress, locally or on a dask.distributed cluster.
+
+All parallel work of vss goes through :func:`run_tasks`: a list of
+``dask.delayed`` objects whose results are small (statistics, not arrays).  When a
+``distributed.Client`` is active (``distributed.default_client()`` succeeds), the
+tasks run on its cluster; otherwise on the local threaded scheduler.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import dask
+
+__all__ = ["Progress", "run_tasks", "local_workers"]
+
+
+@dataclass
+class Progress:
+    """Progress of a long stage, handed to a callback after every finished task.
+
+    Attributes
+    ----------
+    stage : str
+    done, total : int
+        Units (frames) finished and planned.
+    elapsed : float
+        Seconds since the stage started.
+    """
+
+    stage: str
+    done: int
+    total: int
+    elapsed: float
+
+    @property
+    def rate(self) -> float:
+        """Units per second so far."""
+        return self.done / self.elapsed if self.elapsed > 0 else 0.0
+
+    @property
+    def fraction(self) -> float:
+        return self.done / self.total if self.total else 1.0
+
+    def __str__(self) -> str:
+        return (f"{self.stage}: {self.done}/{self.total} ({100 * self.fraction:5.1f} %) "
+                f"{self.rate:8.1f}/s, {self.elapsed:6.1f} s")
+
+
+def local_workers() -> int:
+    """Worker threads for the local scheduler: the CPUs this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _client():
+    try:
+        from distributed import default_client
+        return default_client()
+    except (ImportError, ValueError):
+        return None
+
+
+class _Failed:
+    """A task's exception, carried back as a result so that no task is abandoned."""
+
+    def __init__(self, exc: BaseException):
+        self.exc = exc
+
+
+def _guarded(func, stop, *args):
+    if stop is not None and stop.is_set():
+        return None
+    try:
+        return func(*args)
+    except Exception as exc:  # returned, raised by run_tasks once all tasks are done
+        if stop is not None:
+            stop.set()
+        return _Failed(exc)
+
+
+def run_tasks(func: Callable, args: Sequence[tuple], weights: Sequence[int], *, stage: str,
+              progress: Callable[[Progress], None] | None = None,
+              num_workers: int | None = None) -> list:
+    """Run ``func(*a)`` for every ``a`` in ``args`` in parallel with dask, reporting progress.
+
+    No task is still running when this returns or raises: after a failure the
+    remaining tasks are skipped (local scheduler) or allowed to finish (distributed),
+    and then the first failure is raised.  Callers can therefore undo a failed
+    stage's writes safely.
+
+    Parameters
+    ----------
+    func : callable
+        Returns something small (statistics, not arrays).
+    args : sequence of tuple
+        Arguments of each task.
+    weights : sequence of int
+        Units (e.g. frames) each task accounts for in the progress report.
+    stage : str
+        Name shown in progress reports (and in dask task keys).
+    progress : callable, optional
+        Called with a :class:`Progress` after each finished task.
+    num_workers : int, optional
+        Threads of the local scheduler (default: the usable CPUs).
+
+    Returns
+    -------
+    list
+        The tasks' results, in order.
+    """
+    import threading
+
+    total = int(sum(weights))
+    t0 = time.perf_counter()
+    client = _client()
+    name = stage.replace(" ", "-")
+    if client is not None:
+        from distributed import as_completed
+        futures = [client.submit(_guarded, func, None, *a, key=f"{name}-{i}", pure=False)
+                   for i, a in enumerate(args)]
+        index = {f.key: i for i, f in enumerate(futures)}
+        done = 0
+        for fut in as_completed(futures):
+            done += weights[index[fut.key]]
+            if progress:
+                progress(Progress(stage, done, total, time.perf_counter() - t0))
+        results = client.gather(futures)
+    else:
+        from dask.callbacks import Callback
+
+        stop = threading.Event()
+        task = dask.delayed(_guarded, pure=False)
+        tasks = [task(func, stop, *a, dask_key_name=f"{name}-{i}") for i, a in enumerate(args)]
+        keys = {t.key: w for t, w in zip(tasks, weights)}
+        state = {"done": 0}
+
+        class _Report(Callback):
+            def _posttask(self, key, result, dsk, st, worker_id):
+                w = keys.get(key)
+                if w is not None:
+                    state["done"] += w
+                    if progress:
+                        progress(Progress(stage, state["done"], total, time.perf_counter() - t0))
+
+        with _Report():
+            results = list(dask.compute(*tasks, scheduler="threads",
+                                        num_workers=num_workers or local_workers()))
+    for r in results:
+        if isinstance(r, _Failed):
+            raise r.exc
+    return results

@@ -1,0 +1,79 @@
+"""The one exception hierarchy of vss.
+
+Every error raised on purpose by :mod:`vss_core` derives from :class:`VSSError` and
+from the builtin it most resembles, so callers may catch either.  Messages name the
+file, the value that was found and what was expected.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "VSSError",
+    "CaptureFormatError",
+    "LabelError",
+    "PhoneSymbolError",
+    "CorpusError",
+    "CorpusMismatchError",
+    "CorpusLockedError",
+    "IngestError",
+]
+
+
+class VSSError(Exception):
+    """Base class of every error vss raises on purpose."""
+
+
+class CaptureFormatError(VSSError, ValueError):
+    """A capture session on disk does not follow the session format.
+
+    Parameters
+    ----------
+    message : str
+        What is wrong, naming the file and the value found.
+    session : str, optional
+        The session folder's name, when known.
+    path : str, optional
+        The offending file, when there is one.
+    """
+
+    def __init__(self, message: str, *, session: str | None = None, path: str | None = None):
+        prefix = f"session {session!r}: " if session and f"{session!r}" not in message else ""
+        super().__init__(prefix + message)
+        self.session = session
+        self.path = path
+
+
+class LabelError(CaptureFormatError):
+    """Phone labels that cannot be read or that contradict the frames."""
+
+
+class PhoneSymbolError(LabelError):
+    """A phone symbol that maps onto nothing in the inventory."""
+
+
+class CorpusError(VSSError, ValueError):
+    """A corpus store that is missing, not a corpus, or inconsistent."""
+
+
+class CorpusMismatchError(CorpusError):
+    """A session that cannot join a corpus (other fps or frame size)."""
+
+
+class CorpusLockedError(VSSError, RuntimeError):
+    """Another process holds the corpus write lock."""
+
+
+class IngestError(VSSError, RuntimeError):
+    """Ingest finished, but some sessions were rejected.
+
+    Parameters
+    ----------
+    failures : dict of str to Exception
+        Session name to the error that rejected it.
+    """
+
+    def __init__(self, failures: dict[str, Exception]):
+        lines = [f"{len(failures)} session(s) rejected:"]
+        lines += [f"  {name}: {err}" for name, err in failures.items()]
+        super().__init__("\n".join(lines))
+        self.failures = failures
