@@ -8,10 +8,16 @@ import shutil
 import numpy as np
 import pytest
 import xarray as xr
-
 from conftest import default_timings, make_session, tree_digest
+
 from vss_core.corpus import open_corpus
-from vss_core.errors import CaptureFormatError, CorpusError, IngestError, LabelError, PhoneSymbolError
+from vss_core.errors import (
+    CaptureFormatError,
+    CorpusError,
+    IngestError,
+    LabelError,
+    PhoneSymbolError,
+)
 from vss_core.exr import write_depth, write_texture
 from vss_core.ingest import _aligned_blocks, ingest
 from vss_core.labels import write_textgrid

@@ -207,3 +207,7 @@ def demo(
 
 def main():  # pragma: no cover - console entry point
     app()
+
+
+if __name__ == "__main__":  # pragma: no cover - python -m vss_core.cli
+    app()

@@ -292,6 +292,8 @@ def _external(phones, phone_set: str, silence: str = "sil") -> list[str]:
     for p in phones:
         if p == SILENCE:
             out.append(silence)
+        elif p == "ə" and phone_set == "arpabet":
+            out.append("AH0")  # as CMUdict and MFA spell schwa
         elif phone_set == "arpabet":
             out.append(inv.to_arpabet(p) + ("1" if inv[p].kind == "vowel" else ""))
         else:

@@ -73,8 +73,7 @@ def contact_sheet(ds, out, n: int = 8, frames=None) -> Path:
         pool = speech if speech.size >= n else np.arange(total)
         frames = pool[np.linspace(0, pool.size - 1, min(n, pool.size)).round().astype(int)]
     frames = [int(f) for f in frames]
-    cmap = matplotlib.colormaps["gray"].copy()
-    cmap.set_bad((0.15, 0.2, 0.35))
+    cmap = matplotlib.colormaps["gray"].with_extremes(bad=(0.15, 0.2, 0.35))
     fig, axes = plt.subplots(2, len(frames), figsize=(2.2 * len(frames), 4.8), squeeze=False)
     for col, f in enumerate(frames):
         d = ds["depth"][f].values

@@ -56,8 +56,9 @@ def corpus_summary(ds, path=None) -> str:
     lines.append(f"  commonest  {common}")
     if missing:
         lines.append(f"  no units   {' '.join(missing)}")
-    durations = ds["interval_end"].values - ds["interval_start"].values
+    durations = (ds["interval_end"].values - ds["interval_start"].values)[
+        np.asarray(phones, dtype=object) != "sil"]
     if durations.size:
         lines.append(f"  phone dur  median {1000 * np.median(durations):.0f} ms, "
-                     f"min {1000 * durations.min():.0f} ms")
+                     f"min {1000 * durations.min():.0f} ms (speech only)")
     return "\n".join(lines)

@@ -15,9 +15,11 @@ rendered by dask tasks in blocks; frame ``n`` of session ``k`` depends only on
 
 from __future__ import annotations
 
+import copy
 import csv
 import json
 import shutil
+import threading
 from collections.abc import Callable
 from pathlib import Path
 
@@ -30,12 +32,27 @@ from .exr import write_depth, write_texture
 from .labels import PhoneIntervals, write_htk_lab, write_textgrid
 from .params import IngestParams
 from .rig_face import FaceModel
-from .rig_speech import MOUTH_PARAMS, RigParams, make_session, synth_audio
+from .rig_session import make_session
+from .rig_speech import MOUTH_PARAMS, RigParams
 
 __all__ = ["write_capture_set", "write_direct_corpus", "RigFrameSource", "session_name"]
 
 _BLOCK = 16  # frames rendered per task in EXR mode
 POSE_PARAMS = ("yaw_deg", "pitch_deg", "shift_mm")
+
+
+_local = threading.local()
+
+
+def _thread_model(model: FaceModel) -> FaceModel:
+    """This thread's own copy of ``model`` (FaceModel reuses buffers: not thread-safe)."""
+    cache = getattr(_local, "models", None)
+    if cache is None:
+        cache = _local.models = {}
+    key = id(model)
+    if key not in cache or cache[key][0] is not model:
+        cache[key] = (model, copy.deepcopy(model))
+    return cache[key][1]
 
 
 def session_name(k: int) -> str:
@@ -82,7 +99,7 @@ class RigFrameSource:
         n = hi - lo
         depth = np.empty((n, *self.depth_shape), dtype=np.float32)
         texture = np.empty((n, *self.texture_shape, 3), dtype=texture_dtype)
-        for i, (d, t) in enumerate(self.script.frames(lo, hi, self.model)):
+        for i, (d, t) in enumerate(self.script.frames(lo, hi, _thread_model(self.model))):
             depth[i] = d
             texture[i] = t
         return depth, texture
@@ -108,7 +125,7 @@ def _write_ground_truth(path: Path, script, timings_fps: float, n_frames: int):
 
 
 def _render_exr_block(script, model, folder: Path, lo: int, hi: int, half_depth: bool) -> int:
-    for n, (d, t) in zip(range(lo, hi), script.frames(lo, hi, model)):
+    for n, (d, t) in zip(range(lo, hi), script.frames(lo, hi, _thread_model(model))):
         write_depth(folder / "depth" / f"{n:05d}.exr", d, half=half_depth)
         write_texture(folder / "texture" / f"{n:05d}.exr", t, half=True)
     return hi - lo
@@ -179,15 +196,16 @@ def write_capture_set(out, *, n_sessions: int = 4, sentences_per_session: int = 
                   [hi - lo for lo, hi in blocks], stage=f"render {name}", progress=progress,
                   num_workers=num_workers)
         duration = script.n_frames / params.fps
+        timings = list(script.timings)
+        if timings and timings[-1][2] == "sil":  # final silence runs to the end of the frames
+            timings[-1] = (timings[-1][0], max(timings[-1][1], duration), "sil")
         if label_format == "TextGrid":
-            write_textgrid(tmp / "phones.TextGrid", script.timings, phone_set, duration=duration)
+            write_textgrid(tmp / "phones.TextGrid", timings, phone_set, duration=duration)
         else:
-            write_htk_lab(tmp / "phones.lab", script.timings, phone_set)
+            write_htk_lab(tmp / "phones.lab", timings, phone_set)
         if audio:
             from scipy.io import wavfile
-            rng = np.random.default_rng([seed, k, 1])
-            wavfile.write(tmp / "audio.wav", params.audio_rate,
-                          synth_audio(script.timings, duration, params.audio_rate, rng))
+            wavfile.write(tmp / "audio.wav", params.audio_rate, script.audio())
         _write_ground_truth(tmp / "ground_truth.csv", script, params.fps, script.n_frames)
         meta = {"fps": params.fps, "speaker": f"rig-speaker-{seed}", "phone_set": phone_set,
                 "generator": "vss synthetic rig", "seed": seed, "session_index": k,

@@ -134,7 +134,7 @@ class FaceModel:
         tone = u(0.0, 1.0)
         light, dark = np.array([0.62, 0.42, 0.34]), np.array([0.24, 0.13, 0.09])
         self._skin_rgb = (light * (1 - tone) + dark * tone) * u(0.95, 1.05, 3)
-        self._lip_rgb = self._skin_rgb * np.array([0.78, 0.45, 0.47]) * u(0.92, 1.05)
+        self._lip_rgb = self._skin_rgb * np.array([0.68, 0.38, 0.40]) * u(0.92, 1.05)
         self._hair_rgb = np.array([0.05, 0.032, 0.022]) * u(0.6, 2.0)
         self._iris_rgb = [np.array([0.12, 0.06, 0.03]), np.array([0.1, 0.16, 0.22]),
                           np.array([0.1, 0.12, 0.06])][int(rng.integers(3))]
@@ -222,7 +222,7 @@ class FaceModel:
             tex = tex * (1.0 - 0.5 * np.exp(-0.5 * ((lid - 1.0) / 0.15) ** 2)
                          * (dy < 0) * (np.abs(dx) < 12.5))[..., None]  # upper lid line
             arc = self._eye_y - 11.0 - 4.0 * np.clip(1.0 - (dx / 18.0) ** 2, 0, 1)
-            thick = 2.2 * np.clip(1.0 - sx * dx / 40.0, 0.3, 1.2)
+            thick = 3.4 * np.clip(1.0 - sx * dx / 40.0, 0.35, 1.2)
             brow = _smoothstep((thick - np.abs(y - arc)) / 1.2) * (np.abs(dx) < 19.0)
             hair = ndimage.gaussian_filter(rng.standard_normal(shape), (0.4, 2.5))
             brow = brow * np.clip(0.75 + 2.0 * hair / (hair.std() + 1e-12) * 0.15, 0, 1)
@@ -264,11 +264,13 @@ class FaceModel:
 
     # -- the mouth ----------------------------------------------------------------
     @staticmethod
-    def _mouth(dx, dy, mouth):
-        """Mouth fields on a box grid (all (h, w) float32).
+    def _mouth(dx, dy, mouth, texture: bool):
+        """Mouth fields on a box grid (all ``(h, w) float32``).
 
-        Returns relief (mm towards the camera), cavity depth (mm away), lip weight,
-        inside (0..1), teeth (0..1), shadow (0..1).
+        Returns ``(relief, cavity)`` in mm (towards / away from the camera) when
+        ``texture`` is false, else ``(lip, inside, teeth, shadow, ridge, gap)``:
+        lip weight, inside the opening, teeth, jaw/under-lip shadow (all 0..1), the
+        normalised lip ridge and the distance (mm) from the lip edge inside the opening.
         """
         o = float(np.clip(mouth[0], 0.0, 30.0))
         w = float(np.clip(mouth[1], 30.0, 70.0))
@@ -279,41 +281,43 @@ class FaceModel:
         e = np.sqrt(np.clip(1.0 - (dx * _F32(1.0 / hw)) ** 2, 0.0, 1.0))
         yu, yl = _F32(-0.4 * o) * e, _F32(0.6 * o) * e
         taper = _smoothstep((_F32(hw + 2.0) - adx) * _F32(1.0 / 7.0))
-        scale = (1.0 - 0.4 * c) * (1.0 + 0.04 * p)
+        scale = (1.0 - 0.25 * c) * (1.0 + 0.04 * p)  # pressed lips are thinner
         prof = _F32(0.5) + _F32(0.5) * e
-        u = (yu - dy) / (_F32(7.0 * scale) * prof)  # 0 at the opening, 1 at the border
+        bow = _F32(1.0) + _F32(0.15) * np.exp(-(((adx - _F32(7.0)) * _F32(1 / 5.0)) ** 2)) - _F32(
+            0.12) * np.exp(-((dx * _F32(1 / 3.0)) ** 2))  # cupid's bow
+        u = (yu - dy) / (_F32(7.0 * scale) * prof * bow)  # 0 at the opening, 1 at the border
         v = (dy - yl) / (_F32(9.0 * scale) * prof)
-        amp = (3.0 + 0.8 * p) * (1.0 - 0.45 * c)
         ru = np.exp(-(((u - _F32(0.45)) * _F32(2.5)) ** 2))
         rl = np.exp(-(((v - _F32(0.45)) * _F32(2.5)) ** 2))
         ridge = np.maximum(ru, _F32(1.1) * rl) * taper
-        muzzle = _F32(0.5 * p) * np.exp(-((dx * _F32(1 / 25.0)) ** 2)
-                                        - (dy * _F32(1 / 18.0)) ** 2)
-        relief = _F32(amp) * ridge + muzzle
-        lip = np.maximum(_smoothstep((_F32(1.0) - u) * _F32(8.0)) * _smoothstep(u * _F32(6.0)
-                                                                                + _F32(1.0)),
-                         _smoothstep((_F32(1.0) - v) * _F32(8.0)) * _smoothstep(v * _F32(6.0)
-                                                                                + _F32(1.0)))
-        lip *= taper
         gap = np.minimum(dy - yu, yl - dy)
-        inside = np.clip(gap * _F32(1.25), 0.0, 1.0)
+        inside = np.clip((gap - _F32(0.25)) * _F32(1.5), 0.0, 1.0)  # lips meet below ~0.5 mm
         ht = max(0.0, min(0.45 * (o - 2.0), 8.0)) * (1.0 - 0.05 * max(p, 0.0))
         half_t = min(0.8 * hw, 22.0)
         side = np.clip((_F32(half_t) - adx) * _F32(0.5), 0.0, 1.0)
         teeth = np.clip((yu + _F32(ht) * np.sqrt(e) - dy) * _F32(1.6), 0.0, 1.0) * side
-        htl = max(0.0, min(0.25 * (o - 10.0), 3.0))
+        htl = max(0.0, min(0.2 * (o - 14.0), 2.0))
         if htl > 0:
             teeth = np.maximum(teeth, np.clip((dy - yl + _F32(htl)) * _F32(1.6), 0.0, 1.0)
                                * side)
         teeth *= inside
-        open_f = min(o / 15.0, 1.0)
-        shadow = (np.exp(-(((v - _F32(1.3)) * _F32(2.5)) ** 2)) * taper
-                  * _F32(0.35 + 0.65 * open_f))
+        if texture:
+            lip = np.maximum(
+                _smoothstep((_F32(1.0) - u) * _F32(8.0)) * _smoothstep(u * _F32(6.0) + _F32(1)),
+                _smoothstep((_F32(1.0) - v) * _F32(8.0)) * _smoothstep(v * _F32(6.0) + _F32(1)))
+            lip *= taper
+            shadow = (np.exp(-(((v - _F32(1.3)) * _F32(2.5)) ** 2)) * taper
+                      * _F32(0.35 + 0.65 * min(o / 15.0, 1.0)))
+            return lip, inside, teeth, shadow, ridge, gap
+        amp = (3.0 + 0.8 * p) * (1.0 - 0.45 * c)  # pressed lips are flatter
+        muzzle = _F32(0.5 * p) * np.exp(-((dx * _F32(1 / 25.0)) ** 2)
+                                        - (dy * _F32(1 / 18.0)) ** 2)
+        relief = _F32(amp) * ridge + muzzle
         jaw = (_F32(0.15 * o) * _smoothstep((dy - _F32(8.0)) * _F32(0.1))
                * _smoothstep((_F32(46.0) - dy) * _F32(0.12))
                * np.exp(-((dx * _F32(1 / 30.0)) ** 2)))
         cavity = inside * (_F32(_CAVITY_MM) - _F32(_CAVITY_MM - _TEETH_MM) * teeth) + jaw
-        return relief, cavity, lip, inside, teeth, shadow, ridge, c
+        return relief, cavity
 
     # -- rendering ----------------------------------------------------------------
     def render(self, mouth, pose, rng: np.random.Generator):
@@ -344,7 +348,7 @@ class FaceModel:
         TH, TW = prm.texture_shape
         # mouth on both canvases (fixed boxes: independent of earlier frames)
         bd = self._dbox
-        relief, cavity, *_ = self._mouth(self._ddx, self._ddy, mouth)
+        relief, cavity = self._mouth(self._ddx, self._ddy, mouth, False)
         np.subtract(self._depth_base[bd], relief, out=self._depth_canvas[bd])
         self._depth_canvas[bd] += cavity
         self._paint(mouth)
@@ -404,11 +408,11 @@ class FaceModel:
         """Draw the mouth into the texture canvas, inside its own small box."""
         o = float(np.clip(mouth[0], 0.0, 30.0))
         hw = 0.5 * float(np.clip(mouth[1], 30.0, 70.0))
-        scale = (1.0 - 0.4 * float(np.clip(mouth[3], 0.0, 1.0))) * (
+        scale = (1.0 - 0.25 * float(np.clip(mouth[3], 0.0, 1.0))) * (
             1.0 + 0.04 * float(np.clip(mouth[2], -2.0, 14.0)))
         xs, ys = self._tex_xs, self._tex_ys
         c0, c1 = np.searchsorted(xs, -hw - 3.0), np.searchsorted(xs, hw + 3.0)
-        r0 = np.searchsorted(ys, -0.4 * o - 8.5 * scale - 1.0)
+        r0 = np.searchsorted(ys, -0.4 * o - 9.5 * scale - 1.0)
         r1 = np.searchsorted(ys, 0.6 * o + 18.5 * scale + 1.0)
         sub = (slice(r0, r1), slice(c0, c1))
         fr, fc = self._tbox  # restore the previous box, then paint the new one
@@ -419,21 +423,24 @@ class FaceModel:
         self._tex_prev = sub
         bt = (slice(fr.start + r0, fr.start + r1), slice(fc.start + c0, fc.start + c1))
         base = self._tex_base[bt]
-        relief, cavity, lip, inside, teeth, shadow, ridge, c = self._mouth(
-            self._tdx[sub], self._tdy[sub], mouth)
-        lip_rgb = (self._lip_rgb * (1.0 - 0.3 * c) + self._skin_rgb * 0.3 * c) / self._skin_rgb
-        shade = (_F32(0.8) + _F32(0.35) * ridge)[..., None]
-        lips = base * lip_rgb.astype(_F32) * shade
+        lip, inside, teeth, shadow, ridge, gap = self._mouth(
+            self._tdx[sub], self._tdy[sub], mouth, True)
+        c = float(np.clip(mouth[3], 0.0, 1.0))
+        tint = ((self._lip_rgb * (1.0 - 0.3 * c) + self._skin_rgb * 0.3 * c)
+                / self._skin_rgb).astype(_F32)
+        # out = base * (1 + lip * (tint * shade - 1)) * (1 - 0.3 shadow) * (1 - inside)
+        #       + inside * fill
+        shade = _F32(0.72) + _F32(0.3) * ridge
+        keep = (_F32(1.0) - _F32(0.3) * shadow) * (_F32(1.0) - inside)
+        fac = (lip * shade)[..., None] * tint
+        fac += (_F32(1.0) - lip)[..., None]
+        fac *= keep[..., None]
         out = self._tex_canvas[bt]
-        lw = lip[..., None]
-        np.multiply(base, 1 - lw, out=out)
-        out += lips * lw
-        out *= (_F32(1.0) - _F32(0.3) * shadow)[..., None]
-        dark = (_F32(0.35) + _F32(0.65) * np.clip(1.0 - cavity * _F32(1 / 40.0), 0, 1))
-        mouth_rgb = np.array([0.06, 0.018, 0.02], dtype=_F32) * dark[..., None]
-        teeth_rgb = np.array([0.72, 0.68, 0.6], dtype=_F32) * (
-            _F32(0.75) + _F32(0.25) * teeth)[..., None]
-        fill = mouth_rgb + (teeth_rgb - mouth_rgb) * teeth[..., None]
-        iw = inside[..., None]
-        out *= 1 - iw
-        out += fill * iw
+        np.multiply(base, fac, out=out)
+        dark = _F32(1.0) - _F32(0.5) * np.clip(gap * _F32(1 / 8.0), 0.0, 1.0)
+        mouth_rgb = np.array([0.06, 0.018, 0.02], dtype=_F32)
+        teeth_rgb = np.array([0.6, 0.56, 0.48], dtype=_F32)
+        tw = teeth * (_F32(0.75) + _F32(0.25) * teeth)
+        fill = (inside * dark * (_F32(1.0) - teeth))[..., None] * mouth_rgb
+        fill += (inside * tw)[..., None] * teeth_rgb
+        out += fill

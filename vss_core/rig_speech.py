@@ -12,7 +12,9 @@ holds everything that is not pixels:
   dominance blending, so that coarticulation is real: a phone with weak dominance on
   a parameter takes that parameter from its neighbours;
 * :func:`head_pose` -- smooth small head motion;
-* :func:`synth_audio` -- a crude but time-aligned source--filter sound track.
+* :func:`synth_audio` -- a crude but time-aligned source--filter sound track;
+* :func:`make_session` / :class:`SessionScript` -- re-exported from
+  :mod:`vss_core.rig_session`.
 
 All randomness comes from an explicit :class:`numpy.random.Generator`.
 """
@@ -40,7 +42,19 @@ __all__ = [
     "mouth_trajectory",
     "head_pose",
     "synth_audio",
+    "make_session",  # noqa: F822 (lazy, see __getattr__)
+    "SessionScript",  # noqa: F822
 ]
+
+
+def __getattr__(name):
+    # make_session / SessionScript live in rig_session (which imports this module);
+    # they are re-exported here lazily so that either import order works.
+    if name in ("make_session", "SessionScript"):
+        from . import rig_session
+
+        return getattr(rig_session, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 MOUTH_PARAMS = ("open", "width", "protrusion", "closure")
 """Names of the four mouth parameters, in column order.
@@ -58,10 +72,9 @@ def _shape2(name, value):
         shape = tuple(int(v) for v in value)
     except (TypeError, ValueError):
         raise ValueError(f"RigParams.{name} must be a pair of ints, got {value!r}") from None
-    if len(shape) != 2 or min(shape) < 8:
-        raise ValueError(f"RigParams.{name} must be (rows, cols) with both >= 8, got {value!r}")
-    if any(float(v) != int(v) for v in value):
-        raise ValueError(f"RigParams.{name} must hold whole numbers, got {value!r}")
+    if len(shape) != 2 or min(shape) < 8 or any(float(v) != int(v) for v in value):
+        raise ValueError(f"RigParams.{name} must be (rows, cols), whole numbers >= 8, "
+                         f"got {value!r}")
     return shape
 
 
@@ -329,8 +342,8 @@ _CONSONANT_TARGETS = {  # merge class -> target
     SILENCE: (1.0, 49.0, 1.5, 0.15),
 }
 # Dominance per parameter: (alpha, theta_anticipatory 1/s, theta_carry-over 1/s).
-_STRONG, _MEDIUM, _WEAK, _VWEAK = (1.0, 16.0, 22.0), (0.5, 16.0, 22.0), (0.12, 20.0, 26.0), (
-    0.03, 24.0, 30.0)
+_STRONG, _MEDIUM = (1.0, 16.0, 22.0), (0.5, 16.0, 22.0)
+_WEAK, _VWEAK = (0.12, 20.0, 26.0), (0.03, 24.0, 30.0)
 _CLOSE_DOM = (0.6, 16.0, 22.0)  # "lips not pressed" of every non-labial phone
 _VOWEL_DOM = (_MEDIUM, (0.6, 11.0, 18.0), (0.7, 10.0, 18.0), _CLOSE_DOM)
 _SCHWA_DOM = (_WEAK, _WEAK, _WEAK, _CLOSE_DOM)

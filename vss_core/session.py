@@ -23,9 +23,9 @@ import wave
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import CaptureFormatError, LabelError
 import numpy as np
 
+from .errors import CaptureFormatError, LabelError
 from .exr import exr_size, read_depth, read_texture
 from .labels import PhoneIntervals, read_labels
 from .phones import PHONE_SETS

@@ -1,0 +1,198 @@
+"""Ingest benchmarks at full resolution (200x200 depth + 512x512x3 HALF texture).
+
+Parts (``--parts``, default all but ``direct``):
+
+* ``decode``  ingest throughput vs a bare OpenEXR decode loop over the same files
+              (serial, and with one thread per core), frames/s and their ratio;
+* ``rss``     peak RSS of ``vss ingest`` (fresh process) at 200 vs 2,000 frames;
+* ``chunks``  ingest and read throughput, store size and file count for several
+              frames-per-chunk and codecs (the measurement behind the defaults);
+* ``direct``  the rig's direct mode writing an 18,000-frame corpus: time and size.
+
+Captures and corpora are generated under ``--workdir`` (default /tmp/vss-bench),
+never in git.  Figures are printed and written to ``bench/results/ingest.json``
+(merged with figures of earlier runs of other parts).
+
+    python bench/bench_ingest.py                       # decode, rss, chunks
+    python bench/bench_ingest.py --parts direct        # 18,000-frame direct corpus
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import OpenEXR
+
+from vss_core.compute import local_workers
+from vss_core.ingest import ingest
+from vss_core.params import IngestParams
+from vss_core.report import store_bytes
+from vss_core.rig_capture import write_capture_set, write_direct_corpus
+from vss_core.rig_speech import RigParams
+
+RESULTS = Path(__file__).parent / "results" / "ingest.json"
+
+
+def captures(workdir: Path, n_frames: int) -> Path:
+    """A full-resolution capture set of at least ``n_frames`` frames (cached)."""
+    out = workdir / f"captures-{n_frames}"
+    done = out / ".complete"
+    if done.exists():
+        return out
+    shutil.rmtree(out, ignore_errors=True)
+    # one session of ~110 frames per 5 sentences; sessions until n_frames are reached
+    sentences = max(1, round(n_frames / 22))
+    t0 = time.perf_counter()
+    write_capture_set(out, n_sessions=1, sentences_per_session=sentences, seed=1, audio=False)
+    print(f"  rendered {count_frames(out)} EXR frame pairs in {time.perf_counter() - t0:.1f} s",
+          flush=True)
+    done.touch()
+    return out
+
+
+def count_frames(root: Path) -> int:
+    return sum(1 for _ in root.glob("*/depth/*.exr"))
+
+
+def bare_decode(root: Path, threads: int) -> float:
+    """Frames/s of decoding every depth+texture file with OpenEXR and nothing else."""
+    depth = sorted(root.glob("*/depth/*.exr"))
+    texture = sorted(root.glob("*/texture/*.exr"))
+
+    def one(i):
+        OpenEXR.File(str(depth[i]), separate_channels=True, num_threads=1).channels()
+        OpenEXR.File(str(texture[i]), separate_channels=True, num_threads=1).channels()
+
+    t0 = time.perf_counter()
+    if threads == 1:
+        for i in range(len(depth)):
+            one(i)
+    else:
+        with ThreadPoolExecutor(threads) as pool:
+            list(pool.map(one, range(len(depth))))
+    return len(depth) / (time.perf_counter() - t0)
+
+
+def part_decode(workdir: Path, res: dict):
+    root = captures(workdir, 2000)
+    n = count_frames(root)
+    serial = bare_decode(root, 1)
+    threaded = bare_decode(root, local_workers())
+    corpus = workdir / "corpus-decode"
+    shutil.rmtree(corpus, ignore_errors=True)
+    rep = ingest(root, corpus)
+    res["decode"] = {
+        "frames": n, "cores": local_workers(),
+        "bare_decode_serial_fps": round(serial, 1),
+        "bare_decode_threaded_fps": round(threaded, 1),
+        "ingest_fps": round(rep.fps, 1),
+        "ingest_vs_threaded_decode": round(rep.fps / threaded, 3),
+        "ingest_vs_serial_decode": round(rep.fps / serial, 3),
+        "corpus_bytes": store_bytes(corpus),
+        "capture_bytes": store_bytes(root),
+    }
+    print(json.dumps(res["decode"], indent=2), flush=True)
+    shutil.rmtree(corpus, ignore_errors=True)
+
+
+def ingest_rss(root: Path, corpus: Path) -> dict:
+    code = ("import resource, sys, time; from vss_core.ingest import ingest; t=time.perf_counter();"
+            "r=ingest(sys.argv[1], sys.argv[2]); "
+            "print(r.frames_added, time.perf_counter()-t, "
+            "resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
+    shutil.rmtree(corpus, ignore_errors=True)
+    out = subprocess.run([sys.executable, "-c", code, str(root), str(corpus)], check=True,
+                         capture_output=True, text=True).stdout.split()
+    shutil.rmtree(corpus, ignore_errors=True)
+    return {"frames": int(out[0]), "seconds": round(float(out[1]), 2),
+            "peak_rss_mib": round(int(out[2]) / 1024, 1)}
+
+
+def part_rss(workdir: Path, res: dict):
+    small = ingest_rss(captures(workdir, 200), workdir / "corpus-rss")
+    large = ingest_rss(captures(workdir, 2000), workdir / "corpus-rss")
+    res["rss"] = {"small": small, "large": large,
+                  "ratio_large_vs_small": round(large["peak_rss_mib"] / small["peak_rss_mib"], 3)}
+    print(json.dumps(res["rss"], indent=2), flush=True)
+
+
+def read_fps(corpus: Path) -> float:
+    import zarr
+    arr_d, arr_t = zarr.open_array(str(corpus / "depth")), zarr.open_array(str(corpus / "texture"))
+    c = arr_t.chunks[0]
+    t0 = time.perf_counter()
+    for lo in range(0, arr_t.shape[0], c):
+        arr_d[lo:lo + c]
+        arr_t[lo:lo + c]
+    return arr_t.shape[0] / (time.perf_counter() - t0)
+
+
+def part_chunks(workdir: Path, res: dict):
+    root = captures(workdir, 400)
+    rows = []
+    configs = [(c, "zstd", 1) for c in (1, 4, 8, 16, 32)] + [(8, "blosc-lz4", 5), (8, "none", 0),
+                                                             (8, "zstd", 3)]
+    for chunk, codec, level in configs:
+        corpus = workdir / "corpus-chunks"
+        shutil.rmtree(corpus, ignore_errors=True)
+        rep = ingest(root, corpus, IngestParams(frames_per_chunk=chunk, codec=codec, clevel=level))
+        row = {"frames_per_chunk": chunk, "codec": codec, "clevel": level,
+               "ingest_fps": round(rep.fps, 1), "read_fps": round(read_fps(corpus), 1),
+               "bytes_per_frame": round(store_bytes(corpus) / rep.frames_added),
+               "files": sum(1 for p in corpus.rglob("*") if p.is_file())}
+        rows.append(row)
+        print(row, flush=True)
+        shutil.rmtree(corpus, ignore_errors=True)
+    res["chunks"] = rows
+
+
+def part_direct(workdir: Path, res: dict, frames: int):
+    corpus = workdir / "corpus-direct-18k"
+    shutil.rmtree(corpus, ignore_errors=True)
+    shutil.rmtree(workdir / "corpus-direct-18k.ground_truth", ignore_errors=True)
+    last = [0.0]
+
+    def show(p):
+        if time.monotonic() - last[0] > 30:
+            print(f"  {p}", flush=True)
+            last[0] = time.monotonic()
+
+    t0 = time.perf_counter()
+    info = write_direct_corpus(corpus, frames, seed=0, params=RigParams(), progress=show)
+    dt = time.perf_counter() - t0
+    res["direct"] = {"frames": info["n_frames"], "sessions": len(info["sessions"]),
+                     "seconds": round(dt, 1), "frames_per_s": round(info["n_frames"] / dt, 1),
+                     "gb_on_disk": round(info["bytes"] / 1e9, 2), "corpus": str(corpus)}
+    print(json.dumps(res["direct"], indent=2), flush=True)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--parts", default="decode,rss,chunks")
+    ap.add_argument("--workdir", type=Path, default=Path("/tmp/vss-bench"))
+    ap.add_argument("--frames", type=int, default=18000, help="frames for the direct part")
+    ap.add_argument("--keep", action="store_true", help="keep the direct-mode corpus")
+    args = ap.parse_args()
+    args.workdir.mkdir(parents=True, exist_ok=True)
+    res = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+    res["machine"] = {"cores": local_workers(), "python": sys.version.split()[0]}
+    for part in args.parts.split(","):
+        print(f"== {part}", flush=True)
+        if part == "direct":
+            part_direct(args.workdir, res, args.frames)
+        else:
+            {"decode": part_decode, "rss": part_rss, "chunks": part_chunks}[part](args.workdir, res)
+        RESULTS.parent.mkdir(parents=True, exist_ok=True)
+        RESULTS.write_text(json.dumps(res, indent=2) + "\n")
+    print(f"results: {RESULTS}")
+
+
+if __name__ == "__main__":
+    main()
