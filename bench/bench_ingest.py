@@ -47,8 +47,8 @@ def captures(workdir: Path, n_frames: int) -> Path:
     if done.exists():
         return out
     shutil.rmtree(out, ignore_errors=True)
-    # one session of ~110 frames per 5 sentences; sessions until n_frames are reached
-    sentences = max(1, round(n_frames / 22))
+    # one session; the rig's sentences average ~70 frames
+    sentences = max(1, round(n_frames / 70))
     t0 = time.perf_counter()
     write_capture_set(out, n_sessions=1, sentences_per_session=sentences, seed=1, audio=False)
     print(f"  rendered {count_frames(out)} EXR frame pairs in {time.perf_counter() - t0:.1f} s",

@@ -71,3 +71,65 @@ def session_factory(tmp_path):
 
     factory.root = root
     return factory
+
+
+class LowRankSource:
+    """A frame source of smooth low-rank motion plus noise, for PCA/metric tests."""
+
+    def __init__(self, name, n_frames, seed, depth_shape=(16, 16), texture_shape=(32, 32),
+                 rank=4, noise=0.01, holes=True):
+        rng = np.random.default_rng(seed)
+        self.name, self.fps, self.n_frames = name, 25.0, n_frames
+        self.depth_shape, self.texture_shape = tuple(depth_shape), tuple(texture_shape)
+        t = np.arange(n_frames) / 25.0
+        coef = np.stack([np.sin(2 * np.pi * (0.7 + 0.9 * k) * t + k) * (3.0 / (k + 1))
+                         for k in range(rank)], axis=1)
+        base_rng = np.random.default_rng(1234)  # same "speaker" in every session
+        dmodes = base_rng.normal(size=(rank, *depth_shape))
+        tmodes = base_rng.normal(size=(rank, *texture_shape, 3)) * 0.02
+        self.depth = (500 + np.tensordot(coef, dmodes, 1)
+                      + noise * 20 * rng.normal(size=(n_frames, *depth_shape))).astype(np.float32)
+        if holes:
+            self.depth[:, 0, :2] = np.nan
+            self.depth[rng.random(self.depth.shape) < 0.002] = np.nan
+        self.texture = np.clip(0.5 + np.tensordot(coef, tmodes, 1)
+                               + noise * rng.normal(size=(n_frames, *texture_shape, 3)), 0, 1
+                               ).astype(np.float16)
+        from vss_core.labels import PhoneIntervals
+        tim = default_timings(n_frames, 25.0)
+        self.intervals = PhoneIntervals(np.array([a for a, _, _ in tim]),
+                                        np.array([b for _, b, _ in tim]),
+                                        tuple(p for _, _, p in tim), tuple(p for _, _, p in tim),
+                                        f"test:{name}")
+
+    def read_frames(self, lo, hi, texture_dtype="float16"):
+        return self.depth[lo:hi], self.texture[lo:hi].astype(texture_dtype)
+
+    def record(self):
+        return {"name": self.name, "source": "test", "fps": self.fps, "speaker": "t",
+                "phone_set": "internal", "n_frames": self.n_frames, "labels": "", "audio": None,
+                "fingerprint": f"test:{self.name}"}
+
+
+def write_sources(corpus: Path, sources, frames_per_chunk=4):
+    """Append frame sources to a (new or existing) corpus."""
+    from vss_core.corpus import CorpusTransaction
+    from vss_core.ingest import ingest_session
+    from vss_core.params import IngestParams
+
+    s0 = sources[0]
+    create = {"fps": s0.fps, "depth_shape": s0.depth_shape, "texture_shape": s0.texture_shape,
+              "params": IngestParams(frames_per_chunk=frames_per_chunk)}
+    for s in sources:
+        with CorpusTransaction(corpus, create=create) as tx:
+            ingest_session(tx, s, num_workers=2)
+    return corpus
+
+
+@pytest.fixture(scope="session")
+def lowrank_corpus(tmp_path_factory):
+    """Two sessions (41 + 30 frames) of low-rank motion; returns (path, sources)."""
+    path = tmp_path_factory.mktemp("lowrank") / "corpus"
+    sources = [LowRankSource("a", 41, 1), LowRankSource("b", 30, 2)]
+    write_sources(path, sources)
+    return path, sources

@@ -86,7 +86,8 @@ def _guarded(func, stop, *args):
 
 def run_tasks(func: Callable, args: Sequence[tuple], weights: Sequence[int], *, stage: str,
               progress: Callable[[Progress], None] | None = None,
-              num_workers: int | None = None) -> list:
+              num_workers: int | None = None,
+              combine: Callable[[int, object], None] | None = None) -> list:
     """Run ``func(*a)`` for every ``a`` in ``args`` in parallel with dask, reporting progress.
 
     No task is still running when this returns or raises: after a failure the
@@ -108,11 +109,16 @@ def run_tasks(func: Callable, args: Sequence[tuple], weights: Sequence[int], *, 
         Called with a :class:`Progress` after each finished task.
     num_workers : int, optional
         Threads of the local scheduler (default: the usable CPUs).
+    combine : callable, optional
+        ``combine(i, result)`` is called for each result as it arrives and the
+        result is then dropped (use it to reduce large partial sums without
+        holding all of them).  Locally the tasks then run in waves of twice the
+        worker count, so at most that many results exist at once.
 
     Returns
     -------
     list
-        The tasks' results, in order.
+        The tasks' results, in order (``None`` for each when ``combine`` is given).
     """
     import threading
 
@@ -126,11 +132,38 @@ def run_tasks(func: Callable, args: Sequence[tuple], weights: Sequence[int], *, 
                    for i, a in enumerate(args)]
         index = {f.key: i for i, f in enumerate(futures)}
         done = 0
+        results = [None] * len(futures)
+        failed = None
         for fut in as_completed(futures):
-            done += weights[index[fut.key]]
+            i = index[fut.key]
+            r = fut.result()
+            if isinstance(r, _Failed):
+                failed = failed or r
+            elif combine is not None:
+                if failed is None:
+                    combine(i, r)
+            else:
+                results[i] = r
+            fut.release()
+            done += weights[i]
             if progress:
                 progress(Progress(stage, done, total, time.perf_counter() - t0))
-        results = client.gather(futures)
+        if failed is not None:
+            raise failed.exc
+        return results
+    elif combine is not None:
+        wave = 2 * (num_workers or local_workers())
+        done = 0
+        for w0 in range(0, len(args), wave):
+            part = run_tasks(func, args[w0:w0 + wave], weights[w0:w0 + wave], stage=stage,
+                             num_workers=num_workers)
+            for j, r in enumerate(part):
+                combine(w0 + j, r)
+                done += weights[w0 + j]
+            del part
+            if progress:
+                progress(Progress(stage, done, total, time.perf_counter() - t0))
+        return [None] * len(args)
     else:
         from dask.callbacks import Callback
 

@@ -16,6 +16,7 @@ __all__ = [
     "CorpusMismatchError",
     "CorpusLockedError",
     "IngestError",
+    "MedianInputError",
 ]
 
 
@@ -77,3 +78,7 @@ class IngestError(VSSError, RuntimeError):
         lines += [f"  {name}: {err}" for name, err in failures.items()]
         super().__init__("\n".join(lines))
         self.failures = failures
+
+
+class MedianInputError(VSSError, ValueError):
+    """An array handed to the median filter has the wrong shape, dtype or values."""

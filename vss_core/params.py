@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
 
-__all__ = ["IngestParams"]
+__all__ = ["IngestParams", "WaveletParams", "PCAParams", "TransitionParams"]
 
 _CODECS = ("zstd", "blosc-lz4", "none")
 
@@ -62,3 +62,112 @@ class IngestParams(_Params):
             raise ValueError(f"codec is {self.codec!r}; expected one of {_CODECS}")
         if not isinstance(self.clevel, int) or not 0 <= self.clevel <= 22:
             raise ValueError(f"clevel is {self.clevel!r}; expected an integer 0..22")
+
+
+@dataclass(frozen=True)
+class WaveletParams(_Params):
+    """The wavelet decomposition and denoising of every frame.
+
+    Attributes
+    ----------
+    depth_levels, texture_levels : int or None
+        Haar levels (``None``: as many as the size allows without padding; 200x200
+        depth allows 3).  Texture defaults to 6 levels (512 -> 8x8 approximation):
+        the coarser levels 7..9 hold 1..16 coefficients per channel and add nothing
+        a PCA of the 8x8 approximation does not see.
+    median_levels : int
+        How many of the finest levels get the 3x3x3 median filter (the paper: the
+        highest-frequency level only).
+    """
+
+    depth_levels: int | None = None
+    texture_levels: int | None = 6
+    median_levels: int = 1
+
+    def __post_init__(self):
+        for name in ("depth_levels", "texture_levels"):
+            v = getattr(self, name)
+            if v is not None and (not isinstance(v, int) or v < 0):
+                raise ValueError(f"{name} is {v!r}; expected None or an integer >= 0")
+        if not isinstance(self.median_levels, int) or self.median_levels < 0:
+            raise ValueError(f"median_levels is {self.median_levels!r}; expected an integer >= 0")
+
+
+@dataclass(frozen=True)
+class PCAParams(_Params):
+    """Hierarchical streaming PCA and the global choice of the similarity basis.
+
+    Attributes
+    ----------
+    n_components : int
+        Components of the similarity basis chosen across all levels (paper: 10).
+    per_level : int
+        Components kept per level (and modality) before the global choice.
+    oversample : int
+        Extra random directions of the randomized SVD.
+    power_iterations : int
+        Power iterations of the randomized SVD (each costs two passes).
+    depth_weight, texture_weight : float
+        Share of the similarity each modality gets.  Each modality's coefficients are
+        scaled so that its total variance equals its weight: geometry (mm) and texture
+        (0..1) have no common unit, so by default (1, 1) each contributes half of the
+        variance, whatever the units.
+    seed : int
+        Seed of the random test matrices.
+    """
+
+    n_components: int = 10
+    per_level: int = 10
+    oversample: int = 10
+    power_iterations: int = 1
+    depth_weight: float = 1.0
+    texture_weight: float = 1.0
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in ("n_components", "per_level"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} is {v!r}; expected an integer >= 1")
+        for name in ("oversample", "power_iterations", "seed"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 0:
+                raise ValueError(f"{name} is {v!r}; expected an integer >= 0")
+        for name in ("depth_weight", "texture_weight"):
+            v = getattr(self, name)
+            if not isinstance(v, int | float) or v < 0:
+                raise ValueError(f"{name} is {v!r}; expected a number >= 0")
+        if self.depth_weight + self.texture_weight <= 0:
+            raise ValueError("depth_weight + texture_weight must be > 0")
+
+
+@dataclass(frozen=True)
+class TransitionParams(_Params):
+    """The frame-to-frame transition matrix.
+
+    Attributes
+    ----------
+    sigma_scale : float
+        sigma = sigma_scale x mean pairwise distance (paper: half, 0.5).
+    diagonal_taps : tuple of float
+        Weights of the diagonal filter over frame offsets -1, 0, +1 (the paper's
+        3-frame window; binomial by default).  Taps that would leave a session are
+        dropped and the rest renormalised.
+    block : int
+        Rows and columns per block (and zarr chunk) of the F x F matrix.
+    """
+
+    sigma_scale: float = 0.5
+    diagonal_taps: tuple = (0.25, 0.5, 0.25)
+    block: int = 2048
+
+    def __post_init__(self):
+        if not self.sigma_scale > 0:
+            raise ValueError(f"sigma_scale is {self.sigma_scale!r}; expected > 0")
+        taps = tuple(float(t) for t in self.diagonal_taps)
+        if len(taps) % 2 != 1 or any(t < 0 for t in taps) or sum(taps) <= 0:
+            raise ValueError(f"diagonal_taps is {self.diagonal_taps!r}; expected an odd number "
+                             "of non-negative weights")
+        object.__setattr__(self, "diagonal_taps", taps)
+        if not isinstance(self.block, int) or self.block < 16:
+            raise ValueError(f"block is {self.block!r}; expected an integer >= 16")

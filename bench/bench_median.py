@@ -1,0 +1,148 @@
+"""3×3×3 median filter: vss_core.median.median3 against scipy.ndimage.median_filter.
+
+Both run on one thread (scipy's filter is single-threaded; median3 uses no numba
+parallelism).  For each shape: best-of-N wall time of scipy ``median_filter(size=3,
+mode="reflect")`` and of ``median3`` (public call: validation, allocation, kernel) and
+of ``median3`` into a preallocated ``out``; ns per element, the speed-up, and an
+exact-equality check of the outputs.  The cold numba compile time is measured in a
+fresh process with an empty numba cache, and the first call of this process (which
+may load the on-disk cache) is reported beside it.  Figures are printed and written to
+``bench/results/median.json``.
+
+    python bench/bench_median.py
+    python bench/bench_median.py --shapes 64x200x200 32x256x256 --repeat 7
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import scipy
+import scipy.ndimage as ndi
+
+RESULTS = Path(__file__).parent / "results" / "median.json"
+
+_COLD = """
+import time, numpy as np
+t0 = time.perf_counter()
+from vss_core.median import median3
+t1 = time.perf_counter()
+median3(np.zeros((3, 4, 5), np.float32))
+t2 = time.perf_counter()
+print(t1 - t0, t2 - t1)
+"""
+
+
+def cold_compile_seconds() -> tuple[float, float]:
+    """(import s, first-call s) in a fresh process whose numba cache is empty."""
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        res = subprocess.run([sys.executable, "-c", _COLD], env=env, check=True,
+                             capture_output=True, text=True)
+    imp, first = map(float, res.stdout.split())
+    return imp, first
+
+
+def best_time(fn, repeat: int) -> float:
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def parse_shape(text: str) -> tuple[int, int, int]:
+    t, h, w = (int(v) for v in text.lower().split("x"))
+    return t, h, w
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--shapes", nargs="+", type=parse_shape,
+                    default=[(64, 200, 200), (32, 256, 256)], help="TxHxW, e.g. 64x200x200")
+    ap.add_argument("--repeat", type=int, default=5, help="timed runs of median3 (best of)")
+    ap.add_argument("--scipy-repeat", type=int, default=2, help="timed runs of scipy")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+
+    print("cold compile (fresh process, empty numba cache) ...", flush=True)
+    cold_import, cold_first = cold_compile_seconds()
+    print(f"  import {cold_import:.2f} s, first call (compile) {cold_first:.2f} s")
+
+    t0 = time.perf_counter()
+    from vss_core.median import median3
+    warm = np.zeros((3, 4, 5), np.float32)
+    median3(warm)
+    first_call = time.perf_counter() - t0
+    print(f"this process: import + first call {first_call:.2f} s (on-disk cache if present)")
+
+    rng = np.random.default_rng(args.seed)
+    rows = []
+    for shape in args.shapes:
+        x = rng.standard_normal(shape).astype(np.float32)
+        n = x.size
+        ref = ndi.median_filter(x, size=3, mode="reflect")
+        got = median3(x)
+        identical = bool(np.array_equal(got, ref))
+        bit_identical = bool(np.array_equal(got.view(np.int32), ref.view(np.int32)))
+        t_scipy = best_time(lambda x=x: ndi.median_filter(x, size=3, mode="reflect"),
+                            args.scipy_repeat)
+        t_vss = best_time(lambda x=x: median3(x), args.repeat)
+        out = np.empty_like(x)
+        t_out = best_time(lambda x=x, out=out: median3(x, out=out), args.repeat)
+        row = {
+            "shape": list(shape),
+            "elements": n,
+            "scipy_ns_per_element": t_scipy / n * 1e9,
+            "median3_ns_per_element": t_vss / n * 1e9,
+            "median3_out_ns_per_element": t_out / n * 1e9,
+            "speedup": t_scipy / t_vss,
+            "speedup_out": t_scipy / t_out,
+            "identical": identical,
+            "bit_identical": bit_identical,
+        }
+        rows.append(row)
+        print(f"{'x'.join(map(str, shape)):>12}: scipy {row['scipy_ns_per_element']:7.1f} ns/el"
+              f" | median3 {row['median3_ns_per_element']:5.2f} ns/el"
+              f" (into out {row['median3_out_ns_per_element']:5.2f})"
+              f" | speed-up {row['speedup']:5.1f}x ({row['speedup_out']:5.1f}x)"
+              f" | identical {identical} (bits {bit_identical})", flush=True)
+        if not identical:
+            print("  OUTPUTS DIFFER", file=sys.stderr)
+
+    import numba
+    result = {
+        "benchmark": "median3 vs scipy.ndimage.median_filter(size=3, mode='reflect')",
+        "threads": 1,
+        "cold_import_s": cold_import,
+        "cold_first_call_compile_s": cold_first,
+        "first_call_this_process_s": first_call,
+        "repeat": args.repeat,
+        "scipy_repeat": args.scipy_repeat,
+        "shapes": rows,
+        "machine": {"processor": platform.processor() or platform.machine(),
+                    "cpu_count": os.cpu_count(), "python": platform.python_version(),
+                    "numpy": np.__version__, "scipy": scipy.__version__,
+                    "numba": numba.__version__},
+        "when": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"written {RESULTS}")
+    if not all(r["identical"] for r in rows):
+        raise SystemExit(1)
+    return result
+
+
+if __name__ == "__main__":
+    main()
