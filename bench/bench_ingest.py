@@ -103,10 +103,10 @@ def part_decode(workdir: Path, res: dict):
 
 
 def ingest_rss(root: Path, corpus: Path) -> dict:
-    code = ("import resource, sys, time; from vss_core.ingest import ingest; t=time.perf_counter();"
+    code = ("import sys, time; from vss_core.ingest import ingest; from vss_core.compute import peak_rss_mib as vss_peak_rss_mib; t=time.perf_counter();"
             "r=ingest(sys.argv[1], sys.argv[2]); "
             "print(r.frames_added, time.perf_counter()-t, "
-            "resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)")
+            "vss_peak_rss_mib() * 1024)")
     shutil.rmtree(corpus, ignore_errors=True)
     out = subprocess.run([sys.executable, "-c", code, str(root), str(corpus)], check=True,
                          capture_output=True, text=True).stdout.split()
@@ -137,8 +137,8 @@ def read_fps(corpus: Path) -> float:
 def part_chunks(workdir: Path, res: dict):
     root = captures(workdir, 400)
     rows = []
-    configs = [(c, "zstd", 1) for c in (1, 4, 8, 16, 32)] + [(8, "blosc-lz4", 5), (8, "none", 0),
-                                                             (8, "zstd", 3)]
+    configs = ([(c, "zstd", 1) for c in (1, 4, 8, 16, 32)]
+               + [(c, "blosc-lz4", 5) for c in (4, 8, 16, 32)] + [(16, "none", 0), (16, "zstd", 3)])
     for chunk, codec, level in configs:
         corpus = workdir / "corpus-chunks"
         shutil.rmtree(corpus, ignore_errors=True)

@@ -21,9 +21,9 @@ runner = CliRunner()
 
 def test_help_lists_every_command():
     out = runner.invoke(app, ["--help"]).output
-    for cmd in ("synth-captures", "ingest", "info", "demo"):
+    for cmd in ("synth-captures", "ingest", "build", "info", "demo"):
         assert cmd in out
-    for cmd in ("synth-captures", "ingest", "info", "demo"):
+    for cmd in ("synth-captures", "ingest", "build", "info", "demo"):
         res = runner.invoke(app, [cmd, "--help"])
         assert res.exit_code == 0 and "Usage" in res.output
 

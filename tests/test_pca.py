@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 import pywt
 import zarr
+from conftest import LowRankSource, write_sources
 from scipy.linalg import subspace_angles
 from scipy.ndimage import median_filter
 from sklearn.decomposition import PCA
 
-from conftest import LowRankSource, write_sources
 from vss_core.errors import CorpusError
-from vss_core.features import block_layout, iter_features, session_spans
+from vss_core.features import block_layout, session_spans, span_features
 from vss_core.params import PCAParams, WaveletParams
 from vss_core.pca import fit_hierarchical_pca
 
@@ -37,18 +37,19 @@ def reference_features(sources, wparams=WP):
     fill = reference_fill(sources)
     out = {}
     for s in sources:
-        d = np.where(np.isfinite(s.depth), s.depth, fill)
+        # documented preprocessing: holes filled, depth relative to the fill map's mean
+        d = np.where(np.isfinite(s.depth), s.depth, fill) - np.float32(fill.astype(np.float64).mean())
         t = np.moveaxis(s.texture.astype(np.float32), -1, 1)  # (n, 3, h, w)
         for modality, frames in (("depth", d[:, None]), ("texture", t)):
             levels = pywt.dwt_max_level(min(frames.shape[-2:]), 2)
             levels = min(levels, _even_levels(frames.shape[-2:]))
             coeffs = pywt.wavedec2(frames, "haar", level=levels, axes=(-2, -1))
             for m in range(1, levels + 1):
-                bands = np.stack(coeffs[levels - m + 1], axis=2)  # (n, C, 3, h, w)
+                bands = np.stack(coeffs[levels - m + 1], axis=1)  # (n, 3, C, h, w)
                 if m <= wparams.median_levels:
-                    for c in range(bands.shape[1]):
-                        for b in range(3):
-                            bands[:, c, b] = median_filter(bands[:, c, b], size=3, mode="reflect")
+                    for b in range(3):
+                        for c in range(bands.shape[2]):
+                            bands[:, b, c] = median_filter(bands[:, b, c], size=3, mode="reflect")
                 out.setdefault(f"{modality}/L{m}", []).append(bands.reshape(len(bands), -1))
             out.setdefault(f"{modality}/A", []).append(coeffs[0].reshape(len(frames), -1))
     return {k: np.concatenate(v).astype(np.float64) for k, v in out.items()}
@@ -69,14 +70,14 @@ def test_features_equal_pywt_and_scipy(lowrank_corpus):
     sessions = [{"frame_start": 0, "n_frames": 41}, {"frame_start": 41, "n_frames": 30}]
     got = {}
     for lo, hi, slo, shi in session_spans(sessions, 16):
-        for a, b, feats in iter_features(d, t, fill, lo, hi, slo, shi, WP, chunk=5):
-            for k, v in feats.items():
-                got.setdefault(k, []).append(v)
+        for k, v in span_features(d, t, fill, lo, hi, slo, shi, WP).items():
+            g, n, m = v.shape
+            got.setdefault(k, []).append(v.transpose(1, 0, 2).reshape(n, g * m))
     names = [b.name for b in block_layout((16, 16), (32, 32), WP)]
     assert sorted(got) == sorted(ref) == sorted(names)
     for k in ref:
         # float32 arithmetic: errors scale with the largest intermediate value, the
-        # modality's coarsest approximation (~4000 for 500 mm depth at level 3)
+        # modality's coarsest approximation
         scale = np.abs(ref[k.split("/")[0] + "/A"]).max()
         np.testing.assert_allclose(np.concatenate(got[k]), ref[k], rtol=1e-5,
                                    atol=8 * np.finfo(np.float32).eps * scale, err_msg=k)
@@ -107,26 +108,42 @@ def test_pca_matches_sklearn(lowrank_corpus):
                                    atol=1e-3 * np.abs(proj).max())
 
 
-def test_selection_and_weights(lowrank_corpus):
+def weighted_matrix(ref, depth_weight=1.0, texture_weight=1.0):
+    """All blocks side by side, each modality scaled to total variance = its weight."""
+    out = []
+    for modality, w in (("depth", depth_weight), ("texture", texture_weight)):
+        xs = [v for k, v in sorted(ref.items()) if k.startswith(modality)]
+        tv = sum(x.var(axis=0, ddof=1).sum() for x in xs)
+        out += [x * np.sqrt(w / tv) for x in xs]
+    return np.concatenate(out, axis=1)
+
+
+def test_global_basis_matches_full_pca(lowrank_corpus):
+    """The hierarchy (per-level PCA, then PCA of the stacked scores) gives the same
+    leading directions as one exact PCA of the whole weighted coefficient matrix."""
+    path, sources = lowrank_corpus
+    full = weighted_matrix(reference_features(sources))
+    sk = PCA(n_components=4, svd_solver="full").fit(full)
+    res = fit_hierarchical_pca(path, WP, PCAParams(n_components=4, per_level=6,
+                                                   power_iterations=1), num_workers=2)
+    assert res.projections.shape == (71, 4)
+    np.testing.assert_allclose(res.global_variance[:4], sk.explained_variance_, rtol=2e-2)
+    np.testing.assert_allclose(res.explained, sk.explained_variance_ratio_.sum(), rtol=2e-2)
+    ours = res.projections.astype(np.float64)
+    theirs = sk.transform(full)
+    assert np.degrees(subspace_angles(ours, theirs)).max() < 2.0
+    # rank-4 motion + little noise: 4 global components explain nearly everything
+    assert res.explained > 0.9
+    assert np.all(np.diff(res.global_variance) <= 1e-12)
+
+
+def test_modality_weights(lowrank_corpus):
     path, _ = lowrank_corpus
-    res = fit_hierarchical_pca(path, WP, PCAParams(n_components=5), num_workers=2)
-    assert res.projections.shape == (71, 5)
-    assert len(res.selection) == 5
-    assert np.all(np.diff(res.weighted_variance) <= 0)
-    assert 0 < res.explained <= 1
-    # the fraction is the selected weighted variance over the (weights-sum) total
-    assert res.explained == pytest.approx(res.weighted_variance.sum() / 2.0)
-    # rank-4 motion + little noise: the same 4 temporal modes appear in every block, so
-    # keeping 4 components of each block explains nearly everything
-    n_blocks = len(res.blocks)
-    full = fit_hierarchical_pca(path, WP, PCAParams(n_components=4 * n_blocks, per_level=4),
-                                num_workers=2)
-    assert res.explained < full.explained
-    assert full.explained > 0.95
-    # with texture weighed out, only depth blocks are chosen
     dep = fit_hierarchical_pca(path, WP, PCAParams(n_components=3, texture_weight=0.0),
                                num_workers=2)
-    assert all(name.startswith("depth/") for name, _ in dep.selection)
+    tex_rows = [i for i, (name, _) in enumerate(dep.score_index) if name.startswith("texture/")]
+    assert not np.abs(dep.global_components[tex_rows]).any()
+    assert dep.modality_scale["texture"] == 0.0
 
 
 def test_deterministic(lowrank_corpus):
@@ -134,7 +151,6 @@ def test_deterministic(lowrank_corpus):
     a = fit_hierarchical_pca(path, WP, PCAParams(n_components=4), num_workers=2)
     b = fit_hierarchical_pca(path, WP, PCAParams(n_components=4), num_workers=1)
     np.testing.assert_array_equal(a.projections, b.projections)
-    assert a.selection == b.selection
 
 
 def test_too_few_frames(tmp_path):
@@ -158,3 +174,16 @@ def test_nan_holes_never_reach_the_metric(lowrank_corpus):
     res = fit_hierarchical_pca(path, WP, PCAParams(n_components=4), num_workers=2)
     assert np.isfinite(res.projections).all()
     assert np.isfinite(res.depth_fill).all()
+
+
+def test_constant_modality_is_weighed_out(tmp_path):
+    """A modality without variance (here: texture) gets scale 0; depth alone makes the
+    metric, with no NaN."""
+    src = LowRankSource("a", 20, 3)
+    src.texture[:] = 0.25
+    path = write_sources(tmp_path / "c", [src])
+    res = fit_hierarchical_pca(path, WP, PCAParams(n_components=3))
+    assert res.modality_scale["texture"] == 0.0
+    assert all(b.total_variance == 0.0 for b in res.blocks if b.block.modality == "texture")
+    assert np.isfinite(res.projections).all()
+    assert 0.5 < res.explained <= 1.0

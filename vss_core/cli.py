@@ -145,6 +145,41 @@ def ingest(
 
 
 @app.command()
+def build(
+    corpus: Path = typer.Option(..., help="Corpus store made by 'vss ingest'."),
+    components: int = typer.Option(10, help="Components of the similarity basis."),
+    depth_weight: float = typer.Option(1.0, help="Share of the metric given to geometry."),
+    texture_weight: float = typer.Option(1.0, help="Share of the metric given to texture."),
+    power_iterations: int = typer.Option(0, help="Extra covariance passes of the randomized "
+                                         "PCA (one read of the frames each)."),
+    force: bool = typer.Option(False, help="Recompute stages even if unchanged."),
+    workers: int = typer.Option(None, help="Parallel threads (default: all CPUs)."),
+):
+    """Build the similarity metric: Haar wavelets, 3x3x3 median on the finest level,
+    hierarchical streaming PCA, and the blockwise transition matrix.
+
+    Unchanged stages are skipped; pictures and a report go to <corpus>.report/.
+    """
+    from .build import BuildParams
+    from .build import build as run_build
+    from .params import PCAParams
+
+    params = BuildParams(pca=PCAParams(n_components=components, depth_weight=depth_weight,
+                                       texture_weight=texture_weight,
+                                       power_iterations=power_iterations))
+    try:
+        rep = run_build(corpus, params, force=force, progress=ProgressPrinter(),
+                        num_workers=workers)
+    except VSSError as err:
+        _fail(err)
+    for stage, what in rep.stages.items():
+        typer.echo(f"{stage:12s} {what:9s} {rep.seconds[stage]:7.1f} s")
+    typer.echo(f"basis: {rep.figures['n_components']} components explain "
+               f"{100 * rep.figures['explained']:.1f} % of the weighted variance")
+    typer.echo("pictures: " + ", ".join(str(p) for p in rep.pictures))
+
+
+@app.command()
 def info(
     corpus: Path = typer.Option(..., help="Corpus store."),
     preview: Path = typer.Option(None, help="Also write a contact-sheet PNG of the corpus."),
@@ -172,7 +207,8 @@ def demo(
     seed: int = typer.Option(0),
 ):
     """The main job on the built-in synthetic captures: generate a capture set, ingest it,
-    summarise it and draw a contact sheet.  Re-running reuses what is already there."""
+    build the similarity metric, and draw the pictures.  Re-running reuses what is there."""
+    from .build import build as run_build
     from .corpus import open_corpus
     from .ingest import ingest as run_ingest
     from .preview import contact_sheet
@@ -184,25 +220,33 @@ def demo(
     t0 = time.perf_counter()
     try:
         if captures.exists() and any(captures.iterdir()):
-            typer.echo(f"[1/3] captures exist in {captures}; reusing them")
+            typer.echo(f"[1/4] captures exist in {captures}; reusing them")
         else:
-            typer.echo(f"[1/3] rendering {sessions} synthetic capture sessions -> {captures}")
+            typer.echo(f"[1/4] rendering {sessions} synthetic capture sessions -> {captures}")
             write_capture_set(captures, n_sessions=sessions, sentences_per_session=sentences,
                               seed=seed, progress=show)
-        typer.echo(f"[2/3] ingesting -> {corpus}")
+        typer.echo(f"[2/4] ingesting -> {corpus}")
         report = run_ingest(captures, corpus, progress=show)
         typer.echo(f"      {len(report.added)} new session(s), {report.frames_added} frames "
                    f"({report.fps:.1f} frames/s), {len(report.skipped)} already ingested")
+        typer.echo("[3/4] building the similarity metric")
+        rep = run_build(corpus, progress=show)
+        for stage, what in rep.stages.items():
+            typer.echo(f"      {stage:12s} {what:9s} {rep.seconds[stage]:7.1f} s")
+        typer.echo(f"      basis: {rep.figures['n_components']} components explain "
+                   f"{100 * rep.figures['explained']:.1f} % of the weighted variance")
         ds = open_corpus(corpus)
         sheet = workdir / "corpus_contact_sheet.png"
-        typer.echo("[3/3] summary and contact sheet")
+        typer.echo("[4/4] summary and contact sheet")
         contact_sheet(ds, sheet)
         typer.echo(corpus_summary(ds, corpus))
     except (VSSError, FileExistsError) as err:
         _fail(err)
+    pics = "\n".join(f"  picture        {p}" for p in rep.pictures)
     typer.echo(f"\ndone in {time.perf_counter() - t0:.1f} s.  Outputs:\n"
                f"  captures       {captures}\n  corpus         {corpus}  "
-               f"(xarray.open_zarr('{corpus}'))\n  contact sheet  {sheet}")
+               f"(xarray.open_zarr('{corpus}'))\n  contact sheet  {sheet}\n{pics}\n"
+               f"  build report   {rep.pictures[0].parent / 'build_report.md'}")
 
 
 def main():  # pragma: no cover - console entry point

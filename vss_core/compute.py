@@ -14,8 +14,9 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import dask
+from threadpoolctl import threadpool_limits
 
-__all__ = ["Progress", "run_tasks", "local_workers"]
+__all__ = ["Progress", "run_tasks", "local_workers", "peak_rss_mib"]
 
 
 @dataclass
@@ -50,6 +51,20 @@ class Progress:
                 f"{self.rate:8.1f}/s, {self.elapsed:6.1f} s")
 
 
+def peak_rss_mib() -> float:
+    """This process's peak resident memory in MiB (``VmHWM``; unlike ``ru_maxrss`` it
+    is not inherited from a parent across fork + exec)."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:  # pragma: no cover - not Linux
+        pass
+    import resource
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
 def local_workers() -> int:
     """Worker threads for the local scheduler: the CPUs this process may use."""
     try:
@@ -77,7 +92,8 @@ def _guarded(func, stop, *args):
     if stop is not None and stop.is_set():
         return None
     try:
-        return func(*args)
+        with threadpool_limits(limits=1, user_api="blas"):  # dask supplies the parallelism
+            return func(*args)
     except Exception as exc:  # returned, raised by run_tasks once all tasks are done
         if stop is not None:
             stop.set()

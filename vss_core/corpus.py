@@ -43,6 +43,8 @@ __all__ = [
     "FRAME_COORDS",
     "INTERVAL_VARS",
     "CorpusTransaction",
+    "corpus_lock",
+    "consolidate",
     "open_corpus",
     "read_corpus_attrs",
     "is_corpus",
@@ -63,6 +65,35 @@ def _no_consolidated_warning():
         warnings.filterwarnings("ignore", message="Consolidated metadata is currently not part")
         warnings.filterwarnings("ignore", message="Object at .vss-")
         yield
+
+
+@contextmanager
+def corpus_lock(path, *, wait: bool = False):
+    """Hold the corpus's exclusive write lock (``<corpus>/.vss-lock``).
+
+    Raises
+    ------
+    CorpusLockedError
+        If another process holds it and ``wait`` is false.
+    """
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    fh = open(path / _LOCK, "a+")
+    try:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+        except BlockingIOError:
+            raise CorpusLockedError(f"{path}: corpus is locked by another running write "
+                                    f"(lock file {path / _LOCK})") from None
+        yield
+    finally:
+        fh.close()  # closing releases the lock
+
+
+def consolidate(path) -> None:
+    """Re-consolidate a corpus's metadata (after any change of its arrays or groups)."""
+    with _no_consolidated_warning():
+        zarr.consolidate_metadata(str(path))
 
 
 def is_corpus(path) -> bool:
@@ -210,20 +241,12 @@ class CorpusTransaction:
 
     # -- locking and journal ------------------------------------------------
     def _lock(self):
-        self.path.mkdir(parents=True, exist_ok=True)
-        fh = open(self.path / _LOCK, "a+")
-        try:
-            fcntl.flock(fh, fcntl.LOCK_EX | (0 if self._wait else fcntl.LOCK_NB))
-        except BlockingIOError:
-            fh.close()
-            raise CorpusLockedError(f"{self.path}: corpus is locked by another running "
-                                    f"write (lock file {self.path / _LOCK})") from None
-        self._lock_fh = fh
+        self._lock_fh = corpus_lock(self.path, wait=self._wait)
+        self._lock_fh.__enter__()
 
     def _unlock(self):
         if self._lock_fh is not None:
-            fcntl.flock(self._lock_fh, fcntl.LOCK_UN)
-            self._lock_fh.close()
+            self._lock_fh.__exit__(None, None, None)
             self._lock_fh = None
 
     @property
@@ -377,5 +400,4 @@ class CorpusTransaction:
 
     def _commit(self):
         self.group.attrs.update(self.attrs)
-        with _no_consolidated_warning():
-            zarr.consolidate_metadata(str(self.path))
+        consolidate(self.path)

@@ -1,10 +1,10 @@
 """Per-frame wavelet features: the blocks (modality x level) the hierarchical PCA works on.
 
-For a span of frames of one session this module reads the corpus chunk by chunk,
+For a span of frames of one session this module reads the corpus,
 fills depth holes, decomposes depth and each texture channel with the non-standard
 Haar transform (:mod:`vss_core.wavelets`), median-filters the finest level(s) over
 3 x 3 x 3 (frames x rows x columns, :mod:`vss_core.median`) without ever mixing two
-sessions, and yields one ``(n, D_block)`` float32 matrix per block.
+sessions, and returns the coefficients of each block as ``(G, n, m)`` float32 groups.
 
 NaN holes in depth
     Before the transform every NaN depth pixel is replaced by that pixel's mean over
@@ -16,17 +16,16 @@ NaN holes in depth
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
 
 from .median import median3_halo
 from .params import WaveletParams
-from .wavelets import haar2d, level_shapes, max_levels
+from .wavelets import haar_step, level_shapes, max_levels
 
-__all__ = ["Block", "block_layout", "depth_fill_partial", "finish_depth_fill", "iter_features",
-           "session_spans"]
+__all__ = ["Block", "block_layout", "depth_fill_partial", "depth_offset", "finish_depth_fill",
+           "span_features", "session_spans"]
 
 
 @dataclass(frozen=True)
@@ -123,31 +122,45 @@ def finish_depth_fill(total: np.ndarray, count: np.ndarray) -> np.ndarray:
     return fill.astype(np.float32)
 
 
-def _transform(frames: np.ndarray, levels: int, median_levels: int, first: bool, last: bool,
-               halo_lo: int, halo_hi: int) -> list[np.ndarray]:
-    """Haar + median of (T, C, H, W) frames (with halos); list of (n, D) per block."""
-    approx, details = haar2d(frames, levels)
-    t = frames.shape[0]
-    keep = slice(halo_lo, t - halo_hi)
+def _transform(planes: np.ndarray, channels: int, levels: int, median_levels: int,
+               first: bool, last: bool, halo_lo: int, halo_hi: int) -> list[np.ndarray]:
+    """Haar + median of frames as planes ``(C * T, H, W)`` (channel-major, with halos).
+
+    Returns one ``(G, n, m)`` array per block, finest level first, then the
+    approximation (see :func:`span_features` for the layout).
+    """
+    t = planes.shape[0] // channels
+    n = t - halo_lo - halo_hi
     out = []
-    for m, det in enumerate(details, start=1):  # det (T, C, 3, h, w)
+    approx = planes
+    for m in range(1, levels + 1):
+        approx, det = haar_step(approx)  # det (3, C*T, h, w)
+        h, w = det.shape[-2:]
+        det = det.reshape(3 * channels, t, h, w)  # g = band * C + c
         if m <= median_levels:
-            filt = np.empty((t - halo_lo - halo_hi, *det.shape[1:]), dtype=np.float32)
-            for c in range(det.shape[1]):
-                for b in range(3):
-                    filt[:, c, b] = median3_halo(np.ascontiguousarray(det[:, c, b]),
-                                                 first=first, last=last)
-            out.append(filt.reshape(filt.shape[0], -1))
+            filt = np.empty((3 * channels, n, h, w), dtype=np.float32)
+            for g in range(3 * channels):
+                median3_halo(det[g], first=first, last=last, out=filt[g])
+            out.append(filt.reshape(3 * channels, n, h * w))
         else:
-            out.append(det[keep].reshape(t - halo_lo - halo_hi, -1))
-    out.append(approx[keep].reshape(t - halo_lo - halo_hi, -1))
+            out.append(det[:, halo_lo:t - halo_hi].reshape(3 * channels, n, h * w))
+    h, w = approx.shape[-2:]
+    out.append(approx.reshape(channels, t, h * w)[:, halo_lo:t - halo_hi])
     return out
 
 
-def iter_features(depth_arr, texture_arr, fill: np.ndarray, lo: int, hi: int,
-                  session_lo: int, session_hi: int, params: WaveletParams,
-                  chunk: int) -> Iterator[tuple[int, int, dict[str, np.ndarray]]]:
-    """Wavelet features of frames ``lo:hi`` (inside one session), chunk by chunk.
+def depth_offset(fill: np.ndarray) -> float:
+    """The constant subtracted from depth before the transform (mean of the fill map).
+
+    PCA is blind to it (it only moves the approximation's mean); it keeps float32
+    coefficients small, so sums of squares lose no precision.
+    """
+    return float(np.mean(fill, dtype=np.float64))
+
+
+def span_features(depth_arr, texture_arr, fill: np.ndarray, lo: int, hi: int,
+                  session_lo: int, session_hi: int, params: WaveletParams) -> dict:
+    """Wavelet features of frames ``lo:hi`` (inside one session).
 
     Parameters
     ----------
@@ -158,27 +171,30 @@ def iter_features(depth_arr, texture_arr, fill: np.ndarray, lo: int, hi: int,
     lo, hi : int
         Corpus frames to produce.
     session_lo, session_hi : int
-        Bounds of the session: the temporal median never looks beyond them.
+        Bounds of the session: the temporal median never looks beyond them (one
+        frame of halo is read on each side that is not a session boundary).
     params : WaveletParams
-    chunk : int
-        Frames read per step.
 
-    Yields
-    ------
-    (a, b, features)
-        ``features[block name]`` is ``(b - a, D) float32`` for frames ``a:b``.
+    Returns
+    -------
+    dict of str to (G, n, m) float32
+        For each block, ``G`` groups (sub-band x channel, ``g = band * C + c``; for the
+        approximation ``g = c``) of ``m`` pixels each, for ``n = hi - lo`` frames.  The
+        block's feature vector of frame ``i`` is ``x[:, i, :].ravel()`` (D = G * m).
     """
     dl = _levels(depth_arr.shape[1:], params.depth_levels)
     tl = _levels(texture_arr.shape[1:3], params.texture_levels)
     names = [b.name for b in block_layout(depth_arr.shape[1:], texture_arr.shape[1:3], params)]
+    first, last = lo == session_lo, hi == session_hi
+    r0, r1 = (lo if first else lo - 1), (hi if last else hi + 1)
+    halo_lo, halo_hi = lo - r0, r1 - hi
     med = params.median_levels
-    for a in range(lo, hi, chunk):
-        b = min(a + chunk, hi)
-        first, last = a == session_lo, b == session_hi
-        r0, r1 = (a if first else a - 1), (b if last else b + 1)
-        d = depth_arr[r0:r1]
-        d = np.where(np.isfinite(d), d, fill[None]).astype(np.float32)[:, None]
-        t = np.moveaxis(np.asarray(texture_arr[r0:r1], dtype=np.float32), -1, 1)
-        blocks = _transform(d, dl, med, first, last, a - r0, r1 - b)
-        blocks += _transform(np.ascontiguousarray(t), tl, med, first, last, a - r0, r1 - b)
-        yield a, b, dict(zip(names, blocks))
+    d = depth_arr[r0:r1]
+    d = np.where(np.isfinite(d), d, fill[None]).astype(np.float32)
+    d -= np.float32(depth_offset(fill))
+    blocks = _transform(d, 1, dl, med, first, last, halo_lo, halo_hi)
+    del d
+    t = np.moveaxis(np.asarray(texture_arr[r0:r1]), -1, 0).astype(np.float32, order="C")
+    t = t.reshape(-1, *t.shape[2:])  # (3 * T, TH, TW), channel-major planes (a view)
+    blocks += _transform(t, 3, tl, med, first, last, halo_lo, halo_hi)
+    return dict(zip(names, blocks))

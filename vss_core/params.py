@@ -36,20 +36,23 @@ class IngestParams(_Params):
     ----------
     frames_per_chunk : int
         Frames per zarr chunk along the frame axis (a chunk spans whole frames).
-        Chosen by ``bench/bench_ingest.py --chunks`` (see README).
+        16 measured best for both ingest and read throughput
+        (``bench/bench_ingest.py --parts chunks``, see README).
     texture_dtype : {"float16", "float32"}
         Stored texture precision.  float16 holds HALF EXR input exactly and halves
         the store; FLOAT input is rounded to the nearest half.
     codec : {"zstd", "blosc-lz4", "none"}
-        Compression of frame chunks.
+        Compression of frame chunks.  Blosc LZ4 with byte shuffle gave the smallest
+        store and reads twice as fast as zstd (the build reads the frames several
+        times).
     clevel : int
         Compression level of the codec.
     """
 
-    frames_per_chunk: int = 8
+    frames_per_chunk: int = 16
     texture_dtype: str = "float16"
-    codec: str = "zstd"
-    clevel: int = 1
+    codec: str = "blosc-lz4"
+    clevel: int = 5
 
     def __post_init__(self):
         if not isinstance(self.frames_per_chunk, int) or self.frames_per_chunk < 1:
@@ -106,7 +109,8 @@ class PCAParams(_Params):
     oversample : int
         Extra random directions of the randomized SVD.
     power_iterations : int
-        Power iterations of the randomized SVD (each costs two passes).
+        Extra covariance products of the randomized subspace iteration (one pass
+        over the frames each); 0 already weighs the spectrum by S^2.
     depth_weight, texture_weight : float
         Share of the similarity each modality gets.  Each modality's coefficients are
         scaled so that its total variance equals its weight: geometry (mm) and texture
@@ -119,7 +123,7 @@ class PCAParams(_Params):
     n_components: int = 10
     per_level: int = 10
     oversample: int = 10
-    power_iterations: int = 1
+    power_iterations: int = 0
     depth_weight: float = 1.0
     texture_weight: float = 1.0
     seed: int = 0

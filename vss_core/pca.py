@@ -1,21 +1,27 @@
 """Hierarchical streaming PCA of the wavelet features and the global similarity basis.
 
 Every block (one Haar level of one modality, see :mod:`vss_core.features`) gets its
-own PCA over time by a randomized SVD (Halko, Martinsson & Tropp 2011) whose every
-product with the data is a streaming pass over the corpus: the F x D feature matrix
-of a block is never formed; each pass visits every frame once, chunk by chunk, and
-keeps only F x s and s x D sketches (s = per_level + oversample).  All blocks share
-each pass, so the whole PCA costs 2 + 2 x power_iterations reads of the frames.
+own PCA over time by a randomized subspace iteration (Halko, Martinsson & Tropp
+2011) on its covariance, whose every product with the data is a streaming pass over
+the corpus: the F x D feature matrix of a block is never formed; each pass visits
+every frame once, span by span, and keeps only D x s sketches and F x s coordinates
+(s = per_level + oversample).  All blocks share each pass, so the whole PCA costs
+2 + power_iterations reads of the frames (plus one of depth alone for the hole fill).
 
-    pass 1   means, sums of squares, Y = X Omega         (Omega: D x s Gaussian, seeded)
-    pass 2   B = Q^T (X - mean)                          (Q = orth(Y - 1 mean^T Omega))
-    pass 3.. power iterations: Y = (X - mean) B^T, then B again
-    SVD      B = U S V^T: components V, variances S^2 / (F - 1), projections Q U S
+    pass 1   means, sums of squares, A = X^T (X Omega)   (Omega: D x s Gaussian, seeded)
+             V = orth(C Omega) with (F - 1) C Omega = A - F mean (mean^T Omega)
+    pass 2.. (power_iterations) the same with V in place of Omega: V = orth(C V)
+    last     P = (X - mean) V, the exact coordinates of every frame on V
+    SVD      P = U S W^T: components V W, variances S^2 / (F - 1), projections U S
 
-The global basis then takes the ``n_components`` largest components of all blocks by
-weighted variance, where each modality is scaled so that its total variance equals
-its weight (:class:`~vss_core.params.PCAParams`).  Components are sign-fixed (the
-loading of largest magnitude is positive), so the output is deterministic.
+One covariance product weighs the spectrum by S^2, as one power iteration does for
+a plain randomized SVD, at the cost of a single pass.
+
+The global level of the hierarchy is an exact PCA of all blocks' scores side by
+side (:func:`select_basis`), each modality scaled so that its total variance equals
+its weight (:class:`~vss_core.params.PCAParams`): its first ``n_components``
+directions are the similarity basis.  Components are sign-fixed (the loading of
+largest magnitude is positive), so the output is deterministic.
 """
 
 from __future__ import annotations
@@ -32,14 +38,14 @@ from .features import (
     block_layout,
     depth_fill_partial,
     finish_depth_fill,
-    iter_features,
     session_spans,
+    span_features,
 )
 from .params import PCAParams, WaveletParams
 
 __all__ = ["BlockPCA", "HierarchicalPCA", "fit_hierarchical_pca", "select_basis"]
 
-_SPAN = 96  # frames per task
+_SPAN = 64  # frames per task (~0.5 GB of float32 coefficients at full resolution)
 
 
 @dataclass
@@ -75,13 +81,16 @@ class HierarchicalPCA:
     Attributes
     ----------
     blocks : list of BlockPCA
-    selection : list of (str, int)
-        (block name, component index) of the similarity basis, by decreasing
-        weighted variance.
-    weighted_variance : (n_components,) float64
-        Weighted variance of each selected component.
+    score_index : list of (str, int)
+        (block name, rank) of each column of the stacked block scores ``Z``.
+    global_components : (sum k, n_components) float32
+        The similarity basis in terms of the block scores (orthonormal columns).
+    global_variance : (sum k,) float64
+        Variance along every global direction, decreasing (the first
+        ``n_components`` are the basis).
     explained : float
-        Fraction of the weighted total variance the selection explains.
+        Fraction of the weighted total variance (of all coefficients, not only of
+        the blocks' components) the basis explains.
     modality_scale : dict of str to float
         Factor each modality's coefficients were scaled by (weight / total variance,
         applied to variances; its square root to coordinates).
@@ -91,8 +100,9 @@ class HierarchicalPCA:
     """
 
     blocks: list
-    selection: list
-    weighted_variance: np.ndarray
+    score_index: list
+    global_components: np.ndarray
+    global_variance: np.ndarray
     explained: float
     modality_scale: dict
     projections: np.ndarray
@@ -101,44 +111,53 @@ class HierarchicalPCA:
 
 # -- the passes ----------------------------------------------------------------
 
-def _pass_task(kind, depth_arr, texture_arr, fill, span, wparams, chunk, mats):
-    """One span of one pass.  ``mats[name]`` is the pass's matrix per block."""
+def _pass_task(kind, depth_arr, texture_arr, fill, span, wparams, mats):
+    """One span of one pass.  ``mats[name]`` is the pass's (D, s) matrix per block.
+
+    Features come as ``(G, n, m)`` groups (see :func:`vss_core.features.span_features`);
+    every product is a sum of contiguous GEMMs over the groups, so the span's data is
+    never copied into one (n, D) matrix.
+
+    ``"gram"``: sums, sums of squares and ``A = X^T (X V)`` (D, s);
+    ``"project"``: rows ``X V`` (n, s).
+    """
     lo, hi, slo, shi = span
+    feats = span_features(depth_arr, texture_arr, fill, lo, hi, slo, shi, wparams)
     out = {}
-    for a, b, feats in iter_features(depth_arr, texture_arr, fill, lo, hi, slo, shi, wparams,
-                                     chunk):
-        for name, x in feats.items():
-            if kind == "moments":  # pass 1: sums, squares, X @ Omega
-                acc = out.setdefault(name, [np.zeros(x.shape[1]), 0.0, []])
-                acc[0] += x.sum(axis=0, dtype=np.float64)
-                acc[1] += float(np.einsum("ij,ij->", x, x, dtype=np.float64))
-                acc[2].append((a, x @ mats[name]))
-            elif kind == "project_t":  # B += Q[a:b]^T X[a:b]
-                q = mats[name][a:b]
-                acc = out.get(name)
-                contrib = q.T.astype(np.float32) @ x
-                out[name] = contrib if acc is None else acc + contrib
-            elif kind == "project":  # Y[a:b] = X[a:b] @ B^T
-                out.setdefault(name, []).append((a, x @ mats[name]))
+    for name in list(feats):
+        x = feats.pop(name)
+        g, n, m = x.shape
+        v = mats[name].reshape(g, m, -1)
+        y = np.zeros((n, v.shape[-1]), dtype=np.float32)
+        for k in range(g):
+            y += x[k] @ v[k]
+        if kind == "project":
+            out[name] = (lo, y.astype(np.float64))
+            continue
+        s1 = np.empty((g, m), dtype=np.float64)
+        s2 = 0.0
+        a = np.empty((g, m, v.shape[-1]), dtype=np.float32)
+        ones = np.ones(n, dtype=np.float32)
+        for k in range(g):
+            xk = x[k]
+            a[k] = xk.T @ y
+            s1[k] = ones @ xk
+            if name.endswith("/A"):
+                # approximations have large means: square the span-centred values so
+                # float32 sees only small deviations and nothing cancels later
+                mk = s1[k] / n
+                dev = (xk - mk.astype(np.float32)).reshape(-1)
+                s2 += float(np.dot(dev, dev)) + n * float(mk @ mk)
+            else:  # details have means near 0: a float32 dot of <= 4 M values is exact
+                flat = xk.reshape(-1)  # to ~1e-6, far below the sampling error
+                s2 += float(np.dot(flat, flat))
+        out[name] = (s1.reshape(-1), s2, a.reshape(g * m, -1))
+        del x
     return out
 
 
-def _adder(acc: dict):
-    def add(_, r):
-        for name, contrib in r.items():
-            acc[name] += contrib
-    return add
-
-
-def _row_writer(ys: dict):
-    def write(_, r):
-        for name, rows in r.items():
-            for a, y in rows:
-                ys[name][a:a + len(y)] = y
-    return write
-
-
 def _orth(y: np.ndarray) -> np.ndarray:
+    """Orthonormal basis (D, s) float64 of the columns of ``y``."""
     q, _ = np.linalg.qr(y.astype(np.float64))
     return q
 
@@ -198,69 +217,73 @@ def fit_hierarchical_pca(corpus, wparams: WaveletParams | None = None,
     fill = finish_depth_fill(*sums)
 
     sketch = {b.name: min(params.per_level + params.oversample, n, b.size) for b in blocks}
-    rng = {b.name: np.random.default_rng([params.seed, i]) for i, b in enumerate(blocks)}
-    omega = {b.name: rng[b.name].standard_normal((b.size, sketch[b.name]), dtype=np.float32)
-             for b in blocks}
-    n_pass = 2 + 2 * params.power_iterations
+    basis = {b.name: np.random.default_rng([params.seed, i]).standard_normal(
+        (b.size, sketch[b.name]), dtype=np.float32) for i, b in enumerate(blocks)}
+    n_pass = 2 + params.power_iterations
     common = (depth_arr, texture_arr, fill)
 
     def run(kind, mats, label, combine):
-        run_tasks(_pass_task, [(kind, *common, sp, wparams, chunk, mats) for sp in spans],
+        run_tasks(_pass_task, [(kind, *common, sp, wparams, mats) for sp in spans],
                   weights, stage=label, progress=progress, num_workers=num_workers,
                   combine=combine)
 
-    # pass 1: moments and the first range sketch
-    mom = {b.name: [np.zeros(b.size), 0.0] for b in blocks}
-    ys = {b.name: np.zeros((n, sketch[b.name]), dtype=np.float64) for b in blocks}
+    means = total_var = None
+    for it in range(1 + params.power_iterations):
+        # a pass of the covariance on the current basis: V <- orth(C V)
+        acc = {b.name: [np.zeros(b.size), 0.0, np.zeros((b.size, sketch[b.name]))]
+               for b in blocks}
 
-    def add_moments(_, r):
-        for name, (s1, s2, rows) in r.items():
-            mom[name][0] += s1
-            mom[name][1] += s2
-            for a, y in rows:
-                ys[name][a:a + len(y)] = y
+        def add(_, r, acc=acc):
+            for name, (s1, s2, a) in r.items():
+                acc[name][0] += s1
+                acc[name][1] += s2
+                acc[name][2] += a
 
-    run("moments", omega, f"pca 1/{n_pass}", add_moments)
-    means = {k: (v[0] / n) for k, v in mom.items()}
-    total_var = {k: max(float(v[1] - n * (means[k] @ means[k])) / (n - 1), 0.0)
-                 for k, v in mom.items()}
-    q = {k: _orth(ys[k] - means[k] @ omega[k]) for k in ys}
-    del ys, omega
+        run("gram", basis, f"pca {it + 1}/{n_pass}", add)
+        means = {k: v[0] / n for k, v in acc.items()}
+        total_var = {k: max(float(v[1] - n * (means[k] @ means[k])) / (n - 1), 0.0)
+                     for k, v in acc.items()}
+        # (n - 1) C V = X^T X V - n mean (mean^T V)
+        basis = {k: _orth(v[2] - n * np.outer(means[k], means[k] @ basis[k])).astype(np.float32)
+                 for k, v in acc.items()}
+        del acc
 
-    pass_no = 2
-    while True:
-        braw = {b.name: np.zeros((sketch[b.name], b.size), dtype=np.float64) for b in blocks}
-        run("project_t", q, f"pca {pass_no}/{n_pass}", _adder(braw))
-        pass_no += 1
-        bmat = {k: braw[k] - np.outer(q[k].sum(axis=0), means[k]) for k in braw}
-        del braw
-        if pass_no > n_pass:
-            break
-        bt = {k: v.T.astype(np.float32) for k, v in bmat.items()}
-        ys = {b.name: np.zeros((n, sketch[b.name]), dtype=np.float64) for b in blocks}
-        run("project", bt, f"pca {pass_no}/{n_pass}", _row_writer(ys))
-        pass_no += 1
-        q = {k: _orth(ys[k] - means[k] @ bt[k]) for k in ys}
-        del ys, bt
+    # last pass: every frame's coordinates on the basis, then a small SVD per block
+    rows = {b.name: np.zeros((n, sketch[b.name])) for b in blocks}
+
+    def put(_, r):
+        for name, (lo, y) in r.items():
+            rows[name][lo:lo + len(y)] = y
+
+    run("project", basis, f"pca {n_pass}/{n_pass}", put)
 
     results = []
     for b in blocks:
-        u, s, vt = np.linalg.svd(bmat[b.name], full_matrices=False)
-        k = min(params.per_level, len(s))
-        comps, proj = vt[:k], (q[b.name] @ u[:, :k]) * s[:k]
+        p = rows[b.name] - means[b.name] @ basis[b.name]  # centred coordinates on V
+        u, sv, wt = np.linalg.svd(p, full_matrices=False)
+        k = min(params.per_level, len(sv))
+        comps = (basis[b.name] @ wt[:k].T).T  # (k, D), orthonormal rows
+        proj = u[:, :k] * sv[:k]
         flip = np.sign(comps[np.arange(k), np.abs(comps).argmax(axis=1)])
         flip[flip == 0] = 1.0
         comps, proj = comps * flip[:, None], proj * flip[None, :]
         results.append(BlockPCA(block=b, mean=means[b.name].astype(np.float32),
                                 components=comps.astype(np.float32),
-                                variance=(s[:k] ** 2) / (n - 1),
+                                variance=(sv[:k] ** 2) / (n - 1),
                                 total_variance=total_var[b.name],
                                 projections=proj.astype(np.float32)))
     return select_basis(results, params, fill)
 
 
 def select_basis(blocks: list, params: PCAParams, depth_fill=None) -> HierarchicalPCA:
-    """Choose the similarity basis across blocks by weighted variance.
+    """The global level of the hierarchy: PCA of all blocks' weighted scores.
+
+    Each block's scores (its frames' coordinates on its own components) are scaled
+    by the square root of its modality's factor and put side by side, ``Z (F, sum k)``;
+    as every block basis is orthonormal, distances in ``Z`` are distances in the
+    weighted coefficient space restricted to the blocks' components.  An exact PCA of
+    ``Z`` (small: sum k columns) gives the ``n_components`` directions "across all
+    frequencies": one global component gathers the same motion seen at every level.
 
     Parameters
     ----------
@@ -275,27 +298,38 @@ def select_basis(blocks: list, params: PCAParams, depth_fill=None) -> Hierarchic
     Raises
     ------
     CorpusError
-        If no block varies at all.
+        If nothing varies (all frames identical, or all weights zero).
     """
     weight = {"depth": params.depth_weight, "texture": params.texture_weight}
     tv = {m: sum(b.total_variance for b in blocks if b.block.modality == m) for m in weight}
     scale = {m: (weight[m] / tv[m] if tv[m] > 0 else 0.0) for m in weight}
-    cands = [(scale[b.block.modality] * float(v), i, j)
-             for i, b in enumerate(blocks) for j, v in enumerate(b.variance)]
-    cands.sort(key=lambda c: (-c[0], c[1], c[2]))
-    chosen = [c for c in cands if c[0] > 0][: params.n_components]
-    if not chosen:
+    total = sum(weight[m] for m in weight if tv[m] > 0 and weight[m] > 0)
+    if total <= 0:
         raise CorpusError("the corpus has no variance: every frame is identical (or the "
                           "weights are zero); a similarity metric cannot be made")
-    total = sum(weight[m] for m in weight if tv[m] > 0)
-    proj = np.stack([blocks[i].projections[:, j] * np.sqrt(scale[blocks[i].block.modality])
-                     for _, i, j in chosen], axis=1).astype(np.float32)
+    index = [(b.block.name, j) for b in blocks for j in range(b.projections.shape[1])]
+    z = np.concatenate([b.projections.astype(np.float64) * np.sqrt(scale[b.block.modality])
+                        for b in blocks], axis=1)
+    z -= z.mean(axis=0)
+    n = len(z)
+    evals, evecs = np.linalg.eigh(z.T @ z / (n - 1))
+    order = np.argsort(evals)[::-1]
+    evals, evecs = np.clip(evals[order], 0.0, None), evecs[:, order]
+    k = min(params.n_components, int(np.sum(evals > 1e-12 * max(evals[0], 1e-300))))
+    if k == 0:
+        raise CorpusError("the corpus has no variance: every frame is identical (or the "
+                          "weights are zero); a similarity metric cannot be made")
+    w = evecs[:, :k]
+    flip = np.sign(w[np.abs(w).argmax(axis=0), np.arange(k)])
+    flip[flip == 0] = 1.0
+    w = w * flip
     return HierarchicalPCA(
         blocks=blocks,
-        selection=[(blocks[i].block.name, j) for _, i, j in chosen],
-        weighted_variance=np.array([c[0] for c in chosen]),
-        explained=float(sum(c[0] for c in chosen) / total),
+        score_index=index,
+        global_components=w.astype(np.float32),
+        global_variance=evals,
+        explained=float(evals[:k].sum() / total),
         modality_scale=scale,
-        projections=proj,
+        projections=(z @ w).astype(np.float32),
         depth_fill=depth_fill,
     )

@@ -24,11 +24,55 @@ size.  Arrays keep any leading axes (frames, channels) untouched.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
-__all__ = ["max_levels", "haar2d", "ihaar2d", "level_shapes"]
+__all__ = ["max_levels", "haar2d", "haar_step", "ihaar2d", "level_shapes"]
 
 _S = np.float32(1.0 / np.sqrt(2.0))
+_HALF = np.float32(0.5)  # two orthonormal steps: (1 / sqrt 2) ** 2
+
+
+@numba.njit(cache=True, nogil=True)
+def _haar_planes(x, ll, det):  # pragma: no cover - compiled
+    n_planes, rows, cols = x.shape
+    for k in range(n_planes):
+        for i in range(rows // 2):
+            r0 = x[k, 2 * i]
+            r1 = x[k, 2 * i + 1]
+            for j in range(cols // 2):
+                a = r0[2 * j]
+                b = r0[2 * j + 1]
+                c = r1[2 * j]
+                d = r1[2 * j + 1]
+                ll[k, i, j] = ((a + b) + (c + d)) * _HALF
+                det[0, k, i, j] = ((a + b) - (c + d)) * _HALF
+                det[1, k, i, j] = ((a - b) + (c - d)) * _HALF
+                det[2, k, i, j] = ((a - b) - (c - d)) * _HALF
+
+
+def haar_step(planes: np.ndarray):
+    """One non-standard Haar level of a stack of images (compiled kernel).
+
+    Parameters
+    ----------
+    planes : (K, H, W) float32
+        H and W even.
+
+    Returns
+    -------
+    approx : (K, H / 2, W / 2) float32
+    details : (3, K, H / 2, W / 2) float32
+        Sub-bands (H, V, D), each plane contiguous.
+    """
+    x = np.ascontiguousarray(planes, dtype=np.float32)
+    if x.ndim != 3 or x.shape[1] % 2 or x.shape[2] % 2:
+        raise ValueError(f"haar_step needs (K, H, W) with even H and W, got {x.shape}")
+    k, h, w = x.shape
+    ll = np.empty((k, h // 2, w // 2), dtype=np.float32)
+    det = np.empty((3, k, h // 2, w // 2), dtype=np.float32)
+    _haar_planes(x, ll, det)
+    return ll, det
 
 
 def max_levels(shape) -> int:
@@ -64,14 +108,10 @@ def _check(x: np.ndarray, levels: int | None) -> int:
 
 
 def _step(a: np.ndarray):
-    r0, r1 = a[..., 0::2, :], a[..., 1::2, :]
-    lo = (r0 + r1) * _S
-    hi = (r0 - r1) * _S
-    ll = (lo[..., 0::2] + lo[..., 1::2]) * _S
-    v = (lo[..., 0::2] - lo[..., 1::2]) * _S
-    h = (hi[..., 0::2] + hi[..., 1::2]) * _S
-    d = (hi[..., 0::2] - hi[..., 1::2]) * _S
-    return ll, np.stack([h, v, d], axis=-3)
+    lead, (h, w) = a.shape[:-2], a.shape[-2:]
+    ll, det = haar_step(a.reshape(-1, h, w))
+    return (ll.reshape(*lead, h // 2, w // 2),
+            np.moveaxis(det, 0, 1).reshape(*lead, 3, h // 2, w // 2))
 
 
 def haar2d(x: np.ndarray, levels: int | None = None):
