@@ -102,24 +102,32 @@ def part_decode(workdir: Path, res: dict):
     shutil.rmtree(corpus, ignore_errors=True)
 
 
-def ingest_rss(root: Path, corpus: Path) -> dict:
+def ingest_rss(root: Path, corpus: Path, env: dict | None = None) -> dict:
     code = ("import sys, time; from vss_core.ingest import ingest; from vss_core.compute import peak_rss_mib as vss_peak_rss_mib; t=time.perf_counter();"
             "r=ingest(sys.argv[1], sys.argv[2]); "
             "print(r.frames_added, time.perf_counter()-t, "
             "vss_peak_rss_mib() * 1024)")
     shutil.rmtree(corpus, ignore_errors=True)
+    import os
     out = subprocess.run([sys.executable, "-c", code, str(root), str(corpus)], check=True,
-                         capture_output=True, text=True).stdout.split()
+                         capture_output=True, text=True,
+                         env=None if env is None else os.environ | env).stdout.split()
     shutil.rmtree(corpus, ignore_errors=True)
     return {"frames": int(out[0]), "seconds": round(float(out[1]), 2),
-            "peak_rss_mib": round(int(out[2]) / 1024, 1)}
+            "peak_rss_mib": round(float(out[2]) / 1024, 1)}
 
 
 def part_rss(workdir: Path, res: dict):
-    small = ingest_rss(captures(workdir, 200), workdir / "corpus-rss")
-    large = ingest_rss(captures(workdir, 2000), workdir / "corpus-rss")
-    res["rss"] = {"small": small, "large": large,
-                  "ratio_large_vs_small": round(large["peak_rss_mib"] / small["peak_rss_mib"], 3)}
+    out = {}
+    # glibc keeps per-thread malloc arenas at their high-water mark; with one arena the
+    # peak shows what the data needs
+    for label, env in (("default_malloc", None), ("malloc_arena_max_1",
+                                                  {"MALLOC_ARENA_MAX": "1"})):
+        small = ingest_rss(captures(workdir, 200), workdir / "corpus-rss", env)
+        large = ingest_rss(captures(workdir, 2000), workdir / "corpus-rss", env)
+        out[label] = {"small": small, "large": large, "ratio_large_vs_small":
+                      round(large["peak_rss_mib"] / small["peak_rss_mib"], 3)}
+    res["rss"] = out
     print(json.dumps(res["rss"], indent=2), flush=True)
 
 

@@ -36,6 +36,9 @@ def test_build_stages_and_outputs(corpus):
     np.testing.assert_array_equal(sim.projections.values, direct.projections)
     assert sim.attrs["params"]["pca"]["n_components"] == 6
     assert len(sim.attrs["fingerprint"]) == 32
+    # every derived array says how it was made
+    assert sim.projections.attrs["fingerprint"] == sim.attrs["fingerprint"]
+    assert sim.projections.attrs["params"]["pca"]["n_components"] == 6
     tr = xr.open_zarr(corpus, group="transitions")
     p = tr.P.values
     assert p.shape == (71, 71) and np.isfinite(p).all()

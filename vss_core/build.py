@@ -167,6 +167,15 @@ def _write_similarity(group, res, attrs_extra: dict):
     })
 
 
+def _all_arrays(group):
+    """Every array below ``group`` (recursively), as (path, array)."""
+    for name, arr in group.arrays():
+        yield name, arr
+    for name, sub in group.groups():
+        for sub_name, arr in _all_arrays(sub):
+            yield f"{name}/{sub_name}", arr
+
+
 def _stage(corpus: Path, stage: str, attrs: dict, params: BuildParams, force: bool,
            report: BuildReport, compute: Callable):
     """Run one stage unless its fingerprint is unchanged; return its (read-only) group.
@@ -181,8 +190,11 @@ def _stage(corpus: Path, stage: str, attrs: dict, params: BuildParams, force: bo
         tmp = corpus / _STAGING / stage
         g = zarr.open_group(str(tmp), mode="w", zarr_format=3)
         compute(g)
-        g.attrs.update({"fingerprint": fp, "params": params.to_dict(),
-                        "n_frames": attrs["n_frames"]})
+        stamp = {"fingerprint": fp, "params": params.to_dict(), "n_frames": attrs["n_frames"]}
+        with _no_consolidated_warning():
+            for _path, arr in _all_arrays(g):
+                arr.attrs.update(stamp | {"stage": stage})
+        g.attrs.update(stamp)
         _publish(corpus, stage, tmp)
         report.stages[stage] = "built"
     else:
