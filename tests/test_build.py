@@ -29,7 +29,7 @@ def corpus(tmp_path, lowrank_corpus):
 
 def test_build_stages_and_outputs(corpus):
     rep = build(corpus, PARAMS, num_workers=2)
-    assert rep.stages == {"similarity": "built", "transitions": "built"}
+    assert rep.stages == {"similarity": "built", "transitions": "built", "graph": "built"}
     sim = xr.open_zarr(corpus, group="similarity")
     assert sim.projections.shape == (71, 6)
     direct = fit_hierarchical_pca(corpus, PARAMS.wavelet, PARAMS.pca, num_workers=2)
@@ -47,6 +47,12 @@ def test_build_stages_and_outputs(corpus):
     for pic in rep.pictures:
         assert pic.read_bytes()[:4] == b"\x89PNG" and pic.parent == report_dir(corpus)
     assert "Similarity basis: 6 components" in (report_dir(corpus) / "build_report.md").read_text()
+    g = xr.open_zarr(corpus, group="graph")
+    n_units = 20  # 10 intervals in each of the two sessions
+    assert g.prob.shape == (n_units, n_units)
+    assert g.prob.values[0, 1] == 1.0  # playing on
+    assert g.attrs["counts"]["units"] == n_units
+    assert "Unit graph: 20 units" in (report_dir(corpus) / "build_report.md").read_text()
     # the frames view is unchanged by the build
     assert xr.open_zarr(corpus).sizes["frame"] == 71
 
@@ -55,20 +61,21 @@ def test_unchanged_stages_are_skipped(corpus):
     build(corpus, PARAMS, num_workers=2)
     before = {s: tree_digest(corpus / s) for s in ("similarity", "transitions")}
     rep = build(corpus, PARAMS, num_workers=2)
-    assert rep.stages == {"similarity": "unchanged", "transitions": "unchanged"}
+    assert rep.stages == {"similarity": "unchanged", "transitions": "unchanged",
+                          "graph": "unchanged"}
     assert {s: tree_digest(corpus / s) for s in before} == before
     # other transition parameters: only that stage is redone
     other = BuildParams(wavelet=PARAMS.wavelet, pca=PARAMS.pca,
                         transitions=TransitionParams(block=32, sigma_scale=0.25))
     rep = build(corpus, other, num_workers=2)
-    assert rep.stages == {"similarity": "unchanged", "transitions": "built"}
+    assert rep.stages == {"similarity": "unchanged", "transitions": "built", "graph": "built"}
 
 
 def test_new_session_triggers_rebuild(corpus):
     build(corpus, PARAMS, num_workers=2)
     write_sources(corpus, [LowRankSource("c", 20, 7)])
     rep = build(corpus, PARAMS, num_workers=2)
-    assert rep.stages == {"similarity": "built", "transitions": "built"}
+    assert rep.stages == {"similarity": "built", "transitions": "built", "graph": "built"}
     assert xr.open_zarr(corpus, group="transitions").P.shape == (91, 91)
 
 
@@ -88,7 +95,7 @@ def test_interrupted_build_keeps_last_result_and_resumes(corpus, monkeypatch):
     assert tree_digest(corpus / "transitions") == before  # last complete result serves
     monkeypatch.undo()
     rep = build(corpus, other, num_workers=2)
-    assert rep.stages == {"similarity": "unchanged", "transitions": "built"}
+    assert rep.stages == {"similarity": "unchanged", "transitions": "built", "graph": "built"}
     assert not (corpus / ".vss-build").exists()
 
 

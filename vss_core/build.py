@@ -32,13 +32,15 @@ import zarr
 
 from .compute import Progress
 from .corpus import _no_consolidated_warning, consolidate, corpus_lock, read_corpus_attrs
-from .params import PCAParams, TransitionParams, WaveletParams
+from .graph import build_graph
+from .params import GraphParams, PCAParams, TransitionParams, WaveletParams
 from .pca import fit_hierarchical_pca
 from .transitions import write_transitions
 
-__all__ = ["BuildParams", "BuildReport", "build", "report_dir", "stage_fingerprint"]
+__all__ = ["BuildParams", "BuildReport", "build", "load_units", "report_dir",
+           "stage_fingerprint"]
 
-STAGES = ("similarity", "transitions")
+STAGES = ("similarity", "transitions", "graph")
 _STAGING = ".vss-build"
 
 
@@ -49,10 +51,11 @@ class BuildParams:
     wavelet: WaveletParams = field(default_factory=WaveletParams)
     pca: PCAParams = field(default_factory=PCAParams)
     transitions: TransitionParams = field(default_factory=TransitionParams)
+    graph: GraphParams = field(default_factory=GraphParams)
 
     def to_dict(self) -> dict:
         return {"wavelet": self.wavelet.to_dict(), "pca": self.pca.to_dict(),
-                "transitions": self.transitions.to_dict()}
+                "transitions": self.transitions.to_dict(), "graph": self.graph.to_dict()}
 
 
 @dataclass
@@ -65,6 +68,7 @@ class BuildReport:
     figures: dict = field(default_factory=dict)
     pictures: list = field(default_factory=list)
     report: str = ""
+    built: dict = field(default_factory=dict)
 
 
 def _digest(obj) -> str:
@@ -83,8 +87,10 @@ def stage_fingerprint(stage: str, attrs: dict, params: BuildParams) -> str:
     """Fingerprint of a stage's inputs and parameters."""
     p = params.to_dict()
     parts = {"corpus": corpus_fingerprint(attrs), "wavelet": p["wavelet"], "pca": p["pca"]}
-    if stage == "transitions":
+    if stage in ("transitions", "graph"):
         parts["transitions"] = p["transitions"]
+    if stage == "graph":
+        parts["graph"] = p["graph"]
     return _digest(parts)
 
 
@@ -123,6 +129,34 @@ def _publish(corpus: Path, stage: str, tmp: Path):
     if old.exists():
         shutil.rmtree(old)
     consolidate(corpus)
+
+
+def load_units(corpus, attrs: dict):
+    """The unit table of a corpus, from its interval table."""
+    from .units import make_units
+
+    with _no_consolidated_warning():
+        root = zarr.open_group(str(corpus), mode="r", use_consolidated=False)
+        m = attrs["n_intervals"]
+        cols = [root[k][:m] for k in ("interval_session", "interval_start", "interval_end",
+                                      "interval_phone")]
+    return make_units(attrs["sessions"], *cols, attrs["fps"])
+
+
+def _write_graph(group, units, gr):
+    """Store the unit table and the graph in ``group``."""
+    u = group.create_group("units")
+    for name, values in units.to_dict().items():
+        if values.dtype == object:
+            arr = u.create_array(name, shape=values.shape, dtype=str, dimension_names=("unit",))
+            arr[:] = values
+        else:
+            u.create_array(name, data=values, dimension_names=("unit",))
+    for name in ("prob", "stitch_from", "stitch_to"):
+        data = getattr(gr, name)
+        group.create_array(name, data=data if name == "prob" else data.astype(np.int32),
+                           dimension_names=("from_unit", "to_unit"))
+    group.attrs.update({"counts": gr.counts})
 
 
 def _write_similarity(group, res, attrs_extra: dict):
@@ -190,7 +224,9 @@ def _stage(corpus: Path, stage: str, attrs: dict, params: BuildParams, force: bo
         tmp = corpus / _STAGING / stage
         g = zarr.open_group(str(tmp), mode="w", zarr_format=3)
         compute(g)
-        stamp = {"fingerprint": fp, "params": params.to_dict(), "n_frames": attrs["n_frames"]}
+        stamp = {"fingerprint": fp, "params": params.to_dict(), "n_frames": attrs["n_frames"],
+                 "build_seconds": time.perf_counter() - t0,
+                 "built_at": time.strftime("%Y-%m-%d %H:%M:%S")}
         with _no_consolidated_warning():
             for _path, arr in _all_arrays(g):
                 arr.attrs.update(stamp | {"stage": stage})
@@ -199,6 +235,8 @@ def _stage(corpus: Path, stage: str, attrs: dict, params: BuildParams, force: bo
         report.stages[stage] = "built"
     else:
         report.stages[stage] = "unchanged"
+        if "build_seconds" in cur:
+            report.built[stage] = f"{cur['build_seconds']:.1f} s at {cur.get('built_at', '?')}"
     report.seconds[stage] = time.perf_counter() - t0
     with _no_consolidated_warning():
         return zarr.open_group(str(corpus / stage), mode="r")
@@ -260,6 +298,14 @@ def build(corpus, params: BuildParams | None = None, *, force: bool = False,
             tr = _stage(corpus, "transitions", attrs, params, force, report, transitions)
             thumb, pool = tr["thumbnail"][:], tr["thumbnail"].attrs["frames_per_pixel"]
             tr_attrs = dict(tr.attrs)
+
+            def graph(g):
+                units = load_units(corpus, attrs)
+                gr = build_graph(tr["P"], units, params.graph, progress=progress,
+                                 num_workers=num_workers)
+                _write_graph(g, units, gr)
+
+            gr_attrs = dict(_stage(corpus, "graph", attrs, params, force, report, graph).attrs)
         finally:
             shutil.rmtree(corpus / _STAGING, ignore_errors=True)
 
@@ -272,19 +318,21 @@ def build(corpus, params: BuildParams | None = None, *, force: bool = False,
     ]
     report.seconds["pictures"] = time.perf_counter() - t0
     report.figures = {"frames": attrs["n_frames"], "sessions": len(attrs["sessions"]),
+                      "graph": gr_attrs["counts"],
                       "explained": sim_attrs["explained"],
                       "n_components": sim_attrs["n_components"], "sigma": tr_attrs["sigma"]}
-    report.report = _markdown(report, sim_attrs, tr_attrs)
+    report.report = _markdown(report, sim_attrs, tr_attrs, gr_attrs)
     (out_dir / "build_report.md").write_text(report.report)
     return report
 
 
-def _markdown(rep: BuildReport, sim: dict, tr: dict) -> str:
+def _markdown(rep: BuildReport, sim: dict, tr: dict, gr: dict) -> str:
     lines = [f"# Build report: {rep.corpus}", "",
              f"{rep.figures['frames']} frames in {rep.figures['sessions']} sessions.", "",
              "| stage | result | seconds |", "|---|---|---|"]
-    lines += [f"| {s} | {rep.stages.get(s, '-')} | {rep.seconds.get(s, 0):.1f} |"
-              for s in (*STAGES, "pictures")]
+    lines += [f"| {s} | {rep.stages.get(s, 'drawn' if s == 'pictures' else '-')}"
+              + (f" (built in {rep.built[s]})" if s in rep.built else "")
+              + f" | {rep.seconds.get(s, 0):.1f} |" for s in (*STAGES, "pictures")]
     lines += ["", f"Similarity basis: {sim['n_components']} components explain "
               f"{100 * sim['explained']:.1f} % of the weighted variance "
               f"(depth and texture weighted {sim['params']['pca']['depth_weight']:g} : "
@@ -302,4 +350,15 @@ def _markdown(rep: BuildReport, sim: dict, tr: dict) -> str:
         lines.append(f"| {name} | {100 * share:.2f} % | {100 * b['explained_within_block']:.1f} % |")
     lines += ["", f"Transitions: sigma = {tr['sigma']:.4g} (half the mean distance "
               f"{tr['mean_distance']:.4g}).", ""]
+    c = gr["counts"]
+    lines += [f"Unit graph: {c['units']} units, {c['ordered_pairs']} ordered pairs.", "",
+              "| step | edges | removed |", "|---|---|---|",
+              f"| best stitch > 0 | {c['edges']} | |",
+              f"| threshold P >= {gr['params']['graph']['min_prob']:g} | {c['after_threshold']} "
+              f"| {c['edges'] - c['after_threshold']} |",
+              f"| phonotactics | {c['after_phonotactics']} | "
+              f"{c['after_threshold'] - c['after_phonotactics']} |",
+              f"| within-state | {c['after_within_state']} | "
+              f"{c['after_phonotactics'] - c['after_within_state']} |",
+              f"| of which playing on | {c['play_on']} | |", ""]
     return "\n".join(lines)

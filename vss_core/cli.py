@@ -21,7 +21,8 @@ __all__ = ["app", "main"]
 app = typer.Typer(
     help="vss: visual speech synthesis from captured 3D video (Edge & Hilton).\n\n"
     "Typical use: 'vss synth-captures' (or your own captures) -> 'vss ingest' -> "
-    "'vss info'.  'vss demo' runs the whole job on the built-in synthetic captures.",
+    "'vss build' -> 'vss info'.  'vss demo' runs the whole job on the built-in synthetic "
+    "captures.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -117,13 +118,13 @@ def ingest(
     corpus: Path = typer.Option(..., help="Corpus store to create or append to."),
     frames_per_chunk: int = typer.Option(None, help="Frames per zarr chunk (new corpus only)."),
     workers: int = typer.Option(None, help="Parallel decode threads (default: all CPUs)."),
-    verbose: bool = typer.Option(False, "--verbose", "-v"),
+    verbose: bool = typer.Option(False, "--verbose", "-v", help="Log each session's "
+                                 "progress and rejections as they happen."),
 ):
     """Append every capture session the corpus does not hold yet (idempotent).
 
     Each session lands whole or not at all; bad sessions are reported with the file and
-    what was expected, and the command exits 1 if any was rejected.
-    """
+    what was expected, and the command exits 1 if any was rejected."""
     from .ingest import ingest as run_ingest
     from .params import IngestParams
 
@@ -137,9 +138,10 @@ def ingest(
     for name in report.changed:
         typer.secho(f"warning: session {name!r} changed since it was ingested; left as ingested",
                     fg=typer.colors.YELLOW, err=True)
+    where = f"corpus: {corpus}" if (corpus / "zarr.json").exists() else "no corpus written"
     typer.echo(f"ingested {len(report.added)} session(s), {report.frames_added} frames "
                f"({report.fps:.1f} frames/s); {len(report.skipped)} already in the corpus; "
-               f"corpus: {corpus}")
+               f"{where}")
     if report.failed:
         _fail(IngestError(report.failed))
 
@@ -155,8 +157,10 @@ def build(
     force: bool = typer.Option(False, help="Recompute stages even if unchanged."),
     workers: int = typer.Option(None, help="Parallel threads (default: all CPUs)."),
 ):
-    """Build the similarity metric: Haar wavelets, 3x3x3 median on the finest level,
-    hierarchical streaming PCA, and the blockwise transition matrix.
+    """Build the similarity metric and the unit graph (unchanged stages are skipped).
+
+    Haar wavelets, 3x3x3 median on the finest level, hierarchical streaming PCA, the
+    blockwise transition matrix, and the unit graph.
 
     Unchanged stages are skipped; pictures and a report go to <corpus>.report/.
     """
@@ -176,6 +180,9 @@ def build(
         typer.echo(f"{stage:12s} {what:9s} {rep.seconds[stage]:7.1f} s")
     typer.echo(f"basis: {rep.figures['n_components']} components explain "
                f"{100 * rep.figures['explained']:.1f} % of the weighted variance")
+    c = rep.figures["graph"]
+    typer.echo(f"graph: {c['units']} units, {c['after_within_state']} edges after pruning "
+               f"(of {c['ordered_pairs']} ordered pairs)")
     typer.echo("pictures: " + ", ".join(str(p) for p in rep.pictures))
 
 
@@ -193,6 +200,8 @@ def info(
     except VSSError as err:
         _fail(err)
     typer.echo(corpus_summary(ds, corpus))
+    built = [s for s in ("similarity", "transitions", "graph") if (corpus / s / "zarr.json").exists()]
+    typer.echo(f"  built      {', '.join(built) if built else 'nothing yet (run vss build)'}")
     if preview is not None:
         from .preview import contact_sheet
         contact_sheet(ds, preview)
@@ -206,8 +215,10 @@ def demo(
     sentences: int = typer.Option(5, help="Sentences per session."),
     seed: int = typer.Option(0),
 ):
-    """The main job on the built-in synthetic captures: generate a capture set, ingest it,
-    build the similarity metric, and draw the pictures.  Re-running reuses what is there."""
+    """The main job on the built-in synthetic captures (re-running reuses what is there).
+
+    Generates a capture set, ingests it, builds the similarity metric and the unit graph,
+    and draws the pictures."""
     from .build import build as run_build
     from .corpus import open_corpus
     from .ingest import ingest as run_ingest

@@ -75,7 +75,8 @@ class IngestError(VSSError, RuntimeError):
 
     def __init__(self, failures: dict[str, Exception]):
         lines = [f"{len(failures)} session(s) rejected:"]
-        lines += [f"  {name}: {err}" for name, err in failures.items()]
+        lines += [f"  {err}" if f"{name!r}" in str(err) else f"  {name}: {err}"
+                  for name, err in failures.items()]
         super().__init__("\n".join(lines))
         self.failures = failures
 

@@ -201,7 +201,7 @@ def ingest(captures, corpus, params=None, *,
             report.added.append(name)
             report.frames_added += session.n_frames
         except VSSError as err:
-            log.error("%s", err)
+            log.info("rejected: %s", err)
             report.failed[name] = err
     report.seconds = time.perf_counter() - t0
     if report.failed and raise_on_failure:

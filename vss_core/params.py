@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
 
-__all__ = ["IngestParams", "WaveletParams", "PCAParams", "TransitionParams"]
+__all__ = ["IngestParams", "WaveletParams", "PCAParams", "TransitionParams", "GraphParams"]
 
 _CODECS = ("zstd", "blosc-lz4", "none")
 
@@ -175,3 +175,35 @@ class TransitionParams(_Params):
         object.__setattr__(self, "diagonal_taps", taps)
         if not isinstance(self.block, int) or self.block < 16:
             raise ValueError(f"block is {self.block!r}; expected an integer >= 16")
+
+
+@dataclass(frozen=True)
+class GraphParams(_Params):
+    """The dynamic-phoneme unit graph.
+
+    Attributes
+    ----------
+    min_prob : float
+        Edges whose best stitch has a lower transition probability are pruned
+        (playing on, P = 1, is always kept).  With sigma = half the mean distance,
+        P = 0.1 is a distance of 1.15 times the mean.
+    phonotactic : bool
+        Prune edges between classes that never follow each other in English, as
+        observed in the CMU dictionary (within words, and any word-final class
+        before any word-initial class); silence may precede or follow anything.
+    within_state : bool
+        Prune edges between two units of the same class (except playing on).
+    block_units : int
+        Units whose rows of the transition matrix are read per task.
+    """
+
+    min_prob: float = 0.1
+    phonotactic: bool = True
+    within_state: bool = True
+    block_units: int = 64
+
+    def __post_init__(self):
+        if not 0.0 <= self.min_prob < 1.0:
+            raise ValueError(f"min_prob is {self.min_prob!r}; expected 0 <= min_prob < 1")
+        if not isinstance(self.block_units, int) or self.block_units < 1:
+            raise ValueError(f"block_units is {self.block_units!r}; expected an integer >= 1")

@@ -212,7 +212,7 @@ def fit_hierarchical_pca(corpus, wparams: WaveletParams | None = None,
         sums[1] += r[1]
 
     run_tasks(depth_fill_partial, [(depth_arr, lo, hi, chunk) for lo, hi, _, _ in spans],
-              weights, stage="pca 0/depth fill", progress=progress, num_workers=num_workers,
+              weights, stage="pca depth fill", progress=progress, num_workers=num_workers,
               combine=add_fill)
     fill = finish_depth_fill(*sums)
 

@@ -49,7 +49,11 @@ def explained_variance_png(sim_attrs: dict, pca_params, out) -> Path:
     ax1.set_xticks(x, names, rotation=60, ha="right", fontsize=8)
     ax1.set_ylabel("fraction of weighted variance")
     ax1.set_title("per level (blue: depth, orange: texture)")
-    ax1.legend(fontsize=8)
+    from matplotlib.patches import Patch
+    ax1.legend(handles=[Patch(color="tab:blue", label="depth: explained by its top components"),
+                        Patch(color="tab:orange", label="texture: explained by its top components"),
+                        Patch(color="gray", alpha=0.35, label="light: share of total weighted variance")],
+               fontsize=8)
     # cumulative over the global PCA of the stacked block scores
     total_w = sum(w for m, w in (("depth", pca_params.depth_weight),
                                  ("texture", pca_params.texture_weight)) if scale[m] > 0)
@@ -93,8 +97,8 @@ def transitions_png(thumb: np.ndarray, pool: int, sessions, out) -> Path:
     im = ax.imshow(thumb, cmap="magma", vmin=0, vmax=max(float(thumb.max()), 1e-6),
                    extent=(0, n, n, 0), interpolation="nearest")
     for s in sessions[1:]:
-        ax.axhline(s["frame_start"], color="c", lw=0.4, alpha=0.6)
-        ax.axvline(s["frame_start"], color="c", lw=0.4, alpha=0.6)
+        ax.axhline(s["frame_start"], color="c", lw=0.9, alpha=0.8)
+        ax.axvline(s["frame_start"], color="c", lw=0.9, alpha=0.8)
     ax.set_xlabel("to frame b")
     ax.set_ylabel("from frame a")
     ax.set_title(f"P(a -> b), {pool} frame(s) per pixel, cyan: session boundaries",

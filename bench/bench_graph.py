@@ -1,0 +1,82 @@
+"""Unit-graph stage and Viterbi timing on a built corpus (default: the 18,000-frame
+direct-mode corpus of bench_build.py, whose similarity and transitions stages are
+reused if unchanged).
+
+Prints the graph stage's time next to the similarity build's (from
+bench/results/build.json), and Viterbi's time for a 100-phone target; writes
+bench/results/graph.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import zarr
+
+RESULTS = Path(__file__).parent / "results" / "graph.json"
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--corpus", type=Path, default=Path("/tmp/vss-bench/corpus-direct-18k"))
+    args = ap.parse_args()
+    from vss_core.build import build, load_units
+    from vss_core.corpus import read_corpus_attrs
+    from vss_core.selection import candidates, greedy_tiles, log_weights, viterbi
+
+    rep = build(args.corpus)
+    g = zarr.open_group(str(args.corpus / "graph"), mode="r")
+    prob = g["prob"][:]
+    units = load_units(args.corpus, read_corpus_attrs(args.corpus))
+    rng = np.random.default_rng(0)
+    target = [str(p) for p in rng.choice(units.phone, size=100)]
+    cands = candidates(target, units).units
+    t0 = time.perf_counter()
+    logw = log_weights(prob)
+    log_s = time.perf_counter() - t0
+    viterbi(prob, cands, logw=logw)  # compile
+    times = []
+    for _ in range(20):
+        t0 = time.perf_counter()
+        viterbi(prob, cands, logw=logw)
+        times.append(time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    greedy_tiles(prob, cands, units)
+    greedy_s = time.perf_counter() - t0
+    # the paper's scale: about 1,300 units (ours has ~4.7x more, fast synthetic speech);
+    # keep a random 1,300 of them and time the same target on that subgraph
+    keep = np.sort(rng.choice(len(units), size=min(1300, len(units)), replace=False))
+    sub_cands = [np.intersect1d(c, keep) for c in cands]
+    sub_cands = [c if len(c) else keep[:1] for c in sub_cands]
+    sub_times = []
+    for _ in range(20):
+        t0 = time.perf_counter()
+        viterbi(prob, sub_cands, logw=logw)
+        sub_times.append(time.perf_counter() - t0)
+    graph_s = float(g.attrs.get("build_seconds", rep.seconds["graph"]))
+    build_json = Path(__file__).parent / "results" / "build.json"
+    sim_s = None
+    if build_json.exists():
+        sim_s = json.loads(build_json.read_text()).get("scale", {}).get("18000", {}) \
+            .get("build", {}).get("stages", {}).get("similarity")
+    out = {"frames": int(read_corpus_attrs(args.corpus)["n_frames"]), "stages": rep.stages,
+           "graph_stage_s": graph_s, "similarity_stage_s_from_build_json": sim_s,
+           "counts": rep.figures["graph"],
+           "log_weights_once_per_graph_ms": 1000 * log_s,
+           "viterbi_100_phones_ms_median": 1000 * float(np.median(times)),
+           "viterbi_100_phones_ms_max": 1000 * float(np.max(times)),
+           "greedy_100_phones_ms": 1000 * greedy_s,
+           "viterbi_100_phones_1300_units_ms_median": 1000 * float(np.median(sub_times)),
+           "mean_candidates_per_phone_1300_units": float(np.mean([len(c) for c in sub_cands])),
+           "mean_candidates_per_phone": float(np.mean([len(c) for c in cands]))}
+    print(json.dumps(out, indent=1))
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps(out, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,79 @@
+"""Units and the unit graph against brute force on small data."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vss_core.graph import best_stitches, build_graph, phonotactic_pairs
+from vss_core.params import GraphParams
+from vss_core.units import make_units
+
+SESSIONS = [{"name": "a", "frame_start": 0, "n_frames": 30},
+            {"name": "b", "frame_start": 30, "n_frames": 20}]
+# (session, start, end, phone) in seconds at 25 fps
+INTERVALS = [("a", 0.0, 0.2, "sil"), ("a", 0.2, 0.36, "p"), ("a", 0.36, 0.6, "æ"),
+             ("a", 0.6, 0.8, "t"), ("a", 0.8, 1.2, "sil"),
+             ("b", 0.0, 0.16, "sil"), ("b", 0.16, 0.32, "b"), ("b", 0.32, 0.56, "ɪ"),
+             ("b", 0.56, 0.8, "d")]
+
+
+def units():
+    s, a, b, p = zip(*INTERVALS)
+    return make_units(SESSIONS, np.array(s), np.array(a), np.array(b), np.array(p), 25.0)
+
+
+def test_units_centre_to_centre():
+    u = units()
+    assert len(u) == 9
+    assert list(u.cls) == ["sil", "p/b", "æ", "t/d", "sil", "sil", "p/b", "ɪ", "t/d"]
+    # centres: round(mid * 25): a: .1->2(.5 rounds to 2), .28->7, .48->12, .7->18 (17.5), 1.0->25
+    assert list(u.centre[:5]) == [2, 7, 12, 18, 25]
+    assert u.start[0] == 0 and u.end[4] == 29  # session edges
+    for k in range(4):  # offset of k and onset of k + 1 share frames
+        assert u.end[k] == u.centre[k + 1] and u.start[k + 1] == u.centre[k]
+    assert u.start[5] == 30  # no unit spans two sessions
+    assert set(u.session[:5]) == {0} and set(u.session[5:]) == {1}
+
+
+def brute(p, u, i, j):
+    best, arg = -1.0, None
+    for a in range(u.centre[i], u.end[i] + 1):
+        for b in range(u.start[j], u.centre[j] + 1):
+            if p[a, b] > best:
+                best, arg = p[a, b], (a, b)
+    return best, arg
+
+
+def test_best_stitches_equal_brute_force():
+    u = units()
+    p = np.random.default_rng(0).random((50, 50)).astype(np.float32)
+    prob, a, b = best_stitches(p, 0, u, range(len(u)))
+    for i in range(len(u)):
+        for j in range(len(u)):
+            best, (ba, bb) = brute(p, u, i, j)
+            assert prob[i, j] == best and (a[i, j], b[i, j]) == (ba, bb)
+
+
+def test_graph_play_on_and_pruning():
+    u = units()
+    p = np.random.default_rng(1).random((50, 50)).astype(np.float32) * 0.5
+    g = build_graph(p, u, GraphParams(min_prob=0.3, block_units=4), num_workers=2)
+    for i in (0, 1, 2, 3, 5, 6, 7):  # consecutive units of one session: playing on
+        assert g.prob[i, i + 1] == 1.0
+        assert g.stitch_to[i, i + 1] == g.stitch_from[i, i + 1] + 1
+    assert g.prob[4, 5] < 1.0  # across sessions: no playing on
+    # within-state edges are pruned (t/d -> t/d), except playing on
+    assert g.prob[3, 8] == 0.0 and g.prob[1, 6] == 0.0
+    assert (g.prob[(g.prob > 0) & (g.prob < 1)] >= 0.3).all()
+    c = g.counts
+    assert c["ordered_pairs"] == 81
+    assert c["edges"] >= c["after_threshold"] >= c["after_phonotactics"] >= \
+        c["after_within_state"] >= c["play_on"] == 7
+
+
+def test_phonotactics_from_cmudict():
+    pairs = phonotactic_pairs()
+    assert ("s/z", "t/d") in pairs  # "stop"
+    assert ("sil", "ŋ") in pairs  # silence next to anything
+    assert ("ŋ", "h") in pairs  # across words: "sing here"
+    assert ("h", "ŋ") not in pairs  # h never precedes ng in English

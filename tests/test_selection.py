@@ -1,0 +1,91 @@
+"""Viterbi against brute force; captured sentences; fall-back; baselines."""
+
+from __future__ import annotations
+
+import itertools
+import logging
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from vss_core.selection import candidates, greedy_tiles, path_log_prob, random_units, viterbi
+from vss_core.units import make_units
+
+
+@st.composite
+def graphs(draw):
+    n_units = draw(st.integers(2, 7))
+    seed = draw(st.integers(0, 2**31))
+    rng = np.random.default_rng(seed)
+    prob = rng.random((n_units, n_units)).astype(np.float32)
+    prob[rng.random((n_units, n_units)) < 0.3] = 0.0  # pruned edges
+    length = draw(st.integers(1, 5))
+    cands = [np.unique(rng.integers(0, n_units, size=draw(st.integers(1, 3))))
+             for _ in range(length)]
+    return prob, cands
+
+
+@settings(max_examples=200, deadline=None)
+@given(graphs())
+def test_viterbi_equals_brute_force(g):
+    prob, cands = g
+    path, score = viterbi(prob, cands)
+    best = max(path_log_prob(prob, list(p)) for p in itertools.product(*cands))
+    assert np.isclose(score, best, rtol=1e-12, atol=1e-9)
+    assert np.isclose(path_log_prob(prob, path), best, rtol=1e-12, atol=1e-9)
+    assert all(u in c for u, c in zip(path, cands))
+
+
+def corpus_units():
+    """Two sessions; session b says 'sil p æ t s sil', session a other things."""
+    sess = [{"name": "a", "frame_start": 0, "n_frames": 40},
+            {"name": "b", "frame_start": 40, "n_frames": 40}]
+    rows = []
+    for name, phones in (("a", ["sil", "t", "æ", "p", "ɪ", "n", "sil"]),
+                         ("b", ["sil", "p", "æ", "t", "s", "sil"])):
+        edges = np.linspace(0, 1.5, len(phones) + 1)
+        rows += [(name, a, b, p) for a, b, p in zip(edges[:-1], edges[1:], phones)]
+    s, a, b, p = zip(*rows)
+    return make_units(sess, np.array(s), np.array(a), np.array(b), np.array(p), 25.0)
+
+
+def graph_for(units, seed=0):
+    rng = np.random.default_rng(seed)
+    n = len(units)
+    prob = (rng.random((n, n)) * 0.8).astype(np.float32)
+    for i in range(n - 1):
+        if units.session[i] == units.session[i + 1]:
+            prob[i, i + 1] = 1.0  # playing on
+    return prob
+
+
+def test_captured_sentence_selects_its_own_units():
+    u = corpus_units()
+    prob = graph_for(u)
+    target = ["sil", "p", "æ", "t", "s", "sil"]
+    cands = candidates(target, u)
+    path, score = viterbi(prob, cands.units)
+    assert path == list(range(7, 13))  # session b's units, contiguous
+    assert score == 0.0  # all joins are playing on
+
+
+def test_missing_class_falls_back_to_viseme(caplog):
+    u = corpus_units()
+    prob = graph_for(u)
+    with caplog.at_level(logging.WARNING):
+        cands = candidates(["sil", "m", "æ", "θ", "sil"], u)  # no m, no θ in the corpus
+    assert [(t, w) for t, w, _ in cands.substitutions] == [(1, "m"), (3, "θ/ð")]
+    assert "substituted" in caplog.text and "m -> p/b" in caplog.text
+    assert set(u.cls[cands.units[1]]) == {"p/b"}  # bilabial viseme
+    path, _ = viterbi(prob, cands.units)
+    assert len(path) == 5
+
+
+def test_greedy_prefers_long_tiles_and_random_is_seeded():
+    u = corpus_units()
+    prob = graph_for(u)
+    cands = candidates(["sil", "p", "æ", "t", "s", "sil"], u).units
+    assert greedy_tiles(prob, cands, u) == list(range(7, 13))
+    r1, r2 = random_units(cands, 3), random_units(cands, 3)
+    assert r1 == r2 and all(x in c for x, c in zip(r1, cands))
