@@ -112,3 +112,31 @@ def test_killed_ingest_rolls_back_and_resumes(tmp_path):
     assert np.array_equal(ds.depth.values, np.concatenate([d1, d2]), equal_nan=True)
     assert not (corpus / ".vss-journal").exists()
     assert before.keys() <= tree_digest(corpus).keys()
+
+
+def test_run_tasks_waits_for_running_tasks_after_an_interrupt():
+    """An exception in the caller's thread (here the progress callback) must not leave
+    tasks running after run_tasks returns: undoing their writes would race them."""
+    import threading
+
+    from vss_core.compute import run_tasks
+
+    finished_after = []
+    returned = threading.Event()
+
+    def work(i):
+        time.sleep(0.2)
+        if returned.is_set():
+            finished_after.append(i)
+        return i
+
+    def boom(p):
+        raise KeyboardInterrupt("stop")
+
+    try:
+        run_tasks(work, [(i,) for i in range(8)], [1] * 8, stage="t", progress=boom,
+                  num_workers=2)
+    except KeyboardInterrupt:
+        returned.set()
+    time.sleep(0.6)
+    assert returned.is_set() and finished_after == []

@@ -331,3 +331,53 @@ def test_captures_never_modified(session_factory, tmp_path):
     before = tree_digest(session_factory.root)
     ingest(session_factory.root, tmp_path / "c", PARAMS)
     assert tree_digest(session_factory.root) == before
+
+
+def test_session_landed_by_another_ingest_meanwhile_is_skipped(tmp_path, monkeypatch):
+    """Two ingests racing on one session: the second finds it under the lock and skips."""
+    import vss_core.ingest as ing
+
+    root = tmp_path / "r"
+    root.mkdir()
+    make_session(root, "s1", n_frames=5)
+    corpus = tmp_path / "c"
+    real_open = ing.open_session
+    state = {"raced": False}
+
+    def racing_open(folder, **kw):
+        sess = real_open(folder, **kw)
+        if not state["raced"]:
+            state["raced"] = True
+            monkeypatch.setattr(ing, "open_session", real_open)
+            ingest(root, corpus, PARAMS)  # the other ingest lands s1 now
+        return sess
+
+    monkeypatch.setattr(ing, "open_session", racing_open)
+    report = ingest(root, corpus, PARAMS)
+    assert report.added == [] and report.skipped == ["s1"]
+    assert [s["name"] for s in open_corpus(corpus).attrs["sessions"]] == ["s1"]
+
+
+def test_kill_after_commit_keeps_the_committed_session(tmp_path, monkeypatch):
+    """A process that dies after writing the new root attributes but before removing
+    its journal has committed: the next writer finishes the commit, never undoes it."""
+    import vss_core.corpus as cm
+
+    root = tmp_path / "r"
+    root.mkdir()
+    _, d1, _ = make_session(root, "a", n_frames=6, seed=1)
+    corpus = tmp_path / "c"
+
+    def die(self):
+        raise SystemExit("killed after commit")
+
+    monkeypatch.setattr(cm.CorpusTransaction, "_finish_journal", die)
+    with pytest.raises(SystemExit):
+        ingest(root, corpus, PARAMS)
+    monkeypatch.undo()
+    assert (corpus / ".vss-journal").exists()
+    make_session(root, "b", n_frames=4, seed=2)
+    ingest(root, corpus, PARAMS)  # takes the lock, finds the journal: rolls forward
+    ds = open_corpus(corpus)
+    assert [s["name"] for s in ds.attrs["sessions"]] == ["a", "b"]
+    assert np.array_equal(ds.depth.values[:6], d1, equal_nan=True)

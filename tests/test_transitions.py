@@ -67,7 +67,7 @@ def test_playing_on_is_one_and_session_ends_are_zero(y):
     p = transition_block(y, sess, 1.0, (0.25, 0.5, 0.25), 0, 41, 0, 41)
     for a in range(40):
         if sess[a] == sess[a + 1]:
-            assert p[a, a + 1] == pytest.approx(1.0, abs=1e-6)
+            assert p[a, a + 1] == 1.0  # exactly: a frame's distance to itself is 0
     for last in (22, 23, 40):  # last frames of the three sessions: no successor
         assert not p[last].any()
     assert (p >= 0).all() and (p <= 1 + 1e-6).all()

@@ -271,10 +271,11 @@ def build(corpus, params: BuildParams | None = None, *, force: bool = False,
 
     params = params or BuildParams()
     corpus = Path(corpus)
-    attrs = read_corpus_attrs(corpus)
+    read_corpus_attrs(corpus)  # clear errors for a missing path or a non-corpus
     report = BuildReport(corpus=str(corpus))
     out_dir = report_dir(corpus)
     with corpus_lock(corpus):
+        attrs = read_corpus_attrs(corpus)  # under the lock: no ingest commits meanwhile
         _recover(corpus)
         (corpus / _STAGING).mkdir()
         try:

@@ -137,37 +137,47 @@ def run_tasks(func: Callable, args: Sequence[tuple], weights: Sequence[int], *, 
         The tasks' results, in order (``None`` for each when ``combine`` is given).
     """
     import threading
+    import uuid
+    from concurrent.futures import ThreadPoolExecutor
 
     total = int(sum(weights))
     t0 = time.perf_counter()
     client = _client()
-    name = stage.replace(" ", "-")
+    # unique keys: a repeated stage name must never reuse another call's results
+    name = f"{stage.replace(' ', '-')}-{uuid.uuid4().hex[:8]}"
     if client is not None:
-        from distributed import as_completed
+        from distributed import as_completed, wait
         futures = [client.submit(_guarded, func, None, *a, key=f"{name}-{i}", pure=False)
                    for i, a in enumerate(args)]
         index = {f.key: i for i, f in enumerate(futures)}
         done = 0
         results = [None] * len(futures)
         failed = None
-        for fut in as_completed(futures):
-            i = index[fut.key]
-            r = fut.result()
-            if isinstance(r, _Failed):
-                failed = failed or r
-            elif combine is not None:
-                if failed is None:
-                    combine(i, r)
-            else:
-                results[i] = r
-            fut.release()
-            done += weights[i]
-            if progress:
-                progress(Progress(stage, done, total, time.perf_counter() - t0))
+        try:
+            for fut in as_completed(futures):
+                i = index[fut.key]
+                r = fut.result()
+                if isinstance(r, _Failed):
+                    failed = failed or r
+                elif combine is not None:
+                    if failed is None:
+                        combine(i, r)
+                else:
+                    results[i] = r
+                fut.release()
+                done += weights[i]
+                if progress:
+                    progress(Progress(stage, done, total, time.perf_counter() - t0))
+        except BaseException:
+            # stop what has not started and wait for what runs, so that nothing of this
+            # stage writes after the caller starts undoing it
+            client.cancel(futures)
+            wait(futures)
+            raise
         if failed is not None:
             raise failed.exc
         return results
-    elif combine is not None:
+    if combine is not None:
         wave = 2 * (num_workers or local_workers())
         done = 0
         for w0 in range(0, len(args), wave):
@@ -180,26 +190,36 @@ def run_tasks(func: Callable, args: Sequence[tuple], weights: Sequence[int], *, 
             if progress:
                 progress(Progress(stage, done, total, time.perf_counter() - t0))
         return [None] * len(args)
-    else:
-        from dask.callbacks import Callback
 
-        stop = threading.Event()
-        task = dask.delayed(_guarded, pure=False)
-        tasks = [task(func, stop, *a, dask_key_name=f"{name}-{i}") for i, a in enumerate(args)]
-        keys = {t.key: w for t, w in zip(tasks, weights)}
-        state = {"done": 0}
+    from dask.callbacks import Callback
 
-        class _Report(Callback):
-            def _posttask(self, key, result, dsk, st, worker_id):
-                w = keys.get(key)
-                if w is not None:
-                    state["done"] += w
-                    if progress:
-                        progress(Progress(stage, state["done"], total, time.perf_counter() - t0))
+    stop = threading.Event()
+    task = dask.delayed(_guarded, pure=False)
+    tasks = [task(func, stop, *a, dask_key_name=f"{name}-{i}") for i, a in enumerate(args)]
+    keys = {t.key: w for t, w in zip(tasks, weights)}
+    state = {"done": 0}
 
+    class _Report(Callback):
+        def _posttask(self, key, result, dsk, st, worker_id):
+            w = keys.get(key)
+            if w is not None:
+                state["done"] += w
+                if progress:
+                    progress(Progress(stage, state["done"], total, time.perf_counter() - t0))
+
+    workers = num_workers or local_workers()
+    pool = ThreadPoolExecutor(workers)
+    try:
         with _Report():
-            results = list(dask.compute(*tasks, scheduler="threads",
-                                        num_workers=num_workers or local_workers()))
+            results = list(dask.compute(*tasks, scheduler="threads", pool=pool,
+                                        num_workers=workers))
+    except BaseException:
+        # an interrupt or a failing progress callback: tasks not yet started return at
+        # once, running ones finish; none writes after we return
+        stop.set()
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
     for r in results:
         if isinstance(r, _Failed):
             raise r.exc

@@ -278,7 +278,9 @@ class CorpusTransaction:
                 dst = j / "files" / rel
                 dst.parent.mkdir(parents=True, exist_ok=True)
                 shutil.copy2(self.path / rel, dst)
-        record = {"created": self.created, "lengths": lengths, "saved": saved}
+        had_c = {name: (self.path / name / "c").is_dir() for name in lengths}
+        record = {"created": self.created, "lengths": lengths, "saved": saved, "had_c": had_c,
+                  "sessions_before": len(self.attrs.get("sessions", []))}
         tmp = j / "journal.json.tmp"
         tmp.write_text(json.dumps(record))
         os.replace(tmp, j / "journal.json")
@@ -290,6 +292,12 @@ class CorpusTransaction:
                 shutil.rmtree(j)  # died before the journal was complete: nothing written
             return
         record = json.loads((j / "journal.json").read_text())
+        if self._committed(record):
+            # the process died after writing the new root attributes: the transaction
+            # is committed; finish it (metadata may still need consolidating)
+            consolidate(self.path)
+            shutil.rmtree(j)
+            return
         if record["created"]:
             for entry in self.path.iterdir():
                 if entry.name != _LOCK:
@@ -306,7 +314,24 @@ class CorpusTransaction:
             dst = self.path / rel
             dst.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(j / "files" / rel, dst)
+        for name, had in record.get("had_c", {}).items():
+            cdir = self.path / name / "c"
+            if not had and cdir.is_dir():
+                shutil.rmtree(cdir)
         shutil.rmtree(j)
+
+    def _committed(self, record: dict) -> bool:
+        """Whether the root attributes already hold the journal's transaction."""
+        meta = self.path / "zarr.json"
+        if not meta.is_file():
+            return False
+        try:
+            attrs = json.loads(meta.read_text()).get("attributes", {})
+        except (OSError, json.JSONDecodeError):
+            return False
+        if "vss_format" not in attrs:
+            return False
+        return len(attrs.get("sessions", [])) > record.get("sessions_before", 0)
 
     def _finish_journal(self):
         trash = self.path / (_JOURNAL + ".done")

@@ -168,7 +168,8 @@ def build_graph(p_arr, units: UnitTable, params: GraphParams | None = None, *,
         j = i + 1
         m = max(int(units.centre[i]), (int(units.centre[i]) + int(units.centre[j]) - 1) // 2)
         prob[i, j] = 1.0
-        sa[i, j], sb[i, j] = m, min(m + 1, int(units.centre[j]))
+        # the next captured frame (if both centres share a frame it lies in j's offset)
+        sa[i, j], sb[i, j] = m, min(m + 1, int(units.end[j]))
     playon = np.zeros((n, n), dtype=bool)
     playon[nxt, nxt + 1] = True
     counts = {"units": n, "ordered_pairs": n * n, "edges": int((prob > 0).sum())}

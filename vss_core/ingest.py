@@ -59,6 +59,10 @@ class IngestReport:
         return self.frames_added / self.seconds if self.seconds else 0.0
 
 
+class _AlreadyIngested(Exception):
+    """Raised inside a transaction to leave it untouched (rolled back, nothing written)."""
+
+
 def _write_block(source, lo: int, hi: int, depth_arr, texture_arr, offset: int,
                  texture_dtype: str) -> int:
     """Read frames ``lo:hi`` of a frame source and write them at ``offset + lo``."""
@@ -195,8 +199,14 @@ def ingest(captures, corpus, params=None, *,
             session = open_session(folder, **shapes)
             create = {"fps": session.fps, "depth_shape": session.depth_shape,
                       "texture_shape": session.texture_shape, "params": params}
-            with CorpusTransaction(corpus, create=create) as tx:
-                ingest_session(tx, session, progress=progress, num_workers=num_workers)
+            try:
+                with CorpusTransaction(corpus, create=create) as tx:
+                    if any(s["name"] == name for s in tx.attrs.get("sessions", [])):
+                        raise _AlreadyIngested  # another ingest landed it meanwhile
+                    ingest_session(tx, session, progress=progress, num_workers=num_workers)
+            except _AlreadyIngested:
+                report.skipped.append(name)
+                continue
             known[name] = tx.attrs["sessions"][-1]
             report.added.append(name)
             report.frames_added += session.n_frames

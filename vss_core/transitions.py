@@ -96,7 +96,9 @@ def transition_block(y: np.ndarray, sess: np.ndarray, sigma: float, taps, r0: in
     rows = np.flatnonzero(a_ok)
     cols = np.flatnonzero(b_ok)
     if rows.size and cols.size:
-        e[np.ix_(rows, cols)] = np.exp(-_cdist(y[a[rows] + 1], y[b[cols]]) / sigma)
+        d = _cdist(y[a[rows] + 1], y[b[cols]])
+        d[(a[rows] + 1)[:, None] == b[cols][None, :]] = 0.0  # a frame to itself: exactly 0
+        e[np.ix_(rows, cols)] = np.exp(-d / sigma)
     sa = np.where((a >= 0) & (a < n), sess[np.clip(a, 0, n - 1)], -1)
     sb = np.where(b_ok, sess[np.clip(b, 0, n - 1)], -1)
     nr, nc = r1 - r0, c1 - c0
