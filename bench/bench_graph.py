@@ -26,7 +26,7 @@ def main():
     args = ap.parse_args()
     from vss_core.build import build, load_units
     from vss_core.corpus import read_corpus_attrs
-    from vss_core.selection import candidates, greedy_tiles, log_weights, viterbi
+    from vss_core.selection import SelectionGraph, candidates, greedy_tiles, log_weights, viterbi
 
     rep = build(args.corpus)
     g = zarr.open_group(str(args.corpus / "graph"), mode="r")
@@ -39,10 +39,18 @@ def main():
     logw = log_weights(prob)
     log_s = time.perf_counter() - t0
     viterbi(prob, cands, logw=logw)  # compile
-    times = []
+    plain = []
     for _ in range(20):
         t0 = time.perf_counter()
         viterbi(prob, cands, logw=logw)
+        plain.append(time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    sg = SelectionGraph(prob, units)
+    sg_s = time.perf_counter() - t0
+    times = []
+    for _ in range(20):
+        t0 = time.perf_counter()
+        sg.viterbi(cands)
         times.append(time.perf_counter() - t0)
     t0 = time.perf_counter()
     greedy_tiles(prob, cands, units)
@@ -55,7 +63,7 @@ def main():
     sub_times = []
     for _ in range(20):
         t0 = time.perf_counter()
-        viterbi(prob, sub_cands, logw=logw)
+        sg.viterbi(sub_cands)
         sub_times.append(time.perf_counter() - t0)
     graph_s = float(g.attrs.get("build_seconds", rep.seconds["graph"]))
     build_json = Path(__file__).parent / "results" / "build.json"
@@ -67,6 +75,8 @@ def main():
            "graph_stage_s": graph_s, "similarity_stage_s_from_build_json": sim_s,
            "counts": rep.figures["graph"],
            "log_weights_once_per_graph_ms": 1000 * log_s,
+           "selection_graph_once_per_corpus_ms": 1000 * sg_s,
+           "viterbi_plain_order_100_phones_ms_median": 1000 * float(np.median(plain)),
            "viterbi_100_phones_ms_median": 1000 * float(np.median(times)),
            "viterbi_100_phones_ms_max": 1000 * float(np.max(times)),
            "greedy_100_phones_ms": 1000 * greedy_s,

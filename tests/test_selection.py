@@ -9,7 +9,14 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vss_core.selection import candidates, greedy_tiles, path_log_prob, random_units, viterbi
+from vss_core.selection import (
+    SelectionGraph,
+    candidates,
+    greedy_tiles,
+    path_log_prob,
+    random_units,
+    viterbi,
+)
 from vss_core.units import make_units
 
 
@@ -89,3 +96,16 @@ def test_greedy_prefers_long_tiles_and_random_is_seeded():
     assert greedy_tiles(prob, cands, u) == list(range(7, 13))
     r1, r2 = random_units(cands, 3), random_units(cands, 3)
     assert r1 == r2 and all(x in c for x, c in zip(r1, cands))
+
+
+def test_selection_graph_equals_plain_viterbi():
+    u = corpus_units()
+    prob = graph_for(u, seed=4)
+    sg = SelectionGraph(prob, u)
+    for target in (["sil", "t", "ɪ", "n", "sil"], ["p", "æ", "p", "æ", "t", "s"]):
+        cands = candidates(target, u).units
+        path, score = sg.viterbi(cands)
+        ref_path, ref_score = viterbi(prob, cands)
+        assert np.isclose(score, ref_score) and path_log_prob(prob, path) == \
+            path_log_prob(prob, ref_path)
+        assert all(p in c for p, c in zip(path, cands))

@@ -26,7 +26,7 @@ import numpy as np
 from .phones import SILENCE, inventory
 from .units import UnitTable
 
-__all__ = ["Candidates", "candidates", "viterbi", "log_weights", "path_log_prob",
+__all__ = ["Candidates", "SelectionGraph", "candidates", "viterbi", "log_weights", "path_log_prob",
            "greedy_tiles", "random_units", "FLOOR"]
 
 log = logging.getLogger(__name__)
@@ -197,3 +197,31 @@ def random_units(cands: list, seed: int = 0) -> list[int]:
     """A uniformly random candidate per position (seeded)."""
     rng = np.random.default_rng(seed)
     return [int(rng.choice(c)) for c in cands]
+
+
+class SelectionGraph:
+    """The unit graph prepared for repeated Viterbi searches.
+
+    Units are renumbered class by class, so that every candidate set (a whole class)
+    is a contiguous run of rows and columns of the log-weight matrix; the search then
+    reads memory in order.  Build once per corpus (about half a second at 6,000 units).
+
+    Parameters
+    ----------
+    prob : (U, U) float32
+    units : UnitTable
+    floor : float
+    """
+
+    def __init__(self, prob: np.ndarray, units: UnitTable, floor: float = FLOOR):
+        self.units = units
+        self.perm = np.argsort(units.cls.astype(str), kind="stable")
+        self.inv = np.empty_like(self.perm)
+        self.inv[self.perm] = np.arange(len(self.perm))
+        self.logw = log_weights(np.ascontiguousarray(prob[np.ix_(self.perm, self.perm)]), floor)
+
+    def viterbi(self, cands: list) -> tuple[list[int], float]:
+        """As :func:`viterbi`, on this graph (unit indices in, unit indices out)."""
+        local = [np.sort(self.inv[np.asarray(c, dtype=np.int64)]) for c in cands]
+        path, score = viterbi(None, local, logw=self.logw)
+        return [int(self.perm[u]) for u in path], score
