@@ -24,7 +24,7 @@ def test_own_timing_plays_the_capture_back_unchanged():
     u, g, edges = corpus()
     path = list(range(len(u)))  # the captured sentence, contiguous
     spans = unit_spans(path, u, g.stitch_from, g.stitch_to)
-    src, pos = frame_plan(spans, edges[:-1], edges[1:], 25.0)
+    src, pos = frame_plan(spans, edges[:-1], edges[1:], 25.0, centres=u.centre_pos[path])
     assert len(src) == 60
     np.testing.assert_array_equal(src, np.arange(60))  # every frame, in order, no jump
     assert (np.diff(pos) >= 0).all()
@@ -34,7 +34,8 @@ def test_stretching_repeats_frames_and_keeps_centres():
     u, g, edges = corpus()
     path = list(range(len(u)))
     spans = unit_spans(path, u, g.stitch_from, g.stitch_to)
-    src, pos = frame_plan(spans, 2 * edges[:-1], 2 * edges[1:], 25.0)  # twice as slow
+    src, pos = frame_plan(spans, 2 * edges[:-1], 2 * edges[1:], 25.0,
+                          centres=u.centre_pos[path])  # twice as slow
     assert len(src) == 120
     assert (np.diff(src) >= 0).all()  # still monotone: playing on, slowed down
     counts = np.bincount(src, minlength=60)

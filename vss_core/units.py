@@ -40,6 +40,9 @@ class UnitTable:
         ``centre .. end``.
     interval : (U,) int64
         Row of the corpus's interval table.
+    centre_pos : (U,) float64
+        The phone's exact middle as a corpus frame position (``centre`` is it rounded),
+        the anchor of linear timing.
     """
 
     phone: np.ndarray
@@ -49,6 +52,7 @@ class UnitTable:
     centre: np.ndarray
     end: np.ndarray
     interval: np.ndarray
+    centre_pos: np.ndarray
 
     def __len__(self) -> int:
         return len(self.phone)
@@ -70,7 +74,7 @@ class UnitTable:
 
     def to_dict(self) -> dict:
         return {k: getattr(self, k) for k in ("phone", "cls", "session", "start", "centre",
-                                              "end", "interval")}
+                                              "end", "interval", "centre_pos")}
 
 
 def make_units(sessions, interval_session, interval_start, interval_end, interval_phone,
@@ -97,7 +101,8 @@ def make_units(sessions, interval_session, interval_start, interval_end, interva
     rows = {k: [] for k in range(len(sessions))}
     for i, name in enumerate(interval_session):
         rows[by_name[str(name)]].append(i)
-    cols = {k: [] for k in ("phone", "cls", "session", "start", "centre", "end", "interval")}
+    cols = {k: [] for k in ("phone", "cls", "session", "start", "centre", "end", "interval",
+                            "centre_pos")}
     for k, s in enumerate(sessions):
         idx = rows[k]
         if not idx:
@@ -116,6 +121,8 @@ def make_units(sessions, interval_session, interval_start, interval_end, interva
             cols["centre"].append(centres[j])
             cols["end"].append(max(end, centres[j]))
             cols["interval"].append(i)
+            mid = 0.5 * (interval_start[i] + interval_end[i]) * fps
+            cols["centre_pos"].append(f0 + min(max(mid, 0.0), n - 1.0))
     return UnitTable(
         phone=np.asarray(cols["phone"], dtype=object),
         cls=np.asarray(cols["cls"], dtype=object),
@@ -124,4 +131,5 @@ def make_units(sessions, interval_session, interval_start, interval_end, interva
         centre=np.asarray(cols["centre"], dtype=np.int64),
         end=np.asarray(cols["end"], dtype=np.int64),
         interval=np.asarray(cols["interval"], dtype=np.int64),
+        centre_pos=np.asarray(cols["centre_pos"], dtype=np.float64),
     )
