@@ -96,16 +96,21 @@ def consolidate(path) -> None:
         zarr.consolidate_metadata(str(path))
 
 
-def is_corpus(path) -> bool:
-    """Whether ``path`` holds a vss corpus store."""
+def _root_attrs(path) -> dict | None:
+    """Root attributes of a vss corpus at ``path``, or None if it holds none (readable)."""
     meta = Path(path) / "zarr.json"
     if not meta.is_file():
-        return False
+        return None
     try:
         attrs = json.loads(meta.read_text()).get("attributes", {})
     except (OSError, json.JSONDecodeError):
-        return False
-    return "vss_format" in attrs
+        return None
+    return attrs if "vss_format" in attrs else None
+
+
+def is_corpus(path) -> bool:
+    """Whether ``path`` holds a vss corpus store."""
+    return _root_attrs(path) is not None
 
 
 def read_corpus_attrs(path) -> dict:
@@ -322,14 +327,8 @@ class CorpusTransaction:
 
     def _committed(self, record: dict) -> bool:
         """Whether the root attributes already hold the journal's transaction."""
-        meta = self.path / "zarr.json"
-        if not meta.is_file():
-            return False
-        try:
-            attrs = json.loads(meta.read_text()).get("attributes", {})
-        except (OSError, json.JSONDecodeError):
-            return False
-        if "vss_format" not in attrs:
+        attrs = _root_attrs(self.path)
+        if attrs is None:
             return False
         return len(attrs.get("sessions", [])) > record.get("sessions_before", 0)
 
