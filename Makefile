@@ -6,6 +6,7 @@ STAMP := $(VENV)/.installed-stamp
 .PHONY: setup demo test bench lint
 
 $(STAMP): pyproject.toml
+	@/sbin/ldconfig -p 2>/dev/null | grep -q libEGL_mesa || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 >/dev/null)
 	$(PY) -m venv $(VENV)
 	$(VENV)/bin/python -m pip install -q --upgrade pip
 	$(VENV)/bin/python -m pip install -q -e '.[test]'
@@ -17,7 +18,7 @@ demo: $(STAMP)
 	$(VENV)/bin/vss demo --workdir work/demo
 
 test: $(STAMP)
-	$(VENV)/bin/python -m pytest -n 2 -q
+	$(VENV)/bin/python -m pytest -n 2 --dist loadfile -q
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -15,7 +15,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import zarr
 
 RESULTS = Path(__file__).parent / "results" / "graph.json"
 
@@ -25,13 +24,14 @@ def main():
     ap.add_argument("--corpus", type=Path, default=Path("/tmp/vss-bench/corpus-direct-18k"))
     args = ap.parse_args()
     from vss_core.build import build, load_units
-    from vss_core.corpus import read_corpus_attrs
     from vss_core.selection import SelectionGraph, candidates, greedy_tiles, log_weights, viterbi
+    from vss_core.versions import open_stage, version_attrs
 
     rep = build(args.corpus)
-    g = zarr.open_group(str(args.corpus / "graph"), mode="r")
+    g = open_stage(args.corpus, "graph", rep.version)  # one version throughout
+    snap = version_attrs(args.corpus, rep.version)
     prob = g["prob"][:]
-    units = load_units(args.corpus, read_corpus_attrs(args.corpus))
+    units = load_units(args.corpus, snap)
     rng = np.random.default_rng(0)
     target = [str(p) for p in rng.choice(units.phone, size=100)]
     cands = candidates(target, units).units
@@ -71,7 +71,7 @@ def main():
     if build_json.exists():
         sim_s = json.loads(build_json.read_text()).get("scale", {}).get("18000", {}) \
             .get("build", {}).get("stages", {}).get("similarity")
-    out = {"frames": int(read_corpus_attrs(args.corpus)["n_frames"]), "stages": rep.stages,
+    out = {"frames": int(snap["n_frames"]), "version": rep.version, "stages": rep.stages,
            "graph_stage_s": graph_s, "similarity_stage_s_from_build_json": sim_s,
            "counts": rep.figures["graph"],
            "log_weights_once_per_graph_ms": 1000 * log_s,

@@ -1,16 +1,25 @@
-"""The same build on a dask.distributed cluster (two worker processes on loopback)."""
+"""The same build on an existing dask.distributed cluster: a real `dask scheduler` and two
+`dask worker` processes started from the command line on loopback, reached through
+`vss_core.cluster.connect(address)` as a deployment or `vss build --scheduler` does."""
 
 from __future__ import annotations
 
+import os
 import shutil
+import socket
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 import xarray as xr
 
 from vss_core.build import BuildParams, build
+from vss_core.cluster import ClusterError, connect
 from vss_core.compute import run_tasks
 from vss_core.params import PCAParams, TransitionParams, WaveletParams
+from vss_core.versions import current_version
 
 distributed = pytest.importorskip("distributed")
 
@@ -18,12 +27,39 @@ PARAMS = BuildParams(wavelet=WaveletParams(texture_levels=None), pca=PCAParams(n
                      transitions=TransitionParams(block=32))
 
 
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
 @pytest.fixture(scope="module")
 def cluster():
-    cl = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  host="127.0.0.1", dashboard_address=None)
-    yield cl
-    cl.close()
+    """Address of a scheduler with two single-threaded worker processes."""
+    bin_ = Path(sys.executable).parent
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    env = os.environ | {"PYTHONPATH": str(Path(__file__).parent)}  # tasks defined here
+    procs = [subprocess.Popen([str(bin_ / "dask"), "scheduler", "--host", "127.0.0.1",
+                               "--port", str(port), "--no-dashboard"], env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    for _ in range(2):
+        procs.append(subprocess.Popen(
+            [str(bin_ / "dask"), "worker", address, "--nthreads", "1", "--nworkers", "1",
+             "--host", "127.0.0.1", "--no-dashboard"], env=env,
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+    try:
+        with connect(address, timeout=60, min_workers=2) as client:
+            assert len(client.scheduler_info()["workers"]) == 2
+        yield address
+    finally:
+        for p in procs[::-1]:
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
 
 
 def _pid(_):
@@ -44,7 +80,7 @@ def _fails(x):
 def test_run_tasks_on_cluster(cluster):
     import os
 
-    with distributed.Client(cluster):
+    with connect(cluster):
         _run_tasks_checks()
         pids = set(run_tasks(_pid, [(i,) for i in range(6)], [1] * 6, stage="pid"))
     assert os.getpid() not in pids  # the work ran in the worker processes
@@ -68,9 +104,55 @@ def test_build_on_cluster_equals_local(tmp_path, lowrank_corpus, cluster):
     shutil.copytree(lowrank_corpus[0], local)
     shutil.copytree(lowrank_corpus[0], remote)
     build(local, PARAMS, num_workers=2)  # the local threaded scheduler
-    with distributed.Client(cluster):
+    with connect(cluster):
         build(remote, PARAMS)  # every dask computation on the cluster
     for group, var in (("similarity", "projections"), ("transitions", "P"), ("graph", "prob")):
-        a = xr.open_zarr(local, group=group)[var].values
-        b = xr.open_zarr(remote, group=group)[var].values
+        a = xr.open_zarr(local, group=f"versions/{current_version(local)}/{group}")[var].values
+        b = xr.open_zarr(remote, group=f"versions/{current_version(remote)}/{group}")[var].values
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6, err_msg=group)
+
+
+def test_incremental_build_on_cluster_equals_local(tmp_path, lowrank_corpus, cluster):
+    from conftest import LowRankSource, write_sources
+
+    local, remote = tmp_path / "local", tmp_path / "remote"
+    for path in (local, remote):
+        shutil.copytree(lowrank_corpus[0], path)
+        build(path, PARAMS, num_workers=2)
+        write_sources(path, [LowRankSource("c", 25, 7)])
+    rep = build(local, PARAMS, num_workers=2)
+    with connect(cluster):
+        rep_remote = build(remote, PARAMS)  # projection, new P chunks and graph rows remotely
+    assert rep.mode == rep_remote.mode == "incremental"
+    assert rep_remote.stages == {"similarity": "incremental", "transitions": "incremental",
+                                 "graph": "incremental"}
+    for group, var in (("similarity", "projections"), ("transitions", "P"), ("graph", "prob")):
+        a = xr.open_zarr(local, group=f"versions/{current_version(local)}/{group}")[var].values
+        b = xr.open_zarr(remote, group=f"versions/{current_version(remote)}/{group}")[var].values
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6, err_msg=group)
+
+
+def test_vss_ingest_and_build_scheduler_option_run_on_the_cluster(tmp_path, cluster):
+    from typer.testing import CliRunner
+
+    from vss_core.cli import app
+    from vss_core.rig_capture import write_capture_set
+    from vss_core.rig_speech import RigParams
+
+    caps, path = tmp_path / "caps", tmp_path / "c.zarr"
+    write_capture_set(caps, n_sessions=2, sentences_per_session=1, seed=2,
+                      params=RigParams(depth_shape=(40, 40), texture_shape=(64, 64)))
+    runner = CliRunner()
+    res = runner.invoke(app, ["ingest", str(caps), "--corpus", str(path), "--scheduler", cluster])
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(app, ["build", "--corpus", str(path), "--components", "5",
+                              "--scheduler", cluster])
+    assert res.exit_code == 0, res.output
+    assert f"dask cluster {cluster} (2 workers, 2 threads)" in res.output
+    assert current_version(path) == "v0001"
+
+
+def test_unreachable_scheduler_is_a_clear_error(tmp_path):
+    with pytest.raises(ClusterError, match="cannot reach the dask scheduler at 'tcp://127.0.0.1:9'"):
+        with connect("tcp://127.0.0.1:9", timeout=2):
+            pass

@@ -18,6 +18,8 @@ from .errors import IngestError, VSSError
 
 __all__ = ["app", "main"]
 
+DEMO_TEXT = "Thank you for the warm welcome, my friends. Shall we begin?"
+
 app = typer.Typer(
     help="vss: visual speech synthesis from captured 3D video (Edge & Hilton).\n\n"
     "Typical use: 'vss synth-captures' (or your own captures) -> 'vss ingest' -> "
@@ -120,6 +122,8 @@ def ingest(
     workers: int = typer.Option(None, help="Parallel decode threads (default: all CPUs)."),
     verbose: bool = typer.Option(False, "--verbose", "-v", help="Log each session's "
                                  "progress and rejections as they happen."),
+    scheduler: str = typer.Option(None, help="Address of a dask.distributed scheduler "
+                                  "(tcp://HOST:PORT) to run on instead of this machine."),
 ):
     """Append every capture session the corpus does not hold yet (idempotent).
 
@@ -130,9 +134,12 @@ def ingest(
 
     _setup_logging(verbose)
     params = IngestParams(**({"frames_per_chunk": frames_per_chunk} if frames_per_chunk else {}))
+    from .cluster import connect
+
     try:
-        report = run_ingest(captures, corpus, params, progress=ProgressPrinter(),
-                            num_workers=workers, raise_on_failure=False)
+        with connect(scheduler):
+            report = run_ingest(captures, corpus, params, progress=ProgressPrinter(),
+                                num_workers=workers, raise_on_failure=False)
     except VSSError as err:
         _fail(err)
     for name in report.changed:
@@ -154,30 +161,47 @@ def build(
     texture_weight: float = typer.Option(1.0, help="Share of the metric given to texture."),
     power_iterations: int = typer.Option(0, help="Extra covariance passes of the randomized "
                                          "PCA (one read of the frames each)."),
-    force: bool = typer.Option(False, help="Recompute stages even if unchanged."),
+    force: bool = typer.Option(False, help="Recompute every stage from scratch."),
+    full: bool = typer.Option(False, "--full", help="Refit the metric (basis and sigma) "
+                              "instead of adding new sessions incrementally."),
+    drift_threshold: float = typer.Option(2.0, help="Refit when the new frames' drift "
+                                          "against the kept basis exceeds this."),
     workers: int = typer.Option(None, help="Parallel threads (default: all CPUs)."),
+    scheduler: str = typer.Option(None, help="Address of a dask.distributed scheduler "
+                                  "(tcp://HOST:PORT) to run on instead of this machine."),
 ):
-    """Build the similarity metric and the unit graph (unchanged stages are skipped).
+    """Build the similarity metric and the unit graph as a new corpus version.
 
     Haar wavelets, 3x3x3 median on the finest level, hierarchical streaming PCA, the
-    blockwise transition matrix, and the unit graph.
+    blockwise transition matrix, and the unit graph.  The version is published
+    atomically (versions/<id>, pointer versions/CURRENT); readers keep the previous one
+    until then, and a killed build resumes its finished stages on the next run.
 
-    Unchanged stages are skipped; pictures and a report go to <corpus>.report/.
+    New sessions are added incrementally on the kept metric unless --full or the drift
+    says otherwise; unchanged stages are linked, and with nothing new nothing is
+    published.  Pictures and a report go to <corpus>.report/.
     """
     from .build import BuildParams
     from .build import build as run_build
-    from .params import PCAParams
+    from .cluster import connect, describe
+    from .params import IncrementalParams, PCAParams
 
-    params = BuildParams(pca=PCAParams(n_components=components, depth_weight=depth_weight,
-                                       texture_weight=texture_weight,
-                                       power_iterations=power_iterations))
     try:
-        rep = run_build(corpus, params, force=force, progress=ProgressPrinter(),
-                        num_workers=workers)
-    except VSSError as err:
+        params = BuildParams(pca=PCAParams(n_components=components, depth_weight=depth_weight,
+                                           texture_weight=texture_weight,
+                                           power_iterations=power_iterations),
+                             incremental=IncrementalParams(drift_threshold=drift_threshold))
+        with connect(scheduler) as client:
+            typer.echo(f"dask runs on the {describe(client)}")
+            rep = run_build(corpus, params, force=force, full=full,
+                            progress=ProgressPrinter(), num_workers=workers)
+    except (VSSError, ValueError) as err:
         _fail(err)
+    drift = "" if rep.drift is None else f", drift {rep.drift:.3f}"
+    typer.echo(f"version {rep.version}: {rep.mode} ({rep.reason}); {rep.frames_added} frames "
+               f"added{drift}")
     for stage, what in rep.stages.items():
-        typer.echo(f"{stage:12s} {what:9s} {rep.seconds[stage]:7.1f} s")
+        typer.echo(f"{stage:12s} {what:11s} {rep.seconds[stage]:7.1f} s")
     typer.echo(f"basis: {rep.figures['n_components']} components explain "
                f"{100 * rep.figures['explained']:.1f} % of the weighted variance")
     c = rep.figures["graph"]
@@ -191,21 +215,124 @@ def info(
     corpus: Path = typer.Option(..., help="Corpus store."),
     preview: Path = typer.Option(None, help="Also write a contact-sheet PNG of the corpus."),
 ):
-    """Summarise a corpus: sessions, frames, duration, phones, size on disk."""
+    """Summarise a corpus: sessions, frames, duration, phones, size on disk, and its built
+    versions (the current one marked *)."""
     from .corpus import open_corpus
     from .report import corpus_summary
+    from .versions import current_version, list_versions, version_attrs
 
     try:
         ds = open_corpus(corpus)
     except VSSError as err:
         _fail(err)
     typer.echo(corpus_summary(ds, corpus))
-    built = [s for s in ("similarity", "transitions", "graph") if (corpus / s / "zarr.json").exists()]
-    typer.echo(f"  built      {', '.join(built) if built else 'nothing yet (run vss build)'}")
+    cur = current_version(corpus)
+    if cur is None:
+        typer.echo("  built      nothing yet (run vss build)")
+    else:
+        v = version_attrs(corpus, cur)
+        drift = "" if v.get("drift") is None else f", drift {v['drift']:.3f}"
+        typer.echo(f"  version    {cur} (current): {v['mode']} build of {v['n_frames']} frames "
+                   f"in {len(v['sessions'])} sessions at {v['created']}; metric fit in "
+                   f"{v['metric']['version']}{drift}")
+        for name in list_versions(corpus):
+            a = version_attrs(corpus, name)
+            typer.echo(f"  versions   {name}{' *' if name == cur else '  '} {a['mode']:11s} "
+                       f"{a['n_frames']:7d} frames  {a['created']}")
     if preview is not None:
         from .preview import contact_sheet
         contact_sheet(ds, preview)
         typer.echo(f"contact sheet: {preview}")
+
+
+@app.command()
+def synthesize(
+    corpus: Path = typer.Option(..., help="A built corpus ('vss build')."),
+    out: Path = typer.Option(..., help="Output folder (must not exist or be empty, unless "
+                             "--overwrite; never inside the corpus)."),
+    phones: Path = typer.Option(None, help="Target phones with timings: .TextGrid (tier "
+                                "'phones') or HTK .lab."),
+    text: str = typer.Option(None, help="Target as English text instead: CMUdict "
+                             "pronunciations, durations from the corpus."),
+    audio: Path = typer.Option(None, help="WAV to mux into the preview (the corpus's "
+                               "sample rate; at least as long as the phones)."),
+    phone_set: str = typer.Option("arpabet", help="Spelling of --phones: arpabet or ipa."),
+    method: str = typer.Option("viterbi", help="Unit selection: viterbi, greedy or random."),
+    version: str = typer.Option(None, help="Corpus version (default: the current one)."),
+    seed: int = typer.Option(0, help="Seed of the head motion (and of --method random)."),
+    head_motion: float = typer.Option(3.0, help="Largest head rotation, degrees (0: none)."),
+    overwrite: bool = typer.Option(False, help="Replace an existing output folder."),
+    frames: bool = typer.Option(True, help="Write frames/<n>.exr."),
+    preview: bool = typer.Option(True, help="Render preview.mp4 and contact_sheet.png."),
+):
+    """Synthesise a talking face for a phone sequence (or text) from a built corpus.
+
+    Writes frames/<n>.exr (depth Z + RGB of each played-back frame), manifest.csv
+    (which captured frame every output frame shows), preview.mp4 (3D render with head
+    motion and the audio) and contact_sheet.png."""
+    from .output import synthesize as run_synthesize
+    from .params import RenderParams
+    from .targets import (
+        check_audio,
+        expected_sample_rate,
+        phone_durations,
+        read_target,
+        text_target,
+    )
+    from .versions import version_attrs
+
+    if (phones is None) == (text is None):
+        _fail(ValueError("give exactly one of --phones FILE and --text \"...\""), 2)
+    try:
+        snap = version_attrs(corpus, version)
+        target = read_target(phones, phone_set) if phones is not None else \
+            text_target(text, phone_durations(corpus, snap["n_intervals"]))
+        if audio is not None:
+            check_audio(audio, target, expected_sample_rate(snap["sessions"]), snap["fps"])
+        typer.echo(f"target: {len(target)} phones, {target.last_end:.2f} s ({target.source})")
+        res = run_synthesize(corpus, target, out, audio=audio, method=method, version=version,
+                             render=RenderParams(head_motion_deg=head_motion), seed=seed,
+                             overwrite=overwrite, frames=frames, preview=preview,
+                             progress=ProgressPrinter())
+    except (VSSError, ValueError) as err:
+        _fail(err)
+    for pos, want, used in res.substitutions:
+        typer.secho(f"warning: target phone {pos} /{want}/ is not in the corpus; used the "
+                    f"nearest viseme class /{used}/", fg=typer.colors.YELLOW, err=True)
+    joins = sum(r["jump"] for r in res.plan.rows)
+    typer.echo(f"{res.n_frames} frames ({res.duration:.2f} s), {len(res.plan.path)} units, "
+               f"{joins} joins, in {res.seconds['total']:.1f} s "
+               f"({res.duration / res.seconds['total']:.2f}x real time)")
+    typer.echo(f"outputs in {res.out}:")
+    for name, path in res.files.items():
+        typer.echo(f"  {name:14s} {path}")
+
+
+@app.command()
+def evaluate(
+    corpus: Path = typer.Option(..., help="A built corpus."),
+    k: int = typer.Option(12, help="Captured sentences to leave out and resynthesise."),
+    out: Path = typer.Option(None, help="Folder for evaluation.md/.json/.png "
+                             "(default: <corpus>.report)."),
+    version: str = typer.Option(None, help="Corpus version (default: the current one)."),
+    min_pause: float = typer.Option(0.25, help="Shortest silence (s) between sentences."),
+    seed: int = typer.Option(0, help="Seed of the random baseline."),
+):
+    """Leave-one-sentence-out resynthesis: Viterbi vs greedy tiles vs random units.
+
+    Each of K captured sentences is synthesised from the rest of the corpus with its own
+    phone timings and compared frame by frame with the capture (similarity-space error,
+    mouth texture RMSE, depth RMSE, joins per second, mean join cost)."""
+    from .evaluate import evaluate as run_evaluate
+    from .evaluate import markdown
+
+    try:
+        res = run_evaluate(corpus, k=k, out=out, version=version, min_pause_s=min_pause,
+                           seed=seed, progress=ProgressPrinter())
+    except VSSError as err:
+        _fail(err)
+    typer.echo(markdown(res))
+    typer.echo("written: " + ", ".join(res["files"].values()))
 
 
 @app.command()
@@ -214,50 +341,71 @@ def demo(
     sessions: int = typer.Option(4, help="Synthetic capture sessions."),
     sentences: int = typer.Option(5, help="Sentences per session."),
     seed: int = typer.Option(0),
+    text: str = typer.Option(DEMO_TEXT, help="What the synthesised face says."),
 ):
     """The main job on the built-in synthetic captures (re-running reuses what is there).
 
     Generates a capture set, ingests it, builds the similarity metric and the unit graph,
-    and draws the pictures."""
+    synthesises an utterance (EXR frames, manifest, 3D preview video) and evaluates
+    Viterbi selection against the baselines."""
     from .build import build as run_build
     from .corpus import open_corpus
+    from .evaluate import evaluate as run_evaluate
+    from .evaluate import markdown
     from .ingest import ingest as run_ingest
+    from .output import synthesize as run_synthesize
     from .preview import contact_sheet
     from .report import corpus_summary
     from .rig_capture import write_capture_set
+    from .targets import phone_durations, text_target
+    from .versions import version_attrs
 
     captures, corpus = workdir / "captures", workdir / "corpus.zarr"
+    synth_out, eval_out = workdir / "synthesis", workdir / "evaluation"
     show = ProgressPrinter()
     t0 = time.perf_counter()
     try:
         if captures.exists() and any(captures.iterdir()):
-            typer.echo(f"[1/4] captures exist in {captures}; reusing them")
+            typer.echo(f"[1/6] captures exist in {captures}; reusing them")
         else:
-            typer.echo(f"[1/4] rendering {sessions} synthetic capture sessions -> {captures}")
+            typer.echo(f"[1/6] rendering {sessions} synthetic capture sessions -> {captures}")
             write_capture_set(captures, n_sessions=sessions, sentences_per_session=sentences,
                               seed=seed, progress=show)
-        typer.echo(f"[2/4] ingesting -> {corpus}")
+        typer.echo(f"[2/6] ingesting -> {corpus}")
         report = run_ingest(captures, corpus, progress=show)
         typer.echo(f"      {len(report.added)} new session(s), {report.frames_added} frames "
                    f"({report.fps:.1f} frames/s), {len(report.skipped)} already ingested")
-        typer.echo("[3/4] building the similarity metric")
+        typer.echo("[3/6] building the similarity metric and the unit graph")
         rep = run_build(corpus, progress=show)
         for stage, what in rep.stages.items():
-            typer.echo(f"      {stage:12s} {what:9s} {rep.seconds[stage]:7.1f} s")
-        typer.echo(f"      basis: {rep.figures['n_components']} components explain "
+            typer.echo(f"      {stage:12s} {what:11s} {rep.seconds[stage]:7.1f} s")
+        typer.echo(f"      version {rep.version} ({rep.mode}); basis: "
+                   f"{rep.figures['n_components']} components explain "
                    f"{100 * rep.figures['explained']:.1f} % of the weighted variance")
         ds = open_corpus(corpus)
         sheet = workdir / "corpus_contact_sheet.png"
-        typer.echo("[4/4] summary and contact sheet")
+        typer.echo("[4/6] summary and contact sheet")
         contact_sheet(ds, sheet)
         typer.echo(corpus_summary(ds, corpus))
+        typer.echo(f"[5/6] synthesising {text!r} -> {synth_out}")
+        target = text_target(text, phone_durations(corpus, version_attrs(corpus)["n_intervals"]))
+        res = run_synthesize(corpus, target, synth_out, overwrite=True, progress=show)
+        typer.echo(f"      {res.n_frames} frames ({res.duration:.2f} s) in "
+                   f"{res.seconds['total']:.1f} s")
+        typer.echo("[6/6] leave-one-sentence-out evaluation: viterbi vs greedy vs random")
+        ev = run_evaluate(corpus, k=8, out=eval_out, progress=show)
+        typer.echo(markdown(ev))
     except (VSSError, FileExistsError) as err:
         _fail(err)
     pics = "\n".join(f"  picture        {p}" for p in rep.pictures)
     typer.echo(f"\ndone in {time.perf_counter() - t0:.1f} s.  Outputs:\n"
                f"  captures       {captures}\n  corpus         {corpus}  "
-               f"(xarray.open_zarr('{corpus}'))\n  contact sheet  {sheet}\n{pics}\n"
-               f"  build report   {rep.pictures[0].parent / 'build_report.md'}")
+               f"(version {rep.version}; xarray.open_zarr('{corpus}'))\n"
+               f"  contact sheet  {sheet}\n{pics}\n"
+               f"  build report   {rep.pictures[0].parent / 'build_report.md'}\n"
+               f"  synthesis      {synth_out}/  (preview.mp4, contact_sheet.png, "
+               f"manifest.csv, frames/*.exr)\n"
+               f"  evaluation     {ev['files']['markdown']}  (+ .json, .png)")
 
 
 def main():  # pragma: no cover - console entry point

@@ -64,6 +64,7 @@ def _no_consolidated_warning():
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="Consolidated metadata is currently not part")
         warnings.filterwarnings("ignore", message="Object at .vss-")
+        warnings.filterwarnings("ignore", message="Object at (versions/)?[.]?CURRENT")  # versions.py
         yield
 
 

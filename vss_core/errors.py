@@ -8,6 +8,7 @@ file, the value that was found and what was expected.
 from __future__ import annotations
 
 __all__ = [
+    "SynthesisInputError",
     "VSSError",
     "CaptureFormatError",
     "LabelError",
@@ -15,6 +16,7 @@ __all__ = [
     "CorpusError",
     "CorpusMismatchError",
     "CorpusLockedError",
+    "CorpusVersionError",
     "IngestError",
     "MedianInputError",
 ]
@@ -60,6 +62,10 @@ class CorpusMismatchError(CorpusError):
     """A session that cannot join a corpus (other fps or frame size)."""
 
 
+class CorpusVersionError(CorpusError):
+    """A corpus version that does not exist (the message lists the available ones)."""
+
+
 class CorpusLockedError(VSSError, RuntimeError):
     """Another process holds the corpus write lock."""
 
@@ -83,3 +89,8 @@ class IngestError(VSSError, RuntimeError):
 
 class MedianInputError(VSSError, ValueError):
     """An array handed to the median filter has the wrong shape, dtype or values."""
+
+
+class SynthesisInputError(VSSError, ValueError):
+    """A synthesis request that cannot be served as given: a target, audio or output
+    folder that is unreadable, inconsistent or in the way."""

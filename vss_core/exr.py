@@ -20,6 +20,8 @@ __all__ = [
     "read_texture",
     "write_depth",
     "write_texture",
+    "write_frame",
+    "read_frame",
     "exr_size",
 ]
 
@@ -169,3 +171,62 @@ def write_texture(path, texture: np.ndarray, *, half: bool = True) -> None:
     dt = np.float16 if half else np.float32
     chans = {c: np.ascontiguousarray(texture[..., i], dtype=dt) for i, c in enumerate("RGB")}
     OpenEXR.File(_header(), chans, num_threads=1).write(str(path))
+
+
+def write_frame(path, depth: np.ndarray, texture: np.ndarray, *, half: bool = True) -> None:
+    """Write one synthesised frame as a two-part EXR: part ``depth`` (channel ``Z``,
+    FLOAT) and part ``texture`` (channels ``R``, ``G``, ``B``).
+
+    OpenEXR requires the parts of one file to share a display window: both use the
+    texture's; the depth part's data window is its own (smaller) size, and both
+    cover the same field of view (as in the capture).
+
+    Parameters
+    ----------
+    path : path-like
+    depth : (H, W) float
+        Millimetres, NaN where there is no surface.
+    texture : (TH, TW, 3) float
+        Linear RGB.
+    half : bool
+        Texture as HALF (default) instead of FLOAT.
+    """
+    th, tw = texture.shape[:2]
+    display = (np.zeros(2, np.int32), np.array([tw - 1, th - 1], np.int32))
+    dt = np.float16 if half else np.float32
+    parts = [
+        OpenEXR.Part(_header() | {"name": "depth", "displayWindow": display},
+                     {"Z": np.ascontiguousarray(depth, dtype=np.float32)}),
+        OpenEXR.Part(_header() | {"name": "texture", "displayWindow": display},
+                     {c: np.ascontiguousarray(texture[..., i], dtype=dt)
+                      for i, c in enumerate("RGB")}),
+    ]
+    OpenEXR.File(parts).write(str(path))
+
+
+def read_frame(path) -> tuple[np.ndarray, np.ndarray]:
+    """Read a frame written by :func:`write_frame`.
+
+    Returns
+    -------
+    depth : (H, W) float32
+    texture : (TH, TW, 3) float32
+
+    Raises
+    ------
+    CaptureFormatError
+        Unreadable file, or no ``depth``/``texture`` parts with the expected channels.
+    """
+    path = Path(path)
+    try:
+        exr = OpenEXR.File(str(path), separate_channels=True)
+        parts = {p.name(): p.channels for p in exr.parts}
+    except Exception as err:
+        raise CaptureFormatError(f"{path}: not a readable OpenEXR file ({err})",
+                                 path=str(path)) from None
+    if "depth" not in parts or "texture" not in parts:
+        raise CaptureFormatError(f"{path}: parts {sorted(parts)}; expected 'depth' and "
+                                 "'texture'", path=str(path))
+    depth = parts["depth"]["Z"].pixels.astype(np.float32)
+    tex = np.stack([parts["texture"][c].pixels for c in "RGB"], axis=-1).astype(np.float32)
+    return depth, tex

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
 
-__all__ = ["IngestParams", "WaveletParams", "PCAParams", "TransitionParams", "GraphParams"]
+__all__ = ["IngestParams", "WaveletParams", "PCAParams", "TransitionParams", "GraphParams",
+           "IncrementalParams"]
 
 _CODECS = ("zstd", "blosc-lz4", "none")
 
@@ -207,3 +208,158 @@ class GraphParams(_Params):
             raise ValueError(f"min_prob is {self.min_prob!r}; expected 0 <= min_prob < 1")
         if not isinstance(self.block_units, int) or self.block_units < 1:
             raise ValueError(f"block_units is {self.block_units!r}; expected an integer >= 1")
+
+
+@dataclass(frozen=True)
+class IncrementalParams(_Params):
+    """When a build may extend the current version instead of refitting the metric.
+
+    "The metric" is the similarity basis (per-block means and components, the global
+    components, the modality scale, the depth fill) together with the transition
+    sigma.  An incremental build keeps both and only projects the new sessions'
+    frames; a full build (``full=True``, or a drift above the threshold) refits both.
+
+    Attributes
+    ----------
+    drift_threshold : float
+        Refit when the drift exceeds this.  The drift is the fraction of the new
+        frames' weighted variance (about the basis's means) that the kept basis
+        leaves unexplained, divided by the same fraction for the frames the basis
+        was fit on (``1 - explained``): about 1 for frames like the old ones, larger
+        for frames the basis describes poorly.  Measured: a new session of the same
+        synthetic speaker drifts 1.3 (tests) to 1.6 (2,000-frame rig corpus); a session
+        of mostly unseen noise 10 to 28.
+    """
+
+    drift_threshold: float = 2.0
+
+    def __post_init__(self):
+        v = self.drift_threshold
+        if isinstance(v, bool) or not isinstance(v, int | float) or not v > 0:
+            raise ValueError(f"drift_threshold is {v!r}; expected a number > 0")
+
+
+@dataclass(frozen=True)
+class RenderParams(_Params):
+    """How a face (depth map + texture) is rendered into video frames.
+
+    Coordinates follow the capture camera: ``x`` to the right, ``y`` down, depth
+    (``z``) away from the camera, in mm; the depth map's rows and columns cover
+    ``field_mm`` centred on the optical axis.
+
+    Attributes
+    ----------
+    width, height : int
+        Output frame size in pixels: even (yuv420p), 16..4096.  Multiples of 16
+        avoid a rescale by the H.264 encoder.
+    field_mm : (float, float)
+        Field of view (rows, cols) in mm covered by both the depth map and the
+        texture (:data:`vss_core.rig_face.FIELD_MM`).
+    head_motion_deg : float
+        Bound on the added head rotation, degrees per axis
+        (:func:`vss_core.headmotion.head_motion`), 0..20.
+    head_radius_mm : float
+        The rotation centre lies this far behind the median face depth, on the
+        optical axis.
+    light_dir : (float, float, float)
+        Direction towards the light: x right, y down, z towards the camera (the
+        convention of :func:`vss_core.preview.shade_depth`).  Normalised on
+        construction; must not be zero.
+    ambient, diffuse : float
+        Lambert lighting ``albedo * (ambient + diffuse * max(n . l, 0))``, each >= 0.
+    background : float
+        Grey of the background as displayed (sRGB-encoded), 0..1.
+    fov_deg : float
+        Vertical field of view of the perspective camera, degrees (1..120).  The
+        default 24 frames the 200 mm field at 550 mm with a margin.
+    camera_offset_mm : float
+        The virtual camera sits this far behind the capture camera, on the optical
+        axis (0: the capture camera itself), >= 0.
+    mesh_step : int
+        Depth pixels between mesh vertices, 1..8.  Shading (normals) and the outline
+        of the surface are per depth pixel whatever the step; the mesh only places
+        the surface in space.  2 renders about four times faster than 1 on Mesa's
+        llvmpipe, whose cost is per triangle.
+    normal_smooth_px : float
+        Gaussian sigma (depth pixels) of the NaN-aware smoothing of the depth before
+        its normals are taken, 0..10 (0: none).  Sensor noise of 0.4 mm on a 1 mm
+        grid tilts raw normals by ~15 degrees.
+    msaa : int
+        Multisample anti-aliasing samples: 0 (off), 2, 4 or 8.  The outline is
+        anti-aliased without it; multisampling smooths only occlusion edges inside
+        the face and doubles the cost on llvmpipe.
+    """
+
+    width: int = 480
+    height: int = 480
+    field_mm: tuple = (200.0, 200.0)
+    head_motion_deg: float = 3.0
+    head_radius_mm: float = 90.0
+    light_dir: tuple = (-0.35, -0.45, 1.0)
+    ambient: float = 0.3
+    diffuse: float = 0.8
+    background: float = 0.2
+    fov_deg: float = 24.0
+    camera_offset_mm: float = 0.0
+    mesh_step: int = 2
+    normal_smooth_px: float = 1.0
+    msaa: int = 0
+
+    def __post_init__(self):
+        import math
+
+        set_ = object.__setattr__
+        for name in ("width", "height"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not 16 <= v <= 4096 or v % 2:
+                raise ValueError(f"RenderParams.{name} is {v!r}; expected an even integer "
+                                 "16..4096")
+
+        def number(name, v):
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise ValueError(f"RenderParams.{name} is {v!r}; expected a finite number")
+            return float(v)
+
+        def vector(name, n):
+            v = getattr(self, name)
+            try:
+                out = tuple(number(name, x) for x in v)
+            except TypeError:
+                out = ()
+            if len(out) != n:
+                raise ValueError(f"RenderParams.{name} is {v!r}; expected {n} numbers")
+            return out
+
+        field = vector("field_mm", 2)
+        if min(field) <= 0:
+            raise ValueError(f"RenderParams.field_mm is {self.field_mm!r}; expected sizes > 0")
+        set_(self, "field_mm", field)
+        light = vector("light_dir", 3)
+        norm = math.sqrt(sum(x * x for x in light))
+        if norm == 0:
+            raise ValueError("RenderParams.light_dir is (0, 0, 0); expected a direction")
+        set_(self, "light_dir", tuple(x / norm for x in light))
+        limits = {  # name: (low, high, low inclusive)
+            "head_motion_deg": (0.0, 20.0, True),
+            "head_radius_mm": (0.0, 1000.0, True),
+            "ambient": (0.0, 10.0, True),
+            "diffuse": (0.0, 10.0, True),
+            "background": (0.0, 1.0, True),
+            "fov_deg": (1.0, 120.0, True),
+            "camera_offset_mm": (0.0, 1e5, True),
+            "normal_smooth_px": (0.0, 10.0, True),
+        }
+        for name, (lo, hi, incl) in limits.items():
+            v = number(name, getattr(self, name))
+            if not ((lo <= v if incl else lo < v) and v <= hi):
+                raise ValueError(f"RenderParams.{name} is {v!r}; expected "
+                                 f"{lo} {'<=' if incl else '<'} {name} <= {hi}")
+            set_(self, name, v)
+        v = self.mesh_step
+        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 8:
+            raise ValueError(f"RenderParams.mesh_step is {v!r}; expected an integer 1..8")
+        if isinstance(self.msaa, bool) or self.msaa not in (0, 2, 4, 8):
+            raise ValueError(f"RenderParams.msaa is {self.msaa!r}; expected 0, 2, 4 or 8")
+
+
+__all__ += ["RenderParams"]

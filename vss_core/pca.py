@@ -43,7 +43,8 @@ from .features import (
 )
 from .params import PCAParams, WaveletParams
 
-__all__ = ["BlockPCA", "HierarchicalPCA", "fit_hierarchical_pca", "select_basis"]
+__all__ = ["BlockPCA", "HierarchicalPCA", "SimilarityBasis", "fit_hierarchical_pca",
+           "project_frames", "select_basis"]
 
 _SPAN = 64  # frames per task (~0.5 GB of float32 coefficients at full resolution)
 
@@ -97,6 +98,8 @@ class HierarchicalPCA:
     projections : (F, n_components) float32
         Weighted coordinates of every frame in the basis; the metric is L2 here.
     depth_fill : (H, W) float32
+    score_mean : (sum k,) float64
+        Mean of the weighted block scores (subtracted before the global level).
     """
 
     blocks: list
@@ -107,6 +110,7 @@ class HierarchicalPCA:
     modality_scale: dict
     projections: np.ndarray
     depth_fill: np.ndarray
+    score_mean: np.ndarray | None = None
 
 
 # -- the passes ----------------------------------------------------------------
@@ -310,7 +314,8 @@ def select_basis(blocks: list, params: PCAParams, depth_fill=None) -> Hierarchic
     index = [(b.block.name, j) for b in blocks for j in range(b.projections.shape[1])]
     z = np.concatenate([b.projections.astype(np.float64) * np.sqrt(scale[b.block.modality])
                         for b in blocks], axis=1)
-    z -= z.mean(axis=0)
+    zmean = z.mean(axis=0)
+    z -= zmean
     n = len(z)
     evals, evecs = np.linalg.eigh(z.T @ z / (n - 1))
     order = np.argsort(evals)[::-1]
@@ -332,4 +337,134 @@ def select_basis(blocks: list, params: PCAParams, depth_fill=None) -> Hierarchic
         modality_scale=scale,
         projections=(z @ w).astype(np.float32),
         depth_fill=depth_fill,
+        score_mean=zmean,
     )
+
+
+# -- projecting frames on a kept basis (incremental builds) ----------------------------
+
+@dataclass
+class SimilarityBasis:
+    """A stored similarity basis: what projecting further frames needs.
+
+    Together with the transition sigma this is "the metric" an incremental build
+    keeps (see :mod:`vss_core.build`).
+
+    Attributes
+    ----------
+    blocks : list of Block
+    means : dict of str to (D,) float32
+        Per-block mean of the frames the basis was fit on.
+    components : dict of str to (k, D) float32
+        Per-block components (orthonormal rows).
+    modality_scale : dict of str to float
+    score_mean : (sum k,) float64
+        Mean of the weighted block scores of the fit frames.
+    global_components : (sum k, K) float32
+    depth_fill : (H, W) float32
+    unexplained : float
+        Fraction of the fit frames' weighted variance the basis leaves unexplained
+        (``1 - explained``).
+    """
+
+    blocks: list
+    means: dict
+    components: dict
+    modality_scale: dict
+    score_mean: np.ndarray
+    global_components: np.ndarray
+    depth_fill: np.ndarray
+    unexplained: float
+
+
+def _groups(block: Block) -> int:
+    """Feature groups ``G`` of a block (sub-band x channel; channels for the approximation)."""
+    channels = 1 if block.modality == "depth" else 3
+    return channels if block.level == 0 else 3 * channels
+
+
+def _project_task(depth_arr, texture_arr, fill, span, wparams, mats, centres):
+    """One span: raw block coordinates ``X C^T`` (n, k) and sums of ``|x - mean|^2``."""
+    lo, hi, slo, shi = span
+    feats = span_features(depth_arr, texture_arr, fill, lo, hi, slo, shi, wparams)
+    coords, ss = {}, {}
+    for name in list(feats):
+        x = feats.pop(name)
+        g, n, m = x.shape
+        v, mu = mats[name], centres[name]
+        y = np.zeros((n, v.shape[-1]), dtype=np.float32)
+        s2 = 0.0
+        for k in range(g):
+            y += x[k] @ v[k]
+            dev = (x[k] - mu[k]).reshape(-1)
+            s2 += float(np.dot(dev, dev))
+        coords[name] = y.astype(np.float64)
+        ss[name] = s2
+        del x
+    return lo, coords, ss
+
+
+def project_frames(corpus, basis: SimilarityBasis, sessions, wparams: WaveletParams | None = None,
+                   *, progress: Callable[[Progress], None] | None = None,
+                   num_workers: int | None = None) -> tuple[np.ndarray, float]:
+    """Weighted coordinates of some sessions' frames in a kept similarity basis.
+
+    One streaming pass over those frames only (wavelets, median, block products);
+    sessions are whole, so the temporal median sees exactly what a full build sees.
+    The arithmetic is that of the fit's last pass, so the coordinates agree with a
+    fit's own to float32 rounding.
+
+    Parameters
+    ----------
+    corpus : path-like
+    basis : SimilarityBasis
+    sessions : list of dict
+        Corpus session records, contiguous in frame order.
+    wparams : WaveletParams, optional
+        Those the basis was fit with.
+
+    Returns
+    -------
+    projections : (n, K) float32
+        Frames ``sessions[0]["frame_start"]`` onwards, in order.
+    unexplained : float
+        Fraction of these frames' weighted variance about the basis's means that the
+        basis leaves unexplained (compare ``basis.unexplained``).
+    """
+    import zarr
+
+    wparams = wparams or WaveletParams()
+    depth_arr = zarr.open_array(f"{corpus}/depth", mode="r")
+    texture_arr = zarr.open_array(f"{corpus}/texture", mode="r")
+    f0 = int(sessions[0]["frame_start"])
+    n = sum(int(s["n_frames"]) for s in sessions)
+    spans = session_spans(sessions, _SPAN)
+    mats, centres, offset = {}, {}, {}
+    for b in basis.blocks:
+        c = basis.components[b.name]
+        g = _groups(b)
+        mats[b.name] = np.ascontiguousarray(c.T).reshape(g, b.size // g, c.shape[0])
+        centres[b.name] = basis.means[b.name].reshape(g, b.size // g)
+        offset[b.name] = basis.means[b.name].astype(np.float64) @ c.T.astype(np.float64)
+    rows = {b.name: np.zeros((n, basis.components[b.name].shape[0])) for b in basis.blocks}
+    ss = dict.fromkeys(rows, 0.0)
+
+    def put(_, r):
+        lo, coords, s2 = r
+        for name, y in coords.items():
+            rows[name][lo - f0:lo - f0 + len(y)] = y
+            ss[name] += s2[name]
+
+    run_tasks(_project_task, [(depth_arr, texture_arr, basis.depth_fill, sp, wparams, mats,
+                               centres) for sp in spans],
+              [hi - lo for lo, hi, _, _ in spans], stage="projection", progress=progress,
+              num_workers=num_workers, combine=put)
+    scale = basis.modality_scale
+    z = np.concatenate([(rows[b.name] - offset[b.name]) * np.sqrt(scale[b.modality])
+                        for b in basis.blocks], axis=1)
+    rows.clear()
+    z -= basis.score_mean
+    y = z @ basis.global_components.astype(np.float64)
+    total = sum(scale[b.modality] * ss[b.name] for b in basis.blocks)
+    unexplained = max(0.0, 1.0 - float((y * y).sum()) / total) if total > 0 else 0.0
+    return y.astype(np.float32), unexplained

@@ -9,7 +9,7 @@ import numpy as np
 
 from .phones import inventory
 
-__all__ = ["corpus_summary", "store_bytes"]
+__all__ = ["corpus_summary", "store_bytes", "build_markdown"]
 
 
 def store_bytes(path) -> int:
@@ -61,4 +61,59 @@ def corpus_summary(ds, path=None) -> str:
     if durations.size:
         lines.append(f"  phone dur  median {1000 * np.median(durations):.0f} ms, "
                      f"min {1000 * durations.min():.0f} ms (speech only)")
+    return "\n".join(lines)
+
+
+def build_markdown(rep, sim: dict, tr: dict, gr: dict) -> str:
+    """The Markdown build report.
+
+    Parameters
+    ----------
+    rep : vss_core.build.BuildReport
+    sim, tr, gr : dict
+        Attributes of the version's ``similarity``, ``transitions`` and ``graph`` groups.
+    """
+    f = rep.figures
+    drift = "-" if rep.drift is None else f"{rep.drift:.3f}"
+    lines = [f"# Build report: {rep.corpus}", "",
+             f"{f['frames']} frames in {f['sessions']} sessions.", "",
+             f"Version **{rep.version}**, mode **{rep.mode}** ({rep.reason}); "
+             f"{rep.frames_added} frames added since the previous version; metric (basis "
+             f"and sigma) fit in {rep.metric_from} on {sim.get('n_fit_frames', '?')} frames; "
+             f"drift {drift} (refit above "
+             f"{sim['params'].get('incremental', {}).get('drift_threshold', '-')}); "
+             f"{rep.seconds.get('total', 0):.1f} s in all.", "",
+             "| stage | result | seconds |", "|---|---|---|"]
+    pictures = "kept" if rep.mode == "unchanged" else "drawn"
+    lines += [f"| {s} | {rep.stages.get(s, pictures if s == 'pictures' else '-')}"
+              + (f" (built in {rep.built[s]})" if s in rep.built else "")
+              + f" | {rep.seconds.get(s, 0):.1f} |" for s in ("similarity", "transitions", "graph", "pictures")]
+    pp = sim["params"]["pca"]
+    lines += ["", f"Similarity basis: {sim['n_components']} components explain "
+              f"{100 * sim['explained']:.1f} % of the weighted variance of the frames it was "
+              f"fit on (depth and texture weighted {pp['depth_weight']:g} : "
+              f"{pp['texture_weight']:g}).", "",
+              "| component | share of weighted variance |", "|---|---|"]
+    total = sum(w for m, w in (("depth", pp["depth_weight"]), ("texture", pp["texture_weight"]))
+                if sim["modality_scale"][m] > 0)
+    lines += [f"| {i + 1} | {100 * v / total:.2f} % |"
+              for i, v in enumerate(sim["component_variance"])]
+    lines += ["", "| block | share of weighted variance | explained by its own components |",
+              "|---|---|---|"]
+    for name, b in sim["blocks"].items():
+        share = sim["modality_scale"][name.split("/")[0]] * b["total_variance"] / total
+        lines.append(f"| {name} | {100 * share:.2f} % | {100 * b['explained_within_block']:.1f} % |")
+    lines += ["", f"Transitions: sigma = {tr['sigma']:.4g} (half the mean distance "
+              f"{tr['mean_distance']:.4g}).", ""]
+    c = gr["counts"]
+    lines += [f"Unit graph: {c['units']} units, {c['ordered_pairs']} ordered pairs.", "",
+              "| step | edges | removed |", "|---|---|---|",
+              f"| best stitch > 0 | {c['edges']} | |",
+              f"| threshold P >= {gr['params']['graph']['min_prob']:g} | {c['after_threshold']} "
+              f"| {c['edges'] - c['after_threshold']} |",
+              f"| phonotactics | {c['after_phonotactics']} | "
+              f"{c['after_threshold'] - c['after_phonotactics']} |",
+              f"| within-state | {c['after_within_state']} | "
+              f"{c['after_phonotactics'] - c['after_within_state']} |",
+              f"| of which playing on | {c['play_on']} | |", ""]
     return "\n".join(lines)

@@ -220,28 +220,41 @@ def write_direct_corpus(corpus, n_frames: int, *, seed: int = 0,
                         params: RigParams | None = None, sentences_per_session: int = 10,
                         ingest_params: IngestParams | None = None,
                         progress: Callable[[Progress], None] | None = None,
-                        num_workers: int | None = None) -> dict:
+                        num_workers: int | None = None, append: bool = False) -> dict:
     """Render ``n_frames`` rig frames straight into a new corpus store (no EXR files).
 
-    Sessions of ``sentences_per_session`` sentences are appended until the corpus
-    holds exactly ``n_frames`` frames (the last one is cut, labels with it).  The
-    ground truth of every session goes to ``<corpus>.ground_truth/<session>.csv``.
+    Sessions of ``sentences_per_session`` sentences are appended until ``n_frames``
+    frames are written (the last session is cut, labels with it).  The ground truth of
+    every session goes to ``<corpus>.ground_truth/<session>.csv``.
+
+    Parameters
+    ----------
+    append : bool
+        Add ``n_frames`` more frames, as new sessions numbered after the corpus's
+        (``rig-s<k>`` with ``k`` = its session count), to an existing corpus made
+        by this function with the same ``seed`` and ``params``.
 
     Returns
     -------
     dict
-        ``{"n_frames", "sessions", "bytes"}`` of the written corpus.
+        ``{"n_frames", "sessions", "bytes"}``: the corpus's frames, the sessions
+        written and the store's size.
 
     Raises
     ------
     CorpusError
-        If ``corpus`` exists already.
+        If ``corpus`` exists already (or, with ``append``, is not a corpus).
     """
     from .ingest import ingest_session
 
     params = params or RigParams()
     corpus = Path(corpus)
-    if corpus.exists() and (is_corpus(corpus) or any(corpus.iterdir())):
+    k = 0
+    if append:
+        if not is_corpus(corpus):
+            raise CorpusError(f"{corpus}: not a corpus; append=True adds sessions to one")
+        k = len(read_corpus_attrs(corpus)["sessions"])
+    elif corpus.exists() and (is_corpus(corpus) or any(corpus.iterdir())):
         raise CorpusError(f"{corpus}: exists already; direct mode writes a new corpus only")
     truth = corpus.parent / (corpus.name + ".ground_truth")
     truth.mkdir(parents=True, exist_ok=True)
@@ -249,7 +262,7 @@ def write_direct_corpus(corpus, n_frames: int, *, seed: int = 0,
     create = {"fps": params.fps, "depth_shape": params.depth_shape,
               "texture_shape": params.texture_shape,
               "params": ingest_params or IngestParams()}
-    done, k, names = 0, 0, []
+    done, names = 0, []
     while done < n_frames:
         script = _script(params, seed, k, sentences_per_session)
         take = min(script.n_frames, n_frames - done)

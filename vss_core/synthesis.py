@@ -1,6 +1,7 @@
 """Synthesis planning: target phones -> units -> one captured frame per output frame.
 
-:func:`plan` loads a built corpus's unit graph, selects units for the target (Viterbi
+:func:`plan` loads one version of a built corpus (its unit graph, unit table and
+session table, all from that version even while a rebuild runs), selects units for the target (Viterbi
 or a baseline), scales them onto the target timing (:mod:`vss_core.timing`) and
 returns the provenance of every output frame: the rows of ``manifest.csv``
 (``out_frame, time, session, source_frame, target_phone, unit, jump``).  Writing the
@@ -14,14 +15,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import zarr
 
-from .build import load_units
-from .corpus import _no_consolidated_warning, read_corpus_attrs
 from .errors import CorpusError
 from .labels import PhoneIntervals
 from .selection import SelectionGraph, candidates, greedy_tiles, random_units
+from .stages import read_units
 from .timing import frame_plan, unit_spans
+from .versions import current_version, open_stage, version_attrs
 
 __all__ = ["Plan", "plan", "write_manifest", "METHODS"]
 
@@ -53,21 +53,18 @@ class Plan:
     fps: float
 
 
-def _graph(corpus: Path, attrs: dict):
-    meta = corpus / "graph" / "zarr.json"
-    if not meta.is_file():
-        raise CorpusError(f"{corpus}: corpus has no unit graph (unbuilt or half-built); run "
-                          "'vss build' on it first")
-    with _no_consolidated_warning():
-        g = zarr.open_group(str(corpus / "graph"), mode="r")
-    if g.attrs.get("n_frames") != attrs["n_frames"]:
-        raise CorpusError(f"{corpus}: the unit graph was built for {g.attrs.get('n_frames')} "
-                          f"frames but the corpus holds {attrs['n_frames']}; run 'vss build'")
-    return g
+def _graph(corpus: Path, version: str | None):
+    """Resolve the version once; its attributes (the snapshot) and its graph group."""
+    if version is None:
+        version = current_version(corpus)
+        if version is None:
+            raise CorpusError(f"{corpus}: corpus has no unit graph (unbuilt, or its first "
+                              "build did not finish); run 'vss build' on it first")
+    return version, version_attrs(corpus, version), open_stage(corpus, "graph", version)
 
 
 def plan(corpus, target: PhoneIntervals, method: str = "viterbi", *, seed: int = 0,
-         exclude_sessions=()) -> Plan:
+         exclude_sessions=(), exclude_frames=(), version: str | None = None) -> Plan:
     """Plan the synthesis of a target.
 
     Parameters
@@ -80,7 +77,13 @@ def plan(corpus, target: PhoneIntervals, method: str = "viterbi", *, seed: int =
     seed : int
         For ``"random"``.
     exclude_sessions : iterable of str
-        Sessions whose units may not be used (leave-one-out evaluation).
+        Sessions whose units may not be used.
+    exclude_frames : iterable of (lo, hi)
+        Corpus frame ranges (half-open): units overlapping one may not be used
+        (leave-one-sentence-out evaluation).
+    version : str, optional
+        Corpus version to plan from (default: the current one, resolved once).  Frame
+        numbers and sessions are those of that version's snapshot.
 
     Returns
     -------
@@ -89,7 +92,9 @@ def plan(corpus, target: PhoneIntervals, method: str = "viterbi", *, seed: int =
     Raises
     ------
     CorpusError
-        Unbuilt or stale corpus, or no units left after exclusions.
+        Unbuilt corpus, or no units left after exclusions.
+    CorpusVersionError
+        ``version`` does not exist (the message lists the available ones).
     ValueError
         Unknown method or empty target.
     """
@@ -98,13 +103,14 @@ def plan(corpus, target: PhoneIntervals, method: str = "viterbi", *, seed: int =
     if not len(target):
         raise ValueError("empty target: no phones to synthesise")
     corpus = Path(corpus)
-    attrs = read_corpus_attrs(corpus)
-    g = _graph(corpus, attrs)
+    version, attrs, g = _graph(corpus, version)
     prob = g["prob"][:]
-    units = load_units(corpus, attrs)
+    units = read_units(g)
     names = [s["name"] for s in attrs["sessions"]]
     excluded = {names.index(s) for s in exclude_sessions if s in names}
-    allowed = np.array([int(s) not in excluded for s in units.session])
+    allowed = np.array([int(s) not in excluded for s in units.session], dtype=bool)
+    for lo, hi in exclude_frames:
+        allowed &= (units.end < lo) | (units.start >= hi)
     if not allowed.any():
         raise CorpusError(f"{corpus}: no units left after excluding {sorted(exclude_sessions)}")
     cands = candidates(list(target.phone), units)

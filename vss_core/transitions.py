@@ -16,18 +16,28 @@ With ``y`` the (F, K) weighted coordinates of every frame in the similarity basi
 
 Each block of rows x columns is one dask task computing from ``y`` alone (K = 10, so
 ``y`` is tiny) and writing its own zarr chunk, so the matrix is never in memory whole.
+
+Incremental builds (:func:`extend_transitions`): with sigma and the old frames'
+coordinates unchanged, and the diagonal filter never crossing sessions, the old
+block ``P[:F0, :F0]`` is unchanged when sessions are appended.  Its chunks that lie
+wholly inside it are hard-linked from the previous version; the chunks on the new
+rows and columns are written anew, their old part copied and only the new rows and
+columns computed.
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
 from .compute import Progress, run_tasks
 from .params import TransitionParams
 
-__all__ = ["session_ids", "mean_distance", "transition_block", "write_transitions"]
+__all__ = ["session_ids", "mean_distance", "transition_block", "write_transitions",
+           "extend_transitions"]
 
 
 def session_ids(sessions, n_frames: int) -> np.ndarray:
@@ -117,7 +127,11 @@ def transition_block(y: np.ndarray, sess: np.ndarray, sigma: float, taps, r0: in
 
 
 def _write_block(arr, y, sess, sigma, taps, r0, r1, c0, c1, pool):
-    p = transition_block(y, sess, sigma, taps, r0, r1, c0, c1)
+    return _store_block(arr, transition_block(y, sess, sigma, taps, r0, r1, c0, c1),
+                        r0, r1, c0, c1, pool)
+
+
+def _store_block(arr, p, r0, r1, c0, c1, pool):
     arr[r0:r1, c0:c1] = p
     # mean-pooled thumbnail of this block for the heatmap picture
     rb = np.arange(0, r1 - r0, pool)
@@ -128,7 +142,8 @@ def _write_block(arr, y, sess, sigma, taps, r0, r1, c0, c1, pool):
 
 
 def write_transitions(group, y: np.ndarray, sessions, params: TransitionParams | None = None,
-                      *, progress: Callable[[Progress], None] | None = None,
+                      *, sigma: float | None = None,
+                      progress: Callable[[Progress], None] | None = None,
                       num_workers: int | None = None, thumb_size: int = 768) -> dict:
     """Compute the transition matrix into ``group["P"]`` (F x F float32, chunked).
 
@@ -140,21 +155,25 @@ def write_transitions(group, y: np.ndarray, sessions, params: TransitionParams |
     sessions : list of dict
         Corpus session records (``frame_start``, ``n_frames``).
     params : TransitionParams, optional
+    sigma : float, optional
+        Use this sigma (a kept metric's) instead of computing it from ``y``.
     thumb_size : int
         Side of the mean-pooled thumbnail returned for pictures (at most).
 
     Returns
     -------
     dict
-        ``sigma``, ``mean_distance``, ``thumbnail`` ((t, t) float32, mean-pooled P)
-        and ``pool`` (frames per thumbnail pixel).
+        ``sigma``, ``mean_distance`` (None when ``sigma`` was given), ``thumbnail``
+        ((t, t) float32, mean-pooled P) and ``pool`` (frames per thumbnail pixel).
     """
     params = params or TransitionParams()
     n = len(y)
     pool = max(1, -(-n // thumb_size))
     block = max(pool, (params.block // pool) * pool)
-    mean = mean_distance(y, block, num_workers=num_workers, progress=progress)
-    sigma = params.sigma_scale * mean if mean > 0 else 1.0
+    mean = None
+    if sigma is None:
+        mean = mean_distance(y, block, num_workers=num_workers, progress=progress)
+        sigma = params.sigma_scale * mean if mean > 0 else 1.0
     sess = session_ids(sessions, n)
     arr = group.create_array("P", shape=(n, n), chunks=(block, block), dtype="float32",
                              fill_value=0.0, dimension_names=("from_frame", "to_frame"),
@@ -184,3 +203,94 @@ def _rows_progress(progress, per_row: int):
     def show(p: Progress):
         progress(Progress(p.stage, p.done // per_row, p.total // per_row, p.elapsed))
     return show
+
+
+def _extend_block(arr, old_p, y, sess, sigma, taps, n_old, r0, r1, c0, c1, pool):
+    """A chunk on the new rows or columns: the old part copied, the new part computed."""
+    p = np.zeros((r1 - r0, c1 - c0), dtype=np.float32)
+    ro, co = min(r1, n_old), min(c1, n_old)
+    if ro > r0 and co > c0:
+        p[:ro - r0, :co - c0] = old_p[r0:ro, c0:co]
+    a = max(r0, n_old)
+    if r1 > a:  # new rows, every column
+        p[a - r0:] = transition_block(y, sess, sigma, taps, a, r1, c0, c1)
+    b = max(c0, n_old)
+    if ro > r0 and c1 > b:  # old rows, new columns
+        p[:ro - r0, b - c0:] = transition_block(y, sess, sigma, taps, r0, ro, b, c1)
+    return _store_block(arr, p, r0, r1, c0, c1, pool)
+
+
+def _chunk_file(arr, coords) -> Path:
+    key = arr.metadata.chunk_key_encoding.encode_chunk_key(coords)
+    return Path(arr.store.root) / arr.path / key
+
+
+def extend_transitions(group, old, y: np.ndarray, sessions, n_old: int, sigma: float,
+                       params: TransitionParams | None = None, *,
+                       progress: Callable[[Progress], None] | None = None,
+                       num_workers: int | None = None) -> dict:
+    """Extend the previous version's F0 x F0 matrix to F x F (sessions appended).
+
+    Only the new rows ``F0:F`` and columns ``F0:F`` are computed; the result equals
+    :func:`write_transitions` with the same ``sigma`` (to float rounding).  The chunk
+    grid and the thumbnail's pooling are the old ones.
+
+    Parameters
+    ----------
+    group : zarr.Group
+        Where to create ``P`` (a local store).
+    old : zarr.Group
+        The previous ``transitions`` group (``P`` and ``thumbnail``; a local store).
+    y : (F, K) float32
+        All frames' coordinates; ``y[:F0]`` those the old matrix was made from.
+    sessions : list of dict
+    n_old : int
+        F0.
+    sigma : float
+        The old matrix's sigma.
+    params : TransitionParams, optional
+        Those of the old matrix (its diagonal taps).
+
+    Returns
+    -------
+    dict
+        As :func:`write_transitions`, plus ``linked_chunks`` and ``written_chunks``.
+    """
+    params = params or TransitionParams()
+    n = len(y)
+    old_p = old["P"]
+    block = int(old_p.chunks[0])
+    pool = int(old["thumbnail"].attrs["frames_per_pixel"])
+    sess = session_ids(sessions, n)
+    arr = group.create_array("P", shape=(n, n), chunks=(block, block), dtype="float32",
+                             fill_value=0.0, dimension_names=("from_frame", "to_frame"),
+                             attributes={"long_name": "transition probability P(a -> b)",
+                                         "sigma": sigma})
+    first = n_old // block  # chunks (i, j) with i, j < first lie wholly in the old block
+    linked = 0
+    for i in range(first):
+        for j in range(first):
+            src = _chunk_file(old_p, (i, j))
+            if src.is_file():  # an all-zero chunk is not stored
+                dst = _chunk_file(arr, (i, j))
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                os.link(src, dst)
+                linked += 1
+    nb = -(-n // block)
+    edges = [(k * block, min((k + 1) * block, n)) for k in range(nb)]
+    jobs = [(arr, old_p, y, sess, sigma, params.diagonal_taps, n_old, r0, r1, c0, c1, pool)
+            for i, (r0, r1) in enumerate(edges) for j, (c0, c1) in enumerate(edges)
+            if i >= first or j >= first]
+    tsize = -(-n // pool)
+    thumb = np.zeros((tsize, tsize), dtype=np.float32)
+    clean = first * block // pool
+    thumb[:clean, :clean] = old["thumbnail"][:clean, :clean]
+
+    def place(_, r):
+        i, j, t, _s = r
+        thumb[i:i + t.shape[0], j:j + t.shape[1]] = t
+
+    run_tasks(_extend_block, jobs, [1] * len(jobs), stage="transitions", progress=progress,
+              num_workers=num_workers, combine=place)
+    return {"sigma": sigma, "mean_distance": None, "thumbnail": thumb, "pool": pool,
+            "linked_chunks": linked, "written_chunks": len(jobs)}

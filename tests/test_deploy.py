@@ -1,0 +1,105 @@
+"""End to end through the operator's commands: `deploy/serve --detach` starts a real
+Prefect server (loopback, SQLite under a temporary PREFECT_HOME), a process work pool,
+the deployments of deploy/prefect.yaml and a worker; `prefect deployment run` then
+builds a corpus from a small synthetic inbox and synthesises from it.  A worker killed
+mid-build leaves the served version intact, and the next run resumes and publishes."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from vss_core.rig_capture import write_capture_set
+from vss_core.rig_speech import RigParams
+from vss_core.versions import current_version, list_versions
+
+ROOT = Path(__file__).resolve().parent.parent
+SMALL = RigParams(depth_shape=(40, 40), texture_shape=(64, 64))
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _sh(cmd: str, env: dict, timeout: float = 600) -> subprocess.CompletedProcess:
+    return subprocess.run(["bash", "-c", f". deploy/env.sh && {cmd}"], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory):
+    root = tmp_path_factory.mktemp("served")
+    staged = root / "staged"
+    write_capture_set(staged, n_sessions=3, sentences_per_session=2, seed=7, params=SMALL,
+                      num_workers=2)
+    inbox = root / "inbox"
+    inbox.mkdir()
+    for name in ("rig-s000", "rig-s001"):
+        shutil.copytree(staged / name, inbox / name)
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("PREFECT_", "VSS_"))}
+    env |= {"PREFECT_HOME": str(root / "prefect"), "VSS_PREFECT_PORT": str(_free_port()),
+            "VSS_CAPTURES": str(inbox), "VSS_CORPUS": str(root / "corpus.zarr"),
+            "VSS_CHECK_INTERVAL": "3600", "PREFECT_SERVER_ANALYTICS_ENABLED": "false"}
+    res = subprocess.run([str(ROOT / "deploy" / "serve"), "--detach"], cwd=ROOT, env=env,
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stdout + res.stderr
+    yield root, staged, inbox, env
+    subprocess.run([str(ROOT / "deploy" / "serve"), "stop"], cwd=ROOT, env=env, timeout=60)
+
+
+def test_deployment_runs_build_then_synthesis(served):
+    root, staged, inbox, env = served
+    corpus = root / "corpus.zarr"
+    res = _sh("prefect deployment run build-corpus/default --watch --watch-timeout 600", env)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "Completed" in res.stdout, res.stdout
+    assert current_version(corpus) == "v0001"
+    out = root / "synth"
+    res = _sh("prefect deployment run synthesize/on-demand -p text='\"we sat on the mat\"' "
+              f"-p out='\"{out}\"' --watch --watch-timeout 300", env)
+    assert res.returncode == 0 and "Completed" in res.stdout, res.stdout + res.stderr
+    assert (out / "manifest.csv").is_file() and (out / "preview.mp4").is_file()
+    assert json.loads((out / "synthesis.json").read_text())["version"] == "v0001"
+
+
+def _pids(env) -> list[int]:
+    return [int(x) for x in Path(env["PREFECT_HOME"], "pids").read_text().split()]
+
+
+def test_killed_worker_leaves_the_version_serving_and_the_next_run_resumes(served):
+    root, staged, inbox, env = served
+    corpus = root / "corpus.zarr"
+    if current_version(corpus) != "v0001":
+        pytest.skip("needs the corpus of the previous test")
+    before = list_versions(corpus)
+    shutil.copytree(staged / "rig-s002", inbox / "rig-s002")
+    res = _sh("prefect deployment run build-corpus/default --param full=true", env)
+    assert res.returncode == 0, res.stdout + res.stderr
+    staging = corpus / ".vss-build" / "next"
+    deadline = time.monotonic() + 300
+    while not staging.exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert staging.exists(), "the build never started"
+    worker = _pids(env)[-1]
+    os.killpg(worker, signal.SIGKILL)  # the worker and the flow run it started
+    time.sleep(1)
+    assert current_version(corpus) == "v0001" and list_versions(corpus) == before
+    # a new worker; the next run resumes the interrupted build and publishes
+    env2 = dict(env)
+    res = subprocess.run([str(ROOT / "deploy" / "serve"), "--detach"], cwd=ROOT, env=env2,
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stdout + res.stderr
+    res = _sh("prefect deployment run build-corpus/default --param full=true --watch "
+              "--watch-timeout 600", env)
+    assert res.returncode == 0 and "Completed" in res.stdout, res.stdout + res.stderr
+    assert current_version(corpus) == "v0002"

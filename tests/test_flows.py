@@ -1,0 +1,143 @@
+"""The Prefect flows under ``prefect_test_harness``: build-corpus (first build, nothing
+new, incremental rebuild, artifacts, bad inbox) and synthesize (outputs, versions)."""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+
+import pytest
+
+os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
+
+from prefect.testing.utilities import prefect_test_harness  # noqa: E402
+
+from vss_core.corpus import corpus_lock  # noqa: E402
+from vss_core.errors import CaptureFormatError, CorpusLockedError, CorpusVersionError  # noqa: E402
+from vss_core.rig_capture import write_capture_set  # noqa: E402
+from vss_core.rig_speech import RigParams  # noqa: E402
+from vss_core.versions import current_version, list_versions  # noqa: E402
+
+SMALL = RigParams(depth_shape=(40, 40), texture_shape=(64, 64))
+
+
+@pytest.fixture(scope="module")
+def harness():
+    with prefect_test_harness(server_startup_timeout=180):
+        yield
+
+
+@pytest.fixture(scope="module")
+def inbox(tmp_path_factory):
+    """Three small sessions; the third is held back to arrive later."""
+    root = tmp_path_factory.mktemp("flows")
+    staged = root / "staged"
+    write_capture_set(staged, n_sessions=3, sentences_per_session=2, seed=5, params=SMALL,
+                      num_workers=2)
+    inbox = root / "inbox"
+    inbox.mkdir()
+    for name in ("rig-s000", "rig-s001"):
+        shutil.copytree(staged / name, inbox / name)
+    return root, staged, inbox
+
+
+def _artifacts(key: str):
+    from prefect.client.orchestration import get_client
+    from prefect.client.schemas.filters import ArtifactFilter, ArtifactFilterKey
+
+    with get_client(sync_client=True) as client:
+        return client.read_artifacts(
+            artifact_filter=ArtifactFilter(key=ArtifactFilterKey(any_=[key])))
+
+
+class _Records(logging.Handler):
+    def __init__(self):
+        super().__init__(logging.INFO)
+        self.messages = []
+
+    def emit(self, record):
+        self.messages.append(record.getMessage())
+
+
+def test_build_corpus_flow_first_build_nothing_new_then_incremental(harness, inbox):
+    from flows.build_corpus import build_corpus
+
+    root, staged, box = inbox
+    corpus = root / "corpus.zarr"
+    res = build_corpus(str(box), str(corpus), n_components=8)
+    assert res["version"] == "v0001" and res["mode"] == "full"
+    assert sorted(res["added"]) == ["rig-s000", "rig-s001"]
+    assert current_version(corpus) == "v0001"
+    arts = _artifacts("build-corpus-zarr")
+    assert arts and "v0001" in arts[0].data and "Unit graph" in arts[0].data
+    # a scheduled run with nothing new: no new version, says so
+    records = _Records()
+    logger = logging.getLogger("prefect.flow_runs")
+    logger.addHandler(records)
+    try:
+        res = build_corpus(str(box), str(corpus), n_components=8)
+    finally:
+        logger.removeHandler(records)
+    assert res["mode"] == "unchanged" and res["version"] == "v0001"
+    assert list_versions(corpus) == ["v0001"]
+    assert any(m.startswith("nothing new") for m in records.messages), records.messages
+    # a new session arrives: ingested alone, incremental version (a tiny corpus: the
+    # new session's drift is above the default threshold, so the test raises it)
+    shutil.copytree(staged / "rig-s002", box / "rig-s002")
+    res = build_corpus(str(box), str(corpus), n_components=8, drift_threshold=50.0)
+    assert res["added"] == ["rig-s002"]
+    assert res["version"] == "v0002" and res["mode"] == "incremental"
+    assert current_version(corpus) == "v0002"
+
+
+def test_build_corpus_flow_refuses_a_missing_inbox(harness, tmp_path):
+    from flows.build_corpus import build_corpus
+
+    with pytest.raises(CaptureFormatError, match="does not exist"):
+        build_corpus(str(tmp_path / "nowhere"), str(tmp_path / "c.zarr"))
+    assert not (tmp_path / "c.zarr").exists()
+
+
+def test_locked_corpus_is_retried_not_corrupted(harness, inbox):
+    """The build task retries on a held lock (and only then); build itself refuses."""
+    from flows.build_corpus import _retry_io
+    from vss_core.build import build
+
+    root, _, _ = inbox
+    corpus = root / "corpus.zarr"
+
+    class State:
+        def __init__(self, exc):
+            self.exc = exc
+
+        def result(self):
+            raise self.exc
+
+    assert _retry_io(None, None, State(CorpusLockedError("locked")))
+    assert not _retry_io(None, None, State(CaptureFormatError("bad")))
+    before = list_versions(corpus)
+    with corpus_lock(corpus):
+        with pytest.raises(CorpusLockedError, match="locked by another running write"):
+            build(corpus, full=True)
+    assert list_versions(corpus) == before
+
+
+def test_synthesize_flow_writes_outputs_and_names_missing_versions(harness, inbox, tmp_path):
+    from flows.synthesize import synthesize
+
+    root, staged, _ = inbox
+    corpus = root / "corpus.zarr"
+    if current_version(corpus) is None:
+        pytest.skip("needs the corpus of the build-corpus flow test")
+    sess = staged / "rig-s001"
+    res = synthesize(str(corpus), str(tmp_path / "out"), phones=str(sess / "phones.TextGrid"),
+                     audio=str(sess / "audio.wav"))
+    assert res["n_frames"] > 0
+    for key in ("manifest", "preview", "contact_sheet", "frames"):
+        assert os.path.exists(res["files"][key]), key
+    arts = _artifacts("synthesis-out")
+    assert arts and "manifest" in arts[0].data
+    with pytest.raises(CorpusVersionError, match="v0042"):
+        synthesize(str(corpus), str(tmp_path / "o2"), text="hello", version="v0042")
+    assert not (tmp_path / "o2").exists()

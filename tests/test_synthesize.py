@@ -1,0 +1,269 @@
+"""`vss synthesize` and `vss evaluate` end to end on a small synthetic rig corpus:
+outputs traced back to the capture files, the preview video, text targets, every bad
+input the issue names, and the leave-one-sentence-out evaluation."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+import wave
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import tree_digest
+from typer.testing import CliRunner
+
+from vss_core.build import BuildParams, build
+from vss_core.cli import app
+from vss_core.errors import LabelError, SynthesisInputError
+from vss_core.evaluate import evaluate, find_sentences
+from vss_core.exr import read_depth, read_frame, read_texture
+from vss_core.ingest import ingest
+from vss_core.labels import read_labels
+from vss_core.params import PCAParams, TransitionParams, WaveletParams
+from vss_core.rig_capture import write_capture_set
+from vss_core.rig_speech import RigParams
+from vss_core.synthesis import plan
+from vss_core.targets import phone_durations, read_target, text_target
+from vss_core.video import probe_mp4
+
+runner = CliRunner()
+PARAMS = BuildParams(wavelet=WaveletParams(texture_levels=4), pca=PCAParams(n_components=8),
+                     transitions=TransitionParams(block=256))
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory):
+    """Three small rig sessions of three sentences, ingested and built."""
+    root = tmp_path_factory.mktemp("rig")
+    caps = root / "captures"
+    write_capture_set(caps, n_sessions=3, sentences_per_session=3, seed=3,
+                      params=RigParams(depth_shape=(40, 40), texture_shape=(64, 64)),
+                      num_workers=2)
+    corpus = root / "corpus.zarr"
+    ingest(caps, corpus, num_workers=2)
+    build(corpus, PARAMS, num_workers=2)
+    return caps, corpus
+
+
+def synth(args):
+    return runner.invoke(app, ["synthesize", *map(str, args)])
+
+
+def read_manifest(out: Path) -> list[dict]:
+    with open(out / "manifest.csv", newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_synthesis_of_a_captured_sentence_traces_back_to_the_capture_files(rig, tmp_path):
+    caps, corpus = rig
+    sess = caps / "rig-s001"
+    out = tmp_path / "out"
+    res = synth(["--corpus", corpus, "--phones", sess / "phones.TextGrid", "--audio",
+                 sess / "audio.wav", "--out", out])
+    assert res.exit_code == 0, res.output
+    assert f"outputs in {out}" in res.output
+    rows = read_manifest(out)
+    assert list(rows[0]) == ["out_frame", "time", "session", "source_frame", "target_phone",
+                             "unit", "jump"]
+    exrs = sorted((out / "frames").glob("*.exr"))
+    assert len(exrs) == len(rows) > 50
+    # its own sentence with its own timing plays back the capture frame for frame
+    assert {r["session"] for r in rows} == {"rig-s001"}
+    assert [int(r["source_frame"]) for r in rows] == list(range(len(rows)))
+    assert sum(int(r["jump"]) for r in rows) == 0
+    for k in (0, len(rows) // 2, len(rows) - 1):
+        d, t = read_frame(exrs[k])
+        r = rows[k]
+        cap = caps / r["session"]
+        n = int(r["source_frame"])
+        src_d = read_depth(cap / "depth" / f"{n:05d}.exr")
+        src_t = read_texture(cap / "texture" / f"{n:05d}.exr")
+        np.testing.assert_array_equal(d, src_d)
+        np.testing.assert_array_equal(t, src_t.astype(np.float32))
+    info = probe_mp4(out / "preview.mp4")
+    assert info["n_frames"] == len(rows)
+    assert info["has_audio"]
+    assert (out / "contact_sheet.png").stat().st_size > 10_000
+    meta = json.loads((out / "synthesis.json").read_text())
+    assert meta["method"] == "viterbi" and meta["n_frames"] == len(rows)
+    # the written target reads back as the same phones
+    again = read_labels(out / "target.TextGrid", "arpabet")
+    assert again.phone == read_labels(sess / "phones.TextGrid", "arpabet").phone
+
+
+def test_leave_one_out_plan_never_uses_the_excluded_frames(rig):
+    caps, corpus = rig
+    target = read_target(caps / "rig-s000" / "phones.TextGrid")
+    ds_frames = (0, 200)
+    for method in ("viterbi", "greedy", "random"):
+        p = plan(corpus, target, method, exclude_frames=[ds_frames])
+        assert not np.any((p.source >= ds_frames[0]) & (p.source < ds_frames[1]))
+
+
+def test_text_target_uses_cmudict_and_corpus_durations(rig, tmp_path):
+    _, corpus = rig
+    durations = phone_durations(corpus, 10**9)
+    t = text_target("Hello, world.", durations)
+    assert t.phone[0] == t.phone[-1] == "sil"
+    speech = [p for p in t.phone if p != "sil"]
+    assert len(speech) == 8  # HH AH L OW  W ER L D
+    assert "sil" in t.phone[1:-1]  # the comma's pause
+    assert np.all(t.end > t.start) and np.all(t.start[1:] == t.end[:-1])
+    k = t.phone.index("l")
+    assert t.end[k] - t.start[k] == pytest.approx(durations["l"])
+    with pytest.raises(LabelError, match="'qwzxv' is not in CMUdict"):
+        text_target("hello qwzxv", durations)
+    with pytest.raises(LabelError, match="no words"):
+        text_target(" ... ", durations)
+    out = tmp_path / "text"
+    res = synth(["--corpus", corpus, "--text", "the cat sat on the mat", "--out", out,
+                 "--no-frames"])
+    assert res.exit_code == 0, res.output
+    rows = read_manifest(out)
+    assert len(rows) == probe_mp4(out / "preview.mp4")["n_frames"]
+    assert not probe_mp4(out / "preview.mp4")["has_audio"]
+    assert not list((out / "frames").glob("*.exr"))
+
+
+def write_wav(path: Path, seconds: float, rate: int):
+    with wave.open(str(path), "wb") as w:
+        w.setnchannels(1)
+        w.setsampwidth(2)
+        w.setframerate(rate)
+        w.writeframes(np.zeros(int(seconds * rate), dtype=np.int16).tobytes())
+
+
+@pytest.mark.parametrize("case", ["empty_lab", "malformed_textgrid", "silence_only",
+                                  "beyond_audio", "sample_rate", "not_wav", "exists",
+                                  "inside_corpus", "contains_corpus", "both_inputs"])
+def test_bad_synthesis_input_is_refused_and_writes_nothing(rig, tmp_path, case):
+    caps, corpus = rig
+    sess = caps / "rig-s000"
+    phones, audio, out = sess / "phones.TextGrid", sess / "audio.wav", tmp_path / "out"
+    extra = []
+    expect = ""
+    if case == "empty_lab":
+        phones = tmp_path / "empty.lab"
+        phones.write_text("")
+        expect = "empty.lab"
+    elif case == "malformed_textgrid":
+        phones = tmp_path / "bad.TextGrid"
+        phones.write_text('File type = "ooTextFile"\nObject class = "TextGrid"\nxmin = 0\n')
+        expect = "bad.TextGrid"
+    elif case == "silence_only":
+        phones = tmp_path / "sil.lab"
+        phones.write_text("0 10000000 sil\n")
+        expect = "no phones to synthesise"
+    elif case == "beyond_audio":
+        audio = tmp_path / "short.wav"
+        write_wav(audio, 1.0, RigParams().audio_rate)
+        expect = "after the end of the audio"
+    elif case == "sample_rate":
+        audio = tmp_path / "rate.wav"
+        write_wav(audio, 60.0, 8000)
+        expect = f"8000 Hz; expected {RigParams().audio_rate} Hz"
+    elif case == "not_wav":
+        audio = tmp_path / "noise.wav"
+        audio.write_bytes(b"RIFF but not really")
+        expect = "not a readable PCM WAV"
+    elif case == "exists":
+        out.mkdir()
+        (out / "keep.txt").write_text("mine")
+        expect = "pass --overwrite"
+    elif case == "inside_corpus":
+        out = corpus / "synth"
+        expect = "inside the corpus"
+    elif case == "contains_corpus":
+        out = corpus.parent
+        extra = ["--overwrite"]
+        expect = "contains the corpus"
+    elif case == "both_inputs":
+        extra = ["--text", "hello"]
+        expect = "exactly one of --phones"
+    before = tree_digest(corpus)
+    outside = tree_digest(out) if out.exists() else None
+    res = synth(["--corpus", corpus, "--phones", phones, "--audio", audio, "--out", out,
+                 *extra])
+    assert res.exit_code != 0
+    assert expect in res.output, res.output
+    assert tree_digest(corpus) == before
+    if case != "contains_corpus":
+        assert (tree_digest(out) if out.exists() else None) == outside
+    assert not list(tmp_path.glob(".out.partial-*"))
+
+
+def test_unbuilt_and_half_built_corpus_are_refused(rig, tmp_path):
+    caps, corpus = rig
+    raw = tmp_path / "raw.zarr"
+    ingest(caps / "rig-s000", raw, num_workers=2)
+    phones = caps / "rig-s000" / "phones.TextGrid"
+    res = synth(["--corpus", raw, "--phones", phones, "--out", tmp_path / "o1"])
+    assert res.exit_code == 1 and "vss build" in res.output, res.output
+    assert not (tmp_path / "o1").exists()
+    # a version named that does not exist
+    res = synth(["--corpus", corpus, "--phones", phones, "--out", tmp_path / "o2",
+                 "--version", "v9999"])
+    assert res.exit_code == 1 and "v9999" in res.output, res.output
+
+
+def test_overwrite_replaces_the_previous_output_whole(rig, tmp_path):
+    caps, corpus = rig
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "old.txt").write_text("old")
+    res = synth(["--corpus", corpus, "--text", "we sat", "--out", out, "--overwrite",
+                 "--no-preview"])
+    assert res.exit_code == 0, res.output
+    assert not (out / "old.txt").exists()
+    assert (out / "manifest.csv").exists() and not (out / "preview.mp4").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out.")]
+
+
+def test_evaluation_compares_methods_and_viterbi_has_the_cheapest_path(rig, tmp_path):
+    _, corpus = rig
+    res = evaluate(corpus, k=3, out=tmp_path)
+    assert set(res["summary"]) == {"viterbi", "greedy", "random"}
+    for m, v in res["summary"].items():
+        assert all(np.isfinite(x) and x >= 0 for x in v.values()), (m, v)
+    # Viterbi minimises the summed -ln P over the path: per sentence it never loses
+    by = {}
+    for r in res["sentences"]:
+        total = r["join_cost"] * r["joins_per_s"] * r["frames"] / res["fps"]
+        by.setdefault(r["sentence"], {})[r["method"]] = total
+    for s, costs in by.items():
+        assert costs["viterbi"] <= costs["greedy"] + 1e-6, (s, costs)
+        assert costs["viterbi"] <= costs["random"] + 1e-6, (s, costs)
+    md = (tmp_path / "evaluation.md").read_text()
+    assert "| viterbi |" in md and "| random |" in md
+    assert json.loads((tmp_path / "evaluation.json").read_text())["k"] == 3
+    assert (tmp_path / "evaluation.png").stat().st_size > 10_000
+
+
+def test_sentences_split_at_pauses(rig):
+    from vss_core.evaluate import _intervals
+    from vss_core.versions import version_attrs
+
+    caps, corpus = rig
+    snap = version_attrs(corpus)
+    sents = find_sentences(snap, _intervals(corpus, snap["n_intervals"]))
+    assert len(sents) == 9  # 3 sessions x 3 sentences
+    for s in sents:
+        assert s.n_frames > 10
+
+
+def test_out_checks_are_library_errors(rig, tmp_path):
+    from vss_core.output import check_out_dir
+
+    _, corpus = rig
+    with pytest.raises(SynthesisInputError, match="inside the corpus"):
+        check_out_dir(corpus / "x", corpus, overwrite=True)
+    f = tmp_path / "file"
+    f.write_text("x")
+    with pytest.raises(SynthesisInputError, match="existing file"):
+        check_out_dir(f, corpus, overwrite=True)
+    shutil.rmtree(tmp_path / "nothing", ignore_errors=True)
+    assert check_out_dir(tmp_path / "nothing", corpus, overwrite=False) == \
+        (tmp_path / "nothing").resolve()
