@@ -55,14 +55,19 @@ def ingest_new(captures: str, corpus: str) -> dict:
 
 
 def _build_key(context, parameters) -> str:
-    """Cache key: the corpus's frames, the build parameters and the version serving."""
+    """Cache key: the corpus's frames, the build parameters and the version serving
+    (its id and creation time, so a corpus deleted and rebuilt at the same path never
+    matches an old entry)."""
     from vss_core.build import BuildParams, corpus_fingerprint
     from vss_core.corpus import read_corpus_attrs
-    from vss_core.versions import current_version
+    from vss_core.versions import current_version, version_attrs
 
     corpus = parameters["corpus"]
+    if not Path(corpus, "zarr.json").exists() or current_version(corpus) is None:
+        return None  # nothing published yet: nothing a cached result could stand for
     attrs = read_corpus_attrs(corpus)
-    key = json.dumps([corpus_fingerprint(attrs), current_version(corpus),
+    serving = current_version(corpus)
+    key = json.dumps([corpus_fingerprint(attrs), serving, version_attrs(corpus, serving)["created"],
                       str(Path(corpus).resolve()), parameters["full"],
                       BuildParams.from_dict(parameters["params"]).to_dict()], sort_keys=True)
     return "build-" + hashlib.sha256(key.encode()).hexdigest()
@@ -139,15 +144,16 @@ def build_corpus(captures: str, corpus: str, full: bool = False, scheduler: str 
     from vss_core.params import IncrementalParams, PCAParams
 
     log = get_run_logger()
-    if not Path(captures).is_dir():
-        raise CaptureFormatError(f"captures inbox {captures} does not exist or is not a "
-                                 "folder; expected a folder of capture sessions")
     params = BuildParams(pca=PCAParams(n_components=n_components, depth_weight=depth_weight,
                                        texture_weight=texture_weight),
                          incremental=IncrementalParams(drift_threshold=drift_threshold)).to_dict()
-    names = discover(captures)
+    names = discover(captures)  # a missing inbox fails here, naming the path
     before = serving_version(corpus)
     log.info("%d session folder(s) in %s", len(names), captures)
+    if not names and before is None:
+        log.info("nothing new: the inbox %s is empty and there is no corpus yet", captures)
+        return {"corpus": corpus, "version": None, "mode": "unchanged", "added": [],
+                "failed": {}}
     with connect(scheduler) as client:
         log.info("dask runs on the %s", describe(client))
         ingested = ingest_new(captures, corpus)

@@ -1,7 +1,7 @@
 """Prefect flow ``synthesize``: a talking face for a phone file or text, on demand.
 
-Orchestration only: the target is read (``vss_core.targets``), the audio checked,
-and ``vss_core.output.synthesize`` writes the frames, manifest, preview and contact
+Orchestration only: the version is resolved, the target read and the audio checked
+(``vss_core.targets.prepare_target``), and ``vss_core.output.synthesize`` writes the frames, manifest, preview and contact
 sheet from one complete corpus version (the current one when the run starts, or the
 one named), so a rebuild running meanwhile never mixes versions into one output.
 """
@@ -19,39 +19,31 @@ __all__ = ["synthesize"]
 
 
 @task
-def resolve_version(corpus: str, version: str | None) -> dict:
-    """The corpus version to read (``vss_core.versions.version_attrs``)."""
-    from vss_core.versions import current_version, version_attrs
+def prepare(corpus: str, version: str | None, phones: str | None, text: str | None,
+            phone_set: str, audio: str | None) -> tuple:
+    """Version, target and checked audio (``vss_core.targets.prepare_target``)."""
+    from vss_core.targets import prepare_target
 
-    v = version or current_version(corpus)
-    snap = version_attrs(corpus, v)
-    return {"version": v, "n_intervals": snap["n_intervals"], "fps": snap["fps"],
-            "sessions": snap["sessions"]}
-
-
-@task
-def load_target(corpus: str, phones: str | None, text: str | None, phone_set: str,
-                n_intervals: int):
-    """The target phones (``vss_core.targets``)."""
-    from vss_core.targets import phone_durations, read_target, text_target
-
-    if (phones is None) == (text is None):
-        raise ValueError("give exactly one of phones (a .TextGrid/.lab path) and text")
-    if phones is not None:
-        return read_target(phones, phone_set)
-    return text_target(text, phone_durations(corpus, n_intervals))
+    return prepare_target(corpus, version=version, phones=phones, text=text,
+                          phone_set=phone_set, audio=audio)
 
 
-@task
-def check_audio(audio: str, target, snap: dict) -> dict:
-    """The audio against the target and the corpus (``vss_core.targets.check_audio``)."""
-    from vss_core.targets import check_audio as check
-    from vss_core.targets import expected_sample_rate
+def _retry_io(task_, task_run, state) -> bool:
+    """Retry a synthesis only on an I/O error, never on bad input."""
+    from vss_core.errors import VSSError
 
-    return check(audio, target, expected_sample_rate(snap["sessions"]), snap["fps"])
+    try:
+        state.result()
+    except VSSError:
+        return False
+    except OSError:
+        return True
+    except Exception:
+        return False
+    return False
 
 
-@task(retries=1, retry_delay_seconds=5)
+@task(retries=1, retry_delay_seconds=5, retry_condition_fn=_retry_io)
 def write_synthesis(corpus: str, target, out: str, audio: str | None, method: str,
                     version: str, seed: int, overwrite: bool) -> dict:
     """Write the synthesis (``vss_core.output.synthesize``)."""
@@ -87,17 +79,15 @@ def synthesize(corpus: str, out: str, phones: str | None = None, text: str | Non
     overwrite : bool
     """
     log = get_run_logger()
-    snap = resolve_version(corpus, version)
-    log.info("reading corpus %s version %s", corpus, snap["version"])
-    target = load_target(corpus, phones, text, phone_set, snap["n_intervals"])
-    if audio:
-        check_audio(audio, target, snap)
-    res = write_synthesis(corpus, target, out, audio, method, snap["version"], seed, overwrite)
+    version, target, _ = prepare(corpus, version, phones, text, phone_set, audio)
+    log.info("reading corpus %s version %s; target %s (%d phones)", corpus, version,
+             target.source, len(target))
+    res = write_synthesis(corpus, target, out, audio, method, version, seed, overwrite)
     for pos, want, used in res["substitutions"]:
         log.warning("target phone %s /%s/ not in the corpus: used /%s/", pos, want, used)
     key = "synthesis-" + "".join(c if c.isalnum() else "-" for c in Path(out).name).lower()
     lines = [f"**{res['n_frames']} frames** ({res['duration']:.2f} s) from `{corpus}` "
-             f"version {snap['version']}, method {method}, {res['joins']} joins, "
+             f"version {version}, method {method}, {res['joins']} joins, "
              f"{res['seconds']['total']:.1f} s.", "", "| output | path |", "|---|---|"]
     lines += [f"| {k} | `{v}` |" for k, v in res["files"].items()]
     create_markdown_artifact(key=key, markdown="\n".join(lines),

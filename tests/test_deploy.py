@@ -17,9 +17,10 @@ from pathlib import Path
 
 import pytest
 
+from vss_core.corpus import corpus_lock
 from vss_core.rig_capture import write_capture_set
 from vss_core.rig_speech import RigParams
-from vss_core.versions import current_version, list_versions
+from vss_core.versions import current_version, list_versions, version_attrs
 
 ROOT = Path(__file__).resolve().parent.parent
 SMALL = RigParams(depth_shape=(40, 40), texture_shape=(64, 64))
@@ -50,11 +51,15 @@ def served(tmp_path_factory):
     env |= {"PREFECT_HOME": str(root / "prefect"), "VSS_PREFECT_PORT": str(_free_port()),
             "VSS_CAPTURES": str(inbox), "VSS_CORPUS": str(root / "corpus.zarr"),
             "VSS_CHECK_INTERVAL": "3600", "PREFECT_SERVER_ANALYTICS_ENABLED": "false"}
-    res = subprocess.run([str(ROOT / "deploy" / "serve"), "--detach"], cwd=ROOT, env=env,
-                         capture_output=True, text=True, timeout=600)
-    assert res.returncode == 0, res.stdout + res.stderr
-    yield root, staged, inbox, env
-    subprocess.run([str(ROOT / "deploy" / "serve"), "stop"], cwd=ROOT, env=env, timeout=60)
+    try:
+        res = subprocess.run([str(ROOT / "deploy" / "serve"), "--detach"], cwd=ROOT, env=env,
+                             capture_output=True, text=True, timeout=600)
+        assert res.returncode == 0, res.stdout + res.stderr
+        # our own fresh server, not one that happened to answer on the port
+        assert "starting the Prefect server" in res.stdout, res.stdout
+        yield root, staged, inbox, env
+    finally:
+        subprocess.run([str(ROOT / "deploy" / "serve"), "stop"], cwd=ROOT, env=env, timeout=60)
 
 
 def test_deployment_runs_build_then_synthesis(served):
@@ -87,13 +92,17 @@ def test_killed_worker_leaves_the_version_serving_and_the_next_run_resumes(serve
     assert res.returncode == 0, res.stdout + res.stderr
     staging = corpus / ".vss-build" / "next"
     deadline = time.monotonic() + 300
-    while not staging.exists() and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert staging.exists(), "the build never started"
+    # kill once the similarity stage is complete and the build has moved on
+    while not (staging / "similarity" / "zarr.json").exists() or \
+            "consolidated_metadata" not in (staging / "similarity" / "zarr.json").read_text():
+        assert time.monotonic() < deadline, "the build never finished its first stage"
+        time.sleep(0.005)
     worker = _pids(env)[-1]
     os.killpg(worker, signal.SIGKILL)  # the worker and the flow run it started
     time.sleep(1)
     assert current_version(corpus) == "v0001" and list_versions(corpus) == before
+    with corpus_lock(corpus):  # nobody writes any more: the kill reached the build
+        pass
     # a new worker; the next run resumes the interrupted build and publishes
     env2 = dict(env)
     res = subprocess.run([str(ROOT / "deploy" / "serve"), "--detach"], cwd=ROOT, env=env2,
@@ -103,3 +112,5 @@ def test_killed_worker_leaves_the_version_serving_and_the_next_run_resumes(serve
               "--watch-timeout 600", env)
     assert res.returncode == 0 and "Completed" in res.stdout, res.stdout + res.stderr
     assert current_version(corpus) == "v0002"
+    # the finished stage was kept, not redone
+    assert version_attrs(corpus)["stages"]["similarity"] == "resumed"

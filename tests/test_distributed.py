@@ -104,8 +104,10 @@ def test_build_on_cluster_equals_local(tmp_path, lowrank_corpus, cluster):
     shutil.copytree(lowrank_corpus[0], local)
     shutil.copytree(lowrank_corpus[0], remote)
     build(local, PARAMS, num_workers=2)  # the local threaded scheduler
-    with connect(cluster):
+    with connect(cluster) as client, distributed.get_task_stream(client) as ts:
         build(remote, PARAMS)  # every dask computation on the cluster
+    workers = {t["worker"] for t in ts.data}
+    assert len(ts.data) > 10 and len(workers) == 2, workers  # it really ran there
     for group, var in (("similarity", "projections"), ("transitions", "P"), ("graph", "prob")):
         a = xr.open_zarr(local, group=f"versions/{current_version(local)}/{group}")[var].values
         b = xr.open_zarr(remote, group=f"versions/{current_version(remote)}/{group}")[var].values

@@ -94,18 +94,49 @@ def test_build_corpus_flow_first_build_nothing_new_then_incremental(harness, inb
 def test_build_corpus_flow_refuses_a_missing_inbox(harness, tmp_path):
     from flows.build_corpus import build_corpus
 
-    with pytest.raises(CaptureFormatError, match="does not exist"):
+    with pytest.raises(CaptureFormatError, match="nowhere: captures folder does not exist"):
         build_corpus(str(tmp_path / "nowhere"), str(tmp_path / "c.zarr"))
     assert not (tmp_path / "c.zarr").exists()
+    # an empty inbox and no corpus yet: nothing to do, said so, no failure
+    (tmp_path / "empty").mkdir()
+    res = build_corpus(str(tmp_path / "empty"), str(tmp_path / "c.zarr"))
+    assert res["mode"] == "unchanged" and res["version"] is None
 
 
-def test_locked_corpus_is_retried_not_corrupted(harness, inbox):
-    """The build task retries on a held lock (and only then); build itself refuses."""
-    from flows.build_corpus import _retry_io
+def test_locked_corpus_is_waited_for_not_corrupted(harness, tmp_path, monkeypatch):
+    """A build run that finds the corpus locked by another writer retries (here after
+    1 s) and succeeds once the lock is released; `vss build` itself refuses."""
+    import threading
+
+    import flows.build_corpus as fb
+    from flows.build_corpus import _retry_io, build_corpus
     from vss_core.build import build
 
-    root, _, _ = inbox
-    corpus = root / "corpus.zarr"
+    caps = tmp_path / "inbox"
+    write_capture_set(caps, n_sessions=2, sentences_per_session=1, seed=9, params=SMALL,
+                      num_workers=2)
+    corpus = tmp_path / "corpus.zarr"
+    for name in ("ingest_new", "build_version"):
+        monkeypatch.setattr(fb, name, getattr(fb, name).with_options(retry_delay_seconds=1))
+    held, release = threading.Event(), threading.Event()
+
+    def hold():
+        with corpus_lock(corpus):
+            held.set()
+            release.wait(10)
+
+    t = threading.Thread(target=hold)
+    t.start()
+    held.wait(10)
+    threading.Timer(1.5, release.set).start()
+    res = build_corpus(str(caps), str(corpus), n_components=5)
+    t.join()
+    assert res["version"] == "v0001" and current_version(corpus) == "v0001"
+    assert sorted(res["added"]) == ["rig-s000", "rig-s001"]
+    with corpus_lock(corpus):
+        with pytest.raises(CorpusLockedError, match="locked by another running write"):
+            build(corpus, full=True)
+    assert list_versions(corpus) == ["v0001"]
 
     class State:
         def __init__(self, exc):
@@ -116,11 +147,6 @@ def test_locked_corpus_is_retried_not_corrupted(harness, inbox):
 
     assert _retry_io(None, None, State(CorpusLockedError("locked")))
     assert not _retry_io(None, None, State(CaptureFormatError("bad")))
-    before = list_versions(corpus)
-    with corpus_lock(corpus):
-        with pytest.raises(CorpusLockedError, match="locked by another running write"):
-            build(corpus, full=True)
-    assert list_versions(corpus) == before
 
 
 def test_synthesize_flow_writes_outputs_and_names_missing_versions(harness, inbox, tmp_path):
@@ -128,8 +154,10 @@ def test_synthesize_flow_writes_outputs_and_names_missing_versions(harness, inbo
 
     root, staged, _ = inbox
     corpus = root / "corpus.zarr"
-    if current_version(corpus) is None:
-        pytest.skip("needs the corpus of the build-corpus flow test")
+    if current_version(corpus) is None:  # run alone: build it first
+        from flows.build_corpus import build_corpus
+
+        build_corpus(str(inbox[2]), str(corpus), n_components=8)
     sess = staged / "rig-s001"
     res = synthesize(str(corpus), str(tmp_path / "out"), phones=str(sess / "phones.TextGrid"),
                      audio=str(sess / "audio.wav"))

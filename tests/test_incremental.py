@@ -251,6 +251,8 @@ def test_killed_build_keeps_the_old_version_and_resumes(corpus, tmp_path):
         assert list((staged / "transitions" / "P" / "c").rglob("*")), "no chunk of P written"
         os.kill(proc.pid, signal.SIGKILL)
     finally:
+        if proc.poll() is None:
+            proc.kill()
         proc.wait()
     assert proc.returncode == -signal.SIGKILL
     # the previous version serves, exactly as it was; a reader sees nothing of the build

@@ -267,3 +267,24 @@ def test_out_checks_are_library_errors(rig, tmp_path):
     shutil.rmtree(tmp_path / "nothing", ignore_errors=True)
     assert check_out_dir(tmp_path / "nothing", corpus, overwrite=False) == \
         (tmp_path / "nothing").resolve()
+
+
+def test_a_failed_overwrite_keeps_the_previous_output(rig, tmp_path, monkeypatch):
+    import vss_core.output as output
+    from vss_core.errors import VideoError
+
+    caps, corpus = rig
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "old.txt").write_text("old")
+
+    def broken(*a, **k):
+        raise VideoError("ffmpeg failed (test)")
+
+    monkeypatch.setattr(output, "encode_mp4", broken)
+    target = read_target(caps / "rig-s000" / "phones.TextGrid")
+    with pytest.raises(VideoError):
+        output.synthesize(corpus, target, out, overwrite=True)
+    assert (out / "old.txt").read_text() == "old" and sorted(p.name for p in out.iterdir()) == \
+        ["old.txt"]
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out.")]

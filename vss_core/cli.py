@@ -272,24 +272,13 @@ def synthesize(
     motion and the audio) and contact_sheet.png."""
     from .output import synthesize as run_synthesize
     from .params import RenderParams
-    from .targets import (
-        check_audio,
-        expected_sample_rate,
-        phone_durations,
-        read_target,
-        text_target,
-    )
-    from .versions import version_attrs
+    from .targets import prepare_target
 
-    if (phones is None) == (text is None):
-        _fail(ValueError("give exactly one of --phones FILE and --text \"...\""), 2)
     try:
-        snap = version_attrs(corpus, version)
-        target = read_target(phones, phone_set) if phones is not None else \
-            text_target(text, phone_durations(corpus, snap["n_intervals"]))
-        if audio is not None:
-            check_audio(audio, target, expected_sample_rate(snap["sessions"]), snap["fps"])
-        typer.echo(f"target: {len(target)} phones, {target.last_end:.2f} s ({target.source})")
+        version, target, _ = prepare_target(corpus, version=version, phones=phones, text=text,
+                                            phone_set=phone_set, audio=audio)
+        typer.echo(f"target: {len(target)} phones, {target.last_end:.2f} s ({target.source}); "
+                   f"corpus version {version}")
         res = run_synthesize(corpus, target, out, audio=audio, method=method, version=version,
                              render=RenderParams(head_motion_deg=head_motion), seed=seed,
                              overwrite=overwrite, frames=frames, preview=preview,
@@ -329,7 +318,7 @@ def evaluate(
     try:
         res = run_evaluate(corpus, k=k, out=out, version=version, min_pause_s=min_pause,
                            seed=seed, progress=ProgressPrinter())
-    except VSSError as err:
+    except (VSSError, ValueError) as err:
         _fail(err)
     typer.echo(markdown(res))
     typer.echo("written: " + ", ".join(res["files"].values()))
@@ -357,8 +346,7 @@ def demo(
     from .preview import contact_sheet
     from .report import corpus_summary
     from .rig_capture import write_capture_set
-    from .targets import phone_durations, text_target
-    from .versions import version_attrs
+    from .targets import prepare_target
 
     captures, corpus = workdir / "captures", workdir / "corpus.zarr"
     synth_out, eval_out = workdir / "synthesis", workdir / "evaluation"
@@ -388,8 +376,9 @@ def demo(
         contact_sheet(ds, sheet)
         typer.echo(corpus_summary(ds, corpus))
         typer.echo(f"[5/6] synthesising {text!r} -> {synth_out}")
-        target = text_target(text, phone_durations(corpus, version_attrs(corpus)["n_intervals"]))
-        res = run_synthesize(corpus, target, synth_out, overwrite=True, progress=show)
+        version, target, _ = prepare_target(corpus, version=rep.version, text=text)
+        res = run_synthesize(corpus, target, synth_out, version=version, overwrite=True,
+                             progress=show)
         typer.echo(f"      {res.n_frames} frames ({res.duration:.2f} s) in "
                    f"{res.seconds['total']:.1f} s")
         typer.echo("[6/6] leave-one-sentence-out evaluation: viterbi vs greedy vs random")

@@ -15,13 +15,11 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Iterator
 
-from .errors import VSSError
+from .errors import ClusterError
 
 __all__ = ["ClusterError", "connect", "describe"]
 
 
-class ClusterError(VSSError, ConnectionError):
-    """A dask scheduler that cannot be reached or has no workers."""
 
 
 @contextlib.contextmanager

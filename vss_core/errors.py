@@ -8,6 +8,11 @@ file, the value that was found and what was expected.
 from __future__ import annotations
 
 __all__ = [
+    "ClusterError",
+    "VideoInputError",
+    "VideoError",
+    "RenderInputError",
+    "RenderError",
     "SynthesisInputError",
     "VSSError",
     "CaptureFormatError",
@@ -94,3 +99,23 @@ class MedianInputError(VSSError, ValueError):
 class SynthesisInputError(VSSError, ValueError):
     """A synthesis request that cannot be served as given: a target, audio or output
     folder that is unreadable, inconsistent or in the way."""
+
+
+class RenderError(VSSError, RuntimeError):
+    """The OpenGL context or its resources could not be created or used."""
+
+
+class RenderInputError(VSSError, ValueError):
+    """A depth map, texture or angle handed to the renderer has the wrong shape or type."""
+
+
+class VideoError(VSSError, RuntimeError):
+    """ffmpeg failed to write or read a video file."""
+
+
+class VideoInputError(VSSError, ValueError):
+    """Frames, frame size, frame rate or audio file unfit for encoding."""
+
+
+class ClusterError(VSSError, ConnectionError):
+    """A dask scheduler that cannot be reached or has no workers."""

@@ -40,7 +40,7 @@ from .labels import PhoneIntervals
 from .output import FrameFetcher
 from .phones import SILENCE
 from .synthesis import METHODS, plan
-from .versions import open_stage, version_attrs
+from .versions import current_version, open_stage, version_attrs
 
 __all__ = ["Sentence", "find_sentences", "mouth_box", "evaluate", "METRICS"]
 
@@ -209,6 +209,9 @@ def evaluate(corpus, *, k: int = 12, methods=METHODS, version: str | None = None
     from .build import report_dir
 
     corpus = Path(corpus)
+    version = version or current_version(corpus)  # one version throughout
+    if version is None:
+        raise CorpusError(f"{corpus}: corpus has no published version; run 'vss build' first")
     snap = version_attrs(corpus, version)
     fps = float(snap["fps"])
     ivs = _intervals(corpus, snap["n_intervals"])
@@ -241,7 +244,7 @@ def evaluate(corpus, *, k: int = 12, methods=METHODS, version: str | None = None
         lo, hi = s.frame0, s.frame0 + s.n_frames
         for mi, m in enumerate(methods):
             p = plan(corpus, target, m, seed=seed + si, exclude_frames=[(lo, hi)],
-                     **({"version": version} if version is not None else {}))
+                     version=version)
             n = min(len(p.source), s.n_frames)
             src = p.source[:n]
             truth = np.arange(lo, lo + n)

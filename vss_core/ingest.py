@@ -19,7 +19,7 @@ import numpy as np
 
 from .compute import Progress, run_tasks
 from .corpus import CorpusTransaction, is_corpus, read_corpus_attrs
-from .errors import CorpusError, IngestError, VSSError
+from .errors import CorpusError, CorpusLockedError, IngestError, VSSError
 from .session import discover_sessions, open_session
 
 __all__ = ["IngestReport", "ingest", "ingest_session"]
@@ -210,6 +210,8 @@ def ingest(captures, corpus, params=None, *,
             known[name] = tx.attrs["sessions"][-1]
             report.added.append(name)
             report.frames_added += session.n_frames
+        except CorpusLockedError:
+            raise  # not this session's fault: the whole ingest waits or refuses
         except VSSError as err:
             log.info("rejected: %s", err)
             report.failed[name] = err

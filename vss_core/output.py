@@ -138,6 +138,44 @@ def check_out_dir(out, corpus, overwrite: bool) -> Path:
     return out
 
 
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _sweep(out: Path) -> None:
+    """Remove staging folders of ``out`` left by syntheses that were killed."""
+    for p in out.parent.glob(f".{out.name}.*-*"):
+        kind, _, pid = p.name[len(out.name) + 2:].rpartition("-")
+        if kind in ("partial", "old") and pid.isdigit() and not _pid_alive(int(pid)):
+            shutil.rmtree(p, ignore_errors=True)
+
+
+def _publish(stage: Path, out: Path, overwrite: bool) -> None:
+    """Rename the finished ``stage`` to ``out``; an existing ``out`` is replaced only now
+    (and only with ``overwrite``), and put back if the swap fails."""
+    try:
+        os.replace(stage, out)  # onto a missing or empty folder: atomic
+        return
+    except OSError as err:
+        if not (overwrite and out.is_dir()):
+            raise SynthesisInputError(f"--out {out} appeared meanwhile and is not empty; "
+                                      "pass --overwrite to replace it") from err
+    trash = out.parent / f".{out.name}.old-{os.getpid()}"
+    os.replace(out, trash)
+    try:
+        os.replace(stage, out)
+    except BaseException:
+        os.replace(trash, out)
+        raise
+    shutil.rmtree(trash, ignore_errors=True)
+
+
 def _sheet(picks: dict, rows: list, fps: float, out: Path) -> Path:
     """Contact sheet of the rendered preview frames ``picks`` (out_frame -> image)."""
     import matplotlib
@@ -207,15 +245,19 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
     CorpusError
         Unbuilt corpus or unknown version (from planning).
     """
+    from .versions import current_version
+
     render = render or RenderParams()
     corpus = Path(corpus)
     out = check_out_dir(out, corpus, overwrite)
     t0 = time.perf_counter()
     seconds = {}
+    version = version or current_version(corpus)  # one version for everything below
     p = make_plan(corpus, target, method, seed=seed, exclude_sessions=exclude_sessions,
-                  **({"version": version} if version is not None else {}))
+                  version=version)
     seconds["plan"] = time.perf_counter() - t0
     n = len(p.source)
+    _sweep(out)
     stage = out.parent / f".{out.name}.partial-{os.getpid()}"
     shutil.rmtree(stage, ignore_errors=True)
     (stage / "frames").mkdir(parents=True)
@@ -246,7 +288,7 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
                             pending.pop(0).result()
                     if renderer is not None:
                         nonlocal pivot
-                        if pivot is None:
+                        if pivot is None and np.isfinite(d).any():  # first frame with a surface
                             pivot = float(np.nanmedian(d))
                         img = renderer.render(d, t, angles[k], pivot_depth_mm=pivot)
                         if k in picks:
@@ -279,14 +321,7 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
                 "substitutions": [list(s) for s in p.substitutions],
                 "render": render.to_dict(), "seconds": seconds}
         (stage / "synthesis.json").write_text(json.dumps(info, indent=1))
-        # publish: the new folder replaces the old one only when complete
-        if out.exists():
-            trash = out.parent / f".{out.name}.old-{os.getpid()}"
-            os.replace(out, trash)
-            os.replace(stage, out)
-            shutil.rmtree(trash)
-        else:
-            os.replace(stage, out)
+        _publish(stage, out, overwrite)
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
         raise

@@ -42,7 +42,7 @@ from numbers import Real
 import numpy as np
 from scipy import ndimage
 
-from .errors import VSSError
+from .errors import RenderError, RenderInputError
 from .params import RenderParams
 
 __all__ = ["FaceRenderer", "RenderError", "RenderInputError", "rotation_matrix",
@@ -54,12 +54,8 @@ _NEAR_MM, _FAR_MM = 10.0, 20000.0
 _F32 = np.float32
 
 
-class RenderError(VSSError, RuntimeError):
-    """The OpenGL context or its resources could not be created or used."""
 
 
-class RenderInputError(VSSError, ValueError):
-    """A depth map, texture or angle handed to the renderer has the wrong shape or type."""
 
 
 _VERTEX = """

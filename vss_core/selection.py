@@ -47,23 +47,28 @@ class Candidates:
     substitutions: list
 
 
-def candidates(target_phones, units: UnitTable) -> Candidates:
+def candidates(target_phones, units: UnitTable, allowed=None) -> Candidates:
     """Candidates for each target phone (internal symbols), with viseme fall-back.
 
     Parameters
     ----------
     target_phones : sequence of str
     units : UnitTable
+    allowed : (U,) bool, optional
+        Units that may be used (default: all); a class whose units are all excluded
+        falls back like a missing one.
 
     Returns
     -------
     Candidates
     """
     inv = inventory()
-    by_class = units.classes()
+    ok = np.ones(len(units), dtype=bool) if allowed is None else np.asarray(allowed, dtype=bool)
+    by_class = {c: u[ok[u]] for c, u in units.classes().items()}
+    by_class = {c: u for c, u in by_class.items() if len(u)}
     by_viseme: dict[str, list[int]] = {}
-    for i, p in enumerate(units.phone):
-        by_viseme.setdefault(inv.viseme(str(p)), []).append(i)
+    for i in np.flatnonzero(ok):
+        by_viseme.setdefault(inv.viseme(str(units.phone[i])), []).append(int(i))
     out, subs = [], []
     for t, phone in enumerate(target_phones):
         cls = inv.merge_class(phone)
@@ -75,7 +80,7 @@ def candidates(target_phones, units: UnitTable) -> Candidates:
             pool = np.asarray(by_viseme[vis], dtype=np.int64)
             used = "/".join(sorted({str(units.cls[i]) for i in pool}))
         else:
-            pool = by_class.get(inv.merge_class(SILENCE), np.arange(len(units)))
+            pool = by_class.get(inv.merge_class(SILENCE), np.flatnonzero(ok))
             used = "sil" if inv.merge_class(SILENCE) in by_class else "any"
         out.append(pool)
         subs.append((t, cls, used))

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import CorpusError
+from .errors import CorpusError, SynthesisInputError
 from .labels import PhoneIntervals
 from .selection import SelectionGraph, candidates, greedy_tiles, random_units
 from .stages import read_units
@@ -99,9 +99,9 @@ def plan(corpus, target: PhoneIntervals, method: str = "viterbi", *, seed: int =
         Unknown method or empty target.
     """
     if method not in METHODS:
-        raise ValueError(f"method is {method!r}; expected one of {METHODS}")
+        raise SynthesisInputError(f"method is {method!r}; expected one of {METHODS}")
     if not len(target):
-        raise ValueError("empty target: no phones to synthesise")
+        raise SynthesisInputError("empty target: no phones to synthesise")
     corpus = Path(corpus)
     version, attrs, g = _graph(corpus, version)
     prob = g["prob"][:]
@@ -113,17 +113,23 @@ def plan(corpus, target: PhoneIntervals, method: str = "viterbi", *, seed: int =
         allowed &= (units.end < lo) | (units.start >= hi)
     if not allowed.any():
         raise CorpusError(f"{corpus}: no units left after excluding {sorted(exclude_sessions)}")
-    cands = candidates(list(target.phone), units)
-    pools = [c[allowed[c]] for c in cands.units]
-    everything = np.flatnonzero(allowed)
-    pools = [p if len(p) else everything for p in pools]
+    cands = candidates(list(target.phone), units, allowed)
+    pools = cands.units
     if method == "viterbi":
         path, _ = SelectionGraph(prob, units).viterbi(pools)
     elif method == "greedy":
         path = greedy_tiles(prob, pools, units)
     else:
         path = random_units(pools, seed)
-    spans = unit_spans(path, units, g["stitch_from"][:], g["stitch_to"][:])
+    # only the stitches of consecutive units are needed: read those entries, not the
+    # (U, U) arrays
+    pairs = (np.asarray(path[:-1], dtype=np.int64), np.asarray(path[1:], dtype=np.int64))
+    stitch = {}
+    if len(path) > 1:
+        for name in ("stitch_from", "stitch_to"):
+            vals = g[name].get_coordinate_selection(pairs)
+            stitch[name] = {(int(a), int(b)): int(v) for a, b, v in zip(*pairs, vals)}
+    spans = unit_spans(path, units, stitch.get("stitch_from", {}), stitch.get("stitch_to", {}))
     fps = float(attrs["fps"])
     source, pos = frame_plan(spans, target.start, target.end, fps,
                              centres=units.centre_pos[path])

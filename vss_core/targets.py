@@ -22,7 +22,7 @@ from .labels import PhoneIntervals, read_labels
 from .phones import SILENCE, inventory
 
 __all__ = ["read_target", "text_target", "phone_durations", "audio_info", "check_audio",
-           "expected_sample_rate"]
+           "expected_sample_rate", "prepare_target"]
 
 _WORD = re.compile(r"[A-Za-z]+(?:'[A-Za-z]+)*|[,.;:!?]")
 _PAUSE_S = {",": 0.15, ";": 0.2, ":": 0.2, ".": 0.3, "!": 0.3, "?": 0.3}
@@ -231,3 +231,56 @@ def check_audio(path, target: PhoneIntervals, expected_rate: int | None, fps: fl
             f"{target.source}: the phones end at {target.last_end:.3f} s, after the end of "
             f"the audio {path} ({info['duration']:.3f} s); expected phones within the audio")
     return info
+
+
+def prepare_target(corpus, *, version: str | None = None, phones=None, text: str | None = None,
+                   phone_set: str = "arpabet", audio=None) -> tuple:
+    """Everything a synthesis request needs before planning, from one corpus version.
+
+    Resolves the version once (the current one unless named), reads the target from
+    ``phones`` or ``text`` (durations from that version's intervals) and checks the
+    audio against it and the corpus's sample rate.
+
+    Parameters
+    ----------
+    corpus : path-like
+    version : str, optional
+    phones : path-like, optional
+    text : str, optional
+        Exactly one of ``phones`` and ``text``.
+    phone_set : {"arpabet", "ipa"}
+    audio : path-like, optional
+
+    Returns
+    -------
+    version : str
+    target : PhoneIntervals
+    audio : dict or None
+        :func:`audio_info` of the checked file.
+
+    Raises
+    ------
+    SynthesisInputError
+        Both or neither of ``phones``/``text``; bad audio.
+    LabelError
+        A bad phone file or text.
+    CorpusError
+        Unbuilt corpus; CorpusVersionError for an unknown version.
+    """
+    from .errors import CorpusError
+    from .versions import current_version, version_attrs
+
+    if (phones is None) == (text is None):
+        raise SynthesisInputError("give exactly one of --phones FILE (.TextGrid/.lab) and "
+                                  "--text \"...\"")
+    version = version or current_version(corpus)
+    if version is None:
+        raise CorpusError(f"{corpus}: corpus has no published version (unbuilt, or its build "
+                          "never finished); run 'vss build' on it first")
+    snap = version_attrs(corpus, version)
+    target = read_target(phones, phone_set) if phones is not None else \
+        text_target(text, phone_durations(corpus, snap["n_intervals"]))
+    info = None
+    if audio is not None:
+        info = check_audio(audio, target, expected_sample_rate(snap["sessions"]), snap["fps"])
+    return version, target, info

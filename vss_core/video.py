@@ -5,10 +5,10 @@ ffmpeg's stdin one at a time, so a clip never has to fit in memory.  The file ap
 atomically: ffmpeg writes a hidden temporary file next to ``path`` that replaces
 ``path`` only once ffmpeg has exited successfully.
 
-The video stream has exactly the frames given; the audio is muxed whole (no
-``-shortest``), so an audio track longer than the frames makes the file longer than
-its video (players hold the last frame) and a shorter one simply ends early.  Trim or
-pad the audio beforehand to match ``n_frames / fps``.
+The video stream has exactly the frames given (no ``-shortest``: a shorter audio track
+simply ends early).  With ``duration`` (the frames' ``n_frames / fps``) a longer audio
+track is cut there; without it the audio is muxed whole and the file may outlast its
+video.
 """
 
 from __future__ import annotations
@@ -27,19 +27,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import VSSError
+from .errors import VideoError, VideoInputError
 
 __all__ = ["encode_mp4", "probe_mp4", "VideoError", "VideoInputError"]
 
 _STDERR_TAIL = 2000
 
 
-class VideoError(VSSError, RuntimeError):
-    """ffmpeg failed to write or read a video file."""
 
 
-class VideoInputError(VSSError, ValueError):
-    """Frames, frame size, frame rate or audio file unfit for encoding."""
 
 
 def _ffmpeg() -> str:
