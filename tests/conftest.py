@@ -133,3 +133,22 @@ def lowrank_corpus(tmp_path_factory):
     sources = [LowRankSource("a", 41, 1), LowRankSource("b", 30, 2)]
     write_sources(path, sources)
     return path, sources
+
+
+def staged_inbox(root: Path, seed: int):
+    """Three small rig sessions rendered into ``root/staged``; the first two copied into
+    ``root/inbox`` (the third arrives later in the test).  Returns (staged, inbox)."""
+    import shutil
+
+    from vss_core.rig_capture import write_capture_set
+    from vss_core.rig_speech import RigParams
+
+    staged = root / "staged"
+    write_capture_set(staged, n_sessions=3, sentences_per_session=2, seed=seed,
+                      params=RigParams(depth_shape=(40, 40), texture_shape=(64, 64)),
+                      num_workers=2)
+    inbox = root / "inbox"
+    inbox.mkdir()
+    for name in ("rig-s000", "rig-s001"):
+        shutil.copytree(staged / name, inbox / name)
+    return staged, inbox

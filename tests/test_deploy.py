@@ -16,14 +16,12 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import staged_inbox
 
 from vss_core.corpus import corpus_lock
-from vss_core.rig_capture import write_capture_set
-from vss_core.rig_speech import RigParams
 from vss_core.versions import current_version, list_versions, version_attrs
 
 ROOT = Path(__file__).resolve().parent.parent
-SMALL = RigParams(depth_shape=(40, 40), texture_shape=(64, 64))
 
 
 def _free_port() -> int:
@@ -40,13 +38,7 @@ def _sh(cmd: str, env: dict, timeout: float = 600) -> subprocess.CompletedProces
 @pytest.fixture(scope="module")
 def served(tmp_path_factory):
     root = tmp_path_factory.mktemp("served")
-    staged = root / "staged"
-    write_capture_set(staged, n_sessions=3, sentences_per_session=2, seed=7, params=SMALL,
-                      num_workers=2)
-    inbox = root / "inbox"
-    inbox.mkdir()
-    for name in ("rig-s000", "rig-s001"):
-        shutil.copytree(staged / name, inbox / name)
+    staged, inbox = staged_inbox(root, seed=7)
     env = {k: v for k, v in os.environ.items() if not k.startswith(("PREFECT_", "VSS_"))}
     env |= {"PREFECT_HOME": str(root / "prefect"), "VSS_PREFECT_PORT": str(_free_port()),
             "VSS_CAPTURES": str(inbox), "VSS_CORPUS": str(root / "corpus.zarr"),

@@ -8,6 +8,7 @@ import os
 import shutil
 
 import pytest
+from conftest import staged_inbox
 
 os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
 
@@ -32,13 +33,7 @@ def harness():
 def inbox(tmp_path_factory):
     """Three small sessions; the third is held back to arrive later."""
     root = tmp_path_factory.mktemp("flows")
-    staged = root / "staged"
-    write_capture_set(staged, n_sessions=3, sentences_per_session=2, seed=5, params=SMALL,
-                      num_workers=2)
-    inbox = root / "inbox"
-    inbox.mkdir()
-    for name in ("rig-s000", "rig-s001"):
-        shutil.copytree(staged / name, inbox / name)
+    staged, inbox = staged_inbox(root, seed=5)
     return root, staged, inbox
 
 
