@@ -31,6 +31,8 @@ import sys
 import time
 from pathlib import Path
 
+from bench_build import direct_corpus  # the same 18k corpus as bench_build.py
+
 RESULTS = Path(__file__).parent / "results" / "incremental.json"
 
 _BUILD = r"""
@@ -83,19 +85,6 @@ def _build(corpus: Path, **kw) -> dict:
     return r
 
 
-def base_corpus(workdir: Path, frames: int) -> Path:
-    path = workdir / ("corpus-direct-18k" if frames == 18000 else f"corpus-direct-{frames}")
-    if (path / "zarr.json").exists():
-        return path
-    from vss_core.rig_capture import write_direct_corpus
-    shutil.rmtree(path, ignore_errors=True)
-    t0 = time.perf_counter()
-    write_direct_corpus(path, frames, seed=0)
-    print(f"  wrote the {frames}-frame direct corpus in {time.perf_counter() - t0:.1f} s",
-          flush=True)
-    return path
-
-
 def clone_frames(base: Path, dst: Path) -> None:
     """A corpus with the base's frames and nothing built: chunk files of depth and
     texture hard-linked (zarr replaces files by rename, so neither store can change
@@ -142,7 +131,7 @@ def main():
     args = ap.parse_args()
     args.workdir.mkdir(parents=True, exist_ok=True)
     print(f"== base corpus ({args.frames} frames)", flush=True)
-    base = base_corpus(args.workdir, args.frames)
+    base = direct_corpus(args.workdir, args.frames)
     clone = args.workdir / f"corpus-incr-{args.frames}"
     t0 = time.perf_counter()
     clone_frames(base, clone)

@@ -39,8 +39,8 @@ from .errors import CorpusError
 from .labels import PhoneIntervals
 from .output import FrameFetcher
 from .phones import SILENCE
-from .synthesis import METHODS, plan
-from .versions import current_version, open_stage, version_attrs
+from .synthesis import METHODS, Planner
+from .versions import open_stage
 
 __all__ = ["Sentence", "find_sentences", "mouth_box", "evaluate", "METRICS"]
 
@@ -209,10 +209,8 @@ def evaluate(corpus, *, k: int = 12, methods=METHODS, version: str | None = None
     from .build import report_dir
 
     corpus = Path(corpus)
-    version = version or current_version(corpus)  # one version throughout
-    if version is None:
-        raise CorpusError(f"{corpus}: corpus has no published version; run 'vss build' first")
-    snap = version_attrs(corpus, version)
+    planner = Planner(corpus, version)  # one version, its graph loaded once
+    version, snap, units, prob = planner.version, planner.attrs, planner.units, planner.prob
     fps = float(snap["fps"])
     ivs = _intervals(corpus, snap["n_intervals"])
     sentences = find_sentences(snap, ivs, min_pause_s)
@@ -225,12 +223,8 @@ def evaluate(corpus, *, k: int = 12, methods=METHODS, version: str | None = None
     sim = open_stage(corpus, "similarity", version)
     y = sim["projections"][:]
     mean_d = float(open_stage(corpus, "transitions", version).attrs["mean_distance"])
-    g = open_stage(corpus, "graph", version)
-    prob = g["prob"][:]
-    from .build import load_units
-    units = load_units(corpus, snap)
     fetch = FrameFetcher(corpus, cache=4)
-    truth_fetch = FrameFetcher(corpus, cache=2)
+    truth_fetch = FrameFetcher(corpus, cache=1)
     box = mouth_box(fetch, units)
     r0, r1, c0, c1 = box
     results, curves = [], {}
@@ -242,20 +236,23 @@ def evaluate(corpus, *, k: int = 12, methods=METHODS, version: str | None = None
                                 phone=tuple(ph[s.i0:s.i1 + 1]), label=tuple(ph[s.i0:s.i1 + 1]),
                                 source=f"{s.name} {s.start:.2f}-{s.end:.2f} s")
         lo, hi = s.frame0, s.frame0 + s.n_frames
+        # the captured frames, read once per sentence: depth and the mouth crop
+        cap = [truth_fetch(f) for f in range(lo, hi)]
+        cap_d = [d for d, _ in cap]
+        cap_t = [t[r0:r1, c0:c1].astype(np.float32) for _, t in cap]
+        del cap
         for mi, m in enumerate(methods):
-            p = plan(corpus, target, m, seed=seed + si, exclude_frames=[(lo, hi)],
-                     version=version)
+            p = planner.plan(target, m, seed=seed + si, exclude_frames=[(lo, hi)])
             n = min(len(p.source), s.n_frames)
             src = p.source[:n]
             truth = np.arange(lo, lo + n)
             pca = np.linalg.norm(y[src] - y[truth], axis=1)
             mse_t, mse_d = [], []
-            for a, b in zip(src, truth):
+            for j, a in enumerate(src):
                 da, ta = fetch(int(a))
-                db, tb = truth_fetch(int(b))
-                dt = ta[r0:r1, c0:c1].astype(np.float32) - tb[r0:r1, c0:c1].astype(np.float32)
+                dt = ta[r0:r1, c0:c1].astype(np.float32) - cap_t[j]
                 mse_t.append(float(np.mean(dt * dt)))
-                dd = da - db
+                dd = da - cap_d[j]
                 ok = np.isfinite(dd)
                 mse_d.append(float(np.mean(dd[ok] ** 2)) if ok.any() else math.nan)
             joins = _joins(p.path, units, prob)

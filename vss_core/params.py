@@ -6,10 +6,11 @@ made) and ``from_dict()``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, fields
 
 __all__ = ["IngestParams", "WaveletParams", "PCAParams", "TransitionParams", "GraphParams",
-           "IncrementalParams"]
+           "IncrementalParams", "RenderParams", "check_bounded"]
 
 _CODECS = ("zstd", "blosc-lz4", "none")
 
@@ -27,6 +28,36 @@ class _Params:
         if unknown:
             raise ValueError(f"{cls.__name__}: unknown parameter(s) {sorted(unknown)}")
         return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
+
+def check_bounded(owner: str, limits: dict, obj) -> dict:
+    """Validate numeric fields against ``limits`` (``name: (low, high, low inclusive)``).
+
+    Returns
+    -------
+    dict of str to float
+        The fields as floats (for ``object.__setattr__`` in a frozen ``__post_init__``).
+
+    Raises
+    ------
+    ValueError
+        A field that is not a finite number or lies outside its range, named as
+        ``owner.name``.
+    """
+    out = {}
+    for name, (lo, hi, incl) in limits.items():
+        raw = getattr(obj, name)
+        try:
+            if isinstance(raw, bool):
+                raise TypeError
+            val = float(raw)
+        except (TypeError, ValueError):
+            raise ValueError(f"{owner}.{name} is {raw!r}; expected a number") from None
+        if not (math.isfinite(val) and (lo <= val if incl else lo < val) and val <= hi):
+            raise ValueError(f"{owner}.{name} is {raw!r}; expected "
+                             f"{lo} {'<=' if incl else '<'} {name} <= {hi}")
+        out[name] = val
+    return out
 
 
 @dataclass(frozen=True)
@@ -306,8 +337,6 @@ class RenderParams(_Params):
     msaa: int = 0
 
     def __post_init__(self):
-        import math
-
         set_ = object.__setattr__
         for name in ("width", "height"):
             v = getattr(self, name)
@@ -349,17 +378,11 @@ class RenderParams(_Params):
             "camera_offset_mm": (0.0, 1e5, True),
             "normal_smooth_px": (0.0, 10.0, True),
         }
-        for name, (lo, hi, incl) in limits.items():
-            v = number(name, getattr(self, name))
-            if not ((lo <= v if incl else lo < v) and v <= hi):
-                raise ValueError(f"RenderParams.{name} is {v!r}; expected "
-                                 f"{lo} {'<=' if incl else '<'} {name} <= {hi}")
-            set_(self, name, v)
+        for name, val in check_bounded("RenderParams", limits, self).items():
+            set_(self, name, val)
         v = self.mesh_step
         if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 8:
             raise ValueError(f"RenderParams.mesh_step is {v!r}; expected an integer 1..8")
         if isinstance(self.msaa, bool) or self.msaa not in (0, 2, 4, 8):
             raise ValueError(f"RenderParams.msaa is {self.msaa!r}; expected 0, 2, 4 or 8")
 
-
-__all__ += ["RenderParams"]

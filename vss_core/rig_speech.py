@@ -29,6 +29,7 @@ from importlib import resources
 import numpy as np
 from scipy import signal
 
+from .params import check_bounded
 from .phones import SILENCE, inventory
 
 __all__ = [
@@ -135,20 +136,7 @@ class RigParams:
             "head_motion_deg": (0.0, 20.0, True),
             "head_shift_mm": (0.0, 50.0, True),
         }
-        for name, (lo, hi, incl) in limits.items():
-            raw = getattr(self, name)
-            if isinstance(raw, bool):
-                raise ValueError(f"RigParams.{name} must be a number, got {raw!r}")
-            try:
-                val = float(raw)
-            except (TypeError, ValueError):
-                raise ValueError(f"RigParams.{name} must be a number, got {raw!r}") from None
-            ok = (val >= lo if incl else val > lo) and val <= hi and math.isfinite(val)
-            if not ok:
-                bracket = "[" if incl else "("
-                raise ValueError(
-                    f"RigParams.{name} must lie in {bracket}{lo}, {hi}], got {raw!r}"
-                )
+        for name, val in check_bounded("RigParams", limits, self).items():
             set_(self, name, val)
         rate = self.audio_rate
         if isinstance(rate, bool) or not isinstance(rate, int | np.integer) or rate < 1000:
