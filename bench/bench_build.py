@@ -34,7 +34,7 @@ def direct_corpus(workdir: Path, frames: int) -> Path:
     path = workdir / ("corpus-direct-18k" if frames == 18000 else f"corpus-direct-{frames}")
     if (path / "zarr.json").exists():
         return path
-    from vss_core.rig_capture import write_direct_corpus
+    from vss_core.rig.capture import write_direct_corpus
     shutil.rmtree(path, ignore_errors=True)
     t0 = time.perf_counter()
     write_direct_corpus(path, frames, seed=0)
@@ -59,8 +59,8 @@ import json, sys, time
 from vss_core.compute import peak_rss_mib as vss_peak_rss_mib
 import numpy as np, zarr
 from vss_core.compute import run_tasks
-from vss_core.corpus import read_corpus_attrs
-from vss_core.features import session_spans, span_features
+from vss_core.corpus.store import read_corpus_attrs
+from vss_core.similarity.features import session_spans, span_features
 from vss_core.params import WaveletParams
 c = sys.argv[1]
 a = read_corpus_attrs(c)
@@ -120,7 +120,7 @@ print("RESULT" + json.dumps({"seconds": dt, "explained": float(ipca.explained_va
 _OURS = r"""
 import json, sys, time
 from vss_core.compute import peak_rss_mib as vss_peak_rss_mib
-from vss_core.pca import fit_hierarchical_pca
+from vss_core.similarity.pca import fit_hierarchical_pca
 t = time.perf_counter()
 r = fit_hierarchical_pca(sys.argv[1])
 print("RESULT" + json.dumps({"seconds": time.perf_counter() - t, "explained": r.explained,
@@ -133,14 +133,14 @@ def part_pca(workdir: Path, res: dict, frames: int = 600):
     as a memory-mapped .npy, written once by our feature code, not timed)."""
     import zarr
 
-    from vss_core.corpus import read_corpus_attrs
-    from vss_core.features import (
+    from vss_core.corpus.store import read_corpus_attrs
+    from vss_core.params import WaveletParams
+    from vss_core.similarity.features import (
         depth_fill_partial,
         finish_depth_fill,
         session_spans,
         span_features,
     )
-    from vss_core.params import WaveletParams
 
     corpus = direct_corpus(workdir, frames)
     a = read_corpus_attrs(corpus)
@@ -179,7 +179,7 @@ _TR_OURS = r"""
 import json, sys, time
 from vss_core.compute import peak_rss_mib as vss_peak_rss_mib
 import numpy as np, zarr
-from vss_core.transitions import write_transitions
+from vss_core.similarity.transitions import write_transitions
 n = int(sys.argv[1]); y = np.random.default_rng(0).normal(size=(n, 10)).astype(np.float32)
 sessions = [{"frame_start": s, "n_frames": min(500, n - s)} for s in range(0, n, 500)]
 g = zarr.open_group(sys.argv[2], mode="w")

@@ -23,9 +23,16 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--corpus", type=Path, default=Path("/tmp/vss-bench/corpus-direct-18k"))
     args = ap.parse_args()
-    from vss_core.build import build, load_units
-    from vss_core.selection import SelectionGraph, candidates, greedy_tiles, log_weights, viterbi
-    from vss_core.versions import open_stage, version_attrs
+    from vss_core.build import build
+    from vss_core.corpus.versions import open_stage, version_attrs
+    from vss_core.graph.selection import (
+        SelectionGraph,
+        candidates,
+        greedy_tiles,
+        log_weights,
+        viterbi,
+    )
+    from vss_core.graph.units import load_units
 
     rep = build(args.corpus)
     g = open_stage(args.corpus, "graph", rep.version)  # one version throughout

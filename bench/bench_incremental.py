@@ -42,7 +42,7 @@ from vss_core.compute import peak_rss_mib
 t = time.perf_counter()
 kw = json.loads(sys.argv[2])
 if "drift_threshold" in kw:
-    from vss_core.build import BuildParams
+    from vss_core.params import BuildParams
     from vss_core.params import IncrementalParams
     kw["params"] = BuildParams(incremental=IncrementalParams(kw.pop("drift_threshold")))
 rep = build(sys.argv[1], **kw)
@@ -55,7 +55,7 @@ print("RESULT" + json.dumps({"seconds": time.perf_counter() - t, "mode": rep.mod
 _CHECK = r"""
 import json, sys
 import numpy as np
-from vss_core.versions import open_stage
+from vss_core.corpus.versions import open_stage
 c = sys.argv[1]
 out = {}
 for st, var in (("similarity", "projections"), ("transitions", "P"), ("graph", "prob"),
@@ -89,7 +89,7 @@ def clone_frames(base: Path, dst: Path) -> None:
     """A corpus with the base's frames and nothing built: chunk files of depth and
     texture hard-linked (zarr replaces files by rename, so neither store can change
     the other's), all other files copied."""
-    from vss_core.corpus import consolidate
+    from vss_core.corpus.store import consolidate
 
     shutil.rmtree(dst, ignore_errors=True)
     shutil.rmtree(dst.parent / (dst.name + ".report"), ignore_errors=True)
@@ -140,7 +140,7 @@ def main():
     thr = {} if args.drift_threshold is None else {"drift_threshold": args.drift_threshold}
     full = _build(clone, **thr)
     print(f"== append {args.add} frames (new rig sessions)", flush=True)
-    from vss_core.rig_capture import write_direct_corpus
+    from vss_core.rig.capture import write_direct_corpus
     t0 = time.perf_counter()
     info = write_direct_corpus(clone, args.add, seed=0, append=True)
     append_s = time.perf_counter() - t0

@@ -31,11 +31,11 @@ from pathlib import Path
 import OpenEXR
 
 from vss_core.compute import local_workers
-from vss_core.ingest import ingest
+from vss_core.corpus.ingest import ingest
+from vss_core.evaluation.report import store_bytes
 from vss_core.params import IngestParams
-from vss_core.report import store_bytes
-from vss_core.rig_capture import write_capture_set, write_direct_corpus
-from vss_core.rig_speech import RigParams
+from vss_core.rig.capture import write_capture_set, write_direct_corpus
+from vss_core.rig.params import RigParams
 
 RESULTS = Path(__file__).parent / "results" / "ingest.json"
 
@@ -103,7 +103,7 @@ def part_decode(workdir: Path, res: dict):
 
 
 def ingest_rss(root: Path, corpus: Path, env: dict | None = None) -> dict:
-    code = ("import sys, time; from vss_core.ingest import ingest; from vss_core.compute import peak_rss_mib as vss_peak_rss_mib; t=time.perf_counter();"
+    code = ("import sys, time; from vss_core.corpus.ingest import ingest; from vss_core.compute import peak_rss_mib as vss_peak_rss_mib; t=time.perf_counter();"
             "r=ingest(sys.argv[1], sys.argv[2]); "
             "print(r.frames_added, time.perf_counter()-t, "
             "vss_peak_rss_mib() * 1024)")

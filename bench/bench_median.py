@@ -1,4 +1,4 @@
-"""3×3×3 median filter: vss_core.median.median3 against scipy.ndimage.median_filter.
+"""3×3×3 median filter: vss_core.similarity.median.median3 against scipy.ndimage.median_filter.
 
 Both run on one thread (scipy's filter is single-threaded; median3 uses no numba
 parallelism).  For each shape: best-of-N wall time of scipy ``median_filter(size=3,
@@ -34,7 +34,7 @@ RESULTS = Path(__file__).parent / "results" / "median.json"
 _COLD = """
 import time, numpy as np
 t0 = time.perf_counter()
-from vss_core.median import median3
+from vss_core.similarity.median import median3
 t1 = time.perf_counter()
 median3(np.zeros((3, 4, 5), np.float32))
 t2 = time.perf_counter()
@@ -80,7 +80,7 @@ def main(argv=None) -> dict:
     print(f"  import {cold_import:.2f} s, first call (compile) {cold_first:.2f} s")
 
     t0 = time.perf_counter()
-    from vss_core.median import median3
+    from vss_core.similarity.median import median3
     warm = np.zeros((3, 4, 5), np.float32)
     median3(warm)
     first_call = time.perf_counter() - t0

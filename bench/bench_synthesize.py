@@ -1,6 +1,6 @@
 """End-to-end synthesis of a ~5-second utterance against real time.
 
-Ours: ``vss_core.output.synthesize`` (selection, chunk-cached frame fetch, EXR writes
+Ours: ``vss_core.synthesis.output.synthesize`` (selection, chunk-cached frame fetch, EXR writes
 on two threads overlapping the 3D render, streamed H.264 encode).  The obvious
 alternative, in the same run: the same plan and renderer but a plain serial loop
 that reads each frame through xarray (``ds.depth[f].values``), writes its EXR,
@@ -26,13 +26,13 @@ TEXT = "The quick brown fox jumps over the lazy dog, then sleeps in the warm sun
 
 def naive(corpus: Path, target, out: Path, version: str):
     """Serial baseline: per-frame xarray reads, EXR, render, then encode."""
-    from vss_core.corpus import open_corpus
-    from vss_core.exr import write_frame
-    from vss_core.headmotion import head_motion
+    from vss_core.capture.exr import write_frame
+    from vss_core.corpus.store import open_corpus
     from vss_core.params import RenderParams
-    from vss_core.render import FaceRenderer
-    from vss_core.synthesis import plan, write_manifest
-    from vss_core.video import encode_mp4
+    from vss_core.render.headmotion import head_motion
+    from vss_core.render.renderer import FaceRenderer
+    from vss_core.render.video import encode_mp4
+    from vss_core.synthesis.planning import plan, write_manifest
 
     t0 = time.perf_counter()
     p = plan(corpus, target, version=version)
@@ -60,9 +60,9 @@ def main():
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
     from vss_core.compute import peak_rss_mib
-    from vss_core.output import synthesize
-    from vss_core.targets import phone_durations, text_target
-    from vss_core.versions import current_version, version_attrs
+    from vss_core.corpus.versions import current_version, version_attrs
+    from vss_core.synthesis.output import synthesize
+    from vss_core.synthesis.targets import phone_durations, text_target
 
     version = current_version(args.corpus)
     snap = version_attrs(args.corpus, version)

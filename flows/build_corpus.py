@@ -36,16 +36,16 @@ def _retry_io(task_, task_run, state) -> bool:
 
 @task(retries=2, retry_delay_seconds=5)
 def discover(captures: str) -> list[str]:
-    """Session folders in the inbox (``vss_core.session.discover_sessions``)."""
-    from vss_core.session import discover_sessions
+    """Session folders in the inbox (``vss_core.capture.session.discover_sessions``)."""
+    from vss_core.capture.session import discover_sessions
 
     return [p.name for p in discover_sessions(captures)]
 
 
 @task(retries=3, retry_delay_seconds=[10, 30, 60], retry_condition_fn=_retry_io)
 def ingest_new(captures: str, corpus: str) -> dict:
-    """Append the sessions the corpus lacks (``vss_core.ingest.ingest``)."""
-    from vss_core.ingest import ingest
+    """Append the sessions the corpus lacks (``vss_core.corpus.ingest.ingest``)."""
+    from vss_core.corpus.ingest import ingest
 
     rep = ingest(captures, corpus, progress=LogProgress(get_run_logger()),
                  raise_on_failure=False)
@@ -58,9 +58,10 @@ def _build_key(context, parameters) -> str:
     """Cache key: the corpus's frames, the build parameters and the version serving
     (its id and creation time, so a corpus deleted and rebuilt at the same path never
     matches an old entry)."""
-    from vss_core.build import BuildParams, corpus_fingerprint
-    from vss_core.corpus import read_corpus_attrs
-    from vss_core.versions import current_version, version_attrs
+    from vss_core.build import corpus_fingerprint
+    from vss_core.corpus.store import read_corpus_attrs
+    from vss_core.corpus.versions import current_version, version_attrs
+    from vss_core.params import BuildParams
 
     corpus = parameters["corpus"]
     if not Path(corpus, "zarr.json").exists() or current_version(corpus) is None:
@@ -77,7 +78,8 @@ def _build_key(context, parameters) -> str:
       cache_key_fn=_build_key, persist_result=True)
 def build_version(corpus: str, params: dict, full: bool) -> dict:
     """Build and publish a corpus version (``vss_core.build.build``)."""
-    from vss_core.build import BuildParams, build
+    from vss_core.build import build
+    from vss_core.params import BuildParams
 
     rep = build(corpus, BuildParams.from_dict(params), full=full,
                 progress=LogProgress(get_run_logger()))
@@ -89,8 +91,8 @@ def build_version(corpus: str, params: dict, full: bool) -> dict:
 
 @task
 def serving_version(corpus: str) -> str | None:
-    """The version readers see now (``vss_core.versions.current_version``)."""
-    from vss_core.versions import current_version
+    """The version readers see now (``vss_core.corpus.versions.current_version``)."""
+    from vss_core.corpus.versions import current_version
 
     return current_version(corpus) if Path(corpus, "zarr.json").exists() else None
 
@@ -138,10 +140,9 @@ def build_corpus(captures: str, corpus: str, full: bool = False, scheduler: str 
         Refit the basis (full rebuild) when the new frames' drift exceeds this
         (``vss_core.params.IncrementalParams``).
     """
-    from vss_core.build import BuildParams
     from vss_core.cluster import connect, describe
     from vss_core.errors import CaptureFormatError
-    from vss_core.params import IncrementalParams, PCAParams
+    from vss_core.params import BuildParams, IncrementalParams, PCAParams
 
     log = get_run_logger()
     params = BuildParams(pca=PCAParams(n_components=n_components, depth_weight=depth_weight,

@@ -1,7 +1,7 @@
 """Prefect flow ``synthesize``: a talking face for a phone file or text, on demand.
 
 Orchestration only: the version is resolved, the target read and the audio checked
-(``vss_core.targets.prepare_target``), and ``vss_core.output.synthesize`` writes the frames, manifest, preview and contact
+(``vss_core.synthesis.targets.prepare_target``), and ``vss_core.synthesis.output.synthesize`` writes the frames, manifest, preview and contact
 sheet from one complete corpus version (the current one when the run starts, or the
 one named), so a rebuild running meanwhile never mixes versions into one output.
 """
@@ -21,8 +21,8 @@ __all__ = ["synthesize"]
 @task
 def prepare(corpus: str, version: str | None, phones: str | None, text: str | None,
             phone_set: str, audio: str | None) -> tuple:
-    """Version, target and checked audio (``vss_core.targets.prepare_target``)."""
-    from vss_core.targets import prepare_target
+    """Version, target and checked audio (``vss_core.synthesis.targets.prepare_target``)."""
+    from vss_core.synthesis.targets import prepare_target
 
     return prepare_target(corpus, version=version, phones=phones, text=text,
                           phone_set=phone_set, audio=audio)
@@ -46,8 +46,8 @@ def _retry_io(task_, task_run, state) -> bool:
 @task(retries=1, retry_delay_seconds=5, retry_condition_fn=_retry_io)
 def write_synthesis(corpus: str, target, out: str, audio: str | None, method: str,
                     version: str, seed: int, overwrite: bool) -> dict:
-    """Write the synthesis (``vss_core.output.synthesize``)."""
-    from vss_core.output import synthesize as run
+    """Write the synthesis (``vss_core.synthesis.output.synthesize``)."""
+    from vss_core.synthesis.output import synthesize as run
 
     res = run(corpus, target, out, audio=audio, method=method, version=version, seed=seed,
               overwrite=overwrite, progress=LogProgress(get_run_logger()))

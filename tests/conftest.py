@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from vss_core.exr import write_depth, write_texture
-from vss_core.labels import write_htk_lab, write_textgrid
+from vss_core.capture.exr import write_depth, write_texture
+from vss_core.capture.labels import write_htk_lab, write_textgrid
 
 DEPTH = (12, 10)
 TEXTURE = (16, 14)
@@ -95,7 +95,7 @@ class LowRankSource:
         self.texture = np.clip(0.5 + np.tensordot(coef, tmodes, 1)
                                + noise * rng.normal(size=(n_frames, *texture_shape, 3)), 0, 1
                                ).astype(np.float16)
-        from vss_core.labels import PhoneIntervals
+        from vss_core.capture.labels import PhoneIntervals
         tim = default_timings(n_frames, 25.0)
         self.intervals = PhoneIntervals(np.array([a for a, _, _ in tim]),
                                         np.array([b for _, b, _ in tim]),
@@ -113,8 +113,8 @@ class LowRankSource:
 
 def write_sources(corpus: Path, sources, frames_per_chunk=4):
     """Append frame sources to a (new or existing) corpus."""
-    from vss_core.corpus import CorpusTransaction
-    from vss_core.ingest import ingest_session
+    from vss_core.corpus.ingest import ingest_session
+    from vss_core.corpus.store import CorpusTransaction
     from vss_core.params import IngestParams
 
     s0 = sources[0]
@@ -140,8 +140,8 @@ def staged_inbox(root: Path, seed: int):
     ``root/inbox`` (the third arrives later in the test).  Returns (staged, inbox)."""
     import shutil
 
-    from vss_core.rig_capture import write_capture_set
-    from vss_core.rig_speech import RigParams
+    from vss_core.rig.capture import write_capture_set
+    from vss_core.rig.params import RigParams
 
     staged = root / "staged"
     write_capture_set(staged, n_sessions=3, sentences_per_session=2, seed=seed,

@@ -10,12 +10,12 @@ import xarray as xr
 from conftest import LowRankSource, tree_digest, write_sources
 
 import vss_core.build as build_mod
-from vss_core.build import BuildParams, build, report_dir
-from vss_core.corpus import corpus_lock
+from vss_core.build import build
+from vss_core.corpus.store import corpus_lock, report_dir
+from vss_core.corpus.versions import current_version, list_versions, version_path
 from vss_core.errors import CorpusError, CorpusLockedError
-from vss_core.params import PCAParams, TransitionParams, WaveletParams
-from vss_core.pca import fit_hierarchical_pca
-from vss_core.versions import current_version, list_versions, version_path
+from vss_core.params import BuildParams, PCAParams, TransitionParams, WaveletParams
+from vss_core.similarity.pca import fit_hierarchical_pca
 
 PARAMS = BuildParams(wavelet=WaveletParams(texture_levels=None),
                      pca=PCAParams(n_components=6), transitions=TransitionParams(block=32))

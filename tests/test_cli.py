@@ -14,7 +14,7 @@ from conftest import make_session, tree_digest
 from typer.testing import CliRunner
 
 from vss_core.cli import app
-from vss_core.corpus import open_corpus
+from vss_core.corpus.store import open_corpus
 
 runner = CliRunner()
 
@@ -79,7 +79,7 @@ def test_killed_ingest_rolls_back_and_resumes(tmp_path):
     slow = tmp_path / "slow.py"
     slow.write_text(
         "import sys, time\n"
-        "import vss_core.session as s\n"
+        "import vss_core.capture.session as s\n"
         "orig = s.CaptureSession.read_frames\n"
         "def read(self, lo, hi, dt='float16'):\n"
         "    time.sleep(0.02)\n"

@@ -18,8 +18,8 @@ from pathlib import Path
 import pytest
 from conftest import staged_inbox
 
-from vss_core.corpus import corpus_lock
-from vss_core.versions import current_version, list_versions, version_attrs
+from vss_core.corpus.store import corpus_lock
+from vss_core.corpus.versions import current_version, list_versions, version_attrs
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from vss_core.build import BuildParams, build
+from vss_core.build import build
 from vss_core.cluster import ClusterError, connect
 from vss_core.compute import run_tasks
-from vss_core.params import PCAParams, TransitionParams, WaveletParams
-from vss_core.versions import current_version
+from vss_core.corpus.versions import current_version
+from vss_core.params import BuildParams, PCAParams, TransitionParams, WaveletParams
 
 distributed = pytest.importorskip("distributed")
 
@@ -138,8 +138,8 @@ def test_vss_ingest_and_build_scheduler_option_run_on_the_cluster(tmp_path, clus
     from typer.testing import CliRunner
 
     from vss_core.cli import app
-    from vss_core.rig_capture import write_capture_set
-    from vss_core.rig_speech import RigParams
+    from vss_core.rig.capture import write_capture_set
+    from vss_core.rig.params import RigParams
 
     caps, path = tmp_path / "caps", tmp_path / "c.zarr"
     write_capture_set(caps, n_sessions=2, sentences_per_session=1, seed=2,

@@ -14,11 +14,11 @@ os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
 
 from prefect.testing.utilities import prefect_test_harness  # noqa: E402
 
-from vss_core.corpus import corpus_lock  # noqa: E402
+from vss_core.corpus.store import corpus_lock  # noqa: E402
+from vss_core.corpus.versions import current_version, list_versions  # noqa: E402
 from vss_core.errors import CaptureFormatError, CorpusLockedError, CorpusVersionError  # noqa: E402
-from vss_core.rig_capture import write_capture_set  # noqa: E402
-from vss_core.rig_speech import RigParams  # noqa: E402
-from vss_core.versions import current_version, list_versions  # noqa: E402
+from vss_core.rig.capture import write_capture_set  # noqa: E402
+from vss_core.rig.params import RigParams  # noqa: E402
 
 SMALL = RigParams(depth_shape=(40, 40), texture_shape=(64, 64))
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from vss_core.graph import best_stitches, build_graph, phonotactic_pairs
+from vss_core.graph.edges import best_stitches, build_graph, phonotactic_pairs
+from vss_core.graph.units import make_units
 from vss_core.params import GraphParams
-from vss_core.units import make_units
 
 SESSIONS = [{"name": "a", "frame_start": 0, "n_frames": 30},
             {"name": "b", "frame_start": 30, "n_frames": 20}]

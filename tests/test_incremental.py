@@ -17,19 +17,25 @@ import pytest
 import xarray as xr
 from conftest import LowRankSource, tree_digest, write_sources
 
-from vss_core.build import BuildParams, build, report_dir
-from vss_core.corpus import open_corpus, read_corpus_attrs
-from vss_core.errors import CorpusError, CorpusVersionError
-from vss_core.labels import PhoneIntervals
-from vss_core.params import IncrementalParams, PCAParams, TransitionParams, WaveletParams
-from vss_core.synthesis import plan
-from vss_core.versions import (
+from vss_core.build import build
+from vss_core.capture.labels import PhoneIntervals
+from vss_core.corpus.store import open_corpus, read_corpus_attrs, report_dir
+from vss_core.corpus.versions import (
     current_version,
     list_versions,
     open_stage,
     version_attrs,
     version_path,
 )
+from vss_core.errors import CorpusError, CorpusVersionError
+from vss_core.params import (
+    BuildParams,
+    IncrementalParams,
+    PCAParams,
+    TransitionParams,
+    WaveletParams,
+)
+from vss_core.synthesis.planning import plan
 
 PARAMS = BuildParams(wavelet=WaveletParams(texture_levels=None), pca=PCAParams(n_components=6),
                      transitions=TransitionParams(block=32))
@@ -108,8 +114,8 @@ def test_incremental_equals_full_rebuild_on_the_same_metric(corpus):
 def test_projection_on_the_kept_basis_reproduces_the_fit(corpus):
     """The projection path (used for new frames) gives the fit frames the fit's own
     coordinates, and their unexplained fraction is the fit's: drift 1."""
-    from vss_core.pca import project_frames
-    from vss_core.stages import read_basis
+    from vss_core.similarity.pca import project_frames
+    from vss_core.similarity.store import read_basis
 
     a = read_corpus_attrs(corpus)
     sim = open_stage(corpus, "similarity")
@@ -216,7 +222,8 @@ def test_version_api_and_errors(corpus, lowrank_corpus):
 _CHILD = r"""
 import sys, time
 from pathlib import Path
-from vss_core.build import BuildParams, build
+from vss_core.build import build
+from vss_core.params import BuildParams
 from vss_core.params import PCAParams, TransitionParams, WaveletParams
 params = BuildParams(wavelet=WaveletParams(texture_levels=None), pca=PCAParams(n_components=6),
                      transitions=TransitionParams(block=32))
@@ -277,8 +284,8 @@ def test_killed_build_keeps_the_old_version_and_resumes(corpus, tmp_path):
 
 
 def test_direct_corpus_appends_new_sessions(tmp_path):
-    from vss_core.rig_capture import write_direct_corpus
-    from vss_core.rig_speech import RigParams
+    from vss_core.rig.capture import write_direct_corpus
+    from vss_core.rig.params import RigParams
 
     small = RigParams(depth_shape=(40, 40), texture_shape=(64, 64))
     path = tmp_path / "direct"

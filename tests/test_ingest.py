@@ -10,7 +10,10 @@ import pytest
 import xarray as xr
 from conftest import default_timings, make_session, tree_digest
 
-from vss_core.corpus import open_corpus
+from vss_core.capture.exr import write_depth, write_texture
+from vss_core.capture.labels import write_textgrid
+from vss_core.corpus.ingest import _aligned_blocks, ingest
+from vss_core.corpus.store import open_corpus
 from vss_core.errors import (
     CaptureFormatError,
     CorpusError,
@@ -18,9 +21,6 @@ from vss_core.errors import (
     LabelError,
     PhoneSymbolError,
 )
-from vss_core.exr import write_depth, write_texture
-from vss_core.ingest import _aligned_blocks, ingest
-from vss_core.labels import write_textgrid
 from vss_core.params import IngestParams
 
 PARAMS = IngestParams(frames_per_chunk=4)
@@ -335,7 +335,7 @@ def test_captures_never_modified(session_factory, tmp_path):
 
 def test_session_landed_by_another_ingest_meanwhile_is_skipped(tmp_path, monkeypatch):
     """Two ingests racing on one session: the second finds it under the lock and skips."""
-    import vss_core.ingest as ing
+    import vss_core.corpus.ingest as ing
 
     root = tmp_path / "r"
     root.mkdir()
@@ -361,7 +361,7 @@ def test_session_landed_by_another_ingest_meanwhile_is_skipped(tmp_path, monkeyp
 def test_kill_after_commit_keeps_the_committed_session(tmp_path, monkeypatch):
     """A process that dies after writing the new root attributes but before removing
     its journal has committed: the next writer finishes the commit, never undoes it."""
-    import vss_core.corpus as cm
+    import vss_core.corpus.store as cm
 
     root = tmp_path / "r"
     root.mkdir()

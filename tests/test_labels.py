@@ -3,8 +3,7 @@
 import numpy as np
 import pytest
 
-from vss_core.errors import LabelError, PhoneSymbolError
-from vss_core.labels import (
+from vss_core.capture.labels import (
     PhoneIntervals,
     read_htk_lab,
     read_labels,
@@ -12,6 +11,7 @@ from vss_core.labels import (
     write_htk_lab,
     write_textgrid,
 )
+from vss_core.errors import LabelError, PhoneSymbolError
 
 TIMINGS = [(0.0, 0.25, "sil"), (0.25, 0.33, "g"), (0.33, 0.41, "ʊ"), (0.41, 0.5, "d"),
            (0.5, 0.8, "sil")]

@@ -1,4 +1,4 @@
-"""vss_core.median against scipy.ndimage.median_filter (the oracle)."""
+"""vss_core.similarity.median against scipy.ndimage.median_filter (the oracle)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from vss_core.errors import VSSError
-from vss_core.median import MedianInputError, median3, median3_halo
+from vss_core.similarity.median import MedianInputError, median3, median3_halo
 
 
 def oracle(x):

@@ -15,9 +15,9 @@ from scipy.ndimage import median_filter
 from sklearn.decomposition import PCA
 
 from vss_core.errors import CorpusError
-from vss_core.features import block_layout, session_spans, span_features
 from vss_core.params import PCAParams, WaveletParams
-from vss_core.pca import fit_hierarchical_pca
+from vss_core.similarity.features import block_layout, session_spans, span_features
+from vss_core.similarity.pca import fit_hierarchical_pca
 
 WP = WaveletParams(texture_levels=None)
 

@@ -8,18 +8,18 @@ import numpy as np
 import pytest
 
 from vss_core.errors import VSSError
-from vss_core.headmotion import head_motion
 from vss_core.params import RenderParams
-from vss_core.render import (
+from vss_core.render.headmotion import head_motion
+from vss_core.render.renderer import (
     FaceRenderer,
     RenderError,
     RenderInputError,
     rotation_matrix,
     surface_normals,
 )
-from vss_core.rig_face import FaceModel
-from vss_core.rig_speech import RigParams
-from vss_core.video import VideoError, VideoInputError, encode_mp4, probe_mp4
+from vss_core.render.video import VideoError, VideoInputError, encode_mp4, probe_mp4
+from vss_core.rig.face import FaceModel
+from vss_core.rig.params import RigParams
 
 DEPTH = (200, 200)
 TEX = (128, 128)

@@ -8,12 +8,12 @@ import math
 import numpy as np
 import pytest
 
-from vss_core.phones import SILENCE, inventory
-from vss_core.rig_face import FaceModel
-from vss_core.rig_session import SessionScript, make_session
-from vss_core.rig_speech import (
+from vss_core.capture.phones import SILENCE, inventory
+from vss_core.rig.face import FaceModel
+from vss_core.rig.params import RigParams
+from vss_core.rig.session import SessionScript, make_session
+from vss_core.rig.speech import (
     MOUTH_PARAMS,
-    RigParams,
     head_pose,
     make_script,
     mouth_trajectory,

@@ -9,7 +9,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vss_core.selection import (
+from vss_core.graph.selection import (
     SelectionGraph,
     candidates,
     greedy_tiles,
@@ -17,7 +17,7 @@ from vss_core.selection import (
     random_units,
     viterbi,
 )
-from vss_core.units import make_units
+from vss_core.graph.units import make_units
 
 
 @st.composite

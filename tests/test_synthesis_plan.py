@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 from conftest import LowRankSource, write_sources
 
-from vss_core.build import BuildParams, build
-from vss_core.corpus import open_corpus
+from vss_core.build import build
+from vss_core.capture.labels import PhoneIntervals
+from vss_core.corpus.store import open_corpus
 from vss_core.errors import CorpusError
-from vss_core.labels import PhoneIntervals
-from vss_core.params import PCAParams, TransitionParams, WaveletParams
-from vss_core.synthesis import MANIFEST_COLUMNS, plan, write_manifest
+from vss_core.params import BuildParams, PCAParams, TransitionParams, WaveletParams
+from vss_core.synthesis.planning import MANIFEST_COLUMNS, plan, write_manifest
 
 PARAMS = BuildParams(wavelet=WaveletParams(texture_levels=None), pca=PCAParams(n_components=5),
                      transitions=TransitionParams(block=32))

@@ -15,19 +15,19 @@ import pytest
 from conftest import tree_digest
 from typer.testing import CliRunner
 
-from vss_core.build import BuildParams, build
+from vss_core.build import build
+from vss_core.capture.exr import read_depth, read_frame, read_texture
+from vss_core.capture.labels import read_labels
 from vss_core.cli import app
+from vss_core.corpus.ingest import ingest
 from vss_core.errors import LabelError, SynthesisInputError
-from vss_core.evaluate import evaluate, find_sentences
-from vss_core.exr import read_depth, read_frame, read_texture
-from vss_core.ingest import ingest
-from vss_core.labels import read_labels
-from vss_core.params import PCAParams, TransitionParams, WaveletParams
-from vss_core.rig_capture import write_capture_set
-from vss_core.rig_speech import RigParams
-from vss_core.synthesis import plan
-from vss_core.targets import phone_durations, read_target, text_target
-from vss_core.video import probe_mp4
+from vss_core.evaluation.evaluate import evaluate, find_sentences
+from vss_core.params import BuildParams, PCAParams, TransitionParams, WaveletParams
+from vss_core.render.video import probe_mp4
+from vss_core.rig.capture import write_capture_set
+from vss_core.rig.params import RigParams
+from vss_core.synthesis.planning import plan
+from vss_core.synthesis.targets import phone_durations, read_target, text_target
 
 runner = CliRunner()
 PARAMS = BuildParams(wavelet=WaveletParams(texture_levels=4), pca=PCAParams(n_components=8),
@@ -243,8 +243,8 @@ def test_evaluation_compares_methods_and_viterbi_has_the_cheapest_path(rig, tmp_
 
 
 def test_sentences_split_at_pauses(rig):
-    from vss_core.evaluate import _intervals
-    from vss_core.versions import version_attrs
+    from vss_core.corpus.versions import version_attrs
+    from vss_core.evaluation.evaluate import _intervals
 
     caps, corpus = rig
     snap = version_attrs(corpus)
@@ -255,7 +255,7 @@ def test_sentences_split_at_pauses(rig):
 
 
 def test_out_checks_are_library_errors(rig, tmp_path):
-    from vss_core.output import check_out_dir
+    from vss_core.synthesis.output import check_out_dir
 
     _, corpus = rig
     with pytest.raises(SynthesisInputError, match="inside the corpus"):
@@ -270,7 +270,7 @@ def test_out_checks_are_library_errors(rig, tmp_path):
 
 
 def test_a_failed_overwrite_keeps_the_previous_output(rig, tmp_path, monkeypatch):
-    import vss_core.output as output
+    import vss_core.synthesis.output as output
     from vss_core.errors import VideoError
 
     caps, corpus = rig

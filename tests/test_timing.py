@@ -2,10 +2,10 @@
 
 import numpy as np
 
-from vss_core.graph import build_graph
+from vss_core.graph.edges import build_graph
+from vss_core.graph.units import make_units
 from vss_core.params import GraphParams
-from vss_core.timing import frame_plan, unit_spans
-from vss_core.units import make_units
+from vss_core.synthesis.timing import frame_plan, unit_spans
 
 PHONES = ["sil", "p", "æ", "t", "s", "ɪ", "n", "sil"]
 

@@ -6,7 +6,12 @@ import zarr
 from scipy.spatial.distance import cdist
 
 from vss_core.params import TransitionParams
-from vss_core.transitions import mean_distance, session_ids, transition_block, write_transitions
+from vss_core.similarity.transitions import (
+    mean_distance,
+    session_ids,
+    transition_block,
+    write_transitions,
+)
 
 SESSIONS = [{"frame_start": 0, "n_frames": 23}, {"frame_start": 23, "n_frames": 1},
             {"frame_start": 24, "n_frames": 17}]

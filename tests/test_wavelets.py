@@ -6,7 +6,7 @@ import pywt
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vss_core.wavelets import haar2d, ihaar2d, level_shapes, max_levels
+from vss_core.similarity.wavelets import haar2d, ihaar2d, level_shapes, max_levels
 
 
 @st.composite

@@ -88,8 +88,8 @@ def synth_captures(
     a ground_truth.csv of mouth parameters per frame.  Direct mode (--corpus) writes
     --frames frames straight into a corpus store, for full-scale benchmarks.
     """
-    from .rig_capture import write_capture_set, write_direct_corpus
-    from .rig_speech import RigParams
+    from .rig.capture import write_capture_set, write_direct_corpus
+    from .rig.params import RigParams
 
     params = RigParams(depth_shape=(50, 50), texture_shape=(128, 128)) if small else RigParams()
     show = ProgressPrinter()
@@ -129,7 +129,7 @@ def ingest(
 
     Each session lands whole or not at all; bad sessions are reported with the file and
     what was expected, and the command exits 1 if any was rejected."""
-    from .ingest import ingest as run_ingest
+    from .corpus.ingest import ingest as run_ingest
     from .params import IngestParams
 
     _setup_logging(verbose)
@@ -181,10 +181,9 @@ def build(
     says otherwise; unchanged stages are linked, and with nothing new nothing is
     published.  Pictures and a report go to <corpus>.report/.
     """
-    from .build import BuildParams
     from .build import build as run_build
     from .cluster import connect, describe
-    from .params import IncrementalParams, PCAParams
+    from .params import BuildParams, IncrementalParams, PCAParams
 
     try:
         params = BuildParams(pca=PCAParams(n_components=components, depth_weight=depth_weight,
@@ -217,9 +216,9 @@ def info(
 ):
     """Summarise a corpus: sessions, frames, duration, phones, size on disk, and its built
     versions (the current one marked *)."""
-    from .corpus import open_corpus
-    from .report import corpus_summary
-    from .versions import current_version, list_versions, version_attrs
+    from .corpus.store import open_corpus
+    from .corpus.versions import current_version, list_versions, version_attrs
+    from .evaluation.report import corpus_summary
 
     try:
         ds = open_corpus(corpus)
@@ -240,7 +239,7 @@ def info(
             typer.echo(f"  versions   {name}{' *' if name == cur else '  '} {a['mode']:11s} "
                        f"{a['n_frames']:7d} frames  {a['created']}")
     if preview is not None:
-        from .preview import contact_sheet
+        from .render.preview import contact_sheet
         contact_sheet(ds, preview)
         typer.echo(f"contact sheet: {preview}")
 
@@ -270,9 +269,9 @@ def synthesize(
     Writes frames/<n>.exr (depth Z + RGB of each played-back frame), manifest.csv
     (which captured frame every output frame shows), preview.mp4 (3D render with head
     motion and the audio) and contact_sheet.png."""
-    from .output import synthesize as run_synthesize
     from .params import RenderParams
-    from .targets import prepare_target
+    from .synthesis.output import synthesize as run_synthesize
+    from .synthesis.targets import prepare_target
 
     try:
         version, target, _ = prepare_target(corpus, version=version, phones=phones, text=text,
@@ -312,8 +311,8 @@ def evaluate(
     Each of K captured sentences is synthesised from the rest of the corpus with its own
     phone timings and compared frame by frame with the capture (similarity-space error,
     mouth texture RMSE, depth RMSE, joins per second, mean join cost)."""
-    from .evaluate import evaluate as run_evaluate
-    from .evaluate import markdown
+    from .evaluation.evaluate import evaluate as run_evaluate
+    from .evaluation.evaluate import markdown
 
     try:
         res = run_evaluate(corpus, k=k, out=out, version=version, min_pause_s=min_pause,
@@ -338,15 +337,15 @@ def demo(
     synthesises an utterance (EXR frames, manifest, 3D preview video) and evaluates
     Viterbi selection against the baselines."""
     from .build import build as run_build
-    from .corpus import open_corpus
-    from .evaluate import evaluate as run_evaluate
-    from .evaluate import markdown
-    from .ingest import ingest as run_ingest
-    from .output import synthesize as run_synthesize
-    from .preview import contact_sheet
-    from .report import corpus_summary
-    from .rig_capture import write_capture_set
-    from .targets import prepare_target
+    from .corpus.ingest import ingest as run_ingest
+    from .corpus.store import open_corpus
+    from .evaluation.evaluate import evaluate as run_evaluate
+    from .evaluation.evaluate import markdown
+    from .evaluation.report import corpus_summary
+    from .render.preview import contact_sheet
+    from .rig.capture import write_capture_set
+    from .synthesis.output import synthesize as run_synthesize
+    from .synthesis.targets import prepare_target
 
     captures, corpus = workdir / "captures", workdir / "corpus.zarr"
     synth_out, eval_out = workdir / "synthesis", workdir / "evaluation"

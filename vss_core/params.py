@@ -7,15 +7,17 @@ made) and ``from_dict()``.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 
-__all__ = ["IngestParams", "WaveletParams", "PCAParams", "TransitionParams", "GraphParams",
-           "IncrementalParams", "RenderParams", "check_bounded"]
+__all__ = ["Params", "IngestParams", "WaveletParams", "PCAParams", "TransitionParams", "GraphParams",
+           "IncrementalParams", "BuildParams", "RenderParams", "check_bounded"]
 
 _CODECS = ("zstd", "blosc-lz4", "none")
 
 
-class _Params:
+class Params:
+    """Base of the frozen parameter objects: ``to_dict()`` / ``from_dict()``."""
+
     def to_dict(self) -> dict:
         """JSON-serialisable dict of the fields (tuples become lists)."""
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
@@ -61,7 +63,7 @@ def check_bounded(owner: str, limits: dict, obj) -> dict:
 
 
 @dataclass(frozen=True)
-class IngestParams(_Params):
+class IngestParams(Params):
     """How frames are laid out in the corpus store.
 
     Attributes
@@ -100,7 +102,7 @@ class IngestParams(_Params):
 
 
 @dataclass(frozen=True)
-class WaveletParams(_Params):
+class WaveletParams(Params):
     """The wavelet decomposition and denoising of every frame.
 
     Attributes
@@ -129,7 +131,7 @@ class WaveletParams(_Params):
 
 
 @dataclass(frozen=True)
-class PCAParams(_Params):
+class PCAParams(Params):
     """Hierarchical streaming PCA and the global choice of the similarity basis.
 
     Attributes
@@ -178,7 +180,7 @@ class PCAParams(_Params):
 
 
 @dataclass(frozen=True)
-class TransitionParams(_Params):
+class TransitionParams(Params):
     """The frame-to-frame transition matrix.
 
     Attributes
@@ -210,7 +212,7 @@ class TransitionParams(_Params):
 
 
 @dataclass(frozen=True)
-class GraphParams(_Params):
+class GraphParams(Params):
     """The dynamic-phoneme unit graph.
 
     Attributes
@@ -242,7 +244,7 @@ class GraphParams(_Params):
 
 
 @dataclass(frozen=True)
-class IncrementalParams(_Params):
+class IncrementalParams(Params):
     """When a build may extend the current version instead of refitting the metric.
 
     "The metric" is the similarity basis (per-block means and components, the global
@@ -271,7 +273,46 @@ class IncrementalParams(_Params):
 
 
 @dataclass(frozen=True)
-class RenderParams(_Params):
+class BuildParams:
+    """All parameters of ``vss build`` (similarity, transitions, graph, incremental)."""
+
+    wavelet: WaveletParams = field(default_factory=WaveletParams)
+    pca: PCAParams = field(default_factory=PCAParams)
+    transitions: TransitionParams = field(default_factory=TransitionParams)
+    graph: GraphParams = field(default_factory=GraphParams)
+    incremental: IncrementalParams = field(default_factory=IncrementalParams)
+
+    def to_dict(self) -> dict:
+        return {"wavelet": self.wavelet.to_dict(), "pca": self.pca.to_dict(),
+                "transitions": self.transitions.to_dict(), "graph": self.graph.to_dict(),
+                "incremental": self.incremental.to_dict()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> BuildParams:
+        """Inverse of :meth:`to_dict` (missing parts take their defaults)."""
+        parts = {"wavelet": WaveletParams, "pca": PCAParams, "transitions": TransitionParams,
+                 "graph": GraphParams, "incremental": IncrementalParams}
+        unknown = set(d) - set(parts)
+        if unknown:
+            raise ValueError(f"BuildParams: unknown part(s) {sorted(unknown)}; expected "
+                             f"{sorted(parts)}")
+        return cls(**{k: parts[k].from_dict(v) for k, v in d.items()})
+
+    def metric_dict(self) -> dict:
+        """The parameters that define the metric (basis and sigma)."""
+        return {"wavelet": self.wavelet.to_dict(), "pca": self.pca.to_dict(),
+                "sigma_scale": self.transitions.sigma_scale}
+
+    def with_metric(self, metric_params: dict) -> BuildParams:
+        """These parameters with the metric's (wavelet, PCA, sigma scale) replaced."""
+        return replace(self, wavelet=WaveletParams.from_dict(metric_params["wavelet"]),
+                       pca=PCAParams.from_dict(metric_params["pca"]),
+                       transitions=replace(self.transitions,
+                                           sigma_scale=metric_params["sigma_scale"]))
+
+
+@dataclass(frozen=True)
+class RenderParams(Params):
     """How a face (depth map + texture) is rendered into video frames.
 
     Coordinates follow the capture camera: ``x`` to the right, ``y`` down, depth
@@ -285,16 +326,16 @@ class RenderParams(_Params):
         avoid a rescale by the H.264 encoder.
     field_mm : (float, float)
         Field of view (rows, cols) in mm covered by both the depth map and the
-        texture (:data:`vss_core.rig_face.FIELD_MM`).
+        texture (:data:`vss_core.rig.face.FIELD_MM`).
     head_motion_deg : float
         Bound on the added head rotation, degrees per axis
-        (:func:`vss_core.headmotion.head_motion`), 0..20.
+        (:func:`vss_core.render.headmotion.head_motion`), 0..20.
     head_radius_mm : float
         The rotation centre lies this far behind the median face depth, on the
         optical axis.
     light_dir : (float, float, float)
         Direction towards the light: x right, y down, z towards the camera (the
-        convention of :func:`vss_core.preview.shade_depth`).  Normalised on
+        convention of :func:`vss_core.render.preview.shade_depth`).  Normalised on
         construction; must not be zero.
     ambient, diffuse : float
         Lambert lighting ``albedo * (ambient + diffuse * max(n . l, 0))``, each >= 0.

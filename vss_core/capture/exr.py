@@ -1,0 +1,232 @@
+"""OpenEXR frame files: depth (channel ``Z``) and texture (``R``, ``G``, ``B``).
+
+Thin validating readers and writers over the OpenEXR 3 Python API
+(:class:`OpenEXR.File`).  Depth is millimetres, NaN where there is no surface;
+texture is linear RGB.  Files are written ZIP-compressed so that Debian's OpenEXR
+3.1 tools (``exrheader``) can read them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import OpenEXR
+
+from ..errors import CaptureFormatError
+
+__all__ = [
+    "read_depth",
+    "read_texture",
+    "write_depth",
+    "write_texture",
+    "write_frame",
+    "read_frame",
+    "exr_size",
+]
+
+_FLOAT_TYPES = {OpenEXR.HALF: "HALF", OpenEXR.FLOAT: "FLOAT"}
+
+
+def _open(path: Path, session: str, header_only: bool = False) -> OpenEXR.File:
+    if not path.is_file():
+        raise CaptureFormatError(f"{path}: file is missing", session=session, path=str(path))
+    try:
+        exr = OpenEXR.File(str(path), separate_channels=True, header_only=header_only,
+                           num_threads=1)
+        if not header_only:
+            exr.channels()  # forces the pixel read: truncated files fail here
+    except Exception as err:  # the bindings raise RuntimeError/ValueError
+        raise CaptureFormatError(
+            f"{path}: not a readable OpenEXR file ({type(err).__name__}: {err}); expected a "
+            "complete scan-line or tiled EXR image", session=session, path=str(path)) from None
+    return exr
+
+
+def _size(exr: OpenEXR.File) -> tuple[int, int]:
+    lo, hi = exr.header()["dataWindow"]
+    return int(hi[1] - lo[1] + 1), int(hi[0] - lo[0] + 1)
+
+
+def exr_size(path, *, session: str = "") -> tuple[int, int]:
+    """(height, width) of an EXR file's data window, reading only its header."""
+    return _size(_open(Path(path), session, header_only=True))
+
+
+def _channels(path: Path, exr: OpenEXR.File, names, shape, session: str) -> list[np.ndarray]:
+    size = _size(exr)
+    if shape is not None and size != tuple(shape):
+        raise CaptureFormatError(
+            f"{path}: frame is {size[0]}x{size[1]} (height x width); expected "
+            f"{shape[0]}x{shape[1]} like the rest of the corpus", session=session, path=str(path))
+    chans = exr.channels()
+    missing = [n for n in names if n not in chans]
+    if missing:
+        raise CaptureFormatError(
+            f"{path}: channel(s) {missing} missing; found {sorted(chans)}, expected "
+            f"{list(names)}", session=session, path=str(path))
+    out = []
+    for n in names:
+        ch = chans[n]
+        if ch.type() not in _FLOAT_TYPES:
+            raise CaptureFormatError(
+                f"{path}: channel {n!r} has pixel type {ch.type().name}; expected HALF or FLOAT",
+                session=session, path=str(path))
+        if ch.xSampling != 1 or ch.ySampling != 1:
+            raise CaptureFormatError(
+                f"{path}: channel {n!r} is subsampled ({ch.xSampling}x{ch.ySampling}); "
+                "expected full resolution", session=session, path=str(path))
+        out.append(ch.pixels)
+    return out
+
+
+def read_depth(path, shape=None, *, session: str = "") -> np.ndarray:
+    """Read a depth frame.
+
+    Parameters
+    ----------
+    path : path-like
+    shape : (int, int), optional
+        Expected (height, width).
+    session : str, optional
+        Session name for error messages.
+
+    Returns
+    -------
+    depth : (H, W) float32
+        Millimetres, NaN where there is no surface (HALF is widened exactly).
+
+    Raises
+    ------
+    CaptureFormatError
+        Missing, truncated or non-EXR file; no ``Z`` channel; wrong size.
+    """
+    path = Path(path)
+    exr = _open(path, session)
+    (z,) = _channels(path, exr, ("Z",), shape, session)
+    return np.ascontiguousarray(z, dtype=np.float32)
+
+
+def read_texture(path, shape=None, dtype=np.float16, *, session: str = "") -> np.ndarray:
+    """Read a texture frame.
+
+    Parameters
+    ----------
+    path : path-like
+    shape : (int, int), optional
+        Expected (height, width).
+    dtype : numpy dtype
+        Output dtype (float16 or float32). FLOAT input read as float16 is rounded
+        to the nearest half.
+    session : str, optional
+
+    Returns
+    -------
+    texture : (TH, TW, 3) ``dtype``
+        Linear RGB.
+
+    Raises
+    ------
+    CaptureFormatError
+        Missing, truncated or non-EXR file; missing ``R``/``G``/``B``; wrong size.
+    """
+    path = Path(path)
+    exr = _open(path, session)
+    r, g, b = _channels(path, exr, ("R", "G", "B"), shape, session)
+    out = np.empty(r.shape + (3,), dtype=dtype)
+    out[..., 0], out[..., 1], out[..., 2] = r, g, b
+    return out
+
+
+def _header() -> dict:
+    return {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+
+
+def write_depth(path, depth: np.ndarray, *, half: bool = False) -> None:
+    """Write a depth frame as channel ``Z``.
+
+    Parameters
+    ----------
+    path : path-like
+    depth : (H, W) float
+        Millimetres, NaN where there is no surface.
+    half : bool
+        Store as HALF instead of FLOAT.
+    """
+    z = np.ascontiguousarray(depth, dtype=np.float16 if half else np.float32)
+    OpenEXR.File(_header(), {"Z": z}, num_threads=1).write(str(path))
+
+
+def write_texture(path, texture: np.ndarray, *, half: bool = True) -> None:
+    """Write a texture frame as channels ``R``, ``G``, ``B``.
+
+    Parameters
+    ----------
+    path : path-like
+    texture : (TH, TW, 3) float
+        Linear RGB.
+    half : bool
+        Store as HALF (default) instead of FLOAT.
+    """
+    dt = np.float16 if half else np.float32
+    chans = {c: np.ascontiguousarray(texture[..., i], dtype=dt) for i, c in enumerate("RGB")}
+    OpenEXR.File(_header(), chans, num_threads=1).write(str(path))
+
+
+def write_frame(path, depth: np.ndarray, texture: np.ndarray, *, half: bool = True) -> None:
+    """Write one synthesised frame as a two-part EXR: part ``depth`` (channel ``Z``,
+    FLOAT) and part ``texture`` (channels ``R``, ``G``, ``B``).
+
+    OpenEXR requires the parts of one file to share a display window: both use the
+    texture's; the depth part's data window is its own (smaller) size, and both
+    cover the same field of view (as in the capture).
+
+    Parameters
+    ----------
+    path : path-like
+    depth : (H, W) float
+        Millimetres, NaN where there is no surface.
+    texture : (TH, TW, 3) float
+        Linear RGB.
+    half : bool
+        Texture as HALF (default) instead of FLOAT.
+    """
+    th, tw = texture.shape[:2]
+    display = (np.zeros(2, np.int32), np.array([tw - 1, th - 1], np.int32))
+    dt = np.float16 if half else np.float32
+    parts = [
+        OpenEXR.Part(_header() | {"name": "depth", "displayWindow": display},
+                     {"Z": np.ascontiguousarray(depth, dtype=np.float32)}),
+        OpenEXR.Part(_header() | {"name": "texture", "displayWindow": display},
+                     {c: np.ascontiguousarray(texture[..., i], dtype=dt)
+                      for i, c in enumerate("RGB")}),
+    ]
+    OpenEXR.File(parts).write(str(path))
+
+
+def read_frame(path) -> tuple[np.ndarray, np.ndarray]:
+    """Read a frame written by :func:`write_frame`.
+
+    Returns
+    -------
+    depth : (H, W) float32
+    texture : (TH, TW, 3) float32
+
+    Raises
+    ------
+    CaptureFormatError
+        Unreadable file, or no ``depth``/``texture`` parts with the expected channels.
+    """
+    path = Path(path)
+    try:
+        exr = OpenEXR.File(str(path), separate_channels=True)
+        parts = {p.name(): p.channels for p in exr.parts}
+    except Exception as err:
+        raise CaptureFormatError(f"{path}: not a readable OpenEXR file ({err})",
+                                 path=str(path)) from None
+    if "depth" not in parts or "texture" not in parts:
+        raise CaptureFormatError(f"{path}: parts {sorted(parts)}; expected 'depth' and "
+                                 "'texture'", path=str(path))
+    depth = parts["depth"]["Z"].pixels.astype(np.float32)
+    tex = np.stack([parts["texture"][c].pixels for c in "RGB"], axis=-1).astype(np.float32)
+    return depth, tex

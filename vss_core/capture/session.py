@@ -1,0 +1,301 @@
+"""Capture sessions on disk: discovery and validation of the session format.
+
+A session is a folder::
+
+    <session>/session.json      {"fps": 25, "speaker": "...", "phone_set": "arpabet"}
+    <session>/depth/<n>.exr     channel Z, millimetres, NaN = no surface
+    <session>/texture/<n>.exr   channels R, G, B
+    <session>/phones.TextGrid   or phones.lab
+    <session>/audio.wav         optional
+
+:func:`open_session` checks everything that can be checked without decoding pixels
+(JSON, frame numbering, every file's header and size, the labels against the
+frames), so that a bad session is refused before anything is written.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import re
+import wave
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import CaptureFormatError, LabelError
+from .exr import exr_size, read_depth, read_texture
+from .labels import PhoneIntervals, read_labels
+from .phones import PHONE_SETS
+
+__all__ = ["CaptureSession", "open_session", "discover_sessions", "LABEL_FILES"]
+
+LABEL_FILES = ("phones.TextGrid", "phones.lab")
+_FRAME_RE = re.compile(r"^(\d+)\.exr$", re.IGNORECASE)
+
+
+@dataclass(frozen=True)
+class CaptureSession:
+    """A validated capture session (headers read, pixels not decoded).
+
+    Attributes
+    ----------
+    name : str
+        Folder name; the session's identity in a corpus.
+    path : Path
+    fps : float
+    phone_set : str
+    speaker : str
+    depth_files, texture_files : tuple of Path, length n_frames
+        Frame ``n``'s files at index ``n``.
+    depth_shape, texture_shape : (int, int)
+    intervals : PhoneIntervals
+    labels_path : Path
+    audio : dict or None
+        ``{"path", "rate", "duration"}`` of ``audio.wav`` when present.
+    meta : dict
+        The whole ``session.json``.
+    fingerprint : str
+        Digest of the metadata, labels and frame file names and sizes.
+    """
+
+    name: str
+    path: Path
+    fps: float
+    phone_set: str
+    speaker: str
+    depth_files: tuple[Path, ...]
+    texture_files: tuple[Path, ...]
+    depth_shape: tuple[int, int]
+    texture_shape: tuple[int, int]
+    intervals: PhoneIntervals
+    labels_path: Path
+    audio: dict | None
+    meta: dict = field(repr=False)
+    fingerprint: str = ""
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.depth_files)
+
+    def read_frames(self, lo: int, hi: int, texture_dtype="float16"):
+        """Decode frames ``lo:hi``.
+
+        Returns
+        -------
+        depth : (hi - lo, H, W) float32
+        texture : (hi - lo, TH, TW, 3) ``texture_dtype``
+
+        Raises
+        ------
+        CaptureFormatError
+            A truncated or otherwise unreadable frame, naming its file.
+        """
+        n = hi - lo
+        depth = np.empty((n, *self.depth_shape), dtype=np.float32)
+        texture = np.empty((n, *self.texture_shape, 3), dtype=texture_dtype)
+        for i in range(n):
+            depth[i] = read_depth(self.depth_files[lo + i], self.depth_shape, session=self.name)
+            texture[i] = read_texture(self.texture_files[lo + i], self.texture_shape,
+                                      dtype=texture_dtype, session=self.name)
+        return depth, texture
+
+    def record(self) -> dict:
+        """JSON-serialisable summary stored in the corpus attributes."""
+        return {
+            "name": self.name,
+            "source": str(self.path),
+            "fps": self.fps,
+            "speaker": self.speaker,
+            "phone_set": self.phone_set,
+            "n_frames": self.n_frames,
+            "labels": self.labels_path.name,
+            "audio": self.audio,
+            "fingerprint": self.fingerprint,
+        }
+
+
+def _err(session: str, msg: str, path=None) -> CaptureFormatError:
+    return CaptureFormatError(msg, session=session, path=str(path) if path else None)
+
+
+def _read_meta(path: Path, name: str) -> dict:
+    meta_path = path / "session.json"
+    if not meta_path.is_file():
+        raise _err(name, f"{meta_path}: session.json is missing; expected a JSON object "
+                   'with at least {"fps": <frames per second>}', meta_path)
+    try:
+        meta = json.loads(meta_path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise _err(name, f"{meta_path}: malformed session.json ({err}); expected a JSON "
+                   'object such as {"fps": 25}', meta_path) from None
+    if not isinstance(meta, dict):
+        raise _err(name, f"{meta_path}: session.json holds a {type(meta).__name__}; expected "
+                   "a JSON object", meta_path)
+    fps = meta.get("fps")
+    if isinstance(fps, bool) or not isinstance(fps, int | float) or not math.isfinite(fps) \
+            or fps <= 0:
+        raise _err(name, f"{meta_path}: fps is {fps!r}; expected a positive number of frames "
+                   "per second", meta_path)
+    phone_set = meta.get("phone_set", "arpabet")
+    if phone_set not in PHONE_SETS:
+        raise _err(name, f"{meta_path}: phone_set is {phone_set!r}; expected one of "
+                   f"{list(PHONE_SETS)}", meta_path)
+    return meta
+
+
+def _frame_files(folder: Path, name: str, kind: str) -> dict[int, Path]:
+    if not folder.is_dir():
+        raise _err(name, f"{folder}: {kind}/ folder is missing; expected {kind}/<n>.exr files",
+                   folder)
+    found: dict[int, Path] = {}
+    for p in folder.iterdir():
+        if p.name.startswith("."):
+            continue
+        m = _FRAME_RE.match(p.name)
+        if not m:
+            if p.suffix.lower() == ".exr":
+                raise _err(name, f"{p}: frame file name {p.name!r} is not a frame number; "
+                           "expected <n>.exr", p)
+            continue
+        n = int(m.group(1))
+        if n in found:
+            raise _err(name, f"{p}: frame {n} appears twice ({found[n].name} and {p.name})", p)
+        found[n] = p
+    return found
+
+
+def _check_numbering(name: str, path: Path, depth: dict, texture: dict) -> int:
+    if not depth and not texture:
+        raise _err(name, f"{path}: empty session: no frames in depth/ or texture/", path)
+    for n in sorted(set(depth) - set(texture)):
+        raise _err(name, f"{depth[n]}: depth frame {n} has no texture "
+                   f"(expected {path / 'texture' / depth[n].name})", depth[n])
+    for n in sorted(set(texture) - set(depth)):
+        raise _err(name, f"{texture[n]}: texture frame {n} has no depth "
+                   f"(expected {path / 'depth' / texture[n].name})", texture[n])
+    numbers = sorted(depth)
+    if numbers[0] != 0:
+        raise _err(name, f"{path / 'depth'}: frames start at {numbers[0]}; expected frame 0")
+    for a, b in zip(numbers, numbers[1:]):
+        if b != a + 1:
+            raise _err(name, f"{path / 'depth'}: gap in frame numbering: frame {a} is followed "
+                       f"by {b}; expected {a + 1}")
+    return len(numbers)
+
+
+def _audio_info(path: Path, name: str) -> dict | None:
+    wav = path / "audio.wav"
+    if not wav.exists():
+        return None
+    try:
+        with wave.open(str(wav), "rb") as w:
+            rate, n = w.getframerate(), w.getnframes()
+    except (wave.Error, EOFError, OSError) as err:
+        raise _err(name, f"{wav}: not a readable PCM WAV file ({err})", wav) from None
+    return {"path": "audio.wav", "rate": rate, "duration": n / rate if rate else 0.0}
+
+
+def _fingerprint(path: Path, labels: Path, files) -> str:
+    h = hashlib.sha256()
+    for p in (path / "session.json", labels):
+        h.update(p.read_bytes())
+    for p in files:
+        h.update(f"{p.parent.name}/{p.name}:{p.stat().st_size};".encode())
+    return h.hexdigest()[:32]
+
+
+def open_session(path, *, depth_shape=None, texture_shape=None) -> CaptureSession:
+    """Validate a capture session folder without decoding its pixels.
+
+    Parameters
+    ----------
+    path : path-like
+        The session folder.
+    depth_shape, texture_shape : (int, int), optional
+        Sizes every frame must have (those of the corpus it will join); by default
+        the first frame's sizes, which all other frames must share.
+
+    Returns
+    -------
+    CaptureSession
+
+    Raises
+    ------
+    CaptureFormatError
+        Naming the session, the file and what was expected.
+    """
+    path = Path(path)
+    name = path.name
+    if not path.is_dir():
+        raise _err(name, f"{path}: not a folder; expected a capture session folder", path)
+    meta = _read_meta(path, name)
+    depth = _frame_files(path / "depth", name, "depth")
+    texture = _frame_files(path / "texture", name, "texture")
+    n = _check_numbering(name, path, depth, texture)
+    depth_files = tuple(depth[i] for i in range(n))
+    texture_files = tuple(texture[i] for i in range(n))
+
+    shapes = {}
+    for kind, files, want in (("depth", depth_files, depth_shape),
+                              ("texture", texture_files, texture_shape)):
+        want = tuple(want) if want is not None else exr_size(files[0], session=name)
+        for p in files:
+            size = exr_size(p, session=name)
+            if size != want:
+                raise _err(name, f"{p}: {kind} frame is {size[0]}x{size[1]} (height x width); "
+                           f"expected {want[0]}x{want[1]}", p)
+        shapes[kind] = want
+
+    present = [path / f for f in LABEL_FILES if (path / f).is_file()]
+    if not present:
+        raise LabelError(f"{path}: no phone labels; expected one of {list(LABEL_FILES)}",
+                         session=name, path=str(path))
+    if len(present) > 1:
+        raise LabelError(f"{path}: both {present[0].name} and {present[1].name} present; "
+                         "expected exactly one label file", session=name, path=str(path))
+    labels_path = present[0]
+    intervals = read_labels(labels_path, meta.get("phone_set", "arpabet"), session=name)
+    fps = float(meta["fps"])
+    intervals.check_within(n, fps, session=name)
+
+    return CaptureSession(
+        name=name,
+        path=path,
+        fps=fps,
+        phone_set=meta.get("phone_set", "arpabet"),
+        speaker=str(meta.get("speaker", "")),
+        depth_files=depth_files,
+        texture_files=texture_files,
+        depth_shape=shapes["depth"],
+        texture_shape=shapes["texture"],
+        intervals=intervals,
+        labels_path=labels_path,
+        audio=_audio_info(path, name),
+        meta=meta,
+        fingerprint=_fingerprint(path, labels_path, depth_files + texture_files),
+    )
+
+
+def discover_sessions(captures) -> list[Path]:
+    """Session folders under a captures folder, sorted by name.
+
+    ``captures`` itself is the one session when it holds a ``session.json``;
+    otherwise every non-hidden sub-folder is a session (and is validated as one, so a
+    folder missing its ``session.json`` is reported, not skipped).
+
+    Raises
+    ------
+    CaptureFormatError
+        If ``captures`` is not a folder.
+    """
+    captures = Path(captures)
+    if not captures.is_dir():
+        raise CaptureFormatError(f"{captures}: captures folder does not exist or is not a "
+                                 "folder", path=str(captures))
+    if (captures / "session.json").is_file():
+        return [captures]
+    return sorted((p for p in captures.iterdir() if p.is_dir() and not p.name.startswith(".")),
+                  key=lambda p: p.name)

@@ -1,0 +1,223 @@
+"""Ingest: decode capture sessions in parallel and append them to a corpus store.
+
+Each new session is validated (:func:`vss_core.capture.session.open_session`), then its
+frames are decoded by dask tasks, one task per zarr chunk of frames, each writing
+its own chunk region (tasks never share a chunk, so parallel writes are safe), so no
+more than ``workers x frames_per_chunk`` frames are in memory at once.  Every
+session is one :class:`~vss_core.corpus.store.CorpusTransaction`: it lands whole or not at
+all.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..capture.session import discover_sessions, open_session
+from ..compute import Progress, run_tasks
+from ..errors import CorpusError, CorpusLockedError, IngestError, VSSError
+from .store import CorpusTransaction, is_corpus, read_corpus_attrs
+
+__all__ = ["IngestReport", "ingest", "ingest_session"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class IngestReport:
+    """What an ingest did.
+
+    Attributes
+    ----------
+    added : list of str
+        Sessions appended, in order.
+    skipped : list of str
+        Sessions already in the corpus (unchanged).
+    changed : list of str
+        Sessions already in the corpus whose files differ from what was ingested
+        (left as ingested; a warning is logged).
+    failed : dict of str to Exception
+        Sessions rejected, with the error.
+    frames_added : int
+    seconds : float
+    """
+
+    added: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    changed: list[str] = field(default_factory=list)
+    failed: dict[str, Exception] = field(default_factory=dict)
+    frames_added: int = 0
+    seconds: float = 0.0
+
+    @property
+    def fps(self) -> float:
+        """Frames ingested per second of wall time."""
+        return self.frames_added / self.seconds if self.seconds else 0.0
+
+
+class _AlreadyIngested(Exception):
+    """Raised inside a transaction to leave it untouched (rolled back, nothing written)."""
+
+
+def _write_block(source, lo: int, hi: int, depth_arr, texture_arr, offset: int,
+                 texture_dtype: str) -> int:
+    """Read frames ``lo:hi`` of a frame source and write them at ``offset + lo``."""
+    depth, texture = source.read_frames(lo, hi, texture_dtype)
+    depth_arr[offset + lo: offset + hi] = depth
+    texture_arr[offset + lo: offset + hi] = texture
+    return hi - lo
+
+
+def _aligned_blocks(offset: int, n: int, chunk: int) -> list[tuple[int, int]]:
+    """Session-relative frame ranges whose corpus positions cover whole chunks.
+
+    The first block ends at the first chunk boundary after ``offset``; the others
+    are one chunk each, so no two blocks write into the same chunk.
+    """
+    edges = [0]
+    first = (-offset) % chunk or chunk
+    pos = min(first, n)
+    while pos < n:
+        edges.append(pos)
+        pos += chunk
+    edges.append(n)
+    return list(zip(edges[:-1], edges[1:]))
+
+
+def ingest_session(tx: CorpusTransaction, session, *,
+                   progress: Callable[[Progress], None] | None = None,
+                   num_workers: int | None = None) -> None:
+    """Append one validated session inside an open transaction.
+
+    Parameters
+    ----------
+    tx : CorpusTransaction
+    session : CaptureSession or another frame source
+        Anything with ``name``, ``fps``, ``n_frames``, ``depth_shape``,
+        ``texture_shape``, ``intervals`` (:class:`~vss_core.capture.labels.PhoneIntervals`),
+        ``record()`` and ``read_frames(lo, hi, texture_dtype)``; the synthetic rig's
+        direct mode passes its own.
+    progress : callable, optional
+        Receives :class:`~vss_core.compute.Progress` in frames.
+    num_workers : int, optional
+        Local decode threads.
+    """
+    tx.check_compatible(session.fps, session.depth_shape, session.texture_shape,
+                        session=session.name)
+    n = session.n_frames
+    iv = session.intervals
+    f0, i0 = tx.grow(n, len(iv))
+    depth_arr, texture_arr = tx.array("depth"), tx.array("texture")
+    chunk = depth_arr.chunks[0]
+    tdtype = str(texture_arr.dtype)
+    blocks = _aligned_blocks(f0, n, chunk)
+    run_tasks(_write_block, [(session, lo, hi, depth_arr, texture_arr, f0, tdtype)
+                             for lo, hi in blocks],
+              [hi - lo for lo, hi in blocks], stage=f"ingest {session.name}",
+              progress=progress, num_workers=num_workers)
+
+    fps = session.fps
+    frames = np.arange(n)
+    tx.array("session")[f0:f0 + n] = np.full(n, session.name, dtype=object)
+    tx.array("time")[f0:f0 + n] = frames / fps
+    tx.array("source_frame")[f0:f0 + n] = frames.astype(np.int32)
+    tx.array("phone")[f0:f0 + n] = iv.frame_phones(n, fps)
+    m = len(iv)
+    if m:
+        tx.array("interval_session")[i0:i0 + m] = np.full(m, session.name, dtype=object)
+        tx.array("interval_start")[i0:i0 + m] = iv.start
+        tx.array("interval_end")[i0:i0 + m] = iv.end
+        tx.array("interval_phone")[i0:i0 + m] = np.asarray(iv.phone, dtype=object)
+        tx.array("interval_label")[i0:i0 + m] = np.asarray(iv.label, dtype=object)
+    record = session.record() | {"frame_start": f0, "interval_start": i0,
+                                 "n_intervals": m}
+    tx.add_session(record, n, m)
+
+
+def ingest(captures, corpus, params=None, *,
+           progress: Callable[[Progress], None] | None = None,
+           num_workers: int | None = None, raise_on_failure: bool = True) -> IngestReport:
+    """Append every session under ``captures`` that the corpus does not hold yet.
+
+    Sessions are taken in name order, each in its own transaction: a bad session is
+    reported and leaves the corpus untouched while the good ones land.  Re-running
+    on the same captures changes nothing.
+
+    Parameters
+    ----------
+    captures : path-like
+        A folder of session folders (or one session folder).
+    corpus : path-like
+        The corpus store; created by the first good session.
+    params : IngestParams, optional
+        Store layout for a new corpus (an existing corpus keeps its own).
+    progress : callable, optional
+    num_workers : int, optional
+    raise_on_failure : bool
+        Raise :class:`IngestError` at the end if any session was rejected.
+
+    Returns
+    -------
+    IngestReport
+    """
+    import time
+
+    from ..params import IngestParams
+
+    params = params or IngestParams()
+    corpus = Path(corpus)
+    if corpus.exists() and not is_corpus(corpus):
+        entries = [p.name for p in corpus.iterdir() if not p.name.startswith(".vss-")]
+        if entries:
+            raise CorpusError(f"{corpus}: exists and is not a vss corpus (holds "
+                              f"{entries[:5]}); expected a corpus or a new folder")
+    report = IngestReport()
+    t0 = time.perf_counter()
+    known = {}
+    if is_corpus(corpus):
+        known = {s["name"]: s for s in read_corpus_attrs(corpus)["sessions"]}
+    for folder in discover_sessions(captures):
+        name = folder.name
+        try:
+            shapes = {}
+            if is_corpus(corpus):
+                a = read_corpus_attrs(corpus)
+                shapes = {"depth_shape": a["depth_shape"], "texture_shape": a["texture_shape"]}
+            if name in known:
+                session = open_session(folder, **shapes)
+                if session.fingerprint != known[name]["fingerprint"]:
+                    log.warning("session %r is in the corpus but its files changed since it "
+                                "was ingested; left as ingested", name)
+                    report.changed.append(name)
+                else:
+                    report.skipped.append(name)
+                continue
+            session = open_session(folder, **shapes)
+            create = {"fps": session.fps, "depth_shape": session.depth_shape,
+                      "texture_shape": session.texture_shape, "params": params}
+            try:
+                with CorpusTransaction(corpus, create=create) as tx:
+                    if any(s["name"] == name for s in tx.attrs.get("sessions", [])):
+                        raise _AlreadyIngested  # another ingest landed it meanwhile
+                    ingest_session(tx, session, progress=progress, num_workers=num_workers)
+            except _AlreadyIngested:
+                report.skipped.append(name)
+                continue
+            known[name] = tx.attrs["sessions"][-1]
+            report.added.append(name)
+            report.frames_added += session.n_frames
+        except CorpusLockedError:
+            raise  # not this session's fault: the whole ingest waits or refuses
+        except VSSError as err:
+            log.info("rejected: %s", err)
+            report.failed[name] = err
+    report.seconds = time.perf_counter() - t0
+    if report.failed and raise_on_failure:
+        err = IngestError(report.failed)
+        err.report = report
+        raise err
+    return report

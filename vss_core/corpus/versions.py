@@ -1,0 +1,324 @@
+"""Corpus versions: every build publishes one complete, immutable version atomically.
+
+Layout inside a corpus folder::
+
+    versions/CURRENT              id of the current version (one line; replaced atomically)
+    versions/v0001/               a version: a zarr group whose attributes are the snapshot
+    versions/v0001/similarity     its stages, each a consolidated zarr group
+    versions/v0001/transitions
+    versions/v0001/graph
+    .vss-build/next/              the version being built (same layout); survives a kill
+
+A build fills ``.vss-build/next``, renames it to ``versions/<id>`` (ids ``v0001``,
+``v0002``, ... increase) and then replaces ``versions/CURRENT`` (written to a temporary
+file and ``os.replace``-d), so a reader sees the previous version or the new one, never
+a mix.  Readers resolve the pointer once (:func:`current_version`) and then read only
+that version's folder.  After publishing, all but the newest :data:`KEEP` versions
+are removed (the current one never).
+
+A version's attributes record the corpus state it was built from -- ``n_frames``,
+``n_intervals``, ``sessions``, ``fps``, ``depth_shape``, ``texture_shape`` (the same
+keys as the corpus's root attributes), ``ingest_params`` -- and the build: stage
+``fingerprints``, ``params``, ``mode``, ``metric``, ``drift``, ``build_seconds``,
+``created``.  The frame arrays are append-only (ingest appends; zarr writes every
+chunk file to a temporary name and renames it), so frames below a version's
+``n_frames`` never change: a version plus the frame arrays is a consistent
+snapshot even while an ingest appends.
+
+Stages are immutable once complete, and zarr replaces files by rename, never writing
+in place; so a stage that a new version shares with the current one is hard-linked
+(:func:`link_tree`), not copied.  ``versions/`` and every version are zarr groups and
+the corpus's root metadata is re-consolidated after each publish, so
+``xarray.open_zarr(corpus, group=f"versions/{v}/similarity")`` works for the versions
+present.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import time
+from pathlib import Path
+
+from ..errors import CorpusError, CorpusVersionError
+from .store import consolidate, no_consolidated_warning, read_corpus_attrs
+
+__all__ = ["STAGES", "KEEP", "current_version", "list_versions", "version_path",
+           "version_attrs", "open_stage"]
+
+STAGES = ("similarity", "transitions", "graph")
+KEEP = 2  #: versions kept after a publish (the current one always among them)
+VERSIONS = "versions"
+POINTER = "CURRENT"
+STAGING = ".vss-build"
+NEXT = "next"
+SNAPSHOT_KEYS = ("n_frames", "n_intervals", "sessions", "fps", "depth_shape", "texture_shape",
+                 "ingest_params")
+_ID = re.compile(r"^v(\d{4,})$")
+
+
+def _corpus(corpus) -> Path:
+    corpus = Path(corpus)
+    read_corpus_attrs(corpus)  # clear errors for a missing path or a non-corpus
+    return corpus
+
+
+def _ids(corpus: Path) -> list[str]:
+    root = corpus / VERSIONS
+    if not root.is_dir():
+        return []
+    found = [p.name for p in root.iterdir()
+             if _ID.match(p.name) and (p / "zarr.json").is_file()]
+    return sorted(found, key=lambda v: int(v[1:]))
+
+
+def list_versions(corpus) -> list[str]:
+    """Ids of the corpus's published versions, oldest first.
+
+    Raises
+    ------
+    CorpusError
+        Missing path or not a corpus.
+    """
+    return _ids(_corpus(corpus))
+
+
+def _pointer(corpus: Path) -> str | None:
+    try:
+        v = (corpus / VERSIONS / POINTER).read_text().strip()
+    except FileNotFoundError:
+        return None
+    return v if _ID.match(v) else None
+
+
+def current_version(corpus) -> str | None:
+    """Id of the current (served) version, or None if the corpus was never built."""
+    return _pointer(_corpus(corpus))
+
+
+def version_path(corpus, version: str | None = None) -> Path:
+    """Folder of a version (default: the current one).
+
+    Raises
+    ------
+    CorpusError
+        The corpus has no version yet (run ``vss build``).
+    CorpusVersionError
+        ``version`` does not exist; the message lists the available ones.
+    """
+    corpus = _corpus(corpus)
+    if version is None:
+        version = _pointer(corpus)
+        if version is None:
+            raise CorpusError(f"{corpus}: corpus has no built version (no similarity, "
+                              "transitions or unit graph yet); run 'vss build' on it first")
+    path = corpus / VERSIONS / str(version)
+    if not (_ID.match(str(version)) and (path / "zarr.json").is_file()):
+        have = _ids(corpus)
+        raise CorpusVersionError(f"{corpus}: corpus version {version!r} does not exist; "
+                                 f"available: {', '.join(have) if have else 'none'}"
+                                 + (f" (current: {_pointer(corpus)})" if have else ""))
+    return path
+
+
+def version_attrs(corpus, version: str | None = None) -> dict:
+    """A version's attributes: the corpus snapshot it was built from and its build record.
+
+    Returns
+    -------
+    dict
+        ``version``, ``n_frames``, ``n_intervals``, ``sessions``, ``fps``,
+        ``depth_shape``, ``texture_shape``, ``ingest_params`` (as in the corpus's root
+        attributes), ``fingerprints``, ``params``, ``mode``, ``metric``, ``drift``,
+        ``frames_added``, ``build_seconds``, ``created``, ``figures``.
+
+    Raises
+    ------
+    CorpusError, CorpusVersionError
+        As :func:`version_path`.
+    """
+    path = version_path(corpus, version)
+    return json.loads((path / "zarr.json").read_text())["attributes"]
+
+
+def open_stage(corpus, stage: str, version: str | None = None):
+    """Open one stage of a version (default: the current one) read-only.
+
+    Parameters
+    ----------
+    corpus : path-like
+    stage : {"similarity", "transitions", "graph"}
+    version : str, optional
+
+    Returns
+    -------
+    zarr.Group
+
+    Raises
+    ------
+    ValueError
+        Unknown stage.
+    CorpusError, CorpusVersionError
+        As :func:`version_path`.
+    """
+    import zarr
+
+    if stage not in STAGES:
+        raise ValueError(f"stage is {stage!r}; expected one of {STAGES}")
+    path = version_path(corpus, version) / stage
+    with no_consolidated_warning():
+        return zarr.open_group(str(path), mode="r")
+
+
+# -- writing (used by vss_core.build, under the corpus lock) --------------------------
+
+def staging_path(corpus) -> Path:
+    """Where the next version is assembled: ``<corpus>/.vss-build/next``."""
+    return Path(corpus) / STAGING / NEXT
+
+
+def stage_complete(path: Path, fingerprint: str) -> bool:
+    """Whether ``path`` holds a complete stage made for ``fingerprint``.
+
+    A stage is complete once :func:`finish_stage` consolidated it: its group metadata
+    holds the fingerprint and the consolidated metadata (written last, in one rename).
+    """
+    try:
+        meta = json.loads((Path(path) / "zarr.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return False
+    return (meta.get("attributes", {}).get("fingerprint") == fingerprint
+            and bool(meta.get("consolidated_metadata")))
+
+
+def _all_arrays(group):
+    for name, arr in group.arrays():
+        yield name, arr
+    for name, sub in group.groups():
+        for sub_name, arr in _all_arrays(sub):
+            yield f"{name}/{sub_name}", arr
+
+
+def finish_stage(path: Path, stamp: dict) -> None:
+    """Stamp every array and the group of a stage, then consolidate it (its completion)."""
+    import zarr
+
+    with no_consolidated_warning():
+        g = zarr.open_group(str(path), mode="r+", use_consolidated=False)
+        for _name, arr in _all_arrays(g):
+            arr.attrs.update(stamp)
+        g.attrs.update(stamp)
+        zarr.consolidate_metadata(str(path))
+
+
+def link_tree(src: Path, dst: Path, *, skip=()) -> int:
+    """Hard-link every file below ``src`` into ``dst`` (created); returns the count.
+
+    Parameters
+    ----------
+    skip : iterable of str
+        Top-level entries of ``src`` to leave out.
+
+    Safe because zarr never writes a file in place: a later write to either tree
+    replaces its own link by rename.  Temporary ``*.partial`` files are not linked.
+    """
+    src, dst = Path(src), Path(dst)
+    skip = set(skip)
+    n = 0
+    for dirpath, dirnames, filenames in os.walk(src):
+        rel = Path(dirpath).relative_to(src)
+        if rel == Path("."):
+            dirnames[:] = [d for d in dirnames if d not in skip]
+            filenames = [f for f in filenames if f not in skip]
+        (dst / rel).mkdir(parents=True, exist_ok=True)
+        for f in filenames:
+            if not f.endswith(".partial"):
+                os.link(Path(dirpath) / f, dst / rel / f)
+                n += 1
+    return n
+
+
+def _write_pointer(corpus: Path, version: str) -> None:
+    tmp = corpus / VERSIONS / f".{POINTER}.tmp"
+    with open(tmp, "w") as fh:
+        fh.write(version + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, corpus / VERSIONS / POINTER)
+
+
+def next_id(corpus: Path) -> str:
+    """The id the next published version gets (one more than any present)."""
+    ids = _ids(corpus)
+    return f"v{(int(ids[-1][1:]) if ids else 0) + 1:04d}"
+
+
+def publish(corpus: Path, attrs: dict, version: str) -> str:
+    """Publish the staging folder as ``version``: write its attributes, rename, repoint.
+
+    Returns
+    -------
+    str
+        The version id.
+    """
+    import zarr
+
+    corpus = Path(corpus)
+    nxt = staging_path(corpus)
+    with no_consolidated_warning():
+        g = zarr.open_group(str(nxt), mode="a", zarr_format=3, use_consolidated=False)
+        g.attrs.update(attrs | {"version": version, "created": time.strftime("%Y-%m-%d %H:%M:%S")})
+    with no_consolidated_warning():
+        zarr.open_group(str(corpus / VERSIONS), mode="a", zarr_format=3)
+    os.replace(nxt, corpus / VERSIONS / version)  # the version exists, complete ...
+    _write_pointer(corpus, version)  # ... and now it serves
+    collect_garbage(corpus)
+    consolidate(corpus)  # the root metadata lists the versions present
+    return version
+
+
+def _trash(corpus: Path, path: Path) -> None:
+    """Remove a folder by first renaming it aside (so it never looks half-deleted)."""
+    bin_ = corpus / STAGING / f"trash-{path.name}-{os.getpid()}-{time.monotonic_ns()}"
+    bin_.parent.mkdir(exist_ok=True)
+    os.replace(path, bin_)
+    shutil.rmtree(bin_)
+
+
+def collect_garbage(corpus: Path, keep: int = KEEP) -> list[str]:
+    """Remove all but the newest ``keep`` versions (never the current one)."""
+    corpus = Path(corpus)
+    ids = _ids(corpus)
+    cur = _pointer(corpus)
+    gone = [v for v in ids[:-keep] if v != cur] if keep > 0 else [v for v in ids if v != cur]
+    for v in gone:
+        _trash(corpus, corpus / VERSIONS / v)
+    return gone
+
+
+def recover(corpus: Path) -> None:
+    """Tidy what a killed build left (call under the corpus lock).
+
+    A version folder newer than the pointer was renamed into place complete, so the
+    build that made it was killed just before repointing: the pointer rolls forward.
+    Leftovers in the staging area other than ``next`` (which a build resumes from)
+    are removed.
+    """
+    corpus = Path(corpus)
+    ids = _ids(corpus)
+    cur = _pointer(corpus)
+    if ids and (cur is None or int(ids[-1][1:]) > int(cur[1:])):
+        _write_pointer(corpus, ids[-1])
+        collect_garbage(corpus)
+    tmp = corpus / VERSIONS / f".{POINTER}.tmp"
+    if tmp.exists():
+        tmp.unlink()
+    staging = corpus / STAGING
+    if staging.is_dir():
+        for entry in staging.iterdir():
+            if entry.name != NEXT:
+                shutil.rmtree(entry) if entry.is_dir() else entry.unlink()
+    if ids:
+        consolidate(corpus)  # in case a build died between publishing and consolidating

@@ -1,0 +1,119 @@
+"""Plain-text summaries of a corpus, for the terminal and for build reports."""
+
+from __future__ import annotations
+
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+from ..capture.phones import inventory
+
+__all__ = ["corpus_summary", "store_bytes", "build_markdown"]
+
+
+def store_bytes(path) -> int:
+    """Bytes on disk of every file under ``path``."""
+    return sum(p.stat().st_size for p in Path(path).rglob("*") if p.is_file())
+
+
+def corpus_summary(ds, path=None) -> str:
+    """A few lines describing a corpus dataset.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        As returned by :func:`vss_core.corpus.store.open_corpus`.
+    path : path-like, optional
+        Store location, for the size on disk.
+
+    Returns
+    -------
+    str
+    """
+    a = ds.attrs
+    n = int(ds.sizes["frame"])
+    fps = a["fps"]
+    inv = inventory()
+    phones = [str(p) for p in ds["interval_phone"].values]
+    counts = Counter(phones)
+    classes = Counter(inv.merge_class(p) for p in phones)
+    missing = [c for c in inv.merge_classes if c not in classes]
+    lines = [
+        f"corpus {path or ''}".rstrip(),
+        f"  sessions   {len(a['sessions'])}",
+        f"  frames     {n} ({n / fps:.1f} s at {fps:g} fps)",
+        f"  depth      {tuple(a['depth_shape'])} float32 mm; texture "
+        f"{tuple(a['texture_shape'])}x3 {ds.texture.dtype}",
+        f"  chunks     {a['ingest_params']['frames_per_chunk']} frames, codec "
+        f"{a['ingest_params']['codec']}",
+        f"  intervals  {len(phones)} phone intervals, {len(counts)} phones, "
+        f"{len(classes)} of {len(inv.merge_classes)} unit classes",
+    ]
+    if path is not None:
+        lines.append(f"  on disk    {store_bytes(path) / 1e6:.1f} MB")
+    common = ", ".join(f"{p} {c}" for p, c in counts.most_common(12))
+    lines.append(f"  commonest  {common}")
+    if missing:
+        lines.append(f"  no units   {' '.join(missing)}")
+    durations = (ds["interval_end"].values - ds["interval_start"].values)[
+        np.asarray(phones, dtype=object) != "sil"]
+    if durations.size:
+        lines.append(f"  phone dur  median {1000 * np.median(durations):.0f} ms, "
+                     f"min {1000 * durations.min():.0f} ms (speech only)")
+    return "\n".join(lines)
+
+
+def build_markdown(rep, sim: dict, tr: dict, gr: dict) -> str:
+    """The Markdown build report.
+
+    Parameters
+    ----------
+    rep : vss_core.build.BuildReport
+    sim, tr, gr : dict
+        Attributes of the version's ``similarity``, ``transitions`` and ``graph`` groups.
+    """
+    f = rep.figures
+    drift = "-" if rep.drift is None else f"{rep.drift:.3f}"
+    lines = [f"# Build report: {rep.corpus}", "",
+             f"{f['frames']} frames in {f['sessions']} sessions.", "",
+             f"Version **{rep.version}**, mode **{rep.mode}** ({rep.reason}); "
+             f"{rep.frames_added} frames added since the previous version; metric (basis "
+             f"and sigma) fit in {rep.metric_from} on {sim.get('n_fit_frames', '?')} frames; "
+             f"drift {drift} (refit above "
+             f"{sim['params'].get('incremental', {}).get('drift_threshold', '-')}); "
+             f"{rep.seconds.get('total', 0):.1f} s in all.", "",
+             "| stage | result | seconds |", "|---|---|---|"]
+    pictures = "kept" if rep.mode == "unchanged" else "drawn"
+    lines += [f"| {s} | {rep.stages.get(s, pictures if s == 'pictures' else '-')}"
+              + (f" (built in {rep.built[s]})" if s in rep.built else "")
+              + f" | {rep.seconds.get(s, 0):.1f} |" for s in ("similarity", "transitions", "graph", "pictures")]
+    pp = sim["params"]["pca"]
+    lines += ["", f"Similarity basis: {sim['n_components']} components explain "
+              f"{100 * sim['explained']:.1f} % of the weighted variance of the frames it was "
+              f"fit on (depth and texture weighted {pp['depth_weight']:g} : "
+              f"{pp['texture_weight']:g}).", "",
+              "| component | share of weighted variance |", "|---|---|"]
+    total = sum(w for m, w in (("depth", pp["depth_weight"]), ("texture", pp["texture_weight"]))
+                if sim["modality_scale"][m] > 0)
+    lines += [f"| {i + 1} | {100 * v / total:.2f} % |"
+              for i, v in enumerate(sim["component_variance"])]
+    lines += ["", "| block | share of weighted variance | explained by its own components |",
+              "|---|---|---|"]
+    for name, b in sim["blocks"].items():
+        share = sim["modality_scale"][name.split("/")[0]] * b["total_variance"] / total
+        lines.append(f"| {name} | {100 * share:.2f} % | {100 * b['explained_within_block']:.1f} % |")
+    lines += ["", f"Transitions: sigma = {tr['sigma']:.4g} (half the mean distance "
+              f"{tr['mean_distance']:.4g}).", ""]
+    c = gr["counts"]
+    lines += [f"Unit graph: {c['units']} units, {c['ordered_pairs']} ordered pairs.", "",
+              "| step | edges | removed |", "|---|---|---|",
+              f"| best stitch > 0 | {c['edges']} | |",
+              f"| threshold P >= {gr['params']['graph']['min_prob']:g} | {c['after_threshold']} "
+              f"| {c['edges'] - c['after_threshold']} |",
+              f"| phonotactics | {c['after_phonotactics']} | "
+              f"{c['after_threshold'] - c['after_phonotactics']} |",
+              f"| within-state | {c['after_within_state']} | "
+              f"{c['after_phonotactics'] - c['after_within_state']} |",
+              f"| of which playing on | {c['play_on']} | |", ""]
+    return "\n".join(lines)

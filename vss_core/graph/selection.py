@@ -1,0 +1,232 @@
+"""Unit selection: Viterbi over the unit graph, and two baselines.
+
+A target is a sequence of unit classes (one per target phone).  Each position's
+candidates are the corpus units of that class; when the corpus has none, the units
+of the nearest viseme class stand in (with a warning listing the substitutions),
+and failing that silence, so selection never fails.
+
+* :func:`viterbi` -- the path maximising the product of edge weights
+  ``P(q_{t-1} -> q_t)`` (Edge & Hilton, eq. 3).  Pruned edges count as
+  ``floor`` (1e-12): a last-resort join, so a path always exists and every real edge
+  beats it.
+* :func:`greedy_tiles` -- longest-match tile selection (Cao et al. 2003): at each
+  position take the longest run of consecutive captured units matching the target
+  from there; joins carry no cost.
+* :func:`random_units` -- a seeded random unit of the right class per position.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from ..capture.phones import SILENCE, inventory
+from .units import UnitTable
+
+__all__ = ["Candidates", "SelectionGraph", "candidates", "viterbi", "log_weights", "path_log_prob",
+           "greedy_tiles", "random_units", "FLOOR"]
+
+log = logging.getLogger(__name__)
+FLOOR = 1e-12
+
+
+@dataclass
+class Candidates:
+    """Candidate units per target position.
+
+    Attributes
+    ----------
+    units : list of (k_t,) int64 arrays
+    substitutions : list of (position, wanted class, used class)
+    """
+
+    units: list
+    substitutions: list
+
+
+def candidates(target_phones, units: UnitTable, allowed=None) -> Candidates:
+    """Candidates for each target phone (internal symbols), with viseme fall-back.
+
+    Parameters
+    ----------
+    target_phones : sequence of str
+    units : UnitTable
+    allowed : (U,) bool, optional
+        Units that may be used (default: all); a class whose units are all excluded
+        falls back like a missing one.
+
+    Returns
+    -------
+    Candidates
+    """
+    inv = inventory()
+    ok = np.ones(len(units), dtype=bool) if allowed is None else np.asarray(allowed, dtype=bool)
+    by_class = {c: u[ok[u]] for c, u in units.classes().items()}
+    by_class = {c: u for c, u in by_class.items() if len(u)}
+    by_viseme: dict[str, list[int]] = {}
+    for i in np.flatnonzero(ok):
+        by_viseme.setdefault(inv.viseme(str(units.phone[i])), []).append(int(i))
+    out, subs = [], []
+    for t, phone in enumerate(target_phones):
+        cls = inv.merge_class(phone)
+        if cls in by_class:
+            out.append(by_class[cls])
+            continue
+        vis = inv.viseme(phone)
+        if vis in by_viseme:
+            pool = np.asarray(by_viseme[vis], dtype=np.int64)
+            used = "/".join(sorted({str(units.cls[i]) for i in pool}))
+        else:
+            pool = by_class.get(inv.merge_class(SILENCE), np.flatnonzero(ok))
+            used = "sil" if inv.merge_class(SILENCE) in by_class else "any"
+        out.append(pool)
+        subs.append((t, cls, used))
+    if subs:
+        log.warning("corpus lacks %d target class(es); substituted: %s", len(subs),
+                    ", ".join(f"#{t} {w} -> {u}" for t, w, u in subs))
+    return Candidates(out, subs)
+
+
+def log_weights(prob: np.ndarray, floor: float = FLOOR) -> np.ndarray:
+    """Log edge weights ``log(max(prob, floor))`` as (U, U) float32 (compute once per graph)."""
+    return np.log(np.maximum(prob, np.float32(floor)), dtype=np.float32)
+
+
+@numba.njit(cache=True, nogil=True)
+def _viterbi_kernel(logw, flat, offsets):  # pragma: no cover - compiled
+    n = offsets.shape[0] - 1
+    score = np.zeros(offsets[1] - offsets[0])
+    back = np.zeros(flat.shape[0], dtype=np.int64)
+    for t in range(1, n):
+        lo0, hi0 = offsets[t - 1], offsets[t]
+        lo1, hi1 = offsets[t], offsets[t + 1]
+        new = np.full(hi1 - lo1, -np.inf)
+        # previous unit outer, next unit inner: each row of logw is read left to
+        # right (candidates are sorted), which the memory prefetcher follows
+        for i in range(lo0, hi0):
+            row = logw[flat[i]]
+            s = score[i - lo0]
+            for j in range(lo1, hi1):
+                v = s + row[flat[j]]
+                if v > new[j - lo1]:
+                    new[j - lo1] = v
+                    back[j] = i - lo0
+        score = new
+    k = 0
+    for i in range(score.shape[0]):
+        if score[i] > score[k]:
+            k = i
+    best = score[k]
+    path = np.empty(n, dtype=np.int64)
+    for t in range(n - 1, -1, -1):
+        path[t] = flat[offsets[t] + k]
+        if t > 0:
+            k = back[offsets[t] + k]
+    return path, best
+
+
+def viterbi(prob: np.ndarray, cands: list, floor: float = FLOOR, *,
+            logw: np.ndarray | None = None) -> tuple[list[int], float]:
+    """Most probable unit path.
+
+    Parameters
+    ----------
+    prob : (U, U) float32
+        Edge weights of the unit graph.
+    cands : list of (k_t,) int arrays
+        Candidate units per position (non-empty).
+    floor : float
+        Weight of a pruned or impossible edge.
+    logw : (U, U) float32, optional
+        ``log_weights(prob, floor)``, precomputed once per graph for speed.
+
+    Returns
+    -------
+    path : list of int
+        One unit per position.
+    log_prob : float
+        Sum of log edge weights along the path.
+    """
+    if not cands:
+        return [], 0.0
+    if logw is None:
+        logw = log_weights(prob, floor)
+    flat = np.concatenate([np.asarray(c, dtype=np.int64) for c in cands])
+    offsets = np.cumsum([0] + [len(c) for c in cands]).astype(np.int64)
+    path, best = _viterbi_kernel(logw, flat, offsets)
+    return [int(u) for u in path], float(best)
+
+
+def path_log_prob(prob: np.ndarray, path, floor: float = FLOOR) -> float:
+    """Sum of log edge weights along a unit path (float32 logs, as Viterbi uses)."""
+    return float(sum(float(np.log(np.maximum(prob[a, b], np.float32(floor)), dtype=np.float32))
+                     for a, b in zip(path, path[1:])))
+
+
+def greedy_tiles(prob: np.ndarray, cands: list, units: UnitTable) -> list[int]:
+    """Greedy longest-match tiling (Cao et al. 2003).
+
+    From position t, every candidate unit starts a tile that extends while the next
+    captured unit (same session) is a candidate of the next position; the longest
+    tile wins (ties: the highest join weight from the previous tile, then the lowest
+    unit index); selection continues after it.
+
+    Returns
+    -------
+    list of int
+    """
+    n = len(cands)
+    sets = [set(int(u) for u in c) for c in cands]
+    path: list[int] = []
+    t = 0
+    while t < n:
+        best_len, best_u, best_join = -1, None, -1.0
+        for u in sorted(sets[t]):
+            length = 1
+            while t + length < n and u + length < len(units) \
+                    and units.session[u + length] == units.session[u] \
+                    and (u + length) in sets[t + length]:
+                length += 1
+            join = float(prob[path[-1], u]) if path else 0.0
+            if length > best_len or (length == best_len and join > best_join):
+                best_len, best_u, best_join = length, u, join
+        path.extend(range(best_u, best_u + best_len))
+        t += best_len
+    return path
+
+
+def random_units(cands: list, seed: int = 0) -> list[int]:
+    """A uniformly random candidate per position (seeded)."""
+    rng = np.random.default_rng(seed)
+    return [int(rng.choice(c)) for c in cands]
+
+
+class SelectionGraph:
+    """The unit graph prepared for repeated Viterbi searches.
+
+    Units are renumbered class by class, so that every candidate set (a whole class)
+    is a contiguous run of rows and columns of the log-weight matrix; the search then
+    reads memory in order.  Build once per corpus (about half a second at 6,000 units).
+
+    Parameters
+    ----------
+    prob : (U, U) float32
+    units : UnitTable
+    floor : float
+    """
+
+    def __init__(self, prob: np.ndarray, units: UnitTable, floor: float = FLOOR):
+        self.units = units
+        self.perm = np.argsort(units.cls.astype(str), kind="stable")
+        self.inv = np.empty_like(self.perm)
+        self.inv[self.perm] = np.arange(len(self.perm))
+        self.logw = log_weights(np.ascontiguousarray(prob[np.ix_(self.perm, self.perm)]), floor)
+
+    def viterbi(self, cands: list) -> tuple[list[int], float]:
+        """As :func:`viterbi`, on this graph (unit indices in, unit indices out)."""
+        local = [np.sort(self.inv[np.asarray(c, dtype=np.int64)]) for c in cands]
+        path, score = viterbi(None, local, logw=self.logw)
+        return [int(self.perm[u]) for u in path], score

@@ -1,0 +1,295 @@
+"""``vss synthesize``: write a synthesis -- EXR frames, provenance manifest, 3D preview.
+
+:func:`synthesize` plans the synthesis (:func:`vss_core.synthesis.planning.plan`), then streams
+the played-back frames out of the corpus one chunk at a time and writes (DESIGN.md
+section 2)::
+
+    <out>/frames/<n>.exr     two parts: "depth" (Z, mm) and "texture" (R, G, B)
+    <out>/manifest.csv       out_frame, time, session, source_frame, target_phone, unit, jump
+    <out>/preview.mp4        the textured depth surface rendered in 3D under a seeded head
+                             motion, the input audio muxed
+    <out>/contact_sheet.png  evenly spaced preview frames with their provenance
+    <out>/synthesis.json     what was asked, the units chosen, substitutions, timings
+    <out>/target.TextGrid    the target phones as synthesised (also for --text)
+
+Everything is written into a hidden staging folder beside ``out`` and renamed into
+place at the end, so a failed synthesis leaves no half-written output (and, with
+``overwrite``, the previous output untouched).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..capture.exr import write_frame
+from ..capture.labels import PhoneIntervals, write_textgrid
+from ..compute import Progress
+from ..corpus.frames import FrameFetcher
+from ..errors import SynthesisInputError
+from ..params import RenderParams
+from ..render.headmotion import head_motion
+from ..render.renderer import FaceRenderer
+from ..render.video import encode_mp4
+from .planning import plan as make_plan
+from .planning import write_manifest
+
+__all__ = ["SynthesisResult", "check_out_dir", "synthesize"]
+
+
+@dataclass
+class SynthesisResult:
+    """What :func:`synthesize` wrote.
+
+    Attributes
+    ----------
+    out : Path
+    n_frames : int
+    duration : float
+        Seconds of output.
+    files : dict of str to Path
+    seconds : dict of str to float
+        Wall time per step.
+    substitutions : list
+        (position, wanted class, used class) where the corpus lacked a class.
+    plan : vss_core.synthesis.planning.Plan
+    """
+
+    out: Path
+    n_frames: int
+    duration: float
+    files: dict = field(default_factory=dict)
+    seconds: dict = field(default_factory=dict)
+    substitutions: list = field(default_factory=list)
+    plan: object = None
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    return path == folder or folder in path.parents
+
+
+def check_out_dir(out, corpus, overwrite: bool) -> Path:
+    """Refuse an output folder that would damage something.
+
+    Raises
+    ------
+    SynthesisInputError
+        ``out`` inside the corpus (or the corpus inside ``out``), or an existing
+        non-empty ``out`` without ``overwrite``, or ``out`` an existing file.
+    """
+    out, corpus = Path(out).resolve(), Path(corpus).resolve()
+    if _inside(out, corpus):
+        raise SynthesisInputError(f"--out {out} is inside the corpus {corpus}; expected a "
+                                  "folder outside it (the corpus is never written by synthesis)")
+    if _inside(corpus, out):
+        raise SynthesisInputError(f"--out {out} contains the corpus {corpus}; expected a "
+                                  "folder that does not hold it")
+    if out.exists() and not out.is_dir():
+        raise SynthesisInputError(f"--out {out} is an existing file; expected a folder")
+    if out.is_dir() and any(out.iterdir()) and not overwrite:
+        raise SynthesisInputError(f"--out {out} exists and is not empty; pass --overwrite to "
+                                  "replace it, or name a new folder")
+    return out
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _sweep(out: Path) -> None:
+    """Remove staging folders of ``out`` left by syntheses that were killed."""
+    for p in out.parent.glob(f".{out.name}.*-*"):
+        kind, _, pid = p.name[len(out.name) + 2:].rpartition("-")
+        if kind in ("partial", "old") and pid.isdigit() and not _pid_alive(int(pid)):
+            shutil.rmtree(p, ignore_errors=True)
+
+
+def _publish(stage: Path, out: Path, overwrite: bool) -> None:
+    """Rename the finished ``stage`` to ``out``; an existing ``out`` is replaced only now
+    (and only with ``overwrite``), and put back if the swap fails."""
+    try:
+        os.replace(stage, out)  # onto a missing or empty folder: atomic
+        return
+    except OSError as err:
+        if not (overwrite and out.is_dir()):
+            raise SynthesisInputError(f"--out {out} appeared meanwhile and is not empty; "
+                                      "pass --overwrite to replace it") from err
+    trash = out.parent / f".{out.name}.old-{os.getpid()}"
+    os.replace(out, trash)
+    try:
+        os.replace(stage, out)
+    except BaseException:
+        os.replace(trash, out)
+        raise
+    shutil.rmtree(trash, ignore_errors=True)
+
+
+def _sheet(picks: dict, rows: list, fps: float, out: Path) -> Path:
+    """Contact sheet of the rendered preview frames ``picks`` (out_frame -> image)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = sorted(picks)
+    cols = min(len(keys), 4)
+    nrows = -(-len(keys) // cols)
+    fig, axes = plt.subplots(nrows, cols, figsize=(3.0 * cols, 3.7 * nrows), squeeze=False)
+    for ax in axes.flat:
+        ax.axis("off")
+    for ax, n in zip(axes.flat, keys):
+        r = rows[n]
+        ax.imshow(picks[n])
+        ax.set_title(f"{n / fps:.2f} s  /{r['target_phone']}/\n{r['session']}:{r['source_frame']}"
+                     f"{'  (join)' if r['jump'] else ''}", fontsize=8)
+    fig.suptitle(f"synthesis preview: {len(rows)} frames at {fps:g} fps", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
+def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str = "viterbi",
+               version: str | None = None, render: RenderParams | None = None, seed: int = 0,
+               overwrite: bool = False, frames: bool = True, preview: bool = True,
+               exclude_sessions=(), progress: Callable[[Progress], None] | None = None,
+               sheet_frames: int = 8) -> SynthesisResult:
+    """Synthesise ``target`` from a built corpus and write the outputs to ``out``.
+
+    Parameters
+    ----------
+    corpus : path-like
+        A built corpus.
+    target : PhoneIntervals
+        Phones and timings (see :mod:`vss_core.synthesis.targets`).
+    out : path-like
+        Output folder (created; see :func:`check_out_dir`).
+    audio : path-like, optional
+        WAV muxed into the preview; check it first with
+        :func:`vss_core.synthesis.targets.check_audio`.
+    method : {"viterbi", "greedy", "random"}
+    version : str, optional
+        Corpus version (default: the current one).
+    render : RenderParams, optional
+    seed : int
+        Head motion (and the random baseline).
+    overwrite : bool
+        Replace an existing non-empty ``out``.
+    frames, preview : bool
+        Write the EXR frames / the preview video and contact sheet.
+    exclude_sessions : iterable of str
+        Sessions whose units may not be used.
+    progress : callable, optional
+    sheet_frames : int
+
+    Returns
+    -------
+    SynthesisResult
+
+    Raises
+    ------
+    SynthesisInputError
+        A bad output folder.
+    CorpusError
+        Unbuilt corpus or unknown version (from planning).
+    """
+    from ..corpus.versions import current_version
+
+    render = render or RenderParams()
+    corpus = Path(corpus)
+    out = check_out_dir(out, corpus, overwrite)
+    t0 = time.perf_counter()
+    seconds = {}
+    version = version or current_version(corpus)  # one version for everything below
+    p = make_plan(corpus, target, method, seed=seed, exclude_sessions=exclude_sessions,
+                  version=version)
+    seconds["plan"] = time.perf_counter() - t0
+    n = len(p.source)
+    _sweep(out)
+    stage = out.parent / f".{out.name}.partial-{os.getpid()}"
+    shutil.rmtree(stage, ignore_errors=True)
+    (stage / "frames").mkdir(parents=True)
+    files = {}
+    try:
+        t1 = time.perf_counter()
+        files["manifest"] = write_manifest(p.rows, stage / "manifest.csv")
+        write_textgrid(stage / "target.TextGrid",
+                       list(zip(target.start, target.end, target.phone)))
+        fetch = FrameFetcher(corpus)
+        angles = head_motion(n, p.fps, seed, render.head_motion_deg)
+        picks = set(np.linspace(0, n - 1, min(sheet_frames, n)).round().astype(int).tolist())
+        shown = {}
+        width = len(str(max(n - 1, 0)))
+        renderer = FaceRenderer(fetch.depth.shape[1:], fetch.texture.shape[1:3], render) \
+            if preview else None
+        pivot = None  # one rotation centre for the whole clip (from the first frame)
+        with ThreadPoolExecutor(2) as pool:
+            pending = []
+
+            def frames_out():
+                for k, f in enumerate(p.source):
+                    d, t = fetch(int(f))
+                    if frames:
+                        pending.append(pool.submit(write_frame,
+                                                   stage / "frames" / f"{k:0{width}d}.exr", d, t))
+                        while len(pending) > 8:
+                            pending.pop(0).result()
+                    if renderer is not None:
+                        nonlocal pivot
+                        if pivot is None and np.isfinite(d).any():  # first frame with a surface
+                            pivot = float(np.nanmedian(d))
+                        img = renderer.render(d, t, angles[k], pivot_depth_mm=pivot)
+                        if k in picks:
+                            shown[k] = img
+                        yield img
+                    if progress is not None:
+                        progress(Progress("synthesize", k + 1, n, time.perf_counter() - t1))
+
+            try:
+                if renderer is not None:
+                    files["preview"] = encode_mp4(frames_out(), stage / "preview.mp4", p.fps,
+                                                  audio=audio, duration=n / p.fps,
+                                                  size=(render.width, render.height))
+                else:
+                    for _ in frames_out():
+                        pass
+                for fut in pending:
+                    fut.result()
+            finally:
+                if renderer is not None:
+                    renderer.close()
+        seconds["frames"] = time.perf_counter() - t1
+        if preview and shown:
+            files["contact_sheet"] = _sheet({k: shown[k] for k in sorted(shown)}, p.rows, p.fps,
+                                            stage / "contact_sheet.png")
+        info = {"corpus": str(corpus.resolve()), "version": version, "method": method,
+                "seed": seed, "target": target.source, "audio": str(audio) if audio else None,
+                "n_frames": n, "fps": p.fps, "units": [int(u) for u in p.path],
+                "joins": int(sum(r["jump"] for r in p.rows)),
+                "substitutions": [list(s) for s in p.substitutions],
+                "render": render.to_dict(), "seconds": seconds}
+        (stage / "synthesis.json").write_text(json.dumps(info, indent=1))
+        _publish(stage, out, overwrite)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    files = {k: out / Path(v).name for k, v in files.items()}
+    files["frames"] = out / "frames"
+    seconds["total"] = time.perf_counter() - t0
+    return SynthesisResult(out=out, n_frames=n, duration=n / p.fps, files=files,
+                           seconds=seconds, substitutions=p.substitutions, plan=p)
+

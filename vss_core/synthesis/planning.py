@@ -1,0 +1,196 @@
+"""Synthesis planning: target phones -> units -> one captured frame per output frame.
+
+:func:`plan` loads one version of a built corpus (its unit graph, unit table and
+session table, all from that version even while a rebuild runs), selects units for the target (Viterbi
+or a baseline), scales them onto the target timing (:mod:`vss_core.synthesis.timing`) and
+returns the provenance of every output frame: the rows of ``manifest.csv``
+(``out_frame, time, session, source_frame, target_phone, unit, jump``).  Writing the
+frames and the preview is the synthesis command's job.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..capture.labels import PhoneIntervals
+from ..corpus.versions import current_version, open_stage, version_attrs
+from ..errors import CorpusError, SynthesisInputError
+from ..graph.selection import SelectionGraph, candidates, greedy_tiles, random_units
+from ..graph.store import read_units
+from .timing import frame_plan, unit_spans
+
+__all__ = ["Plan", "Planner", "plan", "write_manifest", "METHODS"]
+
+METHODS = ("viterbi", "greedy", "random")
+MANIFEST_COLUMNS = ("out_frame", "time", "session", "source_frame", "target_phone", "unit",
+                    "jump")
+
+
+@dataclass
+class Plan:
+    """A synthesis plan.
+
+    Attributes
+    ----------
+    path : list of int
+        Selected unit per target phone.
+    source : (N,) int64
+        Corpus frame shown at each output frame.
+    rows : list of dict
+        ``manifest.csv`` rows.
+    substitutions : list of (position, wanted class, used class)
+    fps : float
+    """
+
+    path: list
+    source: np.ndarray
+    rows: list
+    substitutions: list
+    fps: float
+
+
+def _graph(corpus: Path, version: str | None):
+    """Resolve the version once; its attributes (the snapshot) and its graph group."""
+    if version is None:
+        version = current_version(corpus)
+        if version is None:
+            raise CorpusError(f"{corpus}: corpus has no unit graph (unbuilt, or its first "
+                              "build did not finish); run 'vss build' on it first")
+    return version, version_attrs(corpus, version), open_stage(corpus, "graph", version)
+
+
+class Planner:
+    """Plans syntheses from one corpus version, loading its graph once.
+
+    Parameters
+    ----------
+    corpus : path-like
+        A built corpus.
+    version : str, optional
+        Corpus version to plan from (default: the current one, resolved once).  Frame
+        numbers and sessions are those of that version's snapshot.
+
+    Attributes
+    ----------
+    version : str
+    attrs : dict
+        The version's snapshot (``sessions``, ``n_frames``, ``fps`` ...).
+    prob : (U, U) float32
+        Edge weights of the unit graph.
+    units : UnitTable
+
+    Raises
+    ------
+    CorpusError
+        Unbuilt corpus.
+    CorpusVersionError
+        ``version`` does not exist (the message lists the available ones).
+    """
+
+    def __init__(self, corpus, version: str | None = None):
+        self.corpus = Path(corpus)
+        self.version, self.attrs, self._g = _graph(self.corpus, version)
+        self.prob = self._g["prob"][:]
+        self.units = read_units(self._g)
+        self.names = [s["name"] for s in self.attrs["sessions"]]
+        self._sess_of = np.empty(self.attrs["n_frames"], dtype=np.int64)
+        for k, s in enumerate(self.attrs["sessions"]):
+            self._sess_of[s["frame_start"]:s["frame_start"] + s["n_frames"]] = k
+        self._selection = None
+
+    def plan(self, target: PhoneIntervals, method: str = "viterbi", *, seed: int = 0,
+             exclude_sessions=(), exclude_frames=()) -> Plan:
+        """Plan the synthesis of a target.
+
+        Parameters
+        ----------
+        target : PhoneIntervals
+            Target phones (internal symbols) and their timing in seconds.
+        method : {"viterbi", "greedy", "random"}
+        seed : int
+            For ``"random"``.
+        exclude_sessions : iterable of str
+            Sessions whose units may not be used.
+        exclude_frames : iterable of (lo, hi)
+            Corpus frame ranges (half-open): units overlapping one may not be used
+            (leave-one-sentence-out evaluation).
+
+        Returns
+        -------
+        Plan
+
+        Raises
+        ------
+        SynthesisInputError
+            Unknown method or empty target.
+        CorpusError
+            No units left after exclusions.
+        """
+        if method not in METHODS:
+            raise SynthesisInputError(f"method is {method!r}; expected one of {METHODS}")
+        if not len(target):
+            raise SynthesisInputError("empty target: no phones to synthesise")
+        units, names, sess_of = self.units, self.names, self._sess_of
+        excluded = {names.index(s) for s in exclude_sessions if s in names}
+        allowed = np.array([int(s) not in excluded for s in units.session], dtype=bool)
+        for lo, hi in exclude_frames:
+            allowed &= (units.end < lo) | (units.start >= hi)
+        if not allowed.any():
+            raise CorpusError(f"{self.corpus}: no units left after excluding "
+                              f"{sorted(exclude_sessions)} and frames {list(exclude_frames)}")
+        cands = candidates(list(target.phone), units, allowed)
+        pools = cands.units
+        if method == "viterbi":
+            if self._selection is None:
+                self._selection = SelectionGraph(self.prob, units)
+            path, _ = self._selection.viterbi(pools)
+        elif method == "greedy":
+            path = greedy_tiles(self.prob, pools, units)
+        else:
+            path = random_units(pools, seed)
+        # only the stitches of consecutive units are needed: read those entries, not the
+        # (U, U) arrays
+        pairs = (np.asarray(path[:-1], dtype=np.int64), np.asarray(path[1:], dtype=np.int64))
+        stitch = {}
+        if len(path) > 1:
+            for name in ("stitch_from", "stitch_to"):
+                vals = self._g[name].get_coordinate_selection(pairs)
+                stitch[name] = {(int(a), int(b)): int(v) for a, b, v in zip(*pairs, vals)}
+        spans = unit_spans(path, units, stitch.get("stitch_from", {}),
+                           stitch.get("stitch_to", {}))
+        fps = float(self.attrs["fps"])
+        source, pos = frame_plan(spans, target.start, target.end, fps,
+                                 centres=units.centre_pos[path])
+        rows = []
+        for n, (f, t) in enumerate(zip(source, pos)):
+            k = int(sess_of[f])
+            prev = source[n - 1] if n else None
+            jump = int(n > 0 and not (f == prev + 1 and sess_of[prev] == k))
+            rows.append({"out_frame": n, "time": round(n / fps, 6), "session": names[k],
+                         "source_frame": int(f - self.attrs["sessions"][k]["frame_start"]),
+                         "target_phone": target.phone[t], "unit": int(path[t]), "jump": jump})
+        return Plan(path=path, source=source, rows=rows, substitutions=cands.substitutions,
+                    fps=fps)
+
+
+def plan(corpus, target: PhoneIntervals, method: str = "viterbi", *, seed: int = 0,
+         exclude_sessions=(), exclude_frames=(), version: str | None = None) -> Plan:
+    """Plan one synthesis: ``Planner(corpus, version).plan(target, ...)`` (see
+    :class:`Planner` for the parameters and errors)."""
+    return Planner(corpus, version).plan(target, method, seed=seed,
+                                         exclude_sessions=exclude_sessions,
+                                         exclude_frames=exclude_frames)
+
+
+def write_manifest(rows, path) -> Path:
+    """Write ``manifest.csv`` (one row per output frame)."""
+    path = Path(path)
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.DictWriter(fh, fieldnames=MANIFEST_COLUMNS)
+        w.writeheader()
+        w.writerows(rows)
+    return path
