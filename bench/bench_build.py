@@ -20,12 +20,11 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from common import child
 
 RESULTS = Path(__file__).parent / "results" / "build.json"
 
@@ -42,57 +41,47 @@ def direct_corpus(workdir: Path, frames: int) -> Path:
     return path
 
 
-_CHILD = r"""
-import json, sys, time
-from vss_core.compute import peak_rss_mib as vss_peak_rss_mib
-from vss_core.build import build
-t = time.perf_counter()
-rep = build(sys.argv[1], force=True)
-out = {"stages": rep.seconds, "total_s": time.perf_counter() - t,
-       "explained": rep.figures["explained"],
-       "peak_rss_mib": vss_peak_rss_mib()}
-print("RESULT" + json.dumps(out))
-"""
+def child_build(corpus: str) -> dict:
+    """A whole ``build(force=True)`` (run in a fresh process by :func:`common.child`)."""
+    from vss_core.build import build
 
-_FEATURES = r"""
-import json, sys, time
-from vss_core.compute import peak_rss_mib as vss_peak_rss_mib
-import numpy as np, zarr
-from vss_core.compute import run_tasks
-from vss_core.corpus.store import read_corpus_attrs
-from vss_core.similarity.features import session_spans, span_features
-from vss_core.params import WaveletParams
-c = sys.argv[1]
-a = read_corpus_attrs(c)
-d, t = zarr.open_array(f"{c}/depth", mode="r"), zarr.open_array(f"{c}/texture", mode="r")
-fill = np.full(d.shape[1:], 500.0, np.float32)
-spans = session_spans(a["sessions"], 64)
-def one(sp):
-    f = span_features(d, t, fill, *sp, WaveletParams())
-    return sum(v.size for v in f.values())
-t0 = time.perf_counter()
-run_tasks(one, [(sp,) for sp in spans], [sp[1] - sp[0] for sp in spans], stage="features")
-dt = time.perf_counter() - t0
-print("RESULT" + json.dumps({"seconds": dt, "frames_per_s": a["n_frames"] / dt,
-      "peak_rss_mib": vss_peak_rss_mib()}))
-"""
+    t = time.perf_counter()
+    rep = build(corpus, force=True)
+    return {"stages": rep.seconds, "total_s": time.perf_counter() - t,
+            "explained": rep.figures["explained"]}
 
 
-def _child(code: str, *args) -> dict:
-    res = subprocess.run([sys.executable, "-c", code, *map(str, args)], capture_output=True,
-                         text=True)
-    if res.returncode:
-        raise RuntimeError(res.stderr[-3000:])
-    line = [ln for ln in res.stdout.splitlines() if ln.startswith("RESULT")][-1]
-    return json.loads(line[len("RESULT"):])
+def child_features(corpus: str) -> dict:
+    """One wavelets + median pass over every frame, nothing else."""
+    import zarr
+
+    from vss_core.compute import run_tasks
+    from vss_core.corpus.store import read_corpus_attrs
+    from vss_core.params import WaveletParams
+    from vss_core.similarity.features import session_spans, span_features
+
+    a = read_corpus_attrs(corpus)
+    d = zarr.open_array(f"{corpus}/depth", mode="r")
+    t = zarr.open_array(f"{corpus}/texture", mode="r")
+    fill = np.full(d.shape[1:], 500.0, np.float32)
+    spans = session_spans(a["sessions"], 64)
+
+    def one(sp):
+        f = span_features(d, t, fill, *sp, WaveletParams())
+        return sum(v.size for v in f.values())
+
+    t0 = time.perf_counter()
+    run_tasks(one, [(sp,) for sp in spans], [sp[1] - sp[0] for sp in spans], stage="features")
+    dt = time.perf_counter() - t0
+    return {"seconds": dt, "frames_per_s": a["n_frames"] / dt}
 
 
 def part_scale(workdir: Path, res: dict, sizes=(2000, 18000)):
     out = {}
     for n in sizes:
         corpus = direct_corpus(workdir, n)
-        feats = _child(_FEATURES, corpus)
-        b = _child(_CHILD, corpus)
+        feats = child("bench_build:child_features", corpus)
+        b = child("bench_build:child_build", corpus)
         out[str(n)] = {"build": b, "wavelets_median_pass": feats}
         print(n, json.dumps(out[str(n)], indent=1), flush=True)
     if len(sizes) == 2:
@@ -101,31 +90,27 @@ def part_scale(workdir: Path, res: dict, sizes=(2000, 18000)):
     res["scale"] = out
 
 
-_IPCA = r"""
-import json, sys, time
-from vss_core.compute import peak_rss_mib as vss_peak_rss_mib
-import numpy as np
-from sklearn.decomposition import IncrementalPCA
-x = np.load(sys.argv[1], mmap_mode="r")
-t = time.perf_counter()
-ipca = IncrementalPCA(n_components=10, batch_size=int(sys.argv[2]))
-for i in range(0, len(x), ipca.batch_size):
-    ipca.partial_fit(np.asarray(x[i:i + ipca.batch_size]))
-dt = time.perf_counter() - t
-tv = float(np.var(x, axis=0, ddof=1).sum())
-print("RESULT" + json.dumps({"seconds": dt, "explained": float(ipca.explained_variance_.sum() / tv),
-      "peak_rss_mib": vss_peak_rss_mib()}))
-"""
+def child_ipca(npy: str, batch: str) -> dict:
+    """scikit-learn's IncrementalPCA(10) on a memory-mapped frames x coefficients matrix."""
+    from sklearn.decomposition import IncrementalPCA
 
-_OURS = r"""
-import json, sys, time
-from vss_core.compute import peak_rss_mib as vss_peak_rss_mib
-from vss_core.similarity.pca import fit_hierarchical_pca
-t = time.perf_counter()
-r = fit_hierarchical_pca(sys.argv[1])
-print("RESULT" + json.dumps({"seconds": time.perf_counter() - t, "explained": r.explained,
-      "peak_rss_mib": vss_peak_rss_mib()}))
-"""
+    x = np.load(npy, mmap_mode="r")
+    t = time.perf_counter()
+    ipca = IncrementalPCA(n_components=10, batch_size=int(batch))
+    for i in range(0, len(x), ipca.batch_size):
+        ipca.partial_fit(np.asarray(x[i:i + ipca.batch_size]))
+    dt = time.perf_counter() - t
+    tv = float(np.var(x, axis=0, ddof=1).sum())
+    return {"seconds": dt, "explained": float(ipca.explained_variance_.sum() / tv)}
+
+
+def child_pca(corpus: str) -> dict:
+    """Our streaming hierarchical PCA on a corpus."""
+    from vss_core.similarity.pca import fit_hierarchical_pca
+
+    t = time.perf_counter()
+    r = fit_hierarchical_pca(corpus)
+    return {"seconds": time.perf_counter() - t, "explained": r.explained}
 
 
 def part_pca(workdir: Path, res: dict, frames: int = 600):
@@ -162,8 +147,8 @@ def part_pca(workdir: Path, res: dict, frames: int = 600):
     np.save(npy, x)
     shape = x.shape
     del x, cols, mats
-    ours = _child(_OURS, corpus)
-    theirs = _child(_IPCA, npy, 100)
+    ours = child("bench_build:child_pca", corpus)
+    theirs = child("bench_build:child_ipca", npy, 100)
     npy.unlink()
     res["pca"] = {"frames": frames, "coefficients": shape[1], "ours": ours,
                   "sklearn_incremental_pca": theirs,
@@ -175,49 +160,57 @@ def part_pca(workdir: Path, res: dict, frames: int = 600):
     print(json.dumps(res["pca"], indent=1), flush=True)
 
 
-_TR_OURS = r"""
-import json, sys, time
-from vss_core.compute import peak_rss_mib as vss_peak_rss_mib
-import numpy as np, zarr
-from vss_core.similarity.transitions import write_transitions
-n = int(sys.argv[1]); y = np.random.default_rng(0).normal(size=(n, 10)).astype(np.float32)
-sessions = [{"frame_start": s, "n_frames": min(500, n - s)} for s in range(0, n, 500)]
-g = zarr.open_group(sys.argv[2], mode="w")
-t = time.perf_counter(); write_transitions(g, y, sessions)
-print("RESULT" + json.dumps({"seconds": time.perf_counter() - t,
-      "peak_rss_mib": vss_peak_rss_mib()}))
-"""
+def child_transitions_ours(n: str, store: str) -> dict:
+    """Our blockwise transition matrix of ``n`` random frames, written to zarr."""
+    import zarr
 
-_TR_NUMPY = r"""
-import json, sys, time
-from vss_core.compute import peak_rss_mib as vss_peak_rss_mib
-import numpy as np
-from scipy.spatial.distance import cdist
-n = int(sys.argv[1]); y = np.random.default_rng(0).normal(size=(n, 10)).astype(np.float32)
-sess = np.repeat(np.arange(-(-n // 500)), 500)[:n]
-t = time.perf_counter()
-d = cdist(y, y)
-sigma = 0.5 * d.sum() / (n * (n - 1))
-has = np.zeros(n, bool); has[:-1] = sess[:-1] == sess[1:]
-p0 = np.zeros((n, n)); p0[:-1] = np.exp(-d[1:] / sigma); p0[~has] = 0
-num = 0.5 * p0; den = np.full((n, n), 0.5)
-for k, w in ((-1, 0.25), (1, 0.25)):
-    sh = np.zeros((n, n)); ok = np.zeros((n, n), bool)
-    a = slice(max(k, 0), n + min(k, 0)); b = slice(max(-k, 0), n + min(-k, 0))
-    sh[b, b] = p0[a, a]
-    ok[b, b] = ((sess[a] == sess[b]) & has[a])[:, None] & (sess[a] == sess[b])[None, :]
-    num += w * np.where(ok, sh, 0); den += w * ok
-p = (num / den).astype(np.float32); p[~has] = 0
-print("RESULT" + json.dumps({"seconds": time.perf_counter() - t,
-      "peak_rss_mib": vss_peak_rss_mib()}))
-"""
+    from vss_core.similarity.transitions import write_transitions
+
+    n = int(n)
+    y = np.random.default_rng(0).normal(size=(n, 10)).astype(np.float32)
+    sessions = [{"frame_start": s, "n_frames": min(500, n - s)} for s in range(0, n, 500)]
+    g = zarr.open_group(store, mode="w")
+    t = time.perf_counter()
+    write_transitions(g, y, sessions)
+    return {"seconds": time.perf_counter() - t}
+
+
+def child_transitions_numpy(n: str) -> dict:
+    """The same matrix in memory with scipy's cdist and numpy (the obvious alternative)."""
+    from scipy.spatial.distance import cdist
+
+    n = int(n)
+    y = np.random.default_rng(0).normal(size=(n, 10)).astype(np.float32)
+    sess = np.repeat(np.arange(-(-n // 500)), 500)[:n]
+    t = time.perf_counter()
+    d = cdist(y, y)
+    sigma = 0.5 * d.sum() / (n * (n - 1))
+    has = np.zeros(n, bool)
+    has[:-1] = sess[:-1] == sess[1:]
+    p0 = np.zeros((n, n))
+    p0[:-1] = np.exp(-d[1:] / sigma)
+    p0[~has] = 0
+    num = 0.5 * p0
+    den = np.full((n, n), 0.5)
+    for k, w in ((-1, 0.25), (1, 0.25)):
+        sh = np.zeros((n, n))
+        ok = np.zeros((n, n), bool)
+        a = slice(max(k, 0), n + min(k, 0))
+        b = slice(max(-k, 0), n + min(-k, 0))
+        sh[b, b] = p0[a, a]
+        ok[b, b] = ((sess[a] == sess[b]) & has[a])[:, None] & (sess[a] == sess[b])[None, :]
+        num += w * np.where(ok, sh, 0)
+        den += w * ok
+    p = (num / den).astype(np.float32)
+    p[~has] = 0
+    return {"seconds": time.perf_counter() - t}
 
 
 def part_transitions(workdir: Path, res: dict, n: int = 6000):
     store = workdir / "tr-bench.zarr"
     shutil.rmtree(store, ignore_errors=True)
-    ours = _child(_TR_OURS, n, store)
-    theirs = _child(_TR_NUMPY, n)
+    ours = child("bench_build:child_transitions_ours", n, store)
+    theirs = child("bench_build:child_transitions_numpy", n)
     shutil.rmtree(store, ignore_errors=True)
     res["transitions"] = {"frames": n, "ours": ours, "numpy_in_memory": theirs,
                           "speedup": round(theirs["seconds"] / ours["seconds"], 2),

@@ -26,58 +26,47 @@ import argparse
 import json
 import os
 import shutil
-import subprocess
-import sys
 import time
 from pathlib import Path
 
-from bench_build import direct_corpus  # the same 18k corpus as bench_build.py
+from bench_build import direct_corpus
+from common import child  # the same 18k corpus as bench_build.py
 
 RESULTS = Path(__file__).parent / "results" / "incremental.json"
 
-_BUILD = r"""
-import json, sys, time
-from vss_core.build import build
-from vss_core.compute import peak_rss_mib
-t = time.perf_counter()
-kw = json.loads(sys.argv[2])
-if "drift_threshold" in kw:
-    from vss_core.params import BuildParams
-    from vss_core.params import IncrementalParams
-    kw["params"] = BuildParams(incremental=IncrementalParams(kw.pop("drift_threshold")))
-rep = build(sys.argv[1], **kw)
-print("RESULT" + json.dumps({"seconds": time.perf_counter() - t, "mode": rep.mode,
-      "version": rep.version, "stages": rep.stages, "stage_seconds": rep.seconds,
-      "drift": rep.drift, "frames_added": rep.frames_added, "reason": rep.reason,
-      "frames": rep.figures["frames"], "peak_rss_mib": peak_rss_mib()}))
-"""
+def child_build(corpus: str, kw: str) -> dict:
+    """One build in a fresh process (run by :func:`common.child`); ``kw`` as JSON."""
+    from vss_core.build import build
 
-_CHECK = r"""
-import json, sys
-import numpy as np
-from vss_core.corpus.versions import open_stage
-c = sys.argv[1]
-out = {}
-for st, var in (("similarity", "projections"), ("transitions", "P"), ("graph", "prob"),
-                ("graph", "stitch_from"), ("graph", "stitch_to")):
-    a, b = open_stage(c, st, "v0002")[var][:], open_stage(c, st, "v0003")[var][:]
-    out[f"{st}/{var}"] = {"max_abs_diff": float(np.abs(a.astype(float) - b).max()),
-                          "equal": bool(np.array_equal(a, b))}
-print("RESULT" + json.dumps(out))
-"""
+    t = time.perf_counter()
+    kw = json.loads(kw)
+    if "drift_threshold" in kw:
+        from vss_core.params import BuildParams, IncrementalParams
+        kw["params"] = BuildParams(incremental=IncrementalParams(kw.pop("drift_threshold")))
+    rep = build(corpus, **kw)
+    return {"seconds": time.perf_counter() - t, "mode": rep.mode, "version": rep.version,
+            "stages": rep.stages, "stage_seconds": rep.seconds, "drift": rep.drift,
+            "frames_added": rep.frames_added, "reason": rep.reason,
+            "frames": rep.figures["frames"]}
 
 
-def _child(code: str, *args) -> dict:
-    res = subprocess.run([sys.executable, "-c", code, *map(str, args)], capture_output=True,
-                         text=True)
-    if res.returncode:
-        raise RuntimeError(res.stderr[-3000:])
-    line = [ln for ln in res.stdout.splitlines() if ln.startswith("RESULT")][-1]
-    return json.loads(line[len("RESULT"):])
+def child_check(corpus: str) -> dict:
+    """Differences between the incremental version (v0002) and a rebuild on its metric."""
+    import numpy as np
+
+    from vss_core.corpus.versions import open_stage
+
+    out = {}
+    for st, var in (("similarity", "projections"), ("transitions", "P"), ("graph", "prob"),
+                    ("graph", "stitch_from"), ("graph", "stitch_to")):
+        a, b = open_stage(corpus, st, "v0002")[var][:], open_stage(corpus, st, "v0003")[var][:]
+        out[f"{st}/{var}"] = {"max_abs_diff": float(np.abs(a.astype(float) - b).max()),
+                              "equal": bool(np.array_equal(a, b))}
+    return out
 
 
 def _build(corpus: Path, **kw) -> dict:
-    r = _child(_BUILD, corpus, json.dumps(kw))
+    r = child("bench_incremental:child_build", corpus, json.dumps(kw))
     print(f"  build {kw or ''}: {r['mode']} -> {r['version']} in {r['seconds']:.1f} s "
           f"(drift {r['drift']}, stages {r['stages']}, "
           + ", ".join(f"{k} {v:.1f} s" for k, v in r["stage_seconds"].items()) + ")",
@@ -163,7 +152,7 @@ def main():
         if args.full_after:
             raise SystemExit("--check needs v0001, which --full-after retires")
         _build(clone, basis_from="v0001", force=True, **thr)
-        res["check_vs_basis_from"] = _child(_CHECK, clone)
+        res["check_vs_basis_from"] = child("bench_incremental:child_check", clone)
     print(json.dumps({k: v for k, v in res.items() if not isinstance(v, dict)}, indent=1))
     print(f"incremental {inc['seconds']:.1f} s vs full {full['seconds']:.1f} s: "
           f"{100 * res['incremental_over_full']:.1f} % (target <= 15 %); "

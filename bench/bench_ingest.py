@@ -22,13 +22,13 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import OpenEXR
+from common import child
 
 from vss_core.compute import local_workers
 from vss_core.corpus.ingest import ingest
@@ -102,19 +102,20 @@ def part_decode(workdir: Path, res: dict):
     shutil.rmtree(corpus, ignore_errors=True)
 
 
+def child_ingest(root: str, corpus: str) -> dict:
+    """One whole ingest in a fresh process (run by :func:`common.child`)."""
+    from vss_core.corpus.ingest import ingest
+
+    t = time.perf_counter()
+    r = ingest(root, corpus)
+    return {"frames": r.frames_added, "seconds": round(time.perf_counter() - t, 2)}
+
+
 def ingest_rss(root: Path, corpus: Path, env: dict | None = None) -> dict:
-    code = ("import sys, time; from vss_core.corpus.ingest import ingest; from vss_core.compute import peak_rss_mib as vss_peak_rss_mib; t=time.perf_counter();"
-            "r=ingest(sys.argv[1], sys.argv[2]); "
-            "print(r.frames_added, time.perf_counter()-t, "
-            "vss_peak_rss_mib() * 1024)")
     shutil.rmtree(corpus, ignore_errors=True)
-    import os
-    out = subprocess.run([sys.executable, "-c", code, str(root), str(corpus)], check=True,
-                         capture_output=True, text=True,
-                         env=None if env is None else os.environ | env).stdout.split()
+    out = child("bench_ingest:child_ingest", root, corpus, env=env)
     shutil.rmtree(corpus, ignore_errors=True)
-    return {"frames": int(out[0]), "seconds": round(float(out[1]), 2),
-            "peak_rss_mib": round(float(out[2]) / 1024, 1)}
+    return out | {"peak_rss_mib": round(out["peak_rss_mib"], 1)}
 
 
 def part_rss(workdir: Path, res: dict):
@@ -186,7 +187,6 @@ def main():
     ap.add_argument("--parts", default="decode,rss,chunks")
     ap.add_argument("--workdir", type=Path, default=Path("/tmp/vss-bench"))
     ap.add_argument("--frames", type=int, default=18000, help="frames for the direct part")
-    ap.add_argument("--keep", action="store_true", help="keep the direct-mode corpus")
     args = ap.parse_args()
     args.workdir.mkdir(parents=True, exist_ok=True)
     res = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}

@@ -19,7 +19,6 @@ import argparse
 import json
 import os
 import platform
-import subprocess
 import sys
 import tempfile
 import time
@@ -28,28 +27,24 @@ from pathlib import Path
 import numpy as np
 import scipy
 import scipy.ndimage as ndi
+from common import child
 
 RESULTS = Path(__file__).parent / "results" / "median.json"
 
-_COLD = """
-import time, numpy as np
-t0 = time.perf_counter()
-from vss_core.similarity.median import median3
-t1 = time.perf_counter()
-median3(np.zeros((3, 4, 5), np.float32))
-t2 = time.perf_counter()
-print(t1 - t0, t2 - t1)
-"""
+def child_cold() -> dict:
+    """Import and first-call seconds of the median (run in a fresh process)."""
+    t0 = time.perf_counter()
+    from vss_core.similarity.median import median3
+    t1 = time.perf_counter()
+    median3(np.zeros((3, 4, 5), np.float32))
+    return {"import_s": t1 - t0, "first_call_s": time.perf_counter() - t1}
 
 
 def cold_compile_seconds() -> tuple[float, float]:
     """(import s, first-call s) in a fresh process whose numba cache is empty."""
     with tempfile.TemporaryDirectory() as cache:
-        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
-        res = subprocess.run([sys.executable, "-c", _COLD], env=env, check=True,
-                             capture_output=True, text=True)
-    imp, first = map(float, res.stdout.split())
-    return imp, first
+        r = child("bench_median:child_cold", env={"NUMBA_CACHE_DIR": cache})
+    return r["import_s"], r["first_call_s"]
 
 
 def best_time(fn, repeat: int) -> float:

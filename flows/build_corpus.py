@@ -17,21 +17,10 @@ from pathlib import Path
 from prefect import flow, get_run_logger, task
 from prefect.artifacts import create_link_artifact, create_markdown_artifact
 
-from flows.progress import LogProgress
-from vss_core.errors import CorpusLockedError
+from flows.retry import retry_transient
+from vss_core.progress import ProgressReporter
 
 __all__ = ["build_corpus"]
-
-
-def _retry_io(task_, task_run, state) -> bool:
-    """Retry on a held lock or an I/O error; never on bad input."""
-    try:
-        state.result()
-    except (CorpusLockedError, OSError):
-        return True
-    except Exception:
-        return False
-    return False
 
 
 @task(retries=2, retry_delay_seconds=5)
@@ -42,12 +31,12 @@ def discover(captures: str) -> list[str]:
     return [p.name for p in discover_sessions(captures)]
 
 
-@task(retries=3, retry_delay_seconds=[10, 30, 60], retry_condition_fn=_retry_io)
+@task(retries=3, retry_delay_seconds=[10, 30, 60], retry_condition_fn=retry_transient)
 def ingest_new(captures: str, corpus: str) -> dict:
     """Append the sessions the corpus lacks (``vss_core.corpus.ingest.ingest``)."""
     from vss_core.corpus.ingest import ingest
 
-    rep = ingest(captures, corpus, progress=LogProgress(get_run_logger()),
+    rep = ingest(captures, corpus, progress=ProgressReporter(logger=get_run_logger()),
                  raise_on_failure=False)
     return {"added": rep.added, "skipped": rep.skipped, "changed": rep.changed,
             "failed": {k: str(v) for k, v in rep.failed.items()},
@@ -74,7 +63,7 @@ def _build_key(context, parameters) -> str:
     return "build-" + hashlib.sha256(key.encode()).hexdigest()
 
 
-@task(retries=3, retry_delay_seconds=[10, 30, 60], retry_condition_fn=_retry_io,
+@task(retries=3, retry_delay_seconds=[10, 30, 60], retry_condition_fn=retry_transient,
       cache_key_fn=_build_key, persist_result=True)
 def build_version(corpus: str, params: dict, full: bool) -> dict:
     """Build and publish a corpus version (``vss_core.build.build``)."""
@@ -82,7 +71,7 @@ def build_version(corpus: str, params: dict, full: bool) -> dict:
     from vss_core.params import BuildParams
 
     rep = build(corpus, BuildParams.from_dict(params), full=full,
-                progress=LogProgress(get_run_logger()))
+                progress=ProgressReporter(logger=get_run_logger()))
     return {"version": rep.version, "mode": rep.mode, "reason": rep.reason,
             "stages": rep.stages, "seconds": rep.seconds, "figures": rep.figures,
             "drift": rep.drift, "frames_added": rep.frames_added, "report": rep.report,

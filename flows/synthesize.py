@@ -13,7 +13,8 @@ from pathlib import Path
 from prefect import flow, get_run_logger, task
 from prefect.artifacts import create_link_artifact, create_markdown_artifact
 
-from flows.progress import LogProgress
+from flows.retry import retry_transient
+from vss_core.progress import ProgressReporter
 
 __all__ = ["synthesize"]
 
@@ -28,29 +29,14 @@ def prepare(corpus: str, version: str | None, phones: str | None, text: str | No
                           phone_set=phone_set, audio=audio)
 
 
-def _retry_io(task_, task_run, state) -> bool:
-    """Retry a synthesis only on an I/O error, never on bad input."""
-    from vss_core.errors import VSSError
-
-    try:
-        state.result()
-    except VSSError:
-        return False
-    except OSError:
-        return True
-    except Exception:
-        return False
-    return False
-
-
-@task(retries=1, retry_delay_seconds=5, retry_condition_fn=_retry_io)
+@task(retries=1, retry_delay_seconds=5, retry_condition_fn=retry_transient)
 def write_synthesis(corpus: str, target, out: str, audio: str | None, method: str,
                     version: str, seed: int, overwrite: bool) -> dict:
     """Write the synthesis (``vss_core.synthesis.output.synthesize``)."""
     from vss_core.synthesis.output import synthesize as run
 
     res = run(corpus, target, out, audio=audio, method=method, version=version, seed=seed,
-              overwrite=overwrite, progress=LogProgress(get_run_logger()))
+              overwrite=overwrite, progress=ProgressReporter(logger=get_run_logger()))
     return {"out": str(res.out), "n_frames": res.n_frames, "duration": res.duration,
             "files": {k: str(v) for k, v in res.files.items()}, "seconds": res.seconds,
             "joins": int(sum(r["jump"] for r in res.plan.rows)),

@@ -104,7 +104,8 @@ def test_locked_corpus_is_waited_for_not_corrupted(harness, tmp_path, monkeypatc
     import threading
 
     import flows.build_corpus as fb
-    from flows.build_corpus import _retry_io, build_corpus
+    from flows.build_corpus import build_corpus
+    from flows.retry import retry_transient as _retry_io
     from vss_core.build import build
 
     caps = tmp_path / "inbox"

@@ -58,7 +58,6 @@ from pathlib import Path
 import numpy as np
 import zarr
 
-from .compute import Progress
 from .corpus import versions as vs
 from .corpus.store import corpus_lock, no_consolidated_warning, read_corpus_attrs, report_dir
 from .evaluation.report import build_markdown
@@ -66,6 +65,7 @@ from .graph.edges import build_graph, extend_graph
 from .graph.store import read_graph, read_units, write_graph
 from .graph.units import load_units
 from .params import BuildParams, PCAParams
+from .progress import Progress
 from .similarity.pca import fit_hierarchical_pca, project_frames
 from .similarity.store import read_basis, write_projections, write_similarity
 from .similarity.transitions import extend_transitions, write_transitions

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import typer
 
-from .compute import Progress
 from .errors import IngestError, VSSError
+from .progress import ProgressReporter
 
 __all__ = ["app", "main"]
 
@@ -31,29 +31,29 @@ app = typer.Typer(
 )
 
 
-class ProgressPrinter:
-    """Prints :class:`Progress` to stderr: one self-overwriting line on a terminal,
-    a line every ``interval`` seconds otherwise (logs, CI)."""
+def _paragraphs(doc: str | None) -> str:
+    """A docstring as help text: paragraphs kept, their hard line breaks removed, so the
+    terminal (rich, through typer) wraps them to its own width."""
+    import inspect
 
-    def __init__(self, interval: float = 5.0, stream=None):
-        self.stream = stream or sys.stderr
-        self.tty = self.stream.isatty()
-        self.interval = interval
-        self._last = 0.0
-        self._stage = None
+    paras = inspect.cleandoc(doc or "").split("\n\n")
+    return "\n\n".join(" ".join(line.strip() for line in p.splitlines()) for p in paras)
 
-    def __call__(self, p: Progress) -> None:
-        now = time.monotonic()
-        finished = p.done >= p.total
-        if self.tty:
-            end = "\n" if finished else ""
-            self.stream.write(f"\r{p}" + end)
-            self.stream.flush()
-        elif finished or p.stage != self._stage or now - self._last >= self.interval:
-            self.stream.write(f"{p}\n")
-            self.stream.flush()
-            self._last = now
-        self._stage = p.stage
+
+def _command(name: str | None = None):
+    """``app.command`` with the function's docstring as unwrapped help text."""
+    def register(fn):
+        return app.command(name, help=_paragraphs(fn.__doc__))(fn)
+    return register
+
+
+_reporters: list = []
+
+
+def _progress() -> ProgressReporter:
+    """The progress display of this command (closed before an error is printed)."""
+    _reporters.append(ProgressReporter())
+    return _reporters[-1]
 
 
 def _setup_logging(verbose: bool):
@@ -62,11 +62,13 @@ def _setup_logging(verbose: bool):
 
 
 def _fail(err: Exception, code: int = 1):
+    for r in _reporters:
+        r.close()
     typer.secho(f"error: {err}", fg=typer.colors.RED, err=True)
     raise typer.Exit(code)
 
 
-@app.command("synth-captures")
+@_command("synth-captures")
 def synth_captures(
     out: Path = typer.Argument(None, help="Captures folder to write EXR sessions into."),
     sessions: int = typer.Option(4, help="Number of capture sessions."),
@@ -92,7 +94,7 @@ def synth_captures(
     from .rig.params import RigParams
 
     params = RigParams(depth_shape=(50, 50), texture_shape=(128, 128)) if small else RigParams()
-    show = ProgressPrinter()
+    show = _progress()
     try:
         if corpus is not None:
             t0 = time.perf_counter()
@@ -114,7 +116,7 @@ def synth_captures(
         _fail(err)
 
 
-@app.command()
+@_command()
 def ingest(
     captures: Path = typer.Argument(..., help="Folder of capture sessions (or one session)."),
     corpus: Path = typer.Option(..., help="Corpus store to create or append to."),
@@ -138,7 +140,7 @@ def ingest(
 
     try:
         with connect(scheduler):
-            report = run_ingest(captures, corpus, params, progress=ProgressPrinter(),
+            report = run_ingest(captures, corpus, params, progress=_progress(),
                                 num_workers=workers, raise_on_failure=False)
     except VSSError as err:
         _fail(err)
@@ -153,7 +155,7 @@ def ingest(
         _fail(IngestError(report.failed))
 
 
-@app.command()
+@_command()
 def build(
     corpus: Path = typer.Option(..., help="Corpus store made by 'vss ingest'."),
     components: int = typer.Option(10, help="Components of the similarity basis."),
@@ -193,7 +195,7 @@ def build(
         with connect(scheduler) as client:
             typer.echo(f"dask runs on the {describe(client)}")
             rep = run_build(corpus, params, force=force, full=full,
-                            progress=ProgressPrinter(), num_workers=workers)
+                            progress=_progress(), num_workers=workers)
     except (VSSError, ValueError) as err:
         _fail(err)
     drift = "" if rep.drift is None else f", drift {rep.drift:.3f}"
@@ -209,7 +211,7 @@ def build(
     typer.echo("pictures: " + ", ".join(str(p) for p in rep.pictures))
 
 
-@app.command()
+@_command()
 def info(
     corpus: Path = typer.Option(..., help="Corpus store."),
     preview: Path = typer.Option(None, help="Also write a contact-sheet PNG of the corpus."),
@@ -244,7 +246,7 @@ def info(
         typer.echo(f"contact sheet: {preview}")
 
 
-@app.command()
+@_command()
 def synthesize(
     corpus: Path = typer.Option(..., help="A built corpus ('vss build')."),
     out: Path = typer.Option(..., help="Output folder (must not exist or be empty, unless "
@@ -281,7 +283,7 @@ def synthesize(
         res = run_synthesize(corpus, target, out, audio=audio, method=method, version=version,
                              render=RenderParams(head_motion_deg=head_motion), seed=seed,
                              overwrite=overwrite, frames=frames, preview=preview,
-                             progress=ProgressPrinter())
+                             progress=_progress())
     except (VSSError, ValueError) as err:
         _fail(err)
     for pos, want, used in res.substitutions:
@@ -296,7 +298,7 @@ def synthesize(
         typer.echo(f"  {name:14s} {path}")
 
 
-@app.command()
+@_command()
 def evaluate(
     corpus: Path = typer.Option(..., help="A built corpus."),
     k: int = typer.Option(12, help="Captured sentences to leave out and resynthesise."),
@@ -316,14 +318,14 @@ def evaluate(
 
     try:
         res = run_evaluate(corpus, k=k, out=out, version=version, min_pause_s=min_pause,
-                           seed=seed, progress=ProgressPrinter())
+                           seed=seed, progress=_progress())
     except (VSSError, ValueError) as err:
         _fail(err)
     typer.echo(markdown(res))
     typer.echo("written: " + ", ".join(res["files"].values()))
 
 
-@app.command()
+@_command()
 def demo(
     workdir: Path = typer.Option(Path("work/demo"), help="Where captures and corpus go."),
     sessions: int = typer.Option(4, help="Synthetic capture sessions."),
@@ -349,7 +351,7 @@ def demo(
 
     captures, corpus = workdir / "captures", workdir / "corpus.zarr"
     synth_out, eval_out = workdir / "synthesis", workdir / "evaluation"
-    show = ProgressPrinter()
+    show = _progress()
     t0 = time.perf_counter()
     try:
         if captures.exists() and any(captures.iterdir()):

@@ -20,8 +20,6 @@ from .errors import ClusterError
 __all__ = ["ClusterError", "connect", "describe"]
 
 
-
-
 @contextlib.contextmanager
 def connect(address: str | None, *, timeout: float = 20.0,
             min_workers: int = 1) -> Iterator[object]:

@@ -11,44 +11,13 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 
 import dask
 from threadpoolctl import threadpool_limits
 
-__all__ = ["Progress", "run_tasks", "local_workers", "peak_rss_mib"]
+from .progress import Progress
 
-
-@dataclass
-class Progress:
-    """Progress of a long stage, handed to a callback after every finished task.
-
-    Attributes
-    ----------
-    stage : str
-    done, total : int
-        Units (frames) finished and planned.
-    elapsed : float
-        Seconds since the stage started.
-    """
-
-    stage: str
-    done: int
-    total: int
-    elapsed: float
-
-    @property
-    def rate(self) -> float:
-        """Units per second so far."""
-        return self.done / self.elapsed if self.elapsed > 0 else 0.0
-
-    @property
-    def fraction(self) -> float:
-        return self.done / self.total if self.total else 1.0
-
-    def __str__(self) -> str:
-        return (f"{self.stage}: {self.done}/{self.total} ({100 * self.fraction:5.1f} %) "
-                f"{self.rate:8.1f}/s, {self.elapsed:6.1f} s")
+__all__ = ["run_tasks", "local_workers", "peak_rss_mib"]
 
 
 def peak_rss_mib() -> float:

@@ -113,10 +113,6 @@ class PhoneInventory:
         """Viseme class of an internal symbol."""
         return self._by_symbol[symbol].viseme
 
-    def is_silence(self, symbol: str) -> bool:
-        """Whether an internal symbol is silence."""
-        return self._by_symbol[symbol].kind == "silence"
-
     def to_arpabet(self, symbol: str) -> str:
         """ARPAbet spelling of an internal symbol (no stress digit).
 

@@ -18,8 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from ..capture.session import discover_sessions, open_session
-from ..compute import Progress, run_tasks
+from ..compute import run_tasks
 from ..errors import CorpusError, CorpusLockedError, IngestError, VSSError
+from ..progress import Progress
 from .store import CorpusTransaction, is_corpus, read_corpus_attrs
 
 __all__ = ["IngestReport", "ingest", "ingest_session"]
@@ -102,7 +103,7 @@ def ingest_session(tx: CorpusTransaction, session, *,
         ``record()`` and ``read_frames(lo, hi, texture_dtype)``; the synthetic rig's
         direct mode passes its own.
     progress : callable, optional
-        Receives :class:`~vss_core.compute.Progress` in frames.
+        Receives :class:`~vss_core.progress.Progress` in frames.
     num_workers : int, optional
         Local decode threads.
     """

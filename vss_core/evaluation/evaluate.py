@@ -36,11 +36,11 @@ import numpy as np
 
 from ..capture.labels import PhoneIntervals
 from ..capture.phones import SILENCE
-from ..compute import Progress
 from ..corpus.frames import FrameFetcher
 from ..corpus.store import report_dir
 from ..corpus.versions import open_stage
 from ..errors import CorpusError
+from ..progress import Progress
 from ..synthesis.planning import METHODS, Planner
 
 __all__ = ["Sentence", "find_sentences", "mouth_box", "evaluate", "METRICS"]

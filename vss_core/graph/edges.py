@@ -27,8 +27,9 @@ import numba
 import numpy as np
 
 from ..capture.phones import SILENCE, inventory
-from ..compute import Progress, run_tasks
+from ..compute import run_tasks
 from ..params import GraphParams
+from ..progress import Progress
 from .units import UnitTable
 
 __all__ = ["UnitGraph", "build_graph", "extend_graph", "phonotactic_pairs", "best_stitches"]

@@ -59,14 +59,6 @@ class UnitTable:
     def __len__(self) -> int:
         return len(self.phone)
 
-    def onset(self, u: int) -> range:
-        """Frames of unit ``u``'s onset (at least its first frame)."""
-        return range(self.start[u], max(self.centre[u], self.start[u] + 1))
-
-    def offset(self, u: int) -> range:
-        """Frames of unit ``u``'s offset (its centre to its end)."""
-        return range(self.centre[u], self.end[u] + 1)
-
     def classes(self) -> dict[str, np.ndarray]:
         """Unit indices of every class present."""
         out: dict[str, list[int]] = {}

@@ -54,10 +54,6 @@ _NEAR_MM, _FAR_MM = 10.0, 20000.0
 _F32 = np.float32
 
 
-
-
-
-
 _VERTEX = """
 #version 330
 in vec2 in_xy;

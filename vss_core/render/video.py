@@ -34,10 +34,6 @@ __all__ = ["encode_mp4", "probe_mp4", "VideoError", "VideoInputError"]
 _STDERR_TAIL = 2000
 
 
-
-
-
-
 def _ffmpeg() -> str:
     try:
         import imageio_ffmpeg

@@ -27,10 +27,11 @@ import numpy as np
 
 from ..capture.exr import write_depth, write_texture
 from ..capture.labels import PhoneIntervals, write_htk_lab, write_textgrid
-from ..compute import Progress, run_tasks
+from ..compute import run_tasks
 from ..corpus.store import CorpusTransaction, is_corpus, read_corpus_attrs
 from ..errors import CorpusError
 from ..params import IngestParams
+from ..progress import Progress
 from .face import FaceModel
 from .params import RigParams
 from .session import make_session

@@ -4,7 +4,8 @@
 element for element, at about 5 ns an element on one core (scipy: ~400-700 ns).
 :func:`median3_halo` filters one chunk of a longer segment along the frame axis, so a
 caller can stream a session in blocks of frames (one halo frame on each inner side)
-and never mix frames across a session boundary (DESIGN.md §3).
+and never mix frames across a session boundary (frame f + 1 of one session is not
+the successor of its last frame).
 
 Method
 ------

@@ -31,9 +31,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..compute import Progress, run_tasks
+from ..compute import run_tasks
 from ..errors import CorpusError
 from ..params import PCAParams, WaveletParams
+from ..progress import Progress
 from .features import (
     Block,
     block_layout,
@@ -115,15 +116,16 @@ class HierarchicalPCA:
 
 # -- the passes ----------------------------------------------------------------
 
-def _pass_task(kind, depth_arr, texture_arr, fill, span, wparams, mats):
+def _pass_task(kind, depth_arr, texture_arr, fill, span, wparams, mats, centres=None):
     """One span of one pass.  ``mats[name]`` is the pass's (D, s) matrix per block.
 
     Features come as ``(G, n, m)`` groups (see :func:`vss_core.similarity.features.span_features`);
     every product is a sum of contiguous GEMMs over the groups, so the span's data is
     never copied into one (n, D) matrix.
 
-    ``"gram"``: sums, sums of squares and ``A = X^T (X V)`` (D, s);
-    ``"project"``: rows ``X V`` (n, s).
+    ``"gram"``: per block ``(sums (D,), sum of squares, A = X^T (X V) (D, s))``;
+    ``"project"``: per block ``(lo, rows X V (n, s) float64, s2)`` with ``s2`` the sum of
+    ``|x - centres[name]|^2`` over the span's frames (None without ``centres``).
     """
     lo, hi, slo, shi = span
     feats = span_features(depth_arr, texture_arr, fill, lo, hi, slo, shi, wparams)
@@ -136,7 +138,14 @@ def _pass_task(kind, depth_arr, texture_arr, fill, span, wparams, mats):
         for k in range(g):
             y += x[k] @ v[k]
         if kind == "project":
-            out[name] = (lo, y.astype(np.float64))
+            s2 = None
+            if centres is not None:
+                mu = centres[name].reshape(g, m)
+                s2 = 0.0
+                for k in range(g):
+                    dev = (x[k] - mu[k]).reshape(-1)
+                    s2 += float(np.dot(dev, dev))
+            out[name] = (lo, y.astype(np.float64), s2)
             continue
         s1 = np.empty((g, m), dtype=np.float64)
         s2 = 0.0
@@ -179,7 +188,7 @@ def fit_hierarchical_pca(corpus, wparams: WaveletParams | None = None,
     wparams : WaveletParams, optional
     params : PCAParams, optional
     progress : callable, optional
-        Receives :class:`~vss_core.compute.Progress` in frames per pass.
+        Receives :class:`~vss_core.progress.Progress` in frames per pass.
     num_workers : int, optional
 
     Returns
@@ -256,7 +265,7 @@ def fit_hierarchical_pca(corpus, wparams: WaveletParams | None = None,
     rows = {b.name: np.zeros((n, sketch[b.name])) for b in blocks}
 
     def put(_, r):
-        for name, (lo, y) in r.items():
+        for name, (lo, y, _s2) in r.items():
             rows[name][lo:lo + len(y)] = y
 
     run("project", basis, f"pca {n_pass}/{n_pass}", put)
@@ -377,33 +386,6 @@ class SimilarityBasis:
     unexplained: float
 
 
-def _groups(block: Block) -> int:
-    """Feature groups ``G`` of a block (sub-band x channel; channels for the approximation)."""
-    channels = 1 if block.modality == "depth" else 3
-    return channels if block.level == 0 else 3 * channels
-
-
-def _project_task(depth_arr, texture_arr, fill, span, wparams, mats, centres):
-    """One span: raw block coordinates ``X C^T`` (n, k) and sums of ``|x - mean|^2``."""
-    lo, hi, slo, shi = span
-    feats = span_features(depth_arr, texture_arr, fill, lo, hi, slo, shi, wparams)
-    coords, ss = {}, {}
-    for name in list(feats):
-        x = feats.pop(name)
-        g, n, m = x.shape
-        v, mu = mats[name], centres[name]
-        y = np.zeros((n, v.shape[-1]), dtype=np.float32)
-        s2 = 0.0
-        for k in range(g):
-            y += x[k] @ v[k]
-            dev = (x[k] - mu[k]).reshape(-1)
-            s2 += float(np.dot(dev, dev))
-        coords[name] = y.astype(np.float64)
-        ss[name] = s2
-        del x
-    return lo, coords, ss
-
-
 def project_frames(corpus, basis: SimilarityBasis, sessions, wparams: WaveletParams | None = None,
                    *, progress: Callable[[Progress], None] | None = None,
                    num_workers: int | None = None) -> tuple[np.ndarray, float]:
@@ -439,24 +421,21 @@ def project_frames(corpus, basis: SimilarityBasis, sessions, wparams: WaveletPar
     f0 = int(sessions[0]["frame_start"])
     n = sum(int(s["n_frames"]) for s in sessions)
     spans = session_spans(sessions, _SPAN)
-    mats, centres, offset = {}, {}, {}
+    mats, offset = {}, {}
     for b in basis.blocks:
         c = basis.components[b.name]
-        g = _groups(b)
-        mats[b.name] = np.ascontiguousarray(c.T).reshape(g, b.size // g, c.shape[0])
-        centres[b.name] = basis.means[b.name].reshape(g, b.size // g)
+        mats[b.name] = np.ascontiguousarray(c.T)
         offset[b.name] = basis.means[b.name].astype(np.float64) @ c.T.astype(np.float64)
     rows = {b.name: np.zeros((n, basis.components[b.name].shape[0])) for b in basis.blocks}
     ss = dict.fromkeys(rows, 0.0)
 
     def put(_, r):
-        lo, coords, s2 = r
-        for name, y in coords.items():
+        for name, (lo, y, s2) in r.items():
             rows[name][lo - f0:lo - f0 + len(y)] = y
-            ss[name] += s2[name]
+            ss[name] += s2
 
-    run_tasks(_project_task, [(depth_arr, texture_arr, basis.depth_fill, sp, wparams, mats,
-                               centres) for sp in spans],
+    run_tasks(_pass_task, [("project", depth_arr, texture_arr, basis.depth_fill, sp, wparams,
+                            mats, basis.means) for sp in spans],
               [hi - lo for lo, hi, _, _ in spans], stage="projection", progress=progress,
               num_workers=num_workers, combine=put)
     scale = basis.modality_scale

@@ -33,8 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..compute import Progress, run_tasks
+from ..compute import run_tasks
 from ..params import TransitionParams
+from ..progress import Progress
 
 __all__ = ["session_ids", "mean_distance", "transition_block", "write_transitions",
            "extend_transitions"]
@@ -132,13 +133,33 @@ def _write_block(arr, y, sess, sigma, taps, r0, r1, c0, c1, pool):
 
 
 def _store_block(arr, p, r0, r1, c0, c1, pool):
+    """Write one block of P; return its place and mean-pooled thumbnail (for pictures)."""
     arr[r0:r1, c0:c1] = p
-    # mean-pooled thumbnail of this block for the heatmap picture
     rb = np.arange(0, r1 - r0, pool)
     cb = np.arange(0, c1 - c0, pool)
     thumb = np.add.reduceat(np.add.reduceat(p.astype(np.float64), rb, axis=0), cb, axis=1)
     counts = np.outer(np.diff(np.append(rb, r1 - r0)), np.diff(np.append(cb, c1 - c0)))
-    return r0 // pool, c0 // pool, (thumb / counts).astype(np.float32), float(p.sum())
+    return r0 // pool, c0 // pool, (thumb / counts).astype(np.float32)
+
+
+def _create_p(group, n: int, block: int, sigma: float):
+    """The (F, F) float32 array ``P`` in ``group``, one chunk per block of rows x columns."""
+    return group.create_array("P", shape=(n, n), chunks=(block, block), dtype="float32",
+                              fill_value=0.0, dimension_names=("from_frame", "to_frame"),
+                              attributes={"long_name": "transition probability P(a -> b)",
+                                          "sigma": sigma})
+
+
+def _thumbnail(n: int, pool: int):
+    """An empty (t, t) float32 thumbnail and the ``combine`` that places block thumbnails."""
+    tsize = -(-n // pool)
+    thumb = np.zeros((tsize, tsize), dtype=np.float32)
+
+    def place(_, r):
+        i, j, t = r
+        thumb[i:i + t.shape[0], j:j + t.shape[1]] = t
+
+    return thumb, place
 
 
 def write_transitions(group, y: np.ndarray, sessions, params: TransitionParams | None = None,
@@ -175,20 +196,11 @@ def write_transitions(group, y: np.ndarray, sessions, params: TransitionParams |
         mean = mean_distance(y, block, num_workers=num_workers, progress=progress)
         sigma = params.sigma_scale * mean if mean > 0 else 1.0
     sess = session_ids(sessions, n)
-    arr = group.create_array("P", shape=(n, n), chunks=(block, block), dtype="float32",
-                             fill_value=0.0, dimension_names=("from_frame", "to_frame"),
-                             attributes={"long_name": "transition probability P(a -> b)",
-                                         "sigma": sigma})
+    arr = _create_p(group, n, block, sigma)
     spans = [(r, min(r + block, n)) for r in range(0, n, block)]
     jobs = [(arr, y, sess, sigma, params.diagonal_taps, r0, r1, c0, c1, pool)
             for r0, r1 in spans for c0, c1 in spans]
-    tsize = -(-n // pool)
-    thumb = np.zeros((tsize, tsize), dtype=np.float32)
-
-    def place(_, r):
-        i, j, t, _s = r
-        thumb[i:i + t.shape[0], j:j + t.shape[1]] = t
-
+    thumb, place = _thumbnail(n, pool)
     run_tasks(_write_block, jobs, [(r1 - r0) for _, _, _, _, _, r0, r1, c0, c1, _ in jobs],
               stage="transitions", progress=_rows_progress(progress, len(spans)),
               num_workers=num_workers, combine=place)
@@ -262,10 +274,7 @@ def extend_transitions(group, old, y: np.ndarray, sessions, n_old: int, sigma: f
     block = int(old_p.chunks[0])
     pool = int(old["thumbnail"].attrs["frames_per_pixel"])
     sess = session_ids(sessions, n)
-    arr = group.create_array("P", shape=(n, n), chunks=(block, block), dtype="float32",
-                             fill_value=0.0, dimension_names=("from_frame", "to_frame"),
-                             attributes={"long_name": "transition probability P(a -> b)",
-                                         "sigma": sigma})
+    arr = _create_p(group, n, block, sigma)
     first = n_old // block  # chunks (i, j) with i, j < first lie wholly in the old block
     linked = 0
     for i in range(first):
@@ -281,15 +290,9 @@ def extend_transitions(group, old, y: np.ndarray, sessions, n_old: int, sigma: f
     jobs = [(arr, old_p, y, sess, sigma, params.diagonal_taps, n_old, r0, r1, c0, c1, pool)
             for i, (r0, r1) in enumerate(edges) for j, (c0, c1) in enumerate(edges)
             if i >= first or j >= first]
-    tsize = -(-n // pool)
-    thumb = np.zeros((tsize, tsize), dtype=np.float32)
+    thumb, place = _thumbnail(n, pool)
     clean = first * block // pool
     thumb[:clean, :clean] = old["thumbnail"][:clean, :clean]
-
-    def place(_, r):
-        i, j, t, _s = r
-        thumb[i:i + t.shape[0], j:j + t.shape[1]] = t
-
     run_tasks(_extend_block, jobs, [1] * len(jobs), stage="transitions", progress=progress,
               num_workers=num_workers, combine=place)
     return {"sigma": sigma, "mean_distance": None, "thumbnail": thumb, "pool": pool,

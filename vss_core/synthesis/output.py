@@ -1,8 +1,8 @@
 """``vss synthesize``: write a synthesis -- EXR frames, provenance manifest, 3D preview.
 
 :func:`synthesize` plans the synthesis (:func:`vss_core.synthesis.planning.plan`), then streams
-the played-back frames out of the corpus one chunk at a time and writes (DESIGN.md
-section 2)::
+the played-back frames out of the corpus one chunk at a time and writes (the synthesis
+output format, ``docs/architecture.md``)::
 
     <out>/frames/<n>.exr     two parts: "depth" (Z, mm) and "texture" (R, G, B)
     <out>/manifest.csv       out_frame, time, session, source_frame, target_phone, unit, jump
@@ -32,10 +32,10 @@ import numpy as np
 
 from ..capture.exr import write_frame
 from ..capture.labels import PhoneIntervals, write_textgrid
-from ..compute import Progress
 from ..corpus.frames import FrameFetcher
 from ..errors import SynthesisInputError
 from ..params import RenderParams
+from ..progress import Progress
 from ..render.headmotion import head_motion
 from ..render.renderer import FaceRenderer
 from ..render.video import encode_mp4

@@ -1,0 +1,67 @@
+"""What the benchmarks share: running a measured function in a fresh process.
+
+Whole-process figures (peak RSS above all) need a process of their own: a benchmark
+calls :func:`child` with ``"module:function"`` (a module of ``bench/``) and arguments;
+this file, run as a script, imports that function, calls it, and prints its result
+(a dict) with the process's peak RSS as one ``RESULT {...}`` line, which
+:func:`child` parses.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+__all__ = ["child", "BENCH_DIR"]
+
+BENCH_DIR = Path(__file__).resolve().parent
+_TAG = "RESULT "
+
+
+def child(target: str, *args, env: dict | None = None) -> dict:
+    """Run ``target`` (``"bench_build:child_build"``) with ``args`` in a fresh process.
+
+    Parameters
+    ----------
+    target : str
+        ``module:function`` of a module in ``bench/``; the function takes the
+        arguments as strings and returns a JSON-serialisable dict.
+    *args
+        Passed as strings.
+    env : dict, optional
+        Extra environment variables of the child.
+
+    Returns
+    -------
+    dict
+        The function's result plus ``peak_rss_mib`` of the child process.
+
+    Raises
+    ------
+    RuntimeError
+        The child failed (the end of its stderr is in the message).
+    """
+    res = subprocess.run([sys.executable, str(Path(__file__).resolve()), target,
+                          *map(str, args)], capture_output=True, text=True,
+                         env=None if env is None else os.environ | env)
+    if res.returncode:
+        raise RuntimeError(f"{target} failed:\n{res.stderr[-3000:]}")
+    line = [ln for ln in res.stdout.splitlines() if ln.startswith(_TAG)][-1]
+    return json.loads(line[len(_TAG):])
+
+
+def _main(argv: list[str]) -> None:
+    module, _, name = argv[0].partition(":")
+    sys.path.insert(0, str(BENCH_DIR))
+    out = getattr(importlib.import_module(module), name)(*argv[1:])
+    from vss_core.compute import peak_rss_mib  # after the call: it must not time imports
+
+    print(_TAG + json.dumps(out | {"peak_rss_mib": peak_rss_mib()}), flush=True)
+
+
+if __name__ == "__main__":
+    _main(sys.argv[1:])
