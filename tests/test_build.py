@@ -30,7 +30,7 @@ def corpus(tmp_path, lowrank_corpus):
 
 def test_build_stages_and_outputs(corpus):
     rep = build(corpus, PARAMS, num_workers=2)
-    assert rep.stages == {"similarity": "built", "transitions": "built", "graph": "built"}
+    assert rep.stages == {"pose": "built", "similarity": "built", "transitions": "built", "graph": "built"}
     assert rep.mode == "full" and rep.version == current_version(corpus) == "v0001"
     sim = xr.open_zarr(corpus, group="versions/v0001/similarity")
     assert sim.projections.shape == (71, 6)
@@ -64,7 +64,7 @@ def test_unchanged_stages_are_skipped(corpus):
     v1 = version_path(corpus)
     before = tree_digest(v1)
     rep = build(corpus, PARAMS, num_workers=2)
-    assert rep.stages == {"similarity": "unchanged", "transitions": "unchanged",
+    assert rep.stages == {"pose": "unchanged", "similarity": "unchanged", "transitions": "unchanged",
                           "graph": "unchanged"}
     assert rep.mode == "unchanged" and rep.version == "v0001"
     assert list_versions(corpus) == ["v0001"] and tree_digest(v1) == before  # nothing published
@@ -74,7 +74,7 @@ def test_unchanged_stages_are_skipped(corpus):
     other = BuildParams(wavelet=PARAMS.wavelet, pca=PARAMS.pca,
                         transitions=TransitionParams(block=32, sigma_scale=0.25))
     rep = build(corpus, other, num_workers=2)
-    assert rep.stages == {"similarity": "unchanged", "transitions": "built", "graph": "built"}
+    assert rep.stages == {"pose": "unchanged", "similarity": "unchanged", "transitions": "built", "graph": "built"}
     assert rep.version == "v0002" and list_versions(corpus) == ["v0001", "v0002"]
     a = v1 / "similarity" / "projections" / "c" / "0" / "0"
     b = version_path(corpus, "v0002") / "similarity" / "projections" / "c" / "0" / "0"
@@ -91,7 +91,7 @@ def test_new_session_triggers_rebuild(corpus):
     build(corpus, PARAMS, num_workers=2)
     write_sources(corpus, [LowRankSource("c", 20, 7)])
     rep = build(corpus, PARAMS, num_workers=2)
-    assert rep.stages == {"similarity": "incremental", "transitions": "incremental",
+    assert rep.stages == {"pose": "incremental", "similarity": "incremental", "transitions": "incremental",
                           "graph": "incremental"}
     assert rep.frames_added == 20
     assert xr.open_zarr(corpus, group=f"versions/{rep.version}/transitions").P.shape == (91, 91)
@@ -116,7 +116,7 @@ def test_interrupted_build_keeps_last_result_and_resumes(corpus, monkeypatch):
     assert current_version(corpus) == "v0001"
     monkeypatch.undo()
     rep = build(corpus, other, num_workers=2)
-    assert rep.stages == {"similarity": "unchanged", "transitions": "built", "graph": "built"}
+    assert rep.stages == {"pose": "unchanged", "similarity": "unchanged", "transitions": "built", "graph": "built"}
     assert not (corpus / ".vss-build").exists()
     assert current_version(corpus) == "v0002"
 

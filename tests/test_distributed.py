@@ -126,7 +126,7 @@ def test_incremental_build_on_cluster_equals_local(tmp_path, lowrank_corpus, clu
     with connect(cluster):
         rep_remote = build(remote, PARAMS)  # projection, new P chunks and graph rows remotely
     assert rep.mode == rep_remote.mode == "incremental"
-    assert rep_remote.stages == {"similarity": "incremental", "transitions": "incremental",
+    assert rep_remote.stages == {"pose": "incremental", "similarity": "incremental", "transitions": "incremental",
                                  "graph": "incremental"}
     for group, var in (("similarity", "projections"), ("transitions", "P"), ("graph", "prob")):
         a = xr.open_zarr(local, group=f"versions/{current_version(local)}/{group}")[var].values

@@ -35,23 +35,29 @@ def test_units_centre_to_centre():
     assert set(u.session[:5]) == {0} and set(u.session[5:]) == {1}
 
 
-def brute(p, u, i, j):
+def brute(p, u, i, j, gap=-1):
     best, arg = -1.0, None
+    masked = u.session[i] == u.session[j] and j != i + 1
     for a in range(u.centre[i], u.end[i] + 1):
         for b in range(u.start[j], u.centre[j] + 1):
+            if masked and abs(b - a - 1) <= gap:
+                continue
             if p[a, b] > best:
                 best, arg = p[a, b], (a, b)
-    return best, arg
+    return max(best, 0.0), arg
 
 
 def test_best_stitches_equal_brute_force():
     u = units()
     p = np.random.default_rng(0).random((50, 50)).astype(np.float32)
-    prob, a, b = best_stitches(p, 0, u, range(len(u)))
-    for i in range(len(u)):
-        for j in range(len(u)):
-            best, (ba, bb) = brute(p, u, i, j)
-            assert prob[i, j] == best and (a[i, j], b[i, j]) == (ba, bb)
+    for gap in (-1, 0, 2):
+        prob, a, b = best_stitches(p, 0, u, range(len(u)), continuation_frames=gap)
+        for i in range(len(u)):
+            for j in range(len(u)):
+                best, arg = brute(p, u, i, j, gap)
+                assert prob[i, j] == best
+                if arg is not None:
+                    assert (a[i, j], b[i, j]) == arg
 
 
 def test_graph_play_on_and_pruning():
@@ -62,13 +68,23 @@ def test_graph_play_on_and_pruning():
         assert g.prob[i, i + 1] == 1.0
         assert g.stitch_to[i, i + 1] == g.stitch_from[i, i + 1] + 1
     assert g.prob[4, 5] < 1.0  # across sessions: no playing on
-    # within-state edges are pruned (t/d -> t/d), except playing on
-    assert g.prob[3, 8] == 0.0 and g.prob[1, 6] == 0.0
+    # edges between two units of one class keep their real weight (t/d -> t/d, p/b ->
+    # p/b across sessions); a unit is never joined to itself
+    for i, j in ((3, 8), (1, 6), (8, 3)):
+        best, _ = brute(p, u, i, j, 2)
+        assert g.prob[i, j] == (best if best >= 0.3 else 0.0)
+    assert g.prob[3, 8] > 0 or g.prob[1, 6] > 0
+    assert not np.diag(g.prob).any()
     assert (g.prob[(g.prob > 0) & (g.prob < 1)] >= 0.3).all()
     c = g.counts
     assert c["ordered_pairs"] == 81
     assert c["edges"] >= c["after_threshold"] >= c["after_phonotactics"] >= \
-        c["after_within_state"] >= c["play_on"] == 7
+        c["after_self"] >= c["play_on"] == 7
+    half = build_graph(p, u, GraphParams(min_prob=0.3, block_units=4,
+                                         within_class_weight=0.5), num_workers=2)
+    same = (u.cls[:, None] == u.cls[None, :]) & ~np.eye(len(u), dtype=bool)
+    np.testing.assert_array_equal(half.prob[same], g.prob[same] * np.float32(0.5))
+    np.testing.assert_array_equal(half.prob[~same], g.prob[~same])
 
 
 def test_phonotactics_from_cmudict():

@@ -69,7 +69,7 @@ def test_incremental_equals_full_rebuild_on_the_same_metric(corpus):
     write_sources(corpus, [LowRankSource("c", 25, 7)])
     rep = build(corpus, PARAMS, num_workers=2)
     assert rep.mode == "incremental" and rep.version == "v0002" and rep.frames_added == 25
-    assert rep.stages == {"similarity": "incremental", "transitions": "incremental",
+    assert rep.stages == {"pose": "incremental", "similarity": "incremental", "transitions": "incremental",
                           "graph": "incremental"}
     assert rep.metric_from == "v0001" and 0 < rep.drift < PARAMS.incremental.drift_threshold
     md = (report_dir(corpus) / "build_report.md").read_text()
@@ -95,7 +95,7 @@ def test_incremental_equals_full_rebuild_on_the_same_metric(corpus):
     sigma = version_attrs(corpus, "v0001")["metric"]["sigma"]
     ref = build(corpus, PARAMS, basis_from="v0001", force=True, num_workers=2)
     assert ref.mode == "full" and ref.version == "v0003"
-    assert ref.stages == {"similarity": "built", "transitions": "built", "graph": "built"}
+    assert ref.stages == {"pose": "built", "similarity": "built", "transitions": "built", "graph": "built"}
     full = arrays(corpus, "v0003")
     for key in (("similarity", "projections"), ("transitions", "P"), ("graph", "prob")):
         np.testing.assert_allclose(inc[key], full[key], rtol=1e-6, atol=1e-7, err_msg=str(key))
@@ -137,7 +137,7 @@ def test_drift_above_the_threshold_refits(corpus, tmp_path):
     rep = build(corpus, PARAMS, num_workers=2)
     assert rep.mode == "full" and "drift" in rep.reason
     assert rep.drift > PARAMS.incremental.drift_threshold
-    assert rep.stages == {"similarity": "built", "transitions": "built", "graph": "built"}
+    assert rep.stages == {"pose": "built", "similarity": "built", "transitions": "built", "graph": "built"}
     a = version_attrs(corpus)
     assert a["metric"]["version"] == "v0002" and a["metric"]["n_fit_frames"] == 101
     assert a["drift"] == rep.drift
@@ -162,7 +162,8 @@ def test_nothing_new_is_fast_and_unchanged(corpus):
     rep = build(corpus, PARAMS, num_workers=2)
     assert time.perf_counter() - t0 < 5
     assert rep.mode == "unchanged" and rep.version == "v0002" and rep.frames_added == 0
-    assert rep.stages == dict.fromkeys(("similarity", "transitions", "graph"), "unchanged")
+    assert rep.stages == dict.fromkeys(("pose", "similarity", "transitions", "graph"),
+                                       "unchanged")
     assert tree_digest(corpus / "versions") == before and list_versions(corpus) == \
         ["v0001", "v0002"]
     assert "mode **unchanged**" in (report_dir(corpus) / "build_report.md").read_text()
@@ -170,7 +171,7 @@ def test_nothing_new_is_fast_and_unchanged(corpus):
     other = BuildParams(wavelet=PARAMS.wavelet, pca=PARAMS.pca, transitions=PARAMS.transitions,
                         graph=PARAMS.graph.__class__(min_prob=0.2))
     rep = build(corpus, other, num_workers=2)
-    assert rep.stages == {"similarity": "unchanged", "transitions": "unchanged",
+    assert rep.stages == {"pose": "unchanged", "similarity": "unchanged", "transitions": "unchanged",
                           "graph": "built"}
     assert rep.metric_from == "v0001"
 
@@ -199,7 +200,8 @@ def test_version_api_and_errors(corpus, lowrank_corpus):
     snap = version_attrs(corpus, "v0001")
     for k in ("n_frames", "n_intervals", "sessions", "fps", "depth_shape", "texture_shape"):
         assert snap[k] == attrs[k], k
-    assert set(snap["fingerprints"]) == {"similarity", "transitions", "graph"}
+    assert set(snap["fingerprints"]) == {"pose", "similarity", "transitions", "graph",
+                                         "selection"}
     assert snap["params"] == PARAMS.to_dict() and snap["build_seconds"]["similarity"] > 0
     assert version_path(corpus) == corpus / "versions" / "v0001"
     assert (corpus / "versions" / "CURRENT").read_text().strip() == "v0001"
@@ -268,7 +270,7 @@ def test_killed_build_keeps_the_old_version_and_resumes(corpus, tmp_path):
     assert plan(corpus, target_of(corpus, "a"), "greedy").rows
     # the next build resumes: similarity is not recomputed
     rep = build(corpus, PARAMS, num_workers=2)
-    assert rep.stages == {"similarity": "resumed", "transitions": "incremental",
+    assert rep.stages == {"pose": "resumed", "similarity": "resumed", "transitions": "incremental",
                           "graph": "incremental"}, rep.stages
     assert rep.mode == "incremental" and rep.version == "v0002" and rep.drift is not None
     assert "| similarity | resumed |" in rep.report

@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 
 from vss_core.errors import VSSError
+from vss_core.geometry import rotation_matrix
 from vss_core.params import RenderParams
 from vss_core.render.headmotion import head_motion
 from vss_core.render.renderer import (
     FaceRenderer,
     RenderError,
     RenderInputError,
-    rotation_matrix,
     surface_normals,
 )
 from vss_core.render.video import VideoError, VideoInputError, encode_mp4, probe_mp4
@@ -234,7 +234,7 @@ def test_rotation_moves_the_face(renderer):
 
 def test_rig_frame_is_a_face_and_deterministic(renderer):
     prm = RigParams(texture_shape=TEX)
-    depth, tex = FaceModel(prm, 3).render([12, 50, 2, 0], [0, 0, 0],
+    depth, tex = FaceModel(prm, 3).render([12, 50, 2, 0], [0] * 6,
                                           np.random.default_rng(0))
     img = renderer.render(depth, tex.astype(np.float16), (1.0, -0.5, 0.5))
     face = _face(img)

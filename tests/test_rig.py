@@ -16,6 +16,7 @@ from vss_core.rig.speech import (
     MOUTH_PARAMS,
     head_pose,
     make_script,
+    max_pose_extent,
     mouth_trajectory,
     phone_timings,
     pronounce,
@@ -72,7 +73,7 @@ def test_params_roundtrip_and_json():
         {"fps": 0}, {"fps": -25}, {"depth_noise_mm": -1}, {"spike_rate": 1.5},
         {"texture_noise": float("nan")}, {"depth_shape": (200,)}, {"depth_shape": (4, 4)},
         {"texture_shape": "big"}, {"audio_rate": 100}, {"audio_rate": 16000.5},
-        {"head_motion_deg": 90}, {"fps": "fast"},
+        {"head_drift_deg": 90}, {"fps": "fast"},
     ],
 )
 def test_params_reject_bad_values(kw):
@@ -214,15 +215,26 @@ def test_silence_is_relaxed_and_nearly_closed():
 
 
 # -- head pose ----------------------------------------------------------------
-def test_head_pose_bounded_smooth_deterministic():
+def test_head_pose_drifts_bounded_smooth_deterministic():
     p = RigParams()
-    a = head_pose(2000, np.random.default_rng(0), p)
-    assert a.shape == (2000, 3) and a.dtype == np.float32
-    assert np.abs(a[:, :2]).max() <= p.head_motion_deg
-    assert np.abs(a[:, 2]).max() <= p.head_shift_mm
-    assert a[:, 0].std() > 0.2  # it moves
-    assert np.abs(np.diff(a[:, 0])).max() < 0.2 * a[:, 0].std() * 5  # smooth
-    np.testing.assert_array_equal(a, head_pose(2000, np.random.default_rng(0), p))
+    a = head_pose(30000, np.random.default_rng(0), p)  # 20 minutes
+    assert a.shape == (30000, 6) and a.dtype == np.float32
+    t_max, deg_max = max_pose_extent(p)
+    assert np.abs(a[:, :3]).max() <= t_max and np.abs(a[:, 3:]).max() <= deg_max
+    # the slow drift has the stated spread (x, y; z and roll 0.6 times as much) ...
+    assert 0.7 * p.head_drift_mm < a[:, 0].std() < 1.3 * p.head_drift_mm
+    assert 0.7 * p.head_drift_deg < a[:, 3].std() < 1.3 * p.head_drift_deg
+    assert a[:, 2].std() < 0.8 * a[:, 0].std()
+    # ... and moves several mm within a minute, while frame to frame it is small
+    minute = a[:1500, 0]
+    assert minute.max() - minute.min() > 2.0
+    step = np.abs(np.diff(a[:, 0]))
+    assert np.median(step) < 0.2 and np.median(step) > 0.01
+    np.testing.assert_array_equal(head_pose(500, np.random.default_rng(3), p),
+                                  head_pose(500, np.random.default_rng(3), p))
+    still = RigParams(head_drift_mm=0.0, head_drift_deg=0.0, head_jitter_mm=0.0,
+                      head_jitter_deg=0.0)
+    assert not head_pose(100, np.random.default_rng(0), still).any()
 
 
 # -- audio --------------------------------------------------------------------
@@ -297,7 +309,7 @@ def test_frames_rejects_bad_range(small_model):
 
 
 def test_nan_at_edges_centre_finite(small_model):
-    d, _ = small_model.render((2.0, 50.0, 2.0, 0.0), (0, 0, 0), np.random.default_rng(0))
+    d, _ = small_model.render((2.0, 50.0, 2.0, 0.0), (0,) * 6, np.random.default_rng(0))
     H, W = SMALL.depth_shape
     assert d.shape == (H, W) and d.dtype == np.float32
     assert np.isnan(d[0, 0]) and np.isnan(d[-1, -1]) and np.isnan(d[H // 2, 0])
@@ -309,7 +321,7 @@ def test_nan_at_edges_centre_finite(small_model):
 def test_holes_vary_per_frame():
     p = RigParams(depth_shape=(100, 100), texture_shape=(64, 64), spike_rate=0.0)
     m = FaceModel(p, 0)
-    masks = [np.isnan(m.render((2, 50, 2, 0), (0, 0, 0), np.random.default_rng(k))[0])
+    masks = [np.isnan(m.render((2, 50, 2, 0), (0,) * 6, np.random.default_rng(k))[0])
              for k in range(4)]
     extra = [mk & m.mask for mk in masks]
     assert all(e.any() for e in extra)  # holes inside the face outline
@@ -321,9 +333,9 @@ def test_spikes_present():
     spiky = FaceModel(RigParams(**kw, spike_rate=2e-3, spike_mm=15.0), 0)
     clean = FaceModel(RigParams(**kw, spike_rate=0.0), 0)
     mouth = (2.0, 50.0, 2.0, 0.0)
-    d = spiky.render(mouth, (0, 0, 0), np.random.default_rng(1))[0]
-    d0 = clean.render(mouth, (0, 0, 0), np.random.default_rng(1))[0]
-    d0b = clean.render(mouth, (0, 0, 0), np.random.default_rng(2))[0]
+    d = spiky.render(mouth, (0,) * 6, np.random.default_rng(1))[0]
+    d0 = clean.render(mouth, (0,) * 6, np.random.default_rng(1))[0]
+    d0b = clean.render(mouth, (0,) * 6, np.random.default_rng(2))[0]
     diff = (d - d0)[np.isfinite(d) & np.isfinite(d0)]
     assert 5 <= (diff > 7.0).sum() + (diff < -7.0).sum() <= 60  # ~2e-3 of 10^4 pixels
     assert (diff > 7.0).any() and (diff < -7.0).any()
@@ -335,8 +347,8 @@ def test_noise_level_matches_params():
     p = RigParams(depth_shape=(100, 100), texture_shape=(128, 128), spike_rate=0.0)
     m = FaceModel(p, 0)
     mouth = (0.0, 50.0, 2.0, 1.0)
-    d1, t1 = m.render(mouth, (0, 0, 0), np.random.default_rng(1))
-    d2, t2 = m.render(mouth, (0, 0, 0), np.random.default_rng(2))
+    d1, t1 = m.render(mouth, (0,) * 6, np.random.default_rng(1))
+    d2, t2 = m.render(mouth, (0,) * 6, np.random.default_rng(2))
     dd = (d1 - d2)[np.isfinite(d1 - d2)]
     assert abs(dd.std() / math.sqrt(2) - p.depth_noise_mm) < 0.05
     td = (t1 - t2)[(t1 > 0.05) & (t1 < 0.95) & (t2 > 0.05) & (t2 < 0.95)]
@@ -346,8 +358,8 @@ def test_noise_level_matches_params():
 def test_texture_range_lips_interior():
     p = RigParams(depth_shape=(50, 50), texture_shape=(256, 256))
     m = FaceModel(p, 2)
-    _, closed = m.render((0.0, 50.0, 2.0, 1.0), (0, 0, 0), np.random.default_rng(0))
-    _, wide = m.render((20.0, 52.0, 2.0, 0.0), (0, 0, 0), np.random.default_rng(0))
+    _, closed = m.render((0.0, 50.0, 2.0, 1.0), (0,) * 6, np.random.default_rng(0))
+    _, wide = m.render((20.0, 52.0, 2.0, 0.0), (0,) * 6, np.random.default_rng(0))
     for t in (closed, wide):
         assert t.shape == (256, 256, 3) and t.dtype == np.float32
         assert t.min() >= 0.0 and t.max() <= 1.0
@@ -376,9 +388,9 @@ def test_depth_mouth_geometry():
     rng = np.random.default_rng(0)
     mx, my = m.landmarks["mouth"]
     r, c = m.depth_pixel(mx, my + 2.0)
-    closed, _ = m.render((0.0, 50.0, 2.0, 1.0), (0, 0, 0), rng)
-    wide, _ = m.render((20.0, 50.0, 2.0, 0.0), (0, 0, 0), rng)
-    pout, _ = m.render((3.0, 42.0, 9.0, 0.0), (0, 0, 0), rng)
+    closed, _ = m.render((0.0, 50.0, 2.0, 1.0), (0,) * 6, rng)
+    wide, _ = m.render((20.0, 50.0, 2.0, 0.0), (0,) * 6, rng)
+    pout, _ = m.render((3.0, 42.0, 9.0, 0.0), (0,) * 6, rng)
     assert wide[r, c] - closed[r, c] > 15.0  # cavity steps back
     rl, cl = m.depth_pixel(mx, my - 4.0)  # upper lip
     assert m.base_depth[rl, cl] - closed[rl, cl] > 1.0  # lips are raised
@@ -390,16 +402,60 @@ def test_pose_moves_face():
                   spike_rate=0.0, texture_noise=0.0)
     m = FaceModel(p, 1)
     mouth = (5.0, 50.0, 2.0, 0.0)
-    d0, t0 = m.render(mouth, (0, 0, 0), np.random.default_rng(0))
-    d1, t1 = m.render(mouth, (2.0, 0, 0), np.random.default_rng(0))
-    d2, _ = m.render(mouth, (0, 2.0, 1.5), np.random.default_rng(0))
+    d0, t0 = m.render(mouth, (0,) * 6, np.random.default_rng(0))
+    d1, t1 = m.render(mouth, (0, 0, 0, 3.0, 0, 0), np.random.default_rng(0))
+    d2, _ = m.render(mouth, (0, 1.5, 0, 0, 3.0, 0), np.random.default_rng(0))
     assert not np.array_equal(t0, t1)
-    # yaw shifts the face to +x: the nose column moves right
+    # yaw turns the face towards +x: the nose column moves right
     def argmin(d, axis):
         return int(np.argmin(np.nan_to_num(d, nan=np.inf).min(axis=axis)))
 
     assert argmin(d1, 0) >= argmin(d0, 0) + 1
     assert argmin(d2, 1) >= argmin(d0, 1) + 1  # pitch and shift move it down
+
+
+def test_pose_is_an_exact_rigid_motion():
+    """Depth under a pose equals the rest surface moved rigidly (checked against an
+    independent evaluation: the rest surface sampled by scipy at the shifted places,
+    and the nose tip moved by R (X - c) + c + t)."""
+    from scipy import ndimage
+
+    from vss_core.geometry import rotation_matrix
+
+    p = RigParams(depth_shape=(100, 100), texture_shape=(128, 128), depth_noise_mm=0.0,
+                  spike_rate=0.0, texture_noise=0.0)
+    m = FaceModel(p, 2)
+    mouth = (5.0, 50.0, 2.0, 0.0)
+    rest, t_rest = m.render(mouth, (0,) * 6, np.random.default_rng(0))
+    px = 200.0 / 100  # mm per depth pixel
+    # pure translation: the map shifts by (tx, ty) and every depth grows by tz
+    moved, t_moved = m.render(mouth, (3.0, -2.0, 1.5, 0, 0, 0), np.random.default_rng(0))
+    ref = ndimage.shift(np.nan_to_num(rest, nan=0.0), (-2.0 / px, 3.0 / px), order=1)
+    ok = np.isfinite(moved) & (ndimage.minimum_filter(np.isfinite(rest), 5)) \
+        & (ndimage.shift(np.isfinite(rest).astype(float), (-2.0 / px, 3.0 / px), order=0) > 0)
+    ok[:5] = ok[-5:] = False
+    ok[:, :5] = ok[:, -5:] = False
+    assert ok.sum() > 2000
+    np.testing.assert_allclose(moved[ok], ref[ok] + 1.5, atol=0.02)
+    tref = ndimage.shift(t_rest[..., 1], (-2.0 / (200 / 128), 3.0 / (200 / 128)), order=1)
+    inner = (slice(20, 108), slice(20, 108))
+    np.testing.assert_allclose(t_moved[..., 1][inner], tref[inner], atol=0.02)
+    # rotation: rest-pose surface points land where R (X - c) + c puts them (the posed
+    # map, interpolated there, has the moved point's depth)
+    pose = (0.0, 0.0, 0.0, 2.5, -1.5, 1.0)
+    rot, _ = m.render(mouth, pose, np.random.default_rng(0))
+    rr, cc = np.mgrid[20:80:3, 20:80:3]
+    smooth = np.isfinite(ndimage.generic_filter(rest, np.max, size=5, mode="nearest"))
+    keep = smooth[rr, cc]
+    rr, cc = rr[keep], cc[keep]
+    pts = np.stack([(cc + 0.5) * px - 100.0, (rr + 0.5) * px - 100.0, rest[rr, cc]])
+    c = m.rotation_centre
+    want = rotation_matrix(pose[3:]) @ (pts - c[:, None]) + c[:, None]
+    got = ndimage.map_coordinates(np.nan_to_num(rot, nan=0.0),
+                                  [(want[1] + 100.0) / px - 0.5, (want[0] + 100.0) / px - 0.5],
+                                  order=1)
+    err = np.abs(got - want[2])
+    assert len(err) > 200 and np.median(err) < 0.05 and np.percentile(err, 90) < 0.3
 
 
 def test_full_resolution_smoke():

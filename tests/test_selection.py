@@ -73,7 +73,10 @@ def test_captured_sentence_selects_its_own_units():
     target = ["sil", "p", "æ", "t", "s", "sil"]
     cands = candidates(target, u)
     path, score = viterbi(prob, cands.units)
-    assert path == list(range(7, 13))  # session b's units, contiguous
+    # session b's units, contiguous (session a's labels end 0.1 s before its last frame:
+    # that gap is a silence unit of its own, unit 7, so b's units start at 8)
+    assert u.interval[7] == -1 and u.cls[7] == "sil"
+    assert path == list(range(8, 14))
     assert score == 0.0  # all joins are playing on
 
 
@@ -93,9 +96,26 @@ def test_greedy_prefers_long_tiles_and_random_is_seeded():
     u = corpus_units()
     prob = graph_for(u)
     cands = candidates(["sil", "p", "æ", "t", "s", "sil"], u).units
-    assert greedy_tiles(prob, cands, u) == list(range(7, 13))
+    assert greedy_tiles(prob, cands, u) == list(range(8, 14))
     r1, r2 = random_units(cands, 3), random_units(cands, 3)
     assert r1 == r2 and all(x in c for x, c in zip(r1, cands))
+
+
+@settings(max_examples=100, deadline=None)
+@given(graphs(), st.integers(0, 2**31))
+def test_viterbi_with_target_costs_equals_brute_force(g, seed):
+    prob, cands = g
+    rng = np.random.default_rng(seed)
+    costs = [rng.random(len(c)) * 3 for c in cands]
+    cost_of = [dict(zip(c.tolist(), k)) for c, k in zip(cands, costs)]
+    path, score = viterbi(prob, cands, costs=costs)
+
+    def total(p):
+        return path_log_prob(prob, list(p)) - sum(cost_of[t][u] for t, u in enumerate(p))
+
+    best = max(total(p) for p in itertools.product(*cands))
+    assert np.isclose(score, best, rtol=1e-9, atol=1e-9)
+    assert np.isclose(total(path), best, rtol=1e-9, atol=1e-9)
 
 
 def test_selection_graph_equals_plain_viterbi():
@@ -109,3 +129,7 @@ def test_selection_graph_equals_plain_viterbi():
         assert np.isclose(score, ref_score) and path_log_prob(prob, path) == \
             path_log_prob(prob, ref_path)
         assert all(p in c for p, c in zip(path, cands))
+        costs = [np.linspace(0, 2, len(c)) for c in cands]
+        path, score = sg.viterbi(cands, costs)
+        ref_path, ref_score = viterbi(prob, cands, costs=costs)
+        assert np.isclose(score, ref_score)

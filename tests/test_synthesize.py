@@ -21,7 +21,8 @@ from vss_core.capture.labels import read_labels
 from vss_core.cli import app
 from vss_core.corpus.ingest import ingest
 from vss_core.errors import LabelError, SynthesisInputError
-from vss_core.evaluation.evaluate import evaluate, find_sentences
+from vss_core.evaluation.evaluate import evaluate
+from vss_core.evaluation.sentences import find_sentences
 from vss_core.params import BuildParams, PCAParams, TransitionParams, WaveletParams
 from vss_core.render.video import probe_mp4
 from vss_core.rig.capture import write_capture_set
@@ -74,6 +75,17 @@ def test_synthesis_of_a_captured_sentence_traces_back_to_the_capture_files(rig, 
     assert {r["session"] for r in rows} == {"rig-s001"}
     assert [int(r["source_frame"]) for r in rows] == list(range(len(rows)))
     assert sum(int(r["jump"]) for r in rows) == 0
+    # the frames hold the captured frames with the head motion removed: exactly the
+    # capture files stabilised by the version's head poses
+    from vss_core.corpus.versions import version_attrs
+    from vss_core.synthesis.playback import PlaybackFrames
+
+    meta = json.loads((out / "synthesis.json").read_text())
+    assert meta["frames_hold"] == "head-stabilised" and meta["head_motion_kind"] == "noise"
+    assert len(meta["head_motion"]) == len(rows)
+    play = PlaybackFrames(corpus, meta["version"])
+    f0 = {s["name"]: s["frame_start"] for s in version_attrs(corpus, meta["version"])["sessions"]}
+    moved = 0
     for k in (0, len(rows) // 2, len(rows) - 1):
         d, t = read_frame(exrs[k])
         r = rows[k]
@@ -81,8 +93,25 @@ def test_synthesis_of_a_captured_sentence_traces_back_to_the_capture_files(rig, 
         n = int(r["source_frame"])
         src_d = read_depth(cap / "depth" / f"{n:05d}.exr")
         src_t = read_texture(cap / "texture" / f"{n:05d}.exr")
-        np.testing.assert_array_equal(d, src_d)
-        np.testing.assert_array_equal(t, src_t.astype(np.float32))
+        want_d, want_t = play.stabilise(f0[r["session"]] + n, src_d, src_t)
+        np.testing.assert_array_equal(d, want_d)
+        np.testing.assert_array_equal(t, np.asarray(want_t, np.float32).astype(np.float16)
+                                      .astype(np.float32))
+        moved += not np.array_equal(d, src_d, equal_nan=True)
+    assert moved  # the rig's head moves: stabilised frames differ from the captured ones
+    # played as captured, they are the capture files bit for bit
+    raw = tmp_path / "raw"
+    res = synth(["--corpus", corpus, "--phones", sess / "phones.TextGrid", "--out", raw,
+                 "--no-stabilise", "--no-preview"])
+    assert res.exit_code == 0, res.output
+    assert json.loads((raw / "synthesis.json").read_text())["frames_hold"] == "as captured"
+    raws = sorted((raw / "frames").glob("*.exr"))
+    for k in (0, len(rows) // 2, len(rows) - 1):
+        d, t = read_frame(raws[k])
+        n = int(rows[k]["source_frame"])
+        np.testing.assert_array_equal(d, read_depth(sess / "depth" / f"{n:05d}.exr"))
+        np.testing.assert_array_equal(t, read_texture(sess / "texture" / f"{n:05d}.exr")
+                                      .astype(np.float32))
     info = probe_mp4(out / "preview.mp4")
     assert info["n_frames"] == len(rows)
     assert info["has_audio"]
@@ -98,7 +127,7 @@ def test_leave_one_out_plan_never_uses_the_excluded_frames(rig):
     caps, corpus = rig
     target = read_target(caps / "rig-s000" / "phones.TextGrid")
     ds_frames = (0, 200)
-    for method in ("viterbi", "greedy", "random"):
+    for method in ("viterbi", "paper", "greedy", "random"):
         p = plan(corpus, target, method, exclude_frames=[ds_frames])
         assert not np.any((p.source >= ds_frames[0]) & (p.source < ds_frames[1]))
 
@@ -222,29 +251,39 @@ def test_overwrite_replaces_the_previous_output_whole(rig, tmp_path):
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out.")]
 
 
-def test_evaluation_compares_methods_and_viterbi_has_the_cheapest_path(rig, tmp_path):
+def test_evaluation_compares_methods_and_paper_viterbi_has_the_cheapest_path(rig, tmp_path):
     _, corpus = rig
-    res = evaluate(corpus, k=3, out=tmp_path)
-    assert set(res["summary"]) == {"viterbi", "greedy", "random"}
+    res = evaluate(corpus, k=3, out=tmp_path, random_seeds=2)
+    assert set(res["summary"]) == {"viterbi", "paper", "greedy", "random"}
     for m, v in res["summary"].items():
         assert all(np.isfinite(x) and x >= 0 for x in v.values()), (m, v)
-    # Viterbi minimises the summed -ln P over the path: per sentence it never loses
+        # what a viewer sees: the rig's true mouth state, the mouth region, head jumps
+        assert {"true_mouth", "true_mouth_ratio", "mouth_texture", "mouth_depth",
+                "head_jump_mm", "head_jump_px", "head_jump_captured_mm"} <= set(v), m
+    assert res["ground_truth"] and res["stabilised"]
+    assert res["summary"]["random"]["true_mouth_ratio"] == pytest.approx(1.0)
+    # played stabilised, joins show (much) less head jump than the captured poses would
+    for m in ("viterbi", "paper", "greedy", "random"):
+        v = res["summary"][m]
+        assert v["head_jump_mm"] < v["head_jump_captured_mm"], (m, v)
+    # the paper's Viterbi minimises the summed -ln P over the path: per sentence it
+    # never loses on that to greedy or random
     by = {}
     for r in res["sentences"]:
         total = r["join_cost"] * r["joins_per_s"] * r["frames"] / res["fps"]
         by.setdefault(r["sentence"], {})[r["method"]] = total
     for s, costs in by.items():
-        assert costs["viterbi"] <= costs["greedy"] + 1e-6, (s, costs)
-        assert costs["viterbi"] <= costs["random"] + 1e-6, (s, costs)
+        assert costs["paper"] <= costs["greedy"] + 1e-6, (s, costs)
+        assert costs["paper"] <= costs["random"] + 1e-6, (s, costs)
     md = (tmp_path / "evaluation.md").read_text()
-    assert "| viterbi |" in md and "| random |" in md
+    assert "| viterbi |" in md and "| paper |" in md and "| random |" in md
     assert json.loads((tmp_path / "evaluation.json").read_text())["k"] == 3
     assert (tmp_path / "evaluation.png").stat().st_size > 10_000
 
 
 def test_sentences_split_at_pauses(rig):
     from vss_core.corpus.versions import version_attrs
-    from vss_core.evaluation.evaluate import _intervals
+    from vss_core.evaluation.sentences import read_intervals as _intervals
 
     caps, corpus = rig
     snap = version_attrs(corpus)

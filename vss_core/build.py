@@ -2,6 +2,9 @@
 
 Stages (zarr groups of a corpus version, see :mod:`vss_core.corpus.versions`):
 
+* ``pose`` -- the rigid head pose of every frame against a reference pose found from
+  the data (:mod:`vss_core.similarity.pose`); every later stage sees the frames with
+  the head motion removed.
 * ``similarity`` -- wavelets + median + hierarchical PCA (:mod:`vss_core.similarity.pca`,
   stored as :mod:`vss_core.similarity.store` describes): ``projections (frame,
   component)`` and the basis.
@@ -11,12 +14,13 @@ Stages (zarr groups of a corpus version, see :mod:`vss_core.corpus.versions`):
 Read them through :func:`vss_core.corpus.versions.open_stage` or, with xarray, from the
 current version ``v = vss_core.corpus.versions.current_version(DIR)``::
 
-    xarray.open_zarr(DIR, group=f"versions/{v}/similarity")   # or transitions, graph
+    xarray.open_zarr(DIR, group=f"versions/{v}/similarity")   # or pose, transitions, graph
 
 **A plan, then one function per stage.**  :func:`plan_build` decides once, under the
 corpus lock, what the build is: full or incremental, the metric it keeps (if any), the
-fingerprint of every stage and why.  The stage functions (:func:`build_similarity`,
-:func:`build_transitions`, :func:`build_graph_stage`) only carry the plan out, and
+fingerprint of every stage and why.  The stage functions (:func:`build_pose`,
+:func:`build_similarity`, :func:`build_transitions`, :func:`build_graph_stage`) only
+carry the plan out, and
 :func:`publish_version` publishes it.
 
 **Versions.**  A build assembles a complete version in ``<corpus>/.vss-build/next``
@@ -30,11 +34,11 @@ version serving; the next build keeps the stages it finished in the staging fold
 (a stage is complete once its consolidated metadata, written last, holds its
 fingerprint) and redoes only the rest.
 
-**The metric** is the similarity basis (per-block means and components, the global
-components, the modality scale and the depth fill) together with the transition
-sigma.  A *full* build fits both on all frames.  When sessions were appended since
+**The metric** is the reference head pose (surface, rigid region, centre), the
+similarity basis (per-block means and components, the global components, the modality
+scale and the depth fill) and the transition sigma.  A *full* build fits both on all frames.  When sessions were appended since
 the current version, an *incremental* build keeps the metric: it projects only the
-new sessions' frames on the kept basis, computes only the new rows and columns of
+new sessions' frames on the kept reference and basis, computes only the new rows and columns of
 P (with the kept sigma) and of the unit graph, and hard-links the rest.  Its result
 equals a full build on the same metric (``basis_from=``, which recomputes every stage
 but takes the metric of the given version).  The drift
@@ -59,7 +63,13 @@ import numpy as np
 import zarr
 
 from .corpus import versions as vs
-from .corpus.store import corpus_lock, no_consolidated_warning, read_corpus_attrs, report_dir
+from .corpus.store import (
+    corpus_lock,
+    no_consolidated_warning,
+    pixel_mm,
+    read_corpus_attrs,
+    report_dir,
+)
 from .evaluation.report import build_markdown
 from .graph.edges import build_graph, extend_graph
 from .graph.store import read_graph, read_units, write_graph
@@ -67,10 +77,25 @@ from .graph.units import load_units
 from .params import BuildParams, PCAParams
 from .progress import Progress
 from .similarity.pca import fit_hierarchical_pca, project_frames
-from .similarity.store import read_basis, write_projections, write_similarity
+from .similarity.pose import (
+    PoseTrack,
+    concat_tracks,
+    estimate_poses,
+    fit_poses,
+    identity_track,
+    pose_summary,
+    track_stabiliser,
+)
+from .similarity.store import (
+    read_basis,
+    read_pose,
+    write_pose,
+    write_projections,
+    write_similarity,
+)
 from .similarity.transitions import extend_transitions, write_transitions
 
-__all__ = ["BuildPlan", "BuildReport", "build", "plan_build", "build_similarity",
+__all__ = ["BuildPlan", "BuildReport", "build", "plan_build", "build_pose", "build_similarity",
            "build_transitions", "build_graph_stage", "publish_version", "stage_fingerprints",
            "corpus_fingerprint"]
 
@@ -144,14 +169,16 @@ def stage_fingerprints(attrs: dict, params: BuildParams, metric: str | None = No
     Returns
     -------
     dict of str to str
-        One 32-hex-digit fingerprint per stage.
+        One 32-hex-digit fingerprint per stage (and for the choice of the context
+        weight, ``selection``, which depends on the graph and its own parameters).
     """
     p = params.to_dict()
-    sim = _digest({"corpus": corpus_fingerprint(attrs), "wavelet": p["wavelet"],
-                   "pca": p["pca"], "metric": metric})
+    pose = _digest({"corpus": corpus_fingerprint(attrs), "pose": p["pose"], "metric": metric})
+    sim = _digest({"pose": pose, "wavelet": p["wavelet"], "pca": p["pca"], "metric": metric})
     tr = _digest({"similarity": sim, "transitions": p["transitions"]})
-    return {"similarity": sim, "transitions": tr,
-            "graph": _digest({"transitions": tr, "graph": p["graph"]})}
+    graph = _digest({"transitions": tr, "graph": p["graph"]})
+    return {"pose": pose, "similarity": sim, "transitions": tr, "graph": graph,
+            "selection": _digest({"graph": graph, "selection": p["selection"]})}
 
 
 def _session_key(s: dict) -> tuple:
@@ -197,6 +224,8 @@ class BuildPlan:
     projected : (n, K) float32 or None
         Coordinates of the frames a kept metric has not seen, when planning already
         projected them (to measure the drift).
+    new_poses : PoseTrack or None
+        The head poses of those frames on the kept reference (found while planning).
     drift, unexplained_new : float or None
         The new frames' drift against the kept basis and the fraction of their
         variance it leaves unexplained (None when nothing was projected).
@@ -214,6 +243,7 @@ class BuildPlan:
     fingerprints: dict
     force: bool
     projected: np.ndarray | None = None
+    new_poses: PoseTrack | None = None
     drift: float | None = None
     unexplained_new: float | None = None
 
@@ -327,15 +357,39 @@ def plan_build(corpus, attrs: dict, params: BuildParams, *, force: bool = False,
     basis = read_basis(_open(plan.metric_source / "similarity"), attrs["depth_shape"],
                        attrs["texture_shape"], params.wavelet)
     added = [s for s in attrs["sessions"] if s["frame_start"] >= plan.known_frames()]
-    y_new, unexplained = project_frames(corpus, basis, added, params.wavelet,
-                                        progress=progress, num_workers=num_workers)
+    kw = {"progress": progress, "num_workers": num_workers}
+    new_poses, track, ref = _kept_poses(plan, added, **kw)
+    stab = track_stabiliser(ref, track, params.pose) if ref is not None else None
+    y_new, unexplained = project_frames(corpus, basis, added, params.wavelet, stab=stab, **kw)
     drift = _drift(unexplained, basis.unexplained)
     threshold = params.incremental.drift_threshold
     if drift > threshold:
         return replace(plan, mode="full", reason=f"drift {drift:.3g} > threshold "
                        f"{threshold:g}: metric refit", metric=None, metric_source=None,
                        fingerprints=refit, drift=drift, unexplained_new=unexplained)
-    return replace(plan, projected=y_new, drift=drift, unexplained_new=unexplained)
+    return replace(plan, projected=y_new, new_poses=new_poses, drift=drift,
+                   unexplained_new=unexplained)
+
+
+def _kept_poses(plan: BuildPlan, added, **kw):
+    """Poses on a kept metric: the new sessions' (found on the kept reference), and the
+    whole corpus's track (the source version's poses for the frames it had)."""
+    ref, old = read_pose(_open(plan.metric_source / "pose"))
+    n_have = min(len(old), int(plan.attrs["n_frames"]))
+    n_new = int(plan.attrs["n_frames"]) - n_have
+    if plan.new_poses is not None:
+        new = plan.new_poses
+    elif not n_new:
+        new = identity_track(0)
+    elif ref is None:
+        new = identity_track(n_new)
+    else:
+        depth = zarr.open_array(f"{plan.corpus}/depth", mode="r")
+        new = estimate_poses(depth, ref, [s for s in plan.attrs["sessions"]
+                                          if s["frame_start"] >= n_have], plan.params.pose, **kw)
+    kept = PoseTrack(**{k: getattr(old, k)[:n_have] for k in
+                        ("rotation", "translation", "residual", "coverage", "valid")})
+    return new, concat_tracks(kept, new), ref
 
 
 # -- the stages ----------------------------------------------------------------------
@@ -377,16 +431,53 @@ def _run_stage(plan: BuildPlan, stage: str, report: BuildReport,
     return _open(plan.staging / stage)
 
 
-def build_similarity(plan: BuildPlan, report: BuildReport, **kw) -> zarr.Group:
-    """The ``similarity`` stage: fit the hierarchical PCA, or extend a kept metric's
-    projections by the frames it has not seen.  ``kw``: ``progress``, ``num_workers``."""
+def build_pose(plan: BuildPlan, report: BuildReport, **kw) -> zarr.Group:
+    """The ``pose`` stage: every frame's head pose (fit a reference, or keep the metric's
+    and add the new sessions' poses).  ``kw``: ``progress``, ``num_workers``."""
+    a, pp = plan.attrs, plan.params.pose
+
+    def compute(path: Path) -> str:
+        status = "built"
+        if plan.metric is not None:
+            _, track, ref = _kept_poses(plan, None, **kw)
+            status = "incremental" if plan.mode == "incremental" else "built"
+        elif pp.enabled:
+            depth = zarr.open_array(f"{plan.corpus}/depth", mode="r")
+            ref, track = fit_poses(depth, a["sessions"], pixel_mm(a), pp, **kw)
+        else:
+            ref, track = None, identity_track(int(a["n_frames"]))
+        summary = pose_summary(ref, track, a["sessions"])
+        if ref is None and pp.enabled:
+            summary["note"] = ("head stabilisation skipped: no rigid face region found in "
+                               "the frames; frames used as captured")
+        g = zarr.open_group(str(path), mode="w", zarr_format=3)
+        write_pose(g, ref, track, pp, summary)
+        return status
+
+    return _run_stage(plan, "pose", report, compute)
+
+
+def _stabiliser(plan: BuildPlan, pose: zarr.Group):
+    """The stabiliser and the frames with a pose, from a ``pose`` stage group."""
+    ref, track = read_pose(pose)
+    stab = track_stabiliser(ref, track, plan.params.pose) if ref is not None else None
+    return stab, track.valid
+
+
+def build_similarity(plan: BuildPlan, report: BuildReport, pose: zarr.Group,
+                     **kw) -> zarr.Group:
+    """The ``similarity`` stage on the frames stabilised by ``pose``: fit the hierarchical
+    PCA (on the frames with a pose), or extend a kept metric's projections by the frames
+    it has not seen.  ``kw``: ``progress``, ``num_workers``."""
     a, p = plan.attrs, plan.params
     stamp = {"drift": plan.drift, "unexplained_new": plan.unexplained_new,
              "reason": plan.reason}
 
     def compute(path: Path) -> str:
+        stab, valid = _stabiliser(plan, pose)
         if plan.metric is None:
-            res = fit_hierarchical_pca(plan.corpus, p.wavelet, p.pca, **kw)
+            res = fit_hierarchical_pca(plan.corpus, p.wavelet, p.pca, stab=stab,
+                                       fit_mask=valid, **kw)
             g = zarr.open_group(str(path), mode="w", zarr_format=3)
             write_similarity(g, res)
             g.attrs.update(stamp)
@@ -399,7 +490,8 @@ def build_similarity(plan: BuildPlan, report: BuildReport, **kw) -> zarr.Group:
             parts.append(plan.projected)
         elif added:
             basis = read_basis(src, a["depth_shape"], a["texture_shape"], p.wavelet)
-            parts.append(project_frames(plan.corpus, basis, added, p.wavelet, **kw)[0])
+            parts.append(project_frames(plan.corpus, basis, added, p.wavelet, stab=stab,
+                                        **kw)[0])
         vs.link_tree(plan.metric_source / "similarity", path, skip=("projections",))
         with no_consolidated_warning():
             g = zarr.open_group(str(path), mode="r+", use_consolidated=False)
@@ -465,8 +557,23 @@ def build_graph_stage(plan: BuildPlan, report: BuildReport, tr: zarr.Group,
     return _run_stage(plan, "graph", report, compute)
 
 
-def publish_version(plan: BuildPlan, report: BuildReport, sim: dict, tr: dict,
-                    gr: dict) -> str:
+def choose_selection(plan: BuildPlan, groups: dict) -> dict:
+    """The context weight of selection: the parameters' own, or the one leave-one-sentence-
+    out resynthesis on the staged stages finds best (:mod:`vss_core.evaluation.tuning`)."""
+    from .evaluation.tuning import tune_context_weight
+    from .synthesis.planning import Planner
+
+    sp = plan.params.selection
+    if sp.context_weight is not None:
+        return {"context_weight": float(sp.context_weight), "chosen": "given"}
+    planner = Planner.from_groups(plan.corpus, plan.attrs, groups["graph"],
+                                  groups["similarity"], groups["pose"])
+    res = tune_context_weight(planner, weights=sp.weights, k=sp.tune_sentences)
+    return res | {"chosen": "leave-one-sentence-out" if res["sentences"] else "default"}
+
+
+def publish_version(plan: BuildPlan, report: BuildReport, pose: dict, sim: dict, tr: dict,
+                    gr: dict, selection: dict) -> str:
     """Publish the staging folder as the next version, with the build's record."""
     vid = vs.next_id(plan.corpus)
     a = plan.attrs
@@ -481,43 +588,50 @@ def publish_version(plan: BuildPlan, report: BuildReport, sim: dict, tr: dict,
                   "unexplained": 1.0 - float(sim["explained"]),
                   "sigma": float(tr["sigma"]), "mean_distance": float(tr["mean_distance"]),
                   "params": plan.params.metric_dict()}
-    report.figures = _figures(a, sim, tr, gr, plan.drift)
+    report.figures = _figures(a, pose, sim, tr, gr, plan.drift) | {
+        "context_weight": selection["context_weight"]}
     record = {k: a[k] for k in vs.SNAPSHOT_KEYS} | {
         "vss_version_format": 1, "fingerprints": plan.fingerprints,
         "params": plan.params.to_dict(), "mode": plan.mode, "reason": plan.reason,
         "metric": metric, "drift": plan.drift, "unexplained_new": plan.unexplained_new,
-        "frames_added": report.frames_added, "parent": plan.current,
+        "frames_added": report.frames_added, "parent": plan.current, "selection": selection,
         "stages": dict(report.stages), "build_seconds": dict(report.seconds),
         "figures": report.figures}
     report.metric_from = metric["version"]
     return vs.publish(plan.corpus, record, vid)
 
 
-def _figures(attrs: dict, sim: dict, tr: dict, gr: dict, drift) -> dict:
-    return {"frames": attrs["n_frames"], "sessions": len(attrs["sessions"]),
+def _figures(attrs: dict, pose: dict, sim: dict, tr: dict, gr: dict, drift) -> dict:
+    summary = {k: v for k, v in pose.get("summary", {}).items() if k != "sessions"}
+    return {"frames": attrs["n_frames"], "sessions": len(attrs["sessions"]), "pose": summary,
             "graph": gr["counts"], "explained": sim["explained"],
             "n_components": sim["n_components"], "sigma": tr["sigma"], "drift": drift}
 
 
-def _pictures(corpus: Path, report: BuildReport, where: Path) -> tuple[dict, dict, dict]:
+def _pictures(corpus: Path, report: BuildReport, where: Path) -> tuple[dict, ...]:
     """Draw the build's pictures (unless unchanged and present); the stages' attributes."""
+    pose_g = _open(where / "pose")
     sim_attrs = dict(_open(where / "similarity").attrs)
     tr_g = _open(where / "transitions")
     gr_attrs = dict(_open(where / "graph").attrs)
     t0 = time.perf_counter()
     out_dir = report_dir(corpus)
-    report.pictures = [out_dir / "explained_variance.png", out_dir / "transitions.png"]
+    pics = {"variance": out_dir / "explained_variance.png",
+            "transitions": out_dir / "transitions.png", "pose": out_dir / "head_pose.png"}
+    report.pictures = list(pics.values())
+    snap = vs.version_attrs(corpus, report.version)
     if report.mode != "unchanged" or not all(p.exists() for p in report.pictures):
-        from .evaluation.pictures import explained_variance_png, transitions_png
+        from .evaluation.pictures import explained_variance_png, pose_png, transitions_png
 
         out_dir.mkdir(parents=True, exist_ok=True)
         explained_variance_png(sim_attrs, PCAParams.from_dict(sim_attrs["params"]["pca"]),
-                               report.pictures[0])
+                               pics["variance"])
         transitions_png(tr_g["thumbnail"][:], tr_g["thumbnail"].attrs["frames_per_pixel"],
-                        vs.version_attrs(corpus, report.version)["sessions"],
-                        report.pictures[1])
+                        snap["sessions"], pics["transitions"])
+        pose_png(pose_g["translation"][:], pose_g["rotation"][:], pose_g["valid"][:],
+                 snap["sessions"], dict(pose_g.attrs), float(snap["fps"]), pics["pose"])
     report.seconds["pictures"] = time.perf_counter() - t0
-    return sim_attrs, dict(tr_g.attrs), gr_attrs
+    return dict(pose_g.attrs), sim_attrs, dict(tr_g.attrs), gr_attrs
 
 
 def build(corpus, params: BuildParams | None = None, *, force: bool = False,
@@ -586,19 +700,23 @@ def build(corpus, params: BuildParams | None = None, *, force: bool = False,
             for entry in plan.staging.iterdir():  # leftovers that are not stages
                 if entry.name not in STAGES:
                     shutil.rmtree(entry) if entry.is_dir() else entry.unlink()
-            sim = build_similarity(plan, report, **kw)
-            if plan.projected is not None:  # the projection planning did is this stage's work
+            pose = build_pose(plan, report, **kw)
+            sim = build_similarity(plan, report, pose, **kw)
+            if plan.projected is not None:  # planning's pose + projection of the new frames
                 report.seconds["similarity"] += t_plan
             tr = build_transitions(plan, report, sim["projections"][:], **kw)
             gr = build_graph_stage(plan, report, tr, **kw)
+            t_sel = time.perf_counter()
+            selection = choose_selection(plan, {"graph": gr, "similarity": sim, "pose": pose})
+            report.seconds["selection"] = time.perf_counter() - t_sel
             report.mode, report.reason, report.drift = plan.mode, plan.reason, plan.drift
             report.seconds["total"] = time.perf_counter() - t_start
-            report.version = publish_version(plan, report, dict(sim.attrs), dict(tr.attrs),
-                                             dict(gr.attrs))
+            report.version = publish_version(plan, report, dict(pose.attrs), dict(sim.attrs),
+                                             dict(tr.attrs), dict(gr.attrs), selection)
             shutil.rmtree(corpus / vs.STAGING, ignore_errors=True)
             where = vs.version_path(corpus, report.version)
-        sim_attrs, tr_attrs, gr_attrs = _pictures(corpus, report, where)
+        pose_attrs, sim_attrs, tr_attrs, gr_attrs = _pictures(corpus, report, where)
     report.seconds["total"] = time.perf_counter() - t_start
-    report.report = build_markdown(report, sim_attrs, tr_attrs, gr_attrs)
+    report.report = build_markdown(report, pose_attrs, sim_attrs, tr_attrs, gr_attrs)
     (report_dir(corpus) / "build_report.md").write_text(report.report)
     return report

@@ -168,13 +168,20 @@ def build(
                               "instead of adding new sessions incrementally."),
     drift_threshold: float = typer.Option(2.0, help="Refit when the new frames' drift "
                                           "against the kept basis exceeds this."),
+    stabilise: bool = typer.Option(True, help="Remove the rigid head motion (head pose per "
+                                   "frame) before the metric; --no-stabilise uses the frames "
+                                   "as captured."),
+    context_weight: float = typer.Option(None, help="Weight of the phonetic-context target "
+                                         "cost in selection (default: chosen by "
+                                         "leave-one-sentence-out resynthesis)."),
     workers: int = typer.Option(None, help="Parallel threads (default: all CPUs)."),
     scheduler: str = typer.Option(None, help="Address of a dask.distributed scheduler "
                                   "(tcp://HOST:PORT) to run on instead of this machine."),
 ):
     """Build the similarity metric and the unit graph as a new corpus version.
 
-    Haar wavelets, 3x3x3 median on the finest level, hierarchical streaming PCA, the
+    Head pose per frame (the rigid motion is removed, so the metric compares mouths, not
+    head positions), Haar wavelets, 3x3x3 median on the finest level, hierarchical streaming PCA, the
     blockwise transition matrix, and the unit graph.  The version is published
     atomically (versions/<id>, pointer versions/CURRENT); readers keep the previous one
     until then, and a killed build resumes its finished stages on the next run.
@@ -185,10 +192,13 @@ def build(
     """
     from .build import build as run_build
     from .cluster import connect, describe
-    from .params import BuildParams, IncrementalParams, PCAParams
+    from .evaluation.report import pose_line
+    from .params import BuildParams, IncrementalParams, PCAParams, PoseParams, SelectionParams
 
     try:
-        params = BuildParams(pca=PCAParams(n_components=components, depth_weight=depth_weight,
+        params = BuildParams(pose=PoseParams(enabled=stabilise),
+                             selection=SelectionParams(context_weight=context_weight),
+                             pca=PCAParams(n_components=components, depth_weight=depth_weight,
                                            texture_weight=texture_weight,
                                            power_iterations=power_iterations),
                              incremental=IncrementalParams(drift_threshold=drift_threshold))
@@ -203,10 +213,13 @@ def build(
                f"added{drift}")
     for stage, what in rep.stages.items():
         typer.echo(f"{stage:12s} {what:11s} {rep.seconds[stage]:7.1f} s")
+    typer.echo(pose_line(rep.figures.get("pose", {})))
+    if "context_weight" in rep.figures:
+        typer.echo(f"selection: context weight {rep.figures['context_weight']:g}")
     typer.echo(f"basis: {rep.figures['n_components']} components explain "
                f"{100 * rep.figures['explained']:.1f} % of the weighted variance")
     c = rep.figures["graph"]
-    typer.echo(f"graph: {c['units']} units, {c['after_within_state']} edges after pruning "
+    typer.echo(f"graph: {c['units']} units, {c['after_self']} edges after pruning "
                f"(of {c['ordered_pairs']} ordered pairs)")
     typer.echo("pictures: " + ", ".join(str(p) for p in rep.pictures))
 
@@ -258,19 +271,29 @@ def synthesize(
     audio: Path = typer.Option(None, help="WAV to mux into the preview (the corpus's "
                                "sample rate; at least as long as the phones)."),
     phone_set: str = typer.Option("arpabet", help="Spelling of --phones: arpabet or ipa."),
-    method: str = typer.Option("viterbi", help="Unit selection: viterbi, greedy or random."),
+    method: str = typer.Option("viterbi", help="Unit selection: viterbi (joins + phonetic "
+                               "context), paper (the paper's transition-only Viterbi), greedy "
+                               "(longest-match tiles) or random."),
     version: str = typer.Option(None, help="Corpus version (default: the current one)."),
     seed: int = typer.Option(0, help="Seed of the head motion (and of --method random)."),
-    head_motion: float = typer.Option(3.0, help="Largest head rotation, degrees (0: none)."),
+    head_motion: float = typer.Option(3.0, help="Largest head rotation of --head-pose noise, "
+                                      "degrees."),
+    head_pose: str = typer.Option("noise", help="Head motion of the preview: noise (the "
+                                  "paper's small random rotations), captured (a smooth head "
+                                  "track of the capture) or none."),
+    stabilise: bool = typer.Option(True, help="Play the frames with the captured head motion "
+                                   "removed (--no-stabilise: as captured; joins then show the "
+                                   "capture's head jumping)."),
     overwrite: bool = typer.Option(False, help="Replace an existing output folder."),
     frames: bool = typer.Option(True, help="Write frames/<n>.exr."),
     preview: bool = typer.Option(True, help="Render preview.mp4 and contact_sheet.png."),
 ):
     """Synthesise a talking face for a phone sequence (or text) from a built corpus.
 
-    Writes frames/<n>.exr (depth Z + RGB of each played-back frame), manifest.csv
-    (which captured frame every output frame shows), preview.mp4 (3D render with head
-    motion and the audio) and contact_sheet.png."""
+    Writes frames/<n>.exr (depth Z + RGB of each played-back frame, head-stabilised),
+    manifest.csv (which captured frame every output frame shows), preview.mp4 (3D render
+    with a head motion of its own and the audio), contact_sheet.png and synthesis.json
+    (what was chosen, what the frames hold and which head motion the preview has)."""
     from .params import RenderParams
     from .synthesis.output import synthesize as run_synthesize
     from .synthesis.targets import prepare_target
@@ -282,6 +305,7 @@ def synthesize(
                    f"corpus version {version}")
         res = run_synthesize(corpus, target, out, audio=audio, method=method, version=version,
                              render=RenderParams(head_motion_deg=head_motion), seed=seed,
+                             stabilise=stabilise, head_pose=head_pose,
                              overwrite=overwrite, frames=frames, preview=preview,
                              progress=_progress())
     except (VSSError, ValueError) as err:
@@ -307,18 +331,27 @@ def evaluate(
     version: str = typer.Option(None, help="Corpus version (default: the current one)."),
     min_pause: float = typer.Option(0.25, help="Shortest silence (s) between sentences."),
     seed: int = typer.Option(0, help="Seed of the random baseline."),
+    random_seeds: int = typer.Option(3, help="Repetitions of the random baseline, averaged."),
+    methods: str = typer.Option("viterbi,paper,greedy,random", help="Comma-separated "
+                                "selection methods to compare."),
 ):
-    """Leave-one-sentence-out resynthesis: Viterbi vs greedy tiles vs random units.
+    """Leave-one-sentence-out resynthesis: context Viterbi vs the paper's Viterbi vs greedy
+    tiles vs random units, scored as a viewer sees them.
 
     Each of K captured sentences is synthesised from the rest of the corpus with its own
-    phone timings and compared frame by frame with the capture (similarity-space error,
-    mouth texture RMSE, depth RMSE, joins per second, mean join cost)."""
+    phone timings and compared frame by frame with the capture: the true mouth state on
+    the synthetic rig (its ground_truth.csv) as a ratio to random selection, the mouth
+    region's texture and depth error in head-stabilised frames, the head jump at joins
+    (mm and preview pixels, beside the capture's own frame-to-frame head motion), joins
+    per second and their cost."""
     from .evaluation.evaluate import evaluate as run_evaluate
     from .evaluation.evaluate import markdown
 
     try:
         res = run_evaluate(corpus, k=k, out=out, version=version, min_pause_s=min_pause,
-                           seed=seed, progress=_progress())
+                           seed=seed, random_seeds=random_seeds,
+                           methods=tuple(m.strip() for m in methods.split(",") if m.strip()),
+                           progress=_progress())
     except (VSSError, ValueError) as err:
         _fail(err)
     typer.echo(markdown(res))
@@ -382,7 +415,8 @@ def demo(
                              progress=show)
         typer.echo(f"      {res.n_frames} frames ({res.duration:.2f} s) in "
                    f"{res.seconds['total']:.1f} s")
-        typer.echo("[6/6] leave-one-sentence-out evaluation: viterbi vs greedy vs random")
+        typer.echo("[6/6] leave-one-sentence-out evaluation: viterbi vs paper vs greedy vs "
+                   "random")
         ev = run_evaluate(corpus, k=8, out=eval_out, progress=show)
         typer.echo(markdown(ev))
     except (VSSError, FileExistsError) as err:

@@ -10,7 +10,7 @@ import math
 from dataclasses import asdict, dataclass, field, fields, replace
 
 __all__ = ["Params", "IngestParams", "WaveletParams", "PCAParams", "TransitionParams", "GraphParams",
-           "IncrementalParams", "BuildParams", "RenderParams", "check_bounded"]
+           "IncrementalParams", "PoseParams", "SelectionParams", "BuildParams", "RenderParams", "check_bounded"]
 
 _CODECS = ("zstd", "blosc-lz4", "none")
 
@@ -131,6 +131,57 @@ class WaveletParams(Params):
 
 
 @dataclass(frozen=True)
+class PoseParams(Params):
+    """Rigid head stabilisation (:mod:`vss_core.similarity.pose`).
+
+    Attributes
+    ----------
+    enabled : bool
+        Estimate every frame's head pose and compute the metric (and play back) on
+        frames stabilised to the reference pose.  Off: frames are used as captured.
+    reference_frames : int
+        Frames sampled evenly over the corpus to make the reference surface and find
+        the rigid region.
+    rigid_spread : float
+        A face pixel is rigid when the aligned sample's depth varies there at most this
+        many times as much as at the quietest face pixels (about the sensor noise).
+    points : int
+        Rigid-region points per frame the fit uses (evenly subsampled).
+    iterations : int
+        Gauss--Newton steps per frame (at most; most frames converge in a few).
+    min_coverage : float
+        A frame needs at least this fraction of the rigid points (seen and inside the
+        reference) to get a pose of its own.
+    max_residual_mm : float
+        A frame whose fit leaves a larger robust RMS residual has no pose of its own.
+    min_shift_px : float
+        A frame whose stabilisation would move no point of the face's bounding box by
+        this many depth pixels is used exactly as captured.
+    """
+
+    enabled: bool = True
+    reference_frames: int = 96
+    rigid_spread: float = 2.0
+    points: int = 3000
+    iterations: int = 12
+    min_coverage: float = 0.5
+    max_residual_mm: float = 2.0
+    min_shift_px: float = 0.05
+
+    def __post_init__(self):
+        if not isinstance(self.enabled, bool):
+            raise ValueError(f"PoseParams.enabled is {self.enabled!r}; expected true or false")
+        for name, lo in (("reference_frames", 3), ("points", 12), ("iterations", 1)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                raise ValueError(f"PoseParams.{name} is {v!r}; expected an integer >= {lo}")
+        limits = {"rigid_spread": (1.0, 100.0, True), "min_coverage": (0.0, 1.0, True),
+                  "max_residual_mm": (0.0, 1000.0, False), "min_shift_px": (0.0, 10.0, True)}
+        for name, val in check_bounded("PoseParams", limits, self).items():
+            object.__setattr__(self, name, val)
+
+
+@dataclass(frozen=True)
 class PCAParams(Params):
     """Hierarchical streaming PCA and the global choice of the similarity basis.
 
@@ -225,15 +276,23 @@ class GraphParams(Params):
         Prune edges between classes that never follow each other in English, as
         observed in the CMU dictionary (within words, and any word-final class
         before any word-initial class); silence may precede or follow anything.
-    within_state : bool
-        Prune edges between two units of the same class (except playing on).
+    within_class_weight : float
+        Factor (0..1] on the probability of an edge between two different units of
+        the same class (1: no penalty).  Such joins are needed wherever the target
+        has two phones of one class in a row ("this sip", "hot dog"); a unit is never
+        joined to itself.
+    continuation_frames : int
+        Between two units of one session that do not follow each other, a stitch
+        ``a -> b`` with ``|b - (a + 1)| <=`` this many frames is not allowed: it would
+        play the capture on through the units in between as if it were a join.
     block_units : int
         Units whose rows of the transition matrix are read per task.
     """
 
     min_prob: float = 0.1
     phonotactic: bool = True
-    within_state: bool = True
+    within_class_weight: float = 1.0
+    continuation_frames: int = 2
     block_units: int = 64
 
     def __post_init__(self):
@@ -241,6 +300,54 @@ class GraphParams(Params):
             raise ValueError(f"min_prob is {self.min_prob!r}; expected 0 <= min_prob < 1")
         if not isinstance(self.block_units, int) or self.block_units < 1:
             raise ValueError(f"block_units is {self.block_units!r}; expected an integer >= 1")
+        v = self.within_class_weight
+        if isinstance(v, bool) or not isinstance(v, int | float) or not 0.0 < v <= 1.0:
+            raise ValueError(f"GraphParams.within_class_weight is {v!r}; expected 0 < w <= 1")
+        object.__setattr__(self, "within_class_weight", float(v))
+        v = self.continuation_frames
+        if isinstance(v, bool) or not isinstance(v, int) or v < -1:
+            raise ValueError(f"GraphParams.continuation_frames is {v!r}; expected an integer "
+                             ">= -1 (-1: no masking)")
+
+
+@dataclass(frozen=True)
+class SelectionParams(Params):
+    """Context-aware unit selection (:mod:`vss_core.graph.context`).
+
+    Attributes
+    ----------
+    context_weight : float or None
+        Weight of the context target cost against the join cost ``-ln P``.  None: the
+        build chooses it by leave-one-sentence-out resynthesis over ``weights``
+        (:mod:`vss_core.evaluation.tuning`).
+    weights : tuple of float
+        The grid the build tries.
+    tune_sentences : int
+        Captured sentences the choice resynthesises (at most).
+    """
+
+    context_weight: float | None = None
+    weights: tuple = (0.0, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
+    tune_sentences: int = 40
+
+    def __post_init__(self):
+        w = self.context_weight
+        if w is not None and (isinstance(w, bool) or not isinstance(w, int | float)
+                              or not math.isfinite(w) or w < 0):
+            raise ValueError(f"SelectionParams.context_weight is {w!r}; expected None or a "
+                             "number >= 0")
+        try:
+            ws = tuple(float(x) for x in self.weights)
+        except (TypeError, ValueError):
+            ws = ()
+        if not ws or any(not math.isfinite(x) or x < 0 for x in ws):
+            raise ValueError(f"SelectionParams.weights is {self.weights!r}; expected numbers "
+                             ">= 0")
+        object.__setattr__(self, "weights", ws)
+        v = self.tune_sentences
+        if isinstance(v, bool) or not isinstance(v, int) or v < 2:
+            raise ValueError(f"SelectionParams.tune_sentences is {v!r}; expected an integer "
+                             ">= 2")
 
 
 @dataclass(frozen=True)
@@ -276,22 +383,27 @@ class IncrementalParams(Params):
 class BuildParams:
     """All parameters of ``vss build`` (similarity, transitions, graph, incremental)."""
 
+    pose: PoseParams = field(default_factory=PoseParams)
     wavelet: WaveletParams = field(default_factory=WaveletParams)
     pca: PCAParams = field(default_factory=PCAParams)
     transitions: TransitionParams = field(default_factory=TransitionParams)
     graph: GraphParams = field(default_factory=GraphParams)
+    selection: SelectionParams = field(default_factory=SelectionParams)
     incremental: IncrementalParams = field(default_factory=IncrementalParams)
 
     def to_dict(self) -> dict:
-        return {"wavelet": self.wavelet.to_dict(), "pca": self.pca.to_dict(),
+        return {"pose": self.pose.to_dict(), "wavelet": self.wavelet.to_dict(),
+                "pca": self.pca.to_dict(),
                 "transitions": self.transitions.to_dict(), "graph": self.graph.to_dict(),
-                "incremental": self.incremental.to_dict()}
+                "selection": self.selection.to_dict(), "incremental": self.incremental.to_dict()}
 
     @classmethod
     def from_dict(cls, d: dict) -> BuildParams:
         """Inverse of :meth:`to_dict` (missing parts take their defaults)."""
-        parts = {"wavelet": WaveletParams, "pca": PCAParams, "transitions": TransitionParams,
-                 "graph": GraphParams, "incremental": IncrementalParams}
+        parts = {"pose": PoseParams, "wavelet": WaveletParams, "pca": PCAParams,
+                 "transitions": TransitionParams,
+                 "graph": GraphParams, "selection": SelectionParams,
+                 "incremental": IncrementalParams}
         unknown = set(d) - set(parts)
         if unknown:
             raise ValueError(f"BuildParams: unknown part(s) {sorted(unknown)}; expected "
@@ -299,13 +411,16 @@ class BuildParams:
         return cls(**{k: parts[k].from_dict(v) for k, v in d.items()})
 
     def metric_dict(self) -> dict:
-        """The parameters that define the metric (basis and sigma)."""
-        return {"wavelet": self.wavelet.to_dict(), "pca": self.pca.to_dict(),
-                "sigma_scale": self.transitions.sigma_scale}
+        """The parameters that define the metric (pose reference, basis and sigma)."""
+        return {"pose": self.pose.to_dict(), "wavelet": self.wavelet.to_dict(),
+                "pca": self.pca.to_dict(), "sigma_scale": self.transitions.sigma_scale}
 
     def with_metric(self, metric_params: dict) -> BuildParams:
-        """These parameters with the metric's (wavelet, PCA, sigma scale) replaced."""
-        return replace(self, wavelet=WaveletParams.from_dict(metric_params["wavelet"]),
+        """These parameters with the metric's (pose, wavelet, PCA, sigma scale) replaced."""
+        pose = PoseParams.from_dict(metric_params["pose"]) if "pose" in metric_params \
+            else PoseParams(enabled=False)  # a metric made before stabilisation existed
+        return replace(self, pose=pose,
+                       wavelet=WaveletParams.from_dict(metric_params["wavelet"]),
                        pca=PCAParams.from_dict(metric_params["pca"]),
                        transitions=replace(self.transitions,
                                            sigma_scale=metric_params["sigma_scale"]))

@@ -26,6 +26,7 @@ __all__ = [
     "write_textgrid",
     "write_htk_lab",
     "HTK_UNITS_PER_SECOND",
+    "fill_gaps",
 ]
 
 HTK_UNITS_PER_SECOND = 10_000_000  # HTK label times are in 100 ns units
@@ -112,6 +113,42 @@ class PhoneIntervals:
         phones = np.asarray(self.phone, dtype=object)
         out[inside] = phones[idx[inside]]
         return out
+
+
+def fill_gaps(start, end, phone, t0: float, t1: float | None, min_gap: float):
+    """Sorted intervals with their gaps made explicit silence.
+
+    Parameters
+    ----------
+    start, end : (N,) float
+        Sorted, non-overlapping intervals (seconds).
+    phone : (N,) str
+    t0, t1 : float
+        The span the intervals should cover (``t1`` None: up to the last end).
+    min_gap : float
+        Gaps shorter than this (seconds) are left alone (rounding of label times).
+
+    Returns
+    -------
+    start, end : (M,) float64
+    phone : (M,) object array of str
+    row : (M,) int64
+        The input row of each interval, -1 for a silence that filled a gap.
+    """
+    out = []
+    prev = float(t0)
+    for i, (a, b, ph) in enumerate(zip(start, end, phone)):
+        if float(a) - prev >= min_gap:
+            out.append((prev, float(a), SILENCE, -1))
+        out.append((float(a), float(b), str(ph), i))
+        prev = max(prev, float(b))
+    if t1 is not None and float(t1) - prev >= min_gap:
+        out.append((prev, float(t1), SILENCE, -1))
+    if not out:
+        return (np.zeros(0), np.zeros(0), np.zeros(0, dtype=object), np.zeros(0, np.int64))
+    a, b, ph, row = zip(*out)
+    return (np.asarray(a, np.float64), np.asarray(b, np.float64), np.asarray(ph, dtype=object),
+            np.asarray(row, np.int64))
 
 
 def _validated(rows, source: str, phone_set: str, *, session: str = "") -> PhoneIntervals:

@@ -2,7 +2,8 @@
 
 A session is a folder::
 
-    <session>/session.json      {"fps": 25, "speaker": "...", "phone_set": "arpabet"}
+    <session>/session.json      {"fps": 25, "speaker": "...", "phone_set": "arpabet",
+                                 "pixel_mm": 1.0}
     <session>/depth/<n>.exr     channel Z, millimetres, NaN = no surface
     <session>/texture/<n>.exr   channels R, G, B
     <session>/phones.TextGrid   or phones.lab
@@ -30,9 +31,18 @@ from .exr import exr_size, read_depth, read_texture
 from .labels import PhoneIntervals, read_labels
 from .phones import PHONE_SETS
 
-__all__ = ["CaptureSession", "open_session", "discover_sessions", "LABEL_FILES"]
+__all__ = ["CaptureSession", "open_session", "discover_sessions", "LABEL_FILES",
+           "DEFAULT_PIXEL_MM", "parse_pixel_mm"]
 
 LABEL_FILES = ("phones.TextGrid", "phones.lab")
+DEFAULT_PIXEL_MM = (1.0, 1.0)
+"""Capture geometry when ``session.json`` gives none: 1 mm per depth pixel (rows, cols).
+
+The depth map is a height field seen along the optical axis (orthographic): depth pixel
+``(r, c)`` is the point ``x = (c + 0.5 - W / 2) * pixel_mm[1]``, ``y = (r + 0.5 - H / 2) *
+pixel_mm[0]`` mm from the optical axis (x right, y down), at depth ``z`` mm; the texture
+covers the same field at its own resolution.  Head stabilisation and the 3D renderer
+use this geometry; a 200 x 200 depth map at the default covers 200 x 200 mm."""
 _FRAME_RE = re.compile(r"^(\d+)\.exr$", re.IGNORECASE)
 
 
@@ -55,6 +65,11 @@ class CaptureSession:
     labels_path : Path
     audio : dict or None
         ``{"path", "rate", "duration"}`` of ``audio.wav`` when present.
+    pixel_mm : (float, float)
+        Depth pixel pitch (rows, cols) in mm (:data:`DEFAULT_PIXEL_MM` when
+        ``session.json`` gives no ``pixel_mm``).
+    pixel_mm_default : bool
+        Whether ``pixel_mm`` is the default.
     meta : dict
         The whole ``session.json``.
     fingerprint : str
@@ -73,7 +88,9 @@ class CaptureSession:
     intervals: PhoneIntervals
     labels_path: Path
     audio: dict | None
-    meta: dict = field(repr=False)
+    pixel_mm: tuple[float, float] = DEFAULT_PIXEL_MM
+    pixel_mm_default: bool = True
+    meta: dict = field(repr=False, default_factory=dict)
     fingerprint: str = ""
 
     @property
@@ -113,6 +130,8 @@ class CaptureSession:
             "n_frames": self.n_frames,
             "labels": self.labels_path.name,
             "audio": self.audio,
+            "pixel_mm": list(self.pixel_mm),
+            "pixel_mm_default": self.pixel_mm_default,
             "fingerprint": self.fingerprint,
         }
 
@@ -143,7 +162,27 @@ def _read_meta(path: Path, name: str) -> dict:
     if phone_set not in PHONE_SETS:
         raise _err(name, f"{meta_path}: phone_set is {phone_set!r}; expected one of "
                    f"{list(PHONE_SETS)}", meta_path)
+    if "pixel_mm" in meta:
+        parse_pixel_mm(meta["pixel_mm"], where=f"session {name!r}: {meta_path}")
     return meta
+
+
+def parse_pixel_mm(value, *, where: str = "") -> tuple[float, float]:
+    """A pixel pitch as (rows, cols) mm: one positive number or two.
+
+    Raises
+    ------
+    CaptureFormatError
+        Anything else (naming ``where`` and the value).
+    """
+    vals = value if isinstance(value, list | tuple) else [value]
+    ok = len(vals) in (1, 2) and all(
+        not isinstance(v, bool) and isinstance(v, int | float) and math.isfinite(v) and v > 0
+        for v in vals)
+    if not ok:
+        raise CaptureFormatError(f"{where}: pixel_mm is {value!r}; expected the depth pixel "
+                                 "pitch in mm, one positive number or [rows, cols]")
+    return (float(vals[0]), float(vals[-1]))
 
 
 def _frame_files(folder: Path, name: str, kind: str) -> dict[int, Path]:
@@ -274,6 +313,8 @@ def open_session(path, *, depth_shape=None, texture_shape=None) -> CaptureSessio
         intervals=intervals,
         labels_path=labels_path,
         audio=_audio_info(path, name),
+        pixel_mm=parse_pixel_mm(meta["pixel_mm"]) if "pixel_mm" in meta else DEFAULT_PIXEL_MM,
+        pixel_mm_default="pixel_mm" not in meta,
         meta=meta,
         fingerprint=_fingerprint(path, labels_path, depth_files + texture_files),
     )

@@ -108,7 +108,7 @@ def ingest_session(tx: CorpusTransaction, session, *,
         Local decode threads.
     """
     tx.check_compatible(session.fps, session.depth_shape, session.texture_shape,
-                        session=session.name)
+                        session=session.name, pitch=getattr(session, "pixel_mm", None))
     n = session.n_frames
     iv = session.intervals
     f0, i0 = tx.grow(n, len(iv))
@@ -198,8 +198,12 @@ def ingest(captures, corpus, params=None, *,
                     report.skipped.append(name)
                 continue
             session = open_session(folder, **shapes)
+            if session.pixel_mm_default:
+                log.warning("session %r: session.json gives no pixel_mm; using the default "
+                            "%s mm per depth pixel (rows, cols)", name, list(session.pixel_mm))
             create = {"fps": session.fps, "depth_shape": session.depth_shape,
-                      "texture_shape": session.texture_shape, "params": params}
+                      "texture_shape": session.texture_shape, "params": params,
+                      "pixel_mm": session.pixel_mm}
             try:
                 with CorpusTransaction(corpus, create=create) as tx:
                     if any(s["name"] == name for s in tx.attrs.get("sessions", [])):

@@ -50,6 +50,7 @@ __all__ = [
     "is_corpus",
     "no_consolidated_warning",
     "report_dir",
+    "pixel_mm",
 ]
 
 CORPUS_FORMAT = 1
@@ -188,7 +189,16 @@ def _codecs(params: IngestParams):
     return ()
 
 
-def _create(path: Path, fps: float, depth_shape, texture_shape, params: IngestParams):
+def pixel_mm(attrs: dict) -> tuple[float, float]:
+    """Depth pixel pitch (rows, cols) in mm of a corpus (or version) from its attributes;
+    corpora made before the pitch was recorded have the session format's default."""
+    from ..capture.session import DEFAULT_PIXEL_MM
+
+    return tuple(float(v) for v in attrs.get("pixel_mm", DEFAULT_PIXEL_MM))
+
+
+def _create(path: Path, fps: float, depth_shape, texture_shape, params: IngestParams,
+            pitch=None):
     g = zarr.open_group(str(path), mode="a", zarr_format=3)
     c = params.frames_per_chunk
     coords = " ".join(FRAME_COORDS)
@@ -221,6 +231,7 @@ def _create(path: Path, fps: float, depth_shape, texture_shape, params: IngestPa
         "depth_shape": list(depth_shape),
         "texture_shape": list(texture_shape),
         "ingest_params": params.to_dict(),
+        "pixel_mm": [float(v) for v in (pitch or pixel_mm({}))],
         "n_frames": 0,
         "n_intervals": 0,
         "sessions": [],
@@ -374,7 +385,7 @@ class CorpusTransaction:
             if self.created:
                 c = self._create
                 self.group = _create(self.path, c["fps"], c["depth_shape"],
-                                     c["texture_shape"], c["params"])
+                                     c["texture_shape"], c["params"], c.get("pixel_mm"))
                 self.attrs = dict(self.group.attrs)
         except BaseException:
             self._unlock()
@@ -393,9 +404,15 @@ class CorpusTransaction:
         return False
 
     # -- writing --------------------------------------------------------------
-    def check_compatible(self, fps: float, depth_shape, texture_shape, *, session: str):
-        """Raise :class:`CorpusMismatchError` if a session cannot join this corpus."""
+    def check_compatible(self, fps: float, depth_shape, texture_shape, *, session: str,
+                         pitch=None):
+        """Raise :class:`CorpusMismatchError` if a session cannot join this corpus
+        (another fps, frame size or pixel pitch)."""
         a = self.attrs
+        if pitch is not None and any(abs(x - y) > 1e-9 for x, y in
+                                     zip(pixel_mm(a), pitch)):
+            raise CorpusMismatchError(f"session {session!r}: pixel_mm {list(pitch)} differs "
+                                      f"from the corpus's {list(pixel_mm(a))} ({self.path})")
         if abs(a["fps"] - fps) > 1e-9:
             raise CorpusMismatchError(f"session {session!r}: fps {fps:g} differs from the "
                                       f"corpus's {a['fps']:g} fps ({self.path})")

@@ -4,7 +4,8 @@ Layout inside a corpus folder::
 
     versions/CURRENT              id of the current version (one line; replaced atomically)
     versions/v0001/               a version: a zarr group whose attributes are the snapshot
-    versions/v0001/similarity     its stages, each a consolidated zarr group
+    versions/v0001/pose           its stages, each a consolidated zarr group
+    versions/v0001/similarity
     versions/v0001/transitions
     versions/v0001/graph
     .vss-build/next/              the version being built (same layout); survives a kill
@@ -48,7 +49,7 @@ from .store import consolidate, no_consolidated_warning, read_corpus_attrs
 __all__ = ["STAGES", "KEEP", "current_version", "list_versions", "version_path",
            "version_attrs", "open_stage"]
 
-STAGES = ("similarity", "transitions", "graph")
+STAGES = ("pose", "similarity", "transitions", "graph")
 KEEP = 2  #: versions kept after a publish (the current one always among them)
 VERSIONS = "versions"
 POINTER = "CURRENT"

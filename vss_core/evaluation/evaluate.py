@@ -1,26 +1,32 @@
-"""``vss evaluate``: leave-one-sentence-out resynthesis, Viterbi against the baselines.
+"""``vss evaluate``: leave-one-sentence-out resynthesis, scored as a viewer sees it.
 
-For K captured sentences (runs of speech between pauses of at least
-``min_pause_s``, with the pauses around them), each is synthesised from the rest of
-the corpus -- every unit that overlaps the sentence's frames is excluded -- with its
-own phone timings, by each method (Viterbi, greedy tile matching, random units), and
+For K captured sentences (runs of speech between pauses of at least ``min_pause_s``,
+with the pauses around them), each is synthesised from the rest of the corpus -- every
+unit that overlaps the sentence's frames is excluded -- with its own phone timings, by
+each method (:data:`~vss_core.synthesis.planning.METHODS`: context Viterbi, the paper's
+transition-only Viterbi, greedy tile matching, random units of the right class), and
 compared frame by frame with what was captured:
 
-* ``pca_error``: mean distance between the synthesised and the captured frame in the
-  similarity space (the build's weighted PCA coordinates), also relative to the
-  corpus's mean pairwise distance (``pca_error_rel``);
-* ``mouth_rmse``: texture RMSE (linear RGB, 0..1) in the mouth region -- the box
-  around the texture pixels whose mean differs most between open vowels and lip
-  closures (:func:`mouth_box`: found from the data, so it works on any speaker; the
-  box is reported);
-* ``depth_rmse``: depth RMSE in mm over the pixels with a surface in both frames;
-* ``joins_per_s``: unit joins (consecutive units that are not the capture's own
-  continuation) per second of output;
-* ``join_cost``: mean ``-ln P`` of those joins (the best-stitch probability the graph
-  holds; the quantity Viterbi minimises the sum of).
+* ``true_mouth`` (the headline, on the synthetic rig): the error of the *true* mouth
+  state (opening, width, protrusion, closure from the rig's ``ground_truth.csv``, each
+  in units of its spread over the corpus) of the played frames against the left-out
+  sentence's own, and ``true_mouth_ratio``: that error over random selection's;
+* ``mouth_texture`` / ``mouth_depth``: texture RMSE (linear RGB) and depth RMSE (mm)
+  in the mouth region of the head-stabilised frames -- the box where open vowels and
+  lip closures differ most (:func:`mouth_box`, found from the data) -- on any corpus;
+* ``head_jump_mm``: at every join, how far the head moves between the two output
+  frames (the rigid region registered from one onto the other,
+  :func:`vss_core.similarity.pose.rigid_jump_mm`), on the frames as played (head
+  stabilised); ``head_jump_px`` the same in pixels of the 480-pixel preview at the
+  face's depth; ``head_jump_captured_mm`` what the joins would show with the frames
+  played as captured (the difference of their captured head poses);
+* ``joins_per_s`` and ``join_cost`` (mean ``-ln P`` of the joins);
+* ``pca_error_rel``: distance to the captured frame in the similarity space over the
+  mean pairwise distance (the metric's own space: secondary).
 
-Results go to ``evaluation.md`` (a Markdown table), ``evaluation.json`` and
-``evaluation.png`` (the mouth box, and the per-frame error of one sentence over time).
+The capture's own frame-to-frame head motion (median, mm and preview px) is reported
+beside the head jumps.  Random selection is averaged over ``random_seeds`` seeds.
+Results go to ``evaluation.md``, ``evaluation.json`` and ``evaluation.png``.
 """
 
 from __future__ import annotations
@@ -29,91 +35,33 @@ import json
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..capture.labels import PhoneIntervals
-from ..capture.phones import SILENCE
-from ..corpus.frames import FrameFetcher
 from ..corpus.store import report_dir
 from ..corpus.versions import open_stage
 from ..errors import CorpusError
+from ..params import RenderParams
 from ..progress import Progress
+from ..similarity.pose import rigid_displacement, rigid_jump_mm
 from ..synthesis.planning import METHODS, Planner
+from ..synthesis.playback import PlaybackFrames
+from .sentences import Sentence, find_sentences, read_intervals, sentence_target, spread_pick
+from .truth import load_ground_truth
 
-__all__ = ["Sentence", "find_sentences", "mouth_box", "evaluate", "METRICS"]
+__all__ = ["mouth_box", "evaluate", "markdown", "METRICS", "preview_px_per_mm"]
 
-METRICS = ("pca_error", "pca_error_rel", "mouth_rmse", "depth_rmse", "joins_per_s",
-           "join_cost")
-
-
-@dataclass(frozen=True)
-class Sentence:
-    """A captured sentence: interval rows ``i0 .. i1`` (inclusive, with the pauses
-    around it) of session ``session`` (index), frames ``frame0 ..`` (corpus)."""
-
-    session: int
-    name: str
-    i0: int
-    i1: int
-    start: float
-    end: float
-    frame0: int
-    n_frames: int
+METRICS = ("true_mouth", "true_mouth_ratio", "mouth_texture", "mouth_texture_ratio",
+           "mouth_depth", "head_jump_mm", "head_jump_px", "head_jump_captured_mm",
+           "joins_per_s", "join_cost", "pca_error_rel")
 
 
-def _intervals(corpus, n: int):
-    import zarr
-
-    from ..corpus.store import no_consolidated_warning
-
-    with no_consolidated_warning():
-        root = zarr.open_group(str(corpus), mode="r", use_consolidated=False)
-        return (np.asarray(root["interval_session"][:n], dtype=object),
-                root["interval_start"][:n], root["interval_end"][:n],
-                np.asarray(root["interval_phone"][:n], dtype=object))
-
-
-def find_sentences(snapshot: dict, intervals, min_pause_s: float = 0.25) -> list[Sentence]:
-    """Split every session at its pauses (silences of at least ``min_pause_s``).
-
-    Parameters
-    ----------
-    snapshot : dict
-        Version attributes (``sessions``, ``fps``).
-    intervals : tuple
-        ``(session, start, end, phone)`` arrays of the interval table.
-    min_pause_s : float
-
-    Returns
-    -------
-    list of Sentence
-        Each with its bounding pauses (or the session's ends).
-    """
-    sess, start, end, phone = intervals
-    fps = float(snapshot["fps"])
-    out = []
-    for k, s in enumerate(snapshot["sessions"]):
-        rows = np.flatnonzero(sess == s["name"])
-        if not len(rows):
-            continue
-        pause = [(phone[r] == SILENCE and end[r] - start[r] >= min_pause_s) for r in rows]
-        cuts = [j for j, p in enumerate(pause) if p]
-        bounds = ([0] if not cuts or cuts[0] != 0 else []) + cuts + \
-                 ([len(rows) - 1] if not cuts or cuts[-1] != len(rows) - 1 else [])
-        for a, b in zip(bounds, bounds[1:]):
-            if b - a < 2:
-                continue
-            i0, i1 = int(rows[a]), int(rows[b])
-            t0, t1 = float(start[i0]), float(end[i1])
-            f0 = int(round(t0 * fps))
-            nf = min(int(round((t1 - t0) * fps)), int(s["n_frames"]) - f0)
-            if nf > 2:
-                out.append(Sentence(k, s["name"], i0, i1, t0, t1,
-                                    int(s["frame_start"]) + f0, nf))
-    return out
+def preview_px_per_mm(depth_mm: float, render: RenderParams | None = None) -> float:
+    """Preview pixels per mm of lateral motion at ``depth_mm`` from the camera."""
+    r = render or RenderParams()
+    return (r.height / 2) / ((depth_mm + r.camera_offset_mm) * math.tan(math.radians(r.fov_deg)
+                                                                        / 2))
 
 
 def mouth_box(fetch, units, max_frames: int = 150, level: float = 0.3) -> tuple:
@@ -121,12 +69,13 @@ def mouth_box(fetch, units, max_frames: int = 150, level: float = 0.3) -> tuple:
     whose mean luminance differs most between open vowels and lip closures.
 
     Frames at the centres of units of viseme ``open`` and of viseme ``bilabial`` are
-    averaged (up to ``max_frames`` each, evenly spread); head motion averages out,
-    the jaw and lips do not.
+    averaged (up to ``max_frames`` each, evenly spread); head motion averages out (and
+    is removed first when ``fetch`` stabilises), the jaw and lips do not.
 
     Parameters
     ----------
-    fetch : FrameFetcher
+    fetch : callable
+        Corpus frame -> (depth, texture), e.g. :class:`PlaybackFrames`.
     units : UnitTable
     max_frames : int
     level : float
@@ -142,6 +91,8 @@ def mouth_box(fetch, units, max_frames: int = 150, level: float = 0.3) -> tuple:
     CorpusError
         The corpus has no open-vowel or no bilabial units.
     """
+    from scipy.ndimage import uniform_filter
+
     from ..capture.phones import inventory
 
     inv = inventory()
@@ -155,11 +106,9 @@ def mouth_box(fetch, units, max_frames: int = 150, level: float = 0.3) -> tuple:
                                  .round().astype(int)])
         acc = None
         for f in np.sort(pick):
-            lum = fetch(int(f))[1].astype(np.float32).mean(axis=-1)
+            lum = np.asarray(fetch(int(f))[1], dtype=np.float32).mean(axis=-1)
             acc = lum if acc is None else acc + lum
         means.append(acc / len(pick))
-    from scipy.ndimage import uniform_filter
-
     diff = uniform_filter(np.abs(means[0] - means[1]), size=5)
     rows, cols = np.nonzero(diff >= level * diff.max())
     return int(rows.min()), int(rows.max()) + 1, int(cols.min()), int(cols.max()) + 1
@@ -167,16 +116,63 @@ def mouth_box(fetch, units, max_frames: int = 150, level: float = 0.3) -> tuple:
 
 def _joins(path, units, prob) -> list[float]:
     """``P`` of every unit join (consecutive units that do not play on)."""
-    out = []
-    for a, b in zip(path, path[1:]):
-        if units.session[a] == units.session[b] and units.interval[b] == units.interval[a] + 1:
-            continue
-        out.append(float(prob[a, b]))
-    return out
+    return [float(prob[a, b]) for a, b in zip(path, path[1:])
+            if not (b == a + 1 and units.session[a] == units.session[b])]
+
+
+class _Scorer:
+    """Per-run metrics of one sentence (its captured frames read once)."""
+
+    def __init__(self, ev, s: Sentence):
+        self.ev, self.s = ev, s
+        lo, hi = s.frame0, s.frame0 + s.n_frames
+        r0, r1, c0, c1 = ev.box
+        d0, d1, e0, e1 = ev.dbox
+        cap = [ev.play(f) for f in range(lo, hi)]
+        self.cap_t = [np.asarray(t[r0:r1, c0:c1], np.float32) for _, t in cap]
+        self.cap_d = [d[d0:d1, e0:e1] for d, _ in cap]
+
+    def run(self, p) -> dict:
+        ev, s = self.ev, self.s
+        n = min(len(p.source), s.n_frames)
+        src = p.source[:n]
+        truth = np.arange(s.frame0, s.frame0 + n)
+        r0, r1, c0, c1 = ev.box
+        d0, d1, e0, e1 = ev.dbox
+        mse_t, mse_d, frames = [], [], {}
+        for j, a in enumerate(src):
+            d, t = ev.play(int(a))
+            frames[j] = d
+            dt = np.asarray(t[r0:r1, c0:c1], np.float32) - self.cap_t[j]
+            mse_t.append(float(np.mean(dt * dt)))
+            dd = d[d0:d1, e0:e1] - self.cap_d[j]
+            ok = np.isfinite(dd)
+            mse_d.append(float(np.mean(dd[ok] ** 2)) if ok.any() else math.nan)
+        out = {"frames": n, "mouth_texture": math.sqrt(np.mean(mse_t)),
+               "mouth_depth": math.sqrt(np.nanmean(mse_d)) if np.isfinite(mse_d).any()
+               else math.nan,
+               "pca_error_rel": float(np.linalg.norm(ev.planner.y[src] - ev.planner.y[truth],
+                                                     axis=1).mean() / ev.mean_d)}
+        if ev.truth is not None:
+            out["true_mouth"] = ev.truth.mouth_error(src, truth)
+        joins = _joins(p.path, ev.planner.units, ev.planner.prob)
+        out["joins_per_s"] = len(joins) / (n / ev.fps)
+        out["join_cost"] = float(np.mean([-math.log(max(q, 1e-12)) for q in joins])) \
+            if joins else 0.0
+        at = [j for j in range(1, n) if p.rows[j]["jump"]]
+        if ev.play.reference is not None and at:
+            jumps = [rigid_jump_mm(frames[j - 1], frames[j], ev.play.reference) for j in at]
+            jumps = [v for v in jumps if np.isfinite(v)]
+            out["head_jump_mm"] = float(np.mean(jumps)) if jumps else math.nan
+            out["head_jump_px"] = out["head_jump_mm"] * ev.px_per_mm
+            pos = ev.rigid_pos
+            out["head_jump_captured_mm"] = float(np.mean(
+                [np.linalg.norm(pos[src[j]] - pos[src[j - 1]], axis=1).mean() for j in at]))
+        return out
 
 
 def evaluate(corpus, *, k: int = 12, methods=METHODS, version: str | None = None,
-             min_pause_s: float = 0.25, seed: int = 0, out=None,
+             min_pause_s: float = 0.25, seed: int = 0, random_seeds: int = 3, out=None,
              progress: Callable[[Progress], None] | None = None) -> dict:
     """Leave-one-sentence-out evaluation of the unit-selection methods.
 
@@ -191,7 +187,10 @@ def evaluate(corpus, *, k: int = 12, methods=METHODS, version: str | None = None
     min_pause_s : float
         Shortest silence that separates sentences.
     seed : int
-        Of the random baseline (each sentence uses ``seed + its index``).
+        Of the random baseline (sentence ``i``, repetition ``j`` uses
+        ``seed + 1000 j + i``).
+    random_seeds : int
+        Repetitions of the random baseline, averaged.
     out : path-like, optional
         Folder for ``evaluation.md/.json/.png`` (default: ``<corpus>.report``).
     progress : callable, optional
@@ -199,114 +198,167 @@ def evaluate(corpus, *, k: int = 12, methods=METHODS, version: str | None = None
     Returns
     -------
     dict
-        ``{"summary": {method: {metric: mean}}, "sentences": [...], "mouth_box": ...,
-        "files": {...}}``.
+        ``summary`` (per method the mean of every metric), ``sentences`` (every run),
+        ``mouth_box``, ``capture_step_mm`` / ``capture_step_px`` (the capture's own
+        frame-to-frame head motion, median), ``files`` ...
 
     Raises
     ------
     CorpusError
         Unbuilt corpus, or fewer than two sentences.
+    ValueError
+        ``k`` or ``random_seeds`` below 1, or an unknown method.
     """
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        raise ValueError(f"k is {k!r}; expected a number of sentences >= 1")
+    if isinstance(random_seeds, bool) or not isinstance(random_seeds, int) or random_seeds < 1:
+        raise ValueError(f"random_seeds is {random_seeds!r}; expected an integer >= 1")
+    bad = [m for m in methods if m not in METHODS]
+    if bad:
+        raise ValueError(f"unknown method(s) {bad}; expected some of {list(METHODS)}")
     corpus = Path(corpus)
-    planner = Planner(corpus, version)  # one version, its graph loaded once
-    version, snap, units, prob = planner.version, planner.attrs, planner.units, planner.prob
-    fps = float(snap["fps"])
-    ivs = _intervals(corpus, snap["n_intervals"])
-    sentences = find_sentences(snap, ivs, min_pause_s)
-    if len(sentences) < 2:
-        raise CorpusError(f"{corpus}: found {len(sentences)} sentence(s) (speech between "
-                          f"pauses of >= {min_pause_s} s); need at least 2 to leave one out")
-    pick = np.unique(np.linspace(0, len(sentences) - 1, min(k, len(sentences)))
-                     .round().astype(int))
-    chosen = [sentences[i] for i in pick]
-    sim = open_stage(corpus, "similarity", version)
-    y = sim["projections"][:]
-    mean_d = float(open_stage(corpus, "transitions", version).attrs["mean_distance"])
-    fetch = FrameFetcher(corpus, cache=4)
-    truth_fetch = FrameFetcher(corpus, cache=1)
-    box = mouth_box(fetch, units)
-    r0, r1, c0, c1 = box
+    ev = _Eval(corpus, version, min_pause_s)
+    chosen = spread_pick(ev.sentences, k)
     results, curves = [], {}
     t0 = time.perf_counter()
     total = len(chosen) * len(methods)
+    done = 0
     for si, s in enumerate(chosen):
-        _, st, en, ph = ivs
-        target = PhoneIntervals(start=st[s.i0:s.i1 + 1] - s.start, end=en[s.i0:s.i1 + 1] - s.start,
-                                phone=tuple(ph[s.i0:s.i1 + 1]), label=tuple(ph[s.i0:s.i1 + 1]),
-                                source=f"{s.name} {s.start:.2f}-{s.end:.2f} s")
+        target = sentence_target(s, ev.ivs)
+        scorer = _Scorer(ev, s)
         lo, hi = s.frame0, s.frame0 + s.n_frames
-        # the captured frames, read once per sentence: depth and the mouth crop
-        cap = [truth_fetch(f) for f in range(lo, hi)]
-        cap_d = [d for d, _ in cap]
-        cap_t = [t[r0:r1, c0:c1].astype(np.float32) for _, t in cap]
-        del cap
-        for mi, m in enumerate(methods):
-            p = planner.plan(target, m, seed=seed + si, exclude_frames=[(lo, hi)])
-            n = min(len(p.source), s.n_frames)
-            src = p.source[:n]
-            truth = np.arange(lo, lo + n)
-            pca = np.linalg.norm(y[src] - y[truth], axis=1)
-            mse_t, mse_d = [], []
-            for j, a in enumerate(src):
-                da, ta = fetch(int(a))
-                dt = ta[r0:r1, c0:c1].astype(np.float32) - cap_t[j]
-                mse_t.append(float(np.mean(dt * dt)))
-                dd = da - cap_d[j]
-                ok = np.isfinite(dd)
-                mse_d.append(float(np.mean(dd[ok] ** 2)) if ok.any() else math.nan)
-            joins = _joins(p.path, units, prob)
-            results.append({
-                "sentence": si, "session": s.name, "start_s": s.start, "frames": n,
-                "method": m, "pca_error": float(pca.mean()),
-                "pca_error_rel": float(pca.mean() / mean_d),
-                "mouth_rmse": math.sqrt(np.mean(mse_t)),
-                "depth_rmse": math.sqrt(np.nanmean(mse_d)),
-                "joins_per_s": len(joins) / (n / fps),
-                "join_cost": float(np.mean([-math.log(max(q, 1e-12)) for q in joins]))
-                if joins else 0.0,
-                "substitutions": len(p.substitutions)})
+        for m in methods:
+            reps = range(random_seeds) if m == "random" else range(1)
+            runs = []
+            for j in reps:
+                p = ev.planner.plan(target, m, seed=seed + 1000 * j + si,
+                                    exclude_frames=[(lo, hi)], warn=False)
+                runs.append(scorer.run(p))
+            keys = sorted(set().union(*runs), key=list(runs[0]).index)
+            r = {key: float(np.nanmean([x.get(key, math.nan) for x in runs])) for key in keys}
+            results.append({"sentence": si, "session": s.name, "start_s": s.start,
+                            "method": m} | r)
             if si == 0:
-                curves[m] = pca
+                curves[m] = p
+            done += 1
             if progress is not None:
-                progress(Progress("evaluate", si * len(methods) + mi + 1, total,
-                                  time.perf_counter() - t0))
-    summary = {m: {key: float(np.mean([r[key] for r in results if r["method"] == m]))
-                   for key in METRICS} for m in methods}
+                progress(Progress("evaluate", done, total, time.perf_counter() - t0))
+    summary = _summary(results, methods)
+    res = ev.record(chosen) | {"summary": summary, "sentences": results,
+                               "seconds": time.perf_counter() - t0}
     out = Path(out) if out is not None else report_dir(corpus)
     out.mkdir(parents=True, exist_ok=True)
-    res = {"corpus": str(corpus), "version": version, "k": len(chosen),
-           "sentences_available": len(sentences), "min_pause_s": min_pause_s,
-           "mouth_box": {"rows": [r0, r1], "cols": [c0, c1]}, "fps": fps,
-           "mean_distance": mean_d, "summary": summary, "sentences": results,
-           "seconds": time.perf_counter() - t0}
     files = {"json": out / "evaluation.json", "markdown": out / "evaluation.md",
              "picture": out / "evaluation.png"}
     files["json"].write_text(json.dumps(res, indent=1))
     files["markdown"].write_text(markdown(res))
-    _picture(curves, fps, chosen[0], files["picture"], fetch(chosen[0].frame0)[1], box)
+    _picture(ev, curves, chosen[0], files["picture"])
     res["files"] = {k2: str(v) for k2, v in files.items()}
     return res
 
 
+class _Eval:
+    """What every sentence of one evaluation shares (one version, loaded once)."""
+
+    def __init__(self, corpus: Path, version, min_pause_s: float):
+        self.planner = Planner(corpus, version)
+        snap = self.planner.attrs
+        self.fps = float(snap["fps"])
+        self.ivs = read_intervals(corpus, snap["n_intervals"])
+        self.sentences = find_sentences(snap, self.ivs, min_pause_s)
+        if len(self.sentences) < 2:
+            raise CorpusError(f"{corpus}: found {len(self.sentences)} sentence(s) (speech "
+                              f"between pauses of >= {min_pause_s} s); need at least 2 to "
+                              "leave one out")
+        self.corpus, self.min_pause_s = corpus, min_pause_s
+        self.mean_d = float(open_stage(corpus, "transitions", self.planner.version)
+                            .attrs["mean_distance"])
+        self.truth = load_ground_truth(corpus, snap)
+        self.play = PlaybackFrames(corpus, self.planner.version, cache=4)
+        self.box = mouth_box(self.play, self.planner.units)
+        th, tw = snap["texture_shape"]
+        h, w = snap["depth_shape"]
+        r0, r1, c0, c1 = self.box
+        self.dbox = (r0 * h // th, -(-r1 * h // th), c0 * w // tw, -(-c1 * w // tw))
+        ref = self.play.reference
+        self.capture_step_mm = self.px_per_mm = math.nan
+        if ref is not None:
+            self.rigid_pos = rigid_displacement(ref, self.play.track)
+            steps = []
+            for s in snap["sessions"]:
+                a, b = int(s["frame_start"]), int(s["frame_start"]) + int(s["n_frames"])
+                steps.append(np.linalg.norm(np.diff(self.rigid_pos[a:b], axis=0),
+                                            axis=2).mean(axis=1))
+            self.capture_step_mm = float(np.median(np.concatenate(steps)))
+            self.px_per_mm = preview_px_per_mm(float(np.nanmedian(ref.depth)))
+
+    def record(self, chosen) -> dict:
+        r0, r1, c0, c1 = self.box
+        return {"corpus": str(self.corpus), "version": self.planner.version, "k": len(chosen),
+                "sentences_available": len(self.sentences), "min_pause_s": self.min_pause_s,
+                "mouth_box": {"rows": [r0, r1], "cols": [c0, c1]}, "fps": self.fps,
+                "mean_distance": self.mean_d, "ground_truth": self.truth is not None,
+                "stabilised": self.play.stabilised,
+                "context_weight": self.planner.context_weight,
+                "capture_step_mm": self.capture_step_mm,
+                "capture_step_px": self.capture_step_mm * self.px_per_mm,
+                "preview_px_per_mm": self.px_per_mm}
+
+
+def _summary(results: list, methods) -> dict:
+    summary = {}
+    for m in methods:
+        rows = [r for r in results if r["method"] == m]
+        keys = [key for key in METRICS if any(key in r for r in rows)]
+        summary[m] = {key: float(np.nanmean([r.get(key, math.nan) for r in rows]))
+                      for key in keys}
+    if "random" in summary:
+        base = summary["random"]
+        for v in summary.values():
+            for key in ("true_mouth", "mouth_texture"):
+                if key in v and base.get(key):
+                    v[f"{key}_ratio"] = v[key] / base[key]
+    return summary
+
+
+def _fmt(v, spec=".3f") -> str:
+    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else \
+        format(v, spec)
+
+
 def markdown(res: dict) -> str:
     """The evaluation as a Markdown table (means over the sentences)."""
-    head = ("| method | PCA error | PCA error / mean distance | mouth texture RMSE | "
-            "depth RMSE (mm) | joins / s | mean join cost (-ln P) |")
-    lines = [f"# Leave-one-sentence-out evaluation: {res['corpus']}", "",
+    head = ("| method | true mouth error | / random | mouth texture RMSE | / random | "
+            "mouth depth RMSE (mm) | head jump at joins (mm / preview px) | "
+            "as captured (mm) | joins / s | join cost (-ln P) | similarity error / mean "
+            "distance |")
+    truth = ("true mouth state from the rig's ground truth" if res["ground_truth"]
+             else "no ground truth (not a synthetic-rig corpus): true mouth columns empty")
+    frames = ("head-stabilised frames" if res["stabilised"] else "frames as captured "
+              "(the version has no head poses)")
+    lines = [f"# Leave-one-sentence-out evaluation: {res['corpus']} ({res['version']})", "",
              f"{res['k']} of {res['sentences_available']} sentences, each synthesised from "
              "the rest of the corpus with its own phone timings and compared frame by frame "
-             f"with the capture. Mouth box: rows {res['mouth_box']['rows']}, columns "
-             f"{res['mouth_box']['cols']} of the texture. Lower is better in every column.",
-             "", head, "|---|---|---|---|---|---|---|"]
+             f"with the capture ({truth}; mouth region measured in {frames}: rows "
+             f"{res['mouth_box']['rows']}, columns {res['mouth_box']['cols']} of the "
+             "texture). Lower is better in every column; random selection averaged over "
+             f"several seeds. Context weight of `viterbi`: {res['context_weight']:g}.", "",
+             f"The capture's own frame-to-frame head motion: median "
+             f"{_fmt(res['capture_step_mm'])} mm = {_fmt(res['capture_step_px'], '.2f')} "
+             "preview px.", "", head, "|---|---|---|---|---|---|---|---|---|---|---|"]
     for m, v in res["summary"].items():
-        lines.append(f"| {m} | {v['pca_error']:.4f} | {v['pca_error_rel']:.3f} | "
-                     f"{v['mouth_rmse']:.4f} | {v['depth_rmse']:.3f} | {v['joins_per_s']:.2f} | "
-                     f"{v['join_cost']:.3f} |")
+        jump = (f"{_fmt(v.get('head_jump_mm'))} / {_fmt(v.get('head_jump_px'), '.2f')}"
+                if "head_jump_mm" in v else "-")
+        lines.append(
+            f"| {m} | {_fmt(v.get('true_mouth'), '.4f')} | {_fmt(v.get('true_mouth_ratio'))} "
+            f"| {_fmt(v.get('mouth_texture'), '.4f')} | {_fmt(v.get('mouth_texture_ratio'))} "
+            f"| {_fmt(v.get('mouth_depth'))} | {jump} | "
+            f"{_fmt(v.get('head_jump_captured_mm'))} | {_fmt(v.get('joins_per_s'), '.2f')} | "
+            f"{_fmt(v.get('join_cost'))} | {_fmt(v.get('pca_error_rel'))} |")
     return "\n".join(lines) + "\n"
 
 
-def _picture(curves: dict, fps: float, s: Sentence, path: Path, texture=None,
-             box=None) -> Path:
+def _picture(ev: _Eval, plans: dict, s: Sentence, path: Path) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -316,19 +368,28 @@ def _picture(curves: dict, fps: float, s: Sentence, path: Path, texture=None,
     from ..render.preview import to_display
 
     fig, (tx, ax) = plt.subplots(1, 2, figsize=(11, 3.4), width_ratios=[1, 3.2])
-    tx.imshow(to_display(texture))
-    r0, r1, c0, c1 = box
+    tx.imshow(to_display(ev.play(s.frame0)[1]))
+    r0, r1, c0, c1 = ev.box
     tx.add_patch(Rectangle((c0 - 0.5, r0 - 0.5), c1 - c0, r1 - r0, fill=False, ec="yellow",
                            lw=1.5))
-    tx.set_title("mouth box (texture RMSE)", fontsize=9)
+    tx.set_title("mouth box (stabilised texture)", fontsize=9)
     tx.set_xticks([])
     tx.set_yticks([])
-    styles = {"viterbi": dict(color="tab:blue", lw=2),
+    styles = {"viterbi": dict(color="tab:blue", lw=2), "paper": dict(color="tab:purple"),
               "greedy": dict(color="tab:orange"), "random": dict(color="tab:gray", ls="--")}
-    for name, c in curves.items():
-        ax.plot(np.arange(len(c)) / fps, c, label=name, **styles.get(name, {}))
+    for name, p in plans.items():
+        n = min(len(p.source), s.n_frames)
+        truth = np.arange(s.frame0, s.frame0 + n)
+        if ev.truth is not None:
+            a = ev.truth.mouth[p.source[:n]]
+            b = ev.truth.mouth[truth]
+            err = np.sqrt((((a - b) / ev.truth.scale) ** 2).mean(axis=1))
+        else:
+            err = np.linalg.norm(ev.planner.y[p.source[:n]] - ev.planner.y[truth], axis=1)
+        ax.plot(np.arange(n) / ev.fps, err, label=name, **styles.get(name, {}))
     ax.set_xlabel("time in the sentence (s)")
-    ax.set_ylabel("distance to the captured frame\n(similarity space)")
+    ax.set_ylabel("true mouth error (spreads)" if ev.truth is not None
+                  else "distance to the captured\nframe (similarity space)")
     ax.set_title(f"{s.name} at {s.start:.2f} s, resynthesised without its own units",
                  fontsize=10)
     ax.legend(fontsize=8, ncol=4)

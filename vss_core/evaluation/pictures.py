@@ -1,4 +1,5 @@
-"""Build pictures: explained variance per level and cumulative, transition-matrix heatmap."""
+"""Build pictures: head pose over time, explained variance per level and cumulative,
+transition-matrix heatmap."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["explained_variance_png", "transitions_png"]
+__all__ = ["explained_variance_png", "transitions_png", "pose_png"]
 
 
 def _plt():
@@ -107,5 +108,56 @@ def transitions_png(thumb: np.ndarray, pool: int, sessions, out) -> Path:
     fig.tight_layout()
     out = Path(out)
     fig.savefig(out, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return out
+
+
+def pose_png(translation: np.ndarray, rotation: np.ndarray, valid: np.ndarray, sessions,
+             attrs: dict, fps: float, out) -> Path:
+    """Head pose over time, session by session: translation (mm) and rotation (degrees)
+    from the reference pose, frames without a pose marked.
+
+    Parameters
+    ----------
+    translation, rotation : (F, 3) float
+    valid : (F,) bool
+    sessions : list of dict
+    attrs : dict
+        Attributes of the ``pose`` group (``enabled``, ``summary``).
+    fps : float
+    out : path-like
+    """
+    plt = _plt()
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(12, 5.6), sharex=True)
+    n = len(translation)
+    t = np.arange(n) / fps
+    colours = ("tab:red", "tab:green", "tab:blue")
+    for j, name in enumerate("xyz"):
+        ax1.plot(t, translation[:, j], lw=0.8, color=colours[j], label=name)
+    for j, name in enumerate(("yaw", "pitch", "roll")):
+        ax2.plot(t, rotation[:, j], lw=0.8, color=colours[j], label=name)
+    for s in sessions[1:]:
+        for ax in (ax1, ax2):
+            ax.axvline(s["frame_start"] / fps, color="0.6", lw=0.6, ls=":")
+    bad = np.flatnonzero(~np.asarray(valid, bool))
+    if len(bad):
+        ax1.plot(t[bad], translation[bad, 0], "kx", ms=5, label="no pose")
+    summary = attrs.get("summary", {})
+    if attrs.get("enabled", False) and "motion_mm" in summary:
+        m, st = summary["motion_mm"], summary["step_mm"]
+        title = (f"head motion removed: median {m['median']:.2f} mm, max {m['max']:.2f} mm "
+                 f"(rigid points' mean displacement); frame to frame median {st['median']:.3f}"
+                 f" mm; {summary['n_invalid']} frame(s) without a pose")
+    else:
+        title = "head stabilisation off: frames used as captured"
+    ax1.set_title(title, fontsize=9)
+    ax1.set_ylabel("translation (mm)")
+    ax2.set_ylabel("rotation (degrees)")
+    ax2.set_xlabel("corpus time (s); dotted: session boundaries")
+    ax1.legend(fontsize=8, ncol=4, loc="upper right")
+    ax2.legend(fontsize=8, ncol=3, loc="upper right")
+    fig.tight_layout()
+    out = Path(out)
+    fig.savefig(out, dpi=100, bbox_inches="tight")
     plt.close(fig)
     return out

@@ -9,7 +9,7 @@ import numpy as np
 
 from ..capture.phones import inventory
 
-__all__ = ["corpus_summary", "store_bytes", "build_markdown"]
+__all__ = ["corpus_summary", "store_bytes", "build_markdown", "pose_line"]
 
 
 def store_bytes(path) -> int:
@@ -64,14 +64,31 @@ def corpus_summary(ds, path=None) -> str:
     return "\n".join(lines)
 
 
-def build_markdown(rep, sim: dict, tr: dict, gr: dict) -> str:
+def pose_line(summary: dict) -> str:
+    """One sentence on the head motion a build removed (from the pose stage's summary)."""
+    if not summary.get("enabled", False):
+        return summary.get("note", "head stabilisation off: frames used as captured")
+    m, st = summary["motion_mm"], summary["step_mm"]
+    if summary.get("still"):
+        return (f"no head motion found (pose spread {summary['motion_ratio']:.2f} times the "
+                f"fit's frame-to-frame noise): frames used as captured; "
+                f"{summary['n_invalid']} frame(s) without a pose")
+    return (f"head motion removed: median {m['median']:.2f} mm, max {m['max']:.2f} mm from the "
+            f"reference pose (rotation median {summary['rotation_deg']['median']:.2f} deg, max "
+            f"{summary['rotation_deg']['max']:.2f} deg); frame to frame median "
+            f"{st['median']:.3f} mm; fit residual {summary['residual_mm']:.2f} mm; "
+            f"{summary['n_invalid']} frame(s) without a pose")
+
+
+def build_markdown(rep, pose: dict, sim: dict, tr: dict, gr: dict) -> str:
     """The Markdown build report.
 
     Parameters
     ----------
     rep : vss_core.build.BuildReport
-    sim, tr, gr : dict
-        Attributes of the version's ``similarity``, ``transitions`` and ``graph`` groups.
+    pose, sim, tr, gr : dict
+        Attributes of the version's ``pose``, ``similarity``, ``transitions`` and
+        ``graph`` groups.
     """
     f = rep.figures
     drift = "-" if rep.drift is None else f"{rep.drift:.3f}"
@@ -87,7 +104,14 @@ def build_markdown(rep, sim: dict, tr: dict, gr: dict) -> str:
     pictures = "kept" if rep.mode == "unchanged" else "drawn"
     lines += [f"| {s} | {rep.stages.get(s, pictures if s == 'pictures' else '-')}"
               + (f" (built in {rep.built[s]})" if s in rep.built else "")
-              + f" | {rep.seconds.get(s, 0):.1f} |" for s in ("similarity", "transitions", "graph", "pictures")]
+              + f" | {rep.seconds.get(s, 0):.1f} |" for s in ("pose", "similarity", "transitions",
+                                                              "graph", "pictures")]
+    summ = pose.get("summary", {})
+    lines += ["", f"Head pose: {pose_line(summ)}."]
+    if summ.get("invalid"):
+        lines.append("Frames without a pose (excluded from the fit and from the units "
+                     "selection may use): " + ", ".join(f"{s}:{f}" for s, f in summ["invalid"])
+                     + (" ..." if summ["n_invalid"] > len(summ["invalid"]) else "") + ".")
     pp = sim["params"]["pca"]
     lines += ["", f"Similarity basis: {sim['n_components']} components explain "
               f"{100 * sim['explained']:.1f} % of the weighted variance of the frames it was "
@@ -113,7 +137,7 @@ def build_markdown(rep, sim: dict, tr: dict, gr: dict) -> str:
               f"| {c['edges'] - c['after_threshold']} |",
               f"| phonotactics | {c['after_phonotactics']} | "
               f"{c['after_threshold'] - c['after_phonotactics']} |",
-              f"| within-state | {c['after_within_state']} | "
-              f"{c['after_phonotactics'] - c['after_within_state']} |",
+              f"| a unit to itself | {c['after_self']} | "
+              f"{c['after_phonotactics'] - c['after_self']} |",
               f"| of which playing on | {c['play_on']} | |", ""]
     return "\n".join(lines)

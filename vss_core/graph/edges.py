@@ -6,10 +6,18 @@ probability ``P[a, b]``; that probability is the edge's weight.  Units that foll
 each other in the capture are joined by playing on: weight 1, stitch (m, m + 1) in the
 frames they share.  The matrix P is read once, a block of unit rows at a time.
 
+**No free skips.**  Between two other units of one session a stitch may not be a
+natural continuation of the capture -- ``b`` within ``continuation_frames`` of
+``a + 1`` -- because that plays, as if it were a join, the captured frames of the
+units in between (unit i ends on the centre frame of phone i + 1, where unit i + 2
+starts: i -> i + 2 would otherwise be a free play-on that shows all of phone i + 1).
+
 Pruning (each step's edge count goes into the build report): a probability threshold,
-phonotactics (class pairs never seen in a row in English words, from CMUdict), and
-within-state edges (two units of one class).  Playing on is never pruned.  Every
-pruning rule looks at one pair only, so the counts add up over disjoint sets of pairs.
+phonotactics (class pairs never seen in a row in English words, from CMUdict), and a
+unit to itself.  Edges between two units of one class keep their real probability
+(times ``within_class_weight``), so "this sip" or "hot dog" still weigh their stitch.
+Playing on is never pruned.  Every pruning rule looks at one pair only, so the counts
+add up over disjoint sets of pairs.
 
 Incremental builds (:func:`extend_graph`): when sessions are appended, their units
 come last and the old units are unchanged; the old pairs keep their (pruned) edges,
@@ -84,25 +92,30 @@ def phonotactic_pairs() -> frozenset:
 
 
 @numba.njit(cache=True, nogil=True)
-def _stitch_kernel(block, rows, onset_lo, onset_hi, prob, a_out, b_out, r):  # pragma: no cover
+def _stitch_kernel(block, rows, onset_lo, onset_hi, masked, col0, gap, prob, a_out, b_out,
+                   r):  # pragma: no cover
     for j in range(onset_lo.shape[0]):
         best = -1.0
         ba = rows[0]
         bb = onset_lo[j]
         for k in range(onset_lo[j], onset_hi[j]):
             for i in range(block.shape[0]):
+                if masked[j] and abs(k + col0 - rows[i] - 1) <= gap:
+                    continue  # a natural continuation between non-consecutive units
                 v = block[i, k]
                 if v > best:
                     best = v
                     ba = rows[i]
                     bb = k
+        if best < 0.0:  # every candidate masked: no stitch
+            best = 0.0
         prob[r, j] = best
         a_out[r, j] = ba
         b_out[r, j] = bb
 
 
 def best_stitches(p_rows: np.ndarray, row0: int, units: UnitTable, rows_units,
-                  cols_units=None, col0: int = 0) -> tuple:
+                  cols_units=None, col0: int = 0, continuation_frames: int = -1) -> tuple:
     """Best stitch from each unit in ``rows_units`` to every unit (or to ``cols_units``).
 
     Parameters
@@ -117,13 +130,17 @@ def best_stitches(p_rows: np.ndarray, row0: int, units: UnitTable, rows_units,
     cols_units : sequence of int, optional
         Column units (default: all, in order).
     col0 : int
+    continuation_frames : int
+        For a column unit of the row unit's session other than the next one, skip the
+        frame pairs with ``|b - (a + 1)| <= continuation_frames`` (-1: skip none).
 
     Returns
     -------
     prob : (len(rows_units), len(cols_units)) float32
     a, b : (len(rows_units), len(cols_units)) int64
         Stitch frames: the first highest ``P[a, b]`` over a in the offset of the row
-        unit and b in the onset of the column unit (both including the centre).
+        unit and b in the onset of the column unit (both including the centre) among
+        the pairs not skipped; probability 0 where every pair is skipped.
     """
     cols = np.arange(len(units)) if cols_units is None else np.asarray(cols_units, np.int64)
     n_units = len(cols)
@@ -132,22 +149,27 @@ def best_stitches(p_rows: np.ndarray, row0: int, units: UnitTable, rows_units,
     prob = np.zeros((len(rows_units), n_units), dtype=np.float32)
     a_out = np.zeros((len(rows_units), n_units), dtype=np.int64)
     b_out = np.zeros((len(rows_units), n_units), dtype=np.int64)
+    col_sess = units.session[cols]
     for r, u in enumerate(rows_units):
         rows = np.arange(units.centre[u], units.end[u] + 1, dtype=np.int64)
         block = np.ascontiguousarray(p_rows[rows - row0], dtype=np.float32)
-        _stitch_kernel(block, rows, lo, hi, prob, a_out, b_out, r)
+        masked = (col_sess == units.session[u]) & (cols != u + 1)
+        _stitch_kernel(block, rows, lo, hi, masked, col0, continuation_frames, prob, a_out,
+                       b_out, r)
     b_out += col0
     return prob, a_out, b_out
 
 
-def _rows_task(p_arr, units: UnitTable, us: list[int], cols=None):
+def _rows_task(p_arr, units: UnitTable, us: list[int], gap: int, cols=None):
     lo = int(units.centre[us].min())
     hi = int(units.end[us].max()) + 1
     if cols is None:
-        return us, best_stitches(np.asarray(p_arr[lo:hi]), lo, units, us)
+        return us, best_stitches(np.asarray(p_arr[lo:hi]), lo, units, us,
+                                 continuation_frames=gap)
     c0 = int(units.start[cols].min())
     c1 = int(units.centre[cols].max()) + 1
-    return us, best_stitches(np.asarray(p_arr[lo:hi, c0:c1]), lo, units, us, cols, c0)
+    return us, best_stitches(np.asarray(p_arr[lo:hi, c0:c1]), lo, units, us, cols, c0,
+                             continuation_frames=gap)
 
 
 def _play_on(units: UnitTable, prob, sa, sb, pairs):
@@ -161,8 +183,10 @@ def _play_on(units: UnitTable, prob, sa, sb, pairs):
 
 
 def _prune(prob: np.ndarray, cls_rows, cls_cols, playon: np.ndarray,
-           params: GraphParams) -> tuple[np.ndarray, dict]:
-    """Prune a rectangle of raw edge weights; returns the kept weights and the counts."""
+           params: GraphParams, selves=None) -> tuple[np.ndarray, dict]:
+    """Prune a rectangle of raw edge weights; returns the kept weights and the counts.
+
+    ``selves``: index (rows, cols) of the pairs that join a unit to itself."""
     counts = {"edges": int((prob > 0).sum())}
     keep = prob > 0
     keep &= (prob >= params.min_prob) | playon
@@ -175,12 +199,15 @@ def _prune(prob: np.ndarray, cls_rows, cls_cols, playon: np.ndarray,
         ci = np.searchsorted(classes, np.asarray(cls_cols).astype(str))
         keep &= ok[ri[:, None], ci[None, :]] | playon
     counts["after_phonotactics"] = int(keep.sum())
-    if params.within_state:
-        same = np.asarray(cls_rows)[:, None] == np.asarray(cls_cols)[None, :]
-        keep &= ~same | playon
-    counts["after_within_state"] = int(keep.sum())
+    if selves is not None:
+        keep[selves] = False
+    counts["after_self"] = int(keep.sum())
     counts["play_on"] = int(playon.sum())
-    return np.where(keep, prob, 0.0).astype(np.float32), counts
+    out = np.where(keep, prob, 0.0).astype(np.float32)
+    if params.within_class_weight != 1.0:
+        same = (np.asarray(cls_rows)[:, None] == np.asarray(cls_cols)[None, :]) & ~playon
+        out[same] *= np.float32(params.within_class_weight)
+    return out, counts
 
 
 def build_graph(p_arr, units: UnitTable, params: GraphParams | None = None, *,
@@ -211,14 +238,17 @@ def build_graph(p_arr, units: UnitTable, params: GraphParams | None = None, *,
         us, (p, a, b) = r
         prob[us], sa[us], sb[us] = p, a, b
 
-    run_tasks(_rows_task, [(p_arr, units, us) for us in blocks], [len(us) for us in blocks],
-              stage="graph", progress=progress, num_workers=num_workers, combine=put)
+    gap = params.continuation_frames
+    run_tasks(_rows_task, [(p_arr, units, us, gap) for us in blocks],
+              [len(us) for us in blocks], stage="graph", progress=progress,
+              num_workers=num_workers, combine=put)
     # playing on: consecutive units of one session
     nxt = np.flatnonzero(units.session[:-1] == units.session[1:])
     _play_on(units, prob, sa, sb, nxt)
     playon = np.zeros((n, n), dtype=bool)
     playon[nxt, nxt + 1] = True
-    pruned, counts = _prune(prob, units.cls, units.cls, playon, params)
+    idx = np.arange(n)
+    pruned, counts = _prune(prob, units.cls, units.cls, playon, params, (idx, idx))
     return UnitGraph(prob=pruned, stitch_from=sa, stitch_to=sb,
                      counts={"units": n, "ordered_pairs": n * n} | counts)
 
@@ -271,10 +301,11 @@ def extend_graph(p_arr, units: UnitTable, old: UnitGraph, params: GraphParams | 
     prob[:n0, :n0] = old.prob
     sa[:n0, :n0], sb[:n0, :n0] = old.stitch_from, old.stitch_to
     new = np.arange(n0, n)
-    jobs = [(p_arr, units, us) for us in _groups_by_span(units, new, params.block_units,
-                                                         rows_per_task)]
+    gap = params.continuation_frames
+    jobs = [(p_arr, units, us, gap) for us in _groups_by_span(units, new, params.block_units,
+                                                              rows_per_task)]
     if n0 and len(new):  # old rows x new columns: the new columns of P only
-        jobs += [(p_arr, units, us, new) for us in
+        jobs += [(p_arr, units, us, gap, new) for us in
                  _groups_by_span(units, np.arange(n0), 1 << 30, rows_per_task)]
 
     def put(_, r):
@@ -292,7 +323,9 @@ def extend_graph(p_arr, units: UnitTable, old: UnitGraph, params: GraphParams | 
     playon[nxt - n0, nxt + 1] = True
     counts = {k: v for k, v in old.counts.items() if k not in ("units", "ordered_pairs")}
     counts = {"units": n, "ordered_pairs": n * n} | counts
-    rows, c_rows = _prune(prob[n0:], units.cls[n0:], units.cls, playon, params)
+    new_idx = np.arange(n - n0)
+    rows, c_rows = _prune(prob[n0:], units.cls[n0:], units.cls, playon, params,
+                          (new_idx, new_idx + n0))
     cols, c_cols = _prune(prob[:n0, n0:], units.cls[:n0], units.cls[n0:],
                           np.zeros((n0, n - n0), dtype=bool), params)
     prob[n0:], prob[:n0, n0:] = rows, cols

@@ -6,7 +6,9 @@ of the nearest viseme class stand in (with a warning listing the substitutions),
 and failing that silence, so selection never fails.
 
 * :func:`viterbi` -- the path maximising the product of edge weights
-  ``P(q_{t-1} -> q_t)`` (Edge & Hilton, eq. 3).  Pruned edges count as
+  ``P(q_{t-1} -> q_t)`` (Edge & Hilton, eq. 3), optionally minus a *target cost* per
+  candidate (how well the unit's captured context matches the target's,
+  :mod:`vss_core.graph.context`), both in one search.  Pruned edges count as
   ``floor`` (1e-12): a last-resort join, so a path always exists and every real edge
   beats it.
 * :func:`greedy_tiles` -- longest-match tile selection (Cao et al. 2003): at each
@@ -47,7 +49,8 @@ class Candidates:
     substitutions: list
 
 
-def candidates(target_phones, units: UnitTable, allowed=None) -> Candidates:
+def candidates(target_phones, units: UnitTable, allowed=None, *,
+               warn: bool = True) -> Candidates:
     """Candidates for each target phone (internal symbols), with viseme fall-back.
 
     Parameters
@@ -57,6 +60,8 @@ def candidates(target_phones, units: UnitTable, allowed=None) -> Candidates:
     allowed : (U,) bool, optional
         Units that may be used (default: all); a class whose units are all excluded
         falls back like a missing one.
+    warn : bool
+        Log a warning listing the substitutions (repeated searches pass False).
 
     Returns
     -------
@@ -84,7 +89,7 @@ def candidates(target_phones, units: UnitTable, allowed=None) -> Candidates:
             used = "sil" if inv.merge_class(SILENCE) in by_class else "any"
         out.append(pool)
         subs.append((t, cls, used))
-    if subs:
+    if subs and warn:
         log.warning("corpus lacks %d target class(es); substituted: %s", len(subs),
                     ", ".join(f"#{t} {w} -> {u}" for t, w, u in subs))
     return Candidates(out, subs)
@@ -96,9 +101,11 @@ def log_weights(prob: np.ndarray, floor: float = FLOOR) -> np.ndarray:
 
 
 @numba.njit(cache=True, nogil=True)
-def _viterbi_kernel(logw, flat, offsets):  # pragma: no cover - compiled
+def _viterbi_kernel(logw, flat, offsets, unary):  # pragma: no cover - compiled
     n = offsets.shape[0] - 1
     score = np.zeros(offsets[1] - offsets[0])
+    for j in range(offsets[1] - offsets[0]):
+        score[j] = -unary[j]
     back = np.zeros(flat.shape[0], dtype=np.int64)
     for t in range(1, n):
         lo0, hi0 = offsets[t - 1], offsets[t]
@@ -114,6 +121,8 @@ def _viterbi_kernel(logw, flat, offsets):  # pragma: no cover - compiled
                 if v > new[j - lo1]:
                     new[j - lo1] = v
                     back[j] = i - lo0
+        for j in range(lo1, hi1):
+            new[j - lo1] -= unary[j]
         score = new
     k = 0
     for i in range(score.shape[0]):
@@ -129,8 +138,9 @@ def _viterbi_kernel(logw, flat, offsets):  # pragma: no cover - compiled
 
 
 def viterbi(prob: np.ndarray, cands: list, floor: float = FLOOR, *,
-            logw: np.ndarray | None = None) -> tuple[list[int], float]:
-    """Most probable unit path.
+            logw: np.ndarray | None = None, costs: list | None = None
+            ) -> tuple[list[int], float]:
+    """Best unit path: most probable joins, least target cost.
 
     Parameters
     ----------
@@ -142,13 +152,15 @@ def viterbi(prob: np.ndarray, cands: list, floor: float = FLOOR, *,
         Weight of a pruned or impossible edge.
     logw : (U, U) float32, optional
         ``log_weights(prob, floor)``, precomputed once per graph for speed.
+    costs : list of (k_t,) float arrays, optional
+        Target cost of each candidate (in the units of ``-ln P``); default none.
 
     Returns
     -------
     path : list of int
         One unit per position.
-    log_prob : float
-        Sum of log edge weights along the path.
+    score : float
+        Sum of log edge weights along the path minus the sum of its target costs.
     """
     if not cands:
         return [], 0.0
@@ -156,7 +168,11 @@ def viterbi(prob: np.ndarray, cands: list, floor: float = FLOOR, *,
         logw = log_weights(prob, floor)
     flat = np.concatenate([np.asarray(c, dtype=np.int64) for c in cands])
     offsets = np.cumsum([0] + [len(c) for c in cands]).astype(np.int64)
-    path, best = _viterbi_kernel(logw, flat, offsets)
+    unary = (np.zeros(len(flat)) if costs is None else
+             np.concatenate([np.asarray(c, dtype=np.float64) for c in costs]))
+    if len(unary) != len(flat):
+        raise ValueError(f"viterbi: {len(unary)} target costs for {len(flat)} candidates")
+    path, best = _viterbi_kernel(logw, flat, offsets, unary)
     return [int(u) for u in path], float(best)
 
 
@@ -225,8 +241,15 @@ class SelectionGraph:
         self.inv[self.perm] = np.arange(len(self.perm))
         self.logw = log_weights(np.ascontiguousarray(prob[np.ix_(self.perm, self.perm)]), floor)
 
-    def viterbi(self, cands: list) -> tuple[list[int], float]:
+    def viterbi(self, cands: list, costs: list | None = None) -> tuple[list[int], float]:
         """As :func:`viterbi`, on this graph (unit indices in, unit indices out)."""
-        local = [np.sort(self.inv[np.asarray(c, dtype=np.int64)]) for c in cands]
-        path, score = viterbi(None, local, logw=self.logw)
+        local, local_costs = [], []
+        for t, c in enumerate(cands):
+            idx = self.inv[np.asarray(c, dtype=np.int64)]
+            order = np.argsort(idx, kind="stable")
+            local.append(idx[order])
+            if costs is not None:
+                local_costs.append(np.asarray(costs[t], dtype=np.float64)[order])
+        path, score = viterbi(None, local, logw=self.logw,
+                              costs=local_costs if costs is not None else None)
         return [int(self.perm[u]) for u in path], score

@@ -8,7 +8,9 @@ one, nasals do not, silence is a class too).  No unit spans two sessions: the fi
 phone of a session starts at the session's first frame, the last ends at its last.
 
 Frames are corpus frame indices; a phone's centre frame is the frame nearest to the
-middle of its interval (clipped into its session).
+middle of its interval (clipped into its session).  Gaps in the labels (before the
+first interval, between two, after the last) are silence and get silence units of
+their own (``interval`` -1), as the session format says.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..capture.labels import fill_gaps
 from ..capture.phones import inventory
 from ..corpus import versions as vs
 from ..corpus.store import no_consolidated_warning
@@ -41,7 +44,7 @@ class UnitTable:
         ``start .. centre - 1`` (empty if ``start == centre``) and its offset
         ``centre .. end``.
     interval : (U,) int64
-        Row of the corpus's interval table.
+        Row of the corpus's interval table (-1: a silence filling a gap in the labels).
     centre_pos : (U,) float64
         The phone's exact middle as a corpus frame position (``centre`` is it rounded),
         the anchor of linear timing.
@@ -102,21 +105,25 @@ def make_units(sessions, interval_session, interval_start, interval_end, interva
         if not idx:
             continue
         f0, n = int(s["frame_start"]), int(s["n_frames"])
-        centres = [f0 + min(max(int(round(0.5 * (interval_start[i] + interval_end[i]) * fps)),
-                                0), n - 1) for i in idx]
-        for j, i in enumerate(idx):
+        i_arr = np.asarray(idx)
+        st, en, ph, row = fill_gaps(np.asarray(interval_start)[i_arr],
+                                    np.asarray(interval_end)[i_arr],
+                                    np.asarray(interval_phone, dtype=object)[i_arr], 0.0,
+                                    n / fps, 0.5 / fps)
+        mids = 0.5 * (st + en) * fps
+        centres = [f0 + min(max(int(round(m)), 0), n - 1) for m in mids]
+        for j in range(len(st)):
             start = centres[j - 1] if j > 0 else f0
-            end = centres[j + 1] if j + 1 < len(idx) else f0 + n - 1
-            phone = str(interval_phone[i])
+            end = centres[j + 1] if j + 1 < len(st) else f0 + n - 1
+            phone = str(ph[j])
             cols["phone"].append(phone)
             cols["cls"].append(inv.merge_class(phone))
             cols["session"].append(k)
             cols["start"].append(start)
             cols["centre"].append(centres[j])
             cols["end"].append(max(end, centres[j]))
-            cols["interval"].append(i)
-            mid = 0.5 * (interval_start[i] + interval_end[i]) * fps
-            cols["centre_pos"].append(f0 + min(max(mid, 0.0), n - 1.0))
+            cols["interval"].append(int(i_arr[row[j]]) if row[j] >= 0 else -1)
+            cols["centre_pos"].append(f0 + min(max(float(mids[j]), 0.0), n - 1.0))
     return UnitTable(
         phone=np.asarray(cols["phone"], dtype=object),
         cls=np.asarray(cols["cls"], dtype=object),

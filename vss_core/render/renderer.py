@@ -43,9 +43,10 @@ import numpy as np
 from scipy import ndimage
 
 from ..errors import RenderError, RenderInputError
+from ..geometry import rotation_matrix
 from ..params import RenderParams
 
-__all__ = ["FaceRenderer", "RenderError", "RenderInputError", "rotation_matrix",
+__all__ = ["FaceRenderer", "RenderError", "RenderInputError",
            "surface_normals"]
 
 _MESA_HINT = ("an OpenGL 3.3 context through EGL is needed; on Debian/Ubuntu Mesa's EGL "
@@ -60,13 +61,14 @@ in vec2 in_xy;
 in float in_z;
 uniform mat3 rot;
 uniform vec3 pivot;
+uniform vec3 shift;    // head translation, mm
 uniform vec2 field;    // (x extent, y extent) mm
 uniform vec2 focal;    // clip x, y per unit x/z, y/z
 uniform vec2 depth_ab; // clip z = a * z + b, w = z
 uniform float offset;  // camera behind the capture camera, mm
 out vec2 v_uv;
 void main() {
-    vec3 p = rot * (vec3(in_xy, in_z) - pivot) + pivot;
+    vec3 p = rot * (vec3(in_xy, in_z) - pivot) + pivot + shift;
     float z = p.z + offset;
     gl_Position = vec4(p.x * focal.x, p.y * focal.y, depth_ab.x * z + depth_ab.y, z);
     v_uv = in_xy / field + 0.5;
@@ -103,34 +105,6 @@ void main() {
     f_color = vec4(to_srgb(a * (ambient + diffuse * lam)), cover);
 }
 """
-
-
-def rotation_matrix(angles) -> np.ndarray:
-    """Head rotation for ``(yaw, pitch, roll)`` degrees, in camera coordinates.
-
-    Camera coordinates: ``x`` right, ``y`` down, ``z`` away from the camera.  Positive
-    yaw turns the face towards +x (the nose moves right in the image, the right cheek
-    recedes), positive pitch tilts it down (the nose moves down), positive roll turns
-    it clockwise in the image.  Applied in that order: ``R = R_roll @ R_pitch @ R_yaw``.
-
-    Parameters
-    ----------
-    angles : (3,) float
-        Yaw, pitch, roll in degrees.
-
-    Returns
-    -------
-    (3, 3) float64
-        Acts on column vectors: ``p' = R @ p``.
-    """
-    yaw, pitch, roll = np.radians(np.asarray(angles, dtype=np.float64).reshape(3))
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cr, sr = math.cos(roll), math.sin(roll)
-    r_yaw = np.array([[cy, 0.0, -sy], [0.0, 1.0, 0.0], [sy, 0.0, cy]])
-    r_pitch = np.array([[1.0, 0.0, 0.0], [0.0, cp, -sp], [0.0, sp, cp]])
-    r_roll = np.array([[cr, -sr, 0.0], [sr, cr, 0.0], [0.0, 0.0, 1.0]])
-    return r_roll @ r_pitch @ r_yaw
 
 
 def _gradient(z: np.ndarray, valid: np.ndarray, support: np.ndarray, axis: int,
@@ -393,7 +367,8 @@ class FaceRenderer:
 
     # -- drawing -------------------------------------------------------------------
     def render(self, depth, texture, angles=(0.0, 0.0, 0.0), *,
-               pivot_depth_mm: float | None = None) -> np.ndarray:
+               pivot_depth_mm: float | None = None, translation_mm=(0.0, 0.0, 0.0)
+               ) -> np.ndarray:
         """Render one frame.
 
         Parameters
@@ -403,11 +378,13 @@ class FaceRenderer:
         texture : (TH, TW, 3) float16 or float32
             Linear RGB in 0..1 over the same field as ``depth`` (row 0 at the top).
         angles : (3,) float
-            Head rotation yaw, pitch, roll in degrees (see :func:`rotation_matrix`).
+            Head rotation yaw, pitch, roll in degrees (see :func:`vss_core.geometry.rotation_matrix`).
         pivot_depth_mm : float, optional
             Depth of the face surface the rotation centre lies
             ``params.head_radius_mm`` behind; by default the median of ``depth``.
             Pass one value for a whole clip to keep the centre still.
+        translation_mm : (3,) float
+            Head translation applied after the rotation (camera axes, mm).
 
         Returns
         -------
@@ -442,6 +419,10 @@ class FaceRenderer:
         if ang.shape != (3,) or not np.isfinite(ang).all():
             raise RenderInputError(f"FaceRenderer.render: angles is {angles!r}; expected 3 "
                                    "finite degrees (yaw, pitch, roll)")
+        shift = np.asarray(translation_mm, dtype=np.float64)
+        if shift.shape != (3,) or not np.isfinite(shift).all():
+            raise RenderInputError(f"FaceRenderer.render: translation_mm is "
+                                   f"{translation_mm!r}; expected 3 finite mm (x, y, z)")
         if pivot_depth_mm is not None and (
                 isinstance(pivot_depth_mm, bool) or not isinstance(pivot_depth_mm, Real)
                 or not math.isfinite(pivot_depth_mm)):
@@ -464,6 +445,7 @@ class FaceRenderer:
                     self._surface.use(1)
                     self._prog["rot"].write(rotation_matrix(ang).T.astype(_F32).tobytes())
                     self._prog["pivot"].value = (0.0, 0.0, pivot + p.head_radius_mm)
+                    self._prog["shift"].value = tuple(float(v) for v in shift)
                     ctx = self._ctx
                     ctx.enable(mgl.DEPTH_TEST | mgl.BLEND)
                     ctx.blend_func = mgl.SRC_ALPHA, mgl.ONE_MINUS_SRC_ALPHA

@@ -32,15 +32,15 @@ from ..corpus.store import CorpusTransaction, is_corpus, read_corpus_attrs
 from ..errors import CorpusError
 from ..params import IngestParams
 from ..progress import Progress
-from .face import FaceModel
+from .face import FIELD_MM, FaceModel
 from .params import RigParams
 from .session import make_session
-from .speech import MOUTH_PARAMS
+from .speech import MOUTH_PARAMS, POSE_PARAMS
 
-__all__ = ["write_capture_set", "write_direct_corpus", "RigFrameSource", "session_name"]
+__all__ = ["write_capture_set", "write_direct_corpus", "RigFrameSource", "session_name",
+           "rig_pixel_mm"]
 
 _BLOCK = 16  # frames rendered per task in EXR mode
-POSE_PARAMS = ("yaw_deg", "pitch_deg", "shift_mm")
 
 
 _local = threading.local()
@@ -55,6 +55,11 @@ def _thread_model(model: FaceModel) -> FaceModel:
     if key not in cache or cache[key][0] is not model:
         cache[key] = (model, copy.deepcopy(model))
     return cache[key][1]
+
+
+def rig_pixel_mm(params: RigParams) -> tuple[float, float]:
+    """The rig's depth pixel pitch (rows, cols) mm: its field of view over the map size."""
+    return (FIELD_MM[0] / params.depth_shape[0], FIELD_MM[1] / params.depth_shape[1])
 
 
 def session_name(k: int) -> str:
@@ -84,6 +89,7 @@ class RigFrameSource:
         self.script, self.model, self.name, self.fps = script, model, name, fps
         self.n_frames = int(script.n_frames if n_frames is None else n_frames)
         self.depth_shape = tuple(model.params.depth_shape)
+        self.pixel_mm = rig_pixel_mm(model.params)
         self.texture_shape = tuple(model.params.texture_shape)
         end = self.n_frames / fps
         kept = [(s, min(e, end), p) for s, e, p in script.timings if s < end - 1e-9]
@@ -109,7 +115,8 @@ class RigFrameSource:
     def record(self) -> dict:
         return {"name": self.name, "source": "synthetic rig (direct mode)", "fps": self.fps,
                 "speaker": "rig", "phone_set": "internal", "n_frames": self.n_frames,
-                "labels": "", "audio": None, "fingerprint": f"rig:{self.name}"}
+                "labels": "", "audio": None, "pixel_mm": list(self.pixel_mm),
+                "pixel_mm_default": False, "fingerprint": f"rig:{self.name}"}
 
 
 def _write_ground_truth(path: Path, script, timings_fps: float, n_frames: int):
@@ -211,7 +218,9 @@ def write_capture_set(out, *, n_sessions: int = 4, sentences_per_session: int = 
         _write_ground_truth(tmp / "ground_truth.csv", script, params.fps, script.n_frames)
         meta = {"fps": params.fps, "speaker": f"rig-speaker-{seed}", "phone_set": phone_set,
                 "generator": "vss synthetic rig", "seed": seed, "session_index": k,
-                "sentences": [" ".join(s) for s in script.sentences], "rig": params.to_dict()}
+                "sentences": [" ".join(s) for s in script.sentences], "rig": params.to_dict(),
+                "pixel_mm": list(rig_pixel_mm(params)),
+                "rotation_centre_mm": [float(v) for v in model.rotation_centre]}
         (tmp / "session.json").write_text(json.dumps(meta, indent=2, ensure_ascii=False))
         tmp.rename(out / name)
         folders.append(out / name)
@@ -262,7 +271,7 @@ def write_direct_corpus(corpus, n_frames: int, *, seed: int = 0,
     truth.mkdir(parents=True, exist_ok=True)
     model = FaceModel(params, seed)
     create = {"fps": params.fps, "depth_shape": params.depth_shape,
-              "texture_shape": params.texture_shape,
+              "texture_shape": params.texture_shape, "pixel_mm": rig_pixel_mm(params),
               "params": ingest_params or IngestParams()}
     done, names = 0, []
     while done < n_frames:

@@ -10,9 +10,16 @@ Geometry lives in face millimetres: ``x`` to the right, ``y`` down, origin near 
 nose, a field of view of :data:`FIELD_MM` (rows, cols) mapped onto both the depth map
 and the texture, so that the two cover the same area at different resolutions.
 
-Speed: per frame only the fixed mouth bounding box is recomputed (on padded canvases
-kept by the model); the rest is a window copy, a sub-pixel shift of the depth map and
-noise.  A model is therefore not thread-safe: give every worker its own.
+Head pose is an exact rigid motion of the face surface: a point ``X`` of the head at
+rest moves to ``R (X - c) + c + t`` (``c``: :attr:`FaceModel.rotation_centre`), and the
+depth map is the moved surface seen along the optical axis (orthographic, the pixel
+pitch of the field of view), the texture its albedo at the same places.  Each output
+pixel finds the rest-pose surface point that lands on it by a fixed-point iteration
+on the rest-pose depth canvas (:func:`scipy.ndimage.map_coordinates`, bilinear).
+
+Speed: per frame only the fixed mouth bounding box is redrawn on padded rest-pose
+canvases kept by the model; then the pose resampling and noise.  A model is therefore
+not thread-safe: give every worker its own.
 """
 
 from __future__ import annotations
@@ -22,14 +29,17 @@ import math
 import numpy as np
 from scipy import ndimage, special
 
+from ..geometry import rotation_matrix
 from .params import RigParams
+from .speech import max_pose_extent
 
 __all__ = ["FaceModel", "FIELD_MM", "HEAD_RADIUS_MM"]
 
 FIELD_MM = (200.0, 200.0)
 """Field of view (rows, cols) in mm covered by both the depth map and the texture."""
-HEAD_RADIUS_MM = 90.0
-"""Distance from the face surface to the head's rotation centre (pose approximation)."""
+HEAD_RADIUS_MM = 95.0
+"""Distance from the nose tip to the head's rotation centre, along the optical axis."""
+_POSE_ITERATIONS = 5  # fixed-point steps of the inverse rigid mapping (converged to ~1e-4 mm)
 
 _F32 = np.float32
 _MOUTH_BOX = (-40.0, 40.0, -22.0, 46.0)  # dx0, dx1, dy0, dy1 around the mouth centre, mm
@@ -44,6 +54,21 @@ def _smoothstep(x):
 
 def _gauss(x, y, cx, cy, sx, sy):
     return np.exp(-0.5 * (((x - cx) / sx) ** 2 + ((y - cy) / sy) ** 2))
+
+
+def _linear_weights(n_out: int, n_in: int) -> np.ndarray:
+    """(n_out, n_in) float64 bilinear weights from ``n_in`` pixel centres onto ``n_out``
+    pixel centres covering the same extent (edges clamped)."""
+    pos = np.clip((np.arange(n_out) + 0.5) * n_in / n_out - 0.5, 0.0, n_in - 1.0)
+    lo = np.minimum(np.floor(pos).astype(int), n_in - 2) if n_in > 1 else np.zeros(n_out, int)
+    w = np.zeros((n_out, n_in))
+    if n_in == 1:
+        w[:, 0] = 1.0
+        return w
+    frac = pos - lo
+    w[np.arange(n_out), lo] = 1.0 - frac
+    w[np.arange(n_out), lo + 1] += frac
+    return w
 
 
 class FaceModel:
@@ -82,9 +107,11 @@ class FaceModel:
         TH, TW = params.texture_shape
         self._dpx = (FIELD_MM[0] / H, FIELD_MM[1] / W)  # mm per depth pixel (y, x)
         self._tpx = (FIELD_MM[0] / TH, FIELD_MM[1] / TW)
-        pad_mm = (HEAD_RADIUS_MM * math.sin(math.radians(params.head_motion_deg))
-                  + params.head_shift_mm + 2.0)
+        t_max, deg_max = max_pose_extent(params)
+        # a rest-pose point is at most ~170 mm from the rotation centre inside the field
+        pad_mm = t_max + 170.0 * math.sin(math.radians(deg_max)) + 2.0
         self._pad_mm = pad_mm
+        self.rotation_centre = np.array([0.0, self._nose_y, self._z_nose + HEAD_RADIUS_MM])
         self._pd = int(math.ceil(pad_mm / min(self._dpx))) + 1
         self._pt = int(math.ceil(pad_mm / min(self._tpx))) + 1
         # depth canvas
@@ -102,8 +129,8 @@ class FaceModel:
         self._edge_idx = np.flatnonzero(band)
         if self._edge_idx.size == 0:
             self._edge_idx = np.flatnonzero(self.mask)
-        self._xo = (xd[pd:pd + W]).astype(_F32)[None, :]
-        self._yo = (yd[pd:pd + H]).astype(_F32)[:, None]
+        self._xo = np.broadcast_to(xd[pd:pd + W][None, :], (H, W)).astype(np.float64)
+        self._yo = np.broadcast_to(yd[pd:pd + H][:, None], (H, W)).astype(np.float64)
         # texture canvas
         yt, xt = self._axes((TH, TW), self._pt, self._tpx)
         self._tex_base = self._skin(xt, yt, rng)
@@ -117,6 +144,7 @@ class FaceModel:
         self._tex_xs = self._tdx[0].copy()
         self._tex_ys = self._tdy[:, 0].copy()
         self._tex_prev = (slice(0, 0), slice(0, 0))
+        self._upsample = (_linear_weights(TH, H), _linear_weights(TW, W))
 
     # -- identity ---------------------------------------------------------------
     def _identity(self, rng):
@@ -328,9 +356,9 @@ class FaceModel:
         mouth : (4,) float
             ``open``, ``width``, ``protrusion``, ``closure`` (see
             :data:`vss_core.rig.speech.MOUTH_PARAMS`); clipped to plausible ranges.
-        pose : (3,) float
-            yaw (deg), pitch (deg), vertical shift (mm); the resulting shift is
-            clipped to the canvas padding.
+        pose : (6,) float
+            Translation (mm) and yaw, pitch, roll (degrees) of the head from its rest
+            pose (:data:`vss_core.rig.speech.POSE_PARAMS`).
         rng : numpy.random.Generator
             Source of this frame's noise (the only randomness used).
 
@@ -343,7 +371,6 @@ class FaceModel:
         """
         prm = self.params
         mouth = np.asarray(mouth, dtype=np.float64).reshape(4)
-        yaw, pitch, shift = (float(v) for v in np.asarray(pose, dtype=np.float64).reshape(3))
         H, W = prm.depth_shape
         TH, TW = prm.texture_shape
         # mouth on both canvases (fixed boxes: independent of earlier frames)
@@ -352,25 +379,7 @@ class FaceModel:
         np.subtract(self._depth_base[bd], relief, out=self._depth_canvas[bd])
         self._depth_canvas[bd] += cavity
         self._paint(mouth)
-        # pose: shift (mm) of the face in the image
-        sy_, cy_ = math.sin(math.radians(yaw)), math.cos(math.radians(yaw))
-        sp_, cp_ = math.sin(math.radians(pitch)), math.cos(math.radians(pitch))
-        lim = self._pad_mm - 0.5
-        sx_mm = min(max(HEAD_RADIUS_MM * sy_, -lim), lim)
-        sy_mm = min(max(HEAD_RADIUS_MM * sp_ + shift, -lim), lim)
-        # depth: bilinear sub-pixel window of the canvas
-        fy, fx = self._pd - sy_mm / self._dpx[0], self._pd - sx_mm / self._dpx[1]
-        r0, c0 = int(math.floor(fy)), int(math.floor(fx))
-        ay, ax = _F32(fy - r0), _F32(fx - c0)
-        C = self._depth_canvas
-        top = C[r0:r0 + H, c0:c0 + W] * (1 - ax) + C[r0:r0 + H, c0 + 1:c0 + 1 + W] * ax
-        bot = C[r0 + 1:r0 + 1 + H, c0:c0 + W] * (1 - ax)
-        bot += C[r0 + 1:r0 + 1 + H, c0 + 1:c0 + 1 + W] * ax
-        depth = top * (1 - ay)
-        depth += bot * ay
-        depth += (self._xo - _F32(sx_mm)) * _F32(sy_)  # yaw: one side comes closer
-        depth += (self._yo - _F32(sy_mm)) * _F32(sp_)  # pitch
-        depth += _F32(HEAD_RADIUS_MM * (2.0 - cy_ - cp_))
+        depth, (src_y, src_x) = self._posed_depth(pose)
         # depth noise, spikes, holes
         if prm.depth_noise_mm > 0:
             noise = rng.standard_normal((H, W), dtype=_F32)
@@ -381,17 +390,17 @@ class FaceModel:
             idx = rng.integers(0, H * W, n_spk)
             mag = rng.uniform(0.6, 1.4, n_spk) * np.where(rng.random(n_spk) < 0.5, -1.0, 1.0)
             depth.ravel()[idx] += (prm.spike_mm * mag).astype(_F32)
-        dr, dc = int(round(sy_mm / self._dpx[0])), int(round(sx_mm / self._dpx[1]))
+        # holes near the face outline (where the rest-pose outline band lands now)
         for _ in range(int(rng.integers(1, 5))):
             at = self._edge_idx[int(rng.integers(self._edge_idx.size))]
             oy, ox = self._holes[int(rng.integers(3))]
-            rr, cc = oy + (at // W + dr), ox + (at % W + dc)
+            r0, c0 = at // W, at % W
+            dr = int(round(r0 - (src_y[r0, c0] - self._pd)))
+            dc = int(round(c0 - (src_x[r0, c0] - self._pd)))
+            rr, cc = oy + (r0 + dr), ox + (c0 + dc)
             ok = (rr >= 0) & (rr < H) & (cc >= 0) & (cc < W)
             depth[rr[ok], cc[ok]] = np.nan
-        # texture: integer window of the canvas plus noise
-        ty = self._pt - int(round(sy_mm / self._tpx[0]))
-        tx = self._pt - int(round(sx_mm / self._tpx[1]))
-        window = self._tex_canvas[ty:ty + TH, tx:tx + TW]
+        window = self._posed_texture(src_y, src_x)
         if prm.texture_noise > 0:
             # Gaussian noise by inverse-CDF lookup of 16-bit uniforms: the 65536
             # mid-point quantiles of N(0, sigma^2) (exact to 1/65536 in probability,
@@ -403,6 +412,60 @@ class FaceModel:
         else:
             tex = window.copy()
         return depth, tex
+
+    def _pose(self, pose):
+        pose = np.asarray(pose, dtype=np.float64).reshape(6)
+        return rotation_matrix(pose[3:]), pose[:3]
+
+    def _posed_depth(self, pose):
+        """The rest-pose depth canvas moved rigidly by ``pose``.
+
+        Returns the posed depth map ``(H, W) float32`` and, per output pixel, the
+        rest-pose canvas coordinates (rows, cols) it shows (float64).
+        """
+        rot, t = self._pose(pose)
+        c = self.rotation_centre
+        x, y = self._xo, self._yo
+        pd = self._pd
+
+        def to_canvas(u, v):
+            return ((v + FIELD_MM[0] / 2) / self._dpx[0] - 0.5 + pd,
+                    (u + FIELD_MM[1] / 2) / self._dpx[1] - 0.5 + pd)
+
+        u, v = x - t[0], y - t[1]
+        for _ in range(_POSE_ITERATIONS):
+            rows, cols = to_canvas(u, v)
+            z = ndimage.map_coordinates(self._depth_canvas, [rows, cols], order=1,
+                                        mode="constant", cval=np.nan)
+            d = np.stack([u - c[0], v - c[1], z - c[2]])
+            moved = np.tensordot(rot, d, 1) + (c + t)[:, None, None]
+            ex, ey = moved[0] - x, moved[1] - y
+            ex, ey = np.nan_to_num(ex), np.nan_to_num(ey)
+            u, v = u - ex, v - ey
+        rows, cols = to_canvas(u, v)
+        z = ndimage.map_coordinates(self._depth_canvas, [rows, cols], order=1,
+                                    mode="constant", cval=np.nan)
+        d = np.stack([u - c[0], v - c[1], z - c[2]])
+        depth = (np.tensordot(rot[2], d, 1) + c[2] + t[2]).astype(_F32)
+        return depth, (rows, cols)
+
+    def _posed_texture(self, src_rows, src_cols):
+        """The rest-pose texture canvas seen where ``_posed_depth`` looked, (TH, TW, 3)."""
+        TH, TW = self.params.texture_shape
+        H, W = self.params.depth_shape
+        pd, pt = self._pd, self._pt
+        # the displacement field (mm) at depth-pixel centres, bilinear at texture pixels
+        dy = (src_rows - pd + 0.5) * self._dpx[0] - (self._yo + FIELD_MM[0] / 2)
+        dx = (src_cols - pd + 0.5) * self._dpx[1] - (self._xo + FIELD_MM[1] / 2)
+        ly, lx = self._upsample  # separable bilinear interpolation, depth -> texture pixels
+        dyt, dxt = ly @ dy @ lx.T, ly @ dx @ lx.T
+        rows = np.arange(TH)[:, None] + pt + dyt / self._tpx[0]
+        cols = np.arange(TW)[None, :] + pt + dxt / self._tpx[1]
+        out = np.empty((TH, TW, 3), dtype=_F32)
+        for ch in range(3):
+            ndimage.map_coordinates(self._tex_canvas[..., ch], [rows, cols], order=1,
+                                    mode="nearest", output=out[..., ch])
+        return out
 
     def _paint(self, mouth):
         """Draw the mouth into the texture canvas, inside its own small box."""

@@ -42,10 +42,19 @@ class RigParams(Params):
         Typical spike magnitude, mm (signed at random).
     texture_noise : float
         Standard deviation of the Gaussian texture noise (texture values are 0..1).
-    head_motion_deg : float
-        Largest yaw/pitch of the head, degrees.
-    head_shift_mm : float
-        Largest vertical head shift, mm.
+    head_drift_mm : float
+        Standard deviation of the slow head drift in x and y, mm (z drifts 0.6 times
+        as much): a mean-reverting random walk (Ornstein--Uhlenbeck) with time
+        constant ``head_drift_s``, so an unconstrained speaker wanders several mm in
+        a minute.  0 with ``head_drift_deg = 0`` and no jitter: a head that never moves.
+    head_drift_deg : float
+        Standard deviation of the slow drift of yaw and pitch, degrees (roll 0.6 times
+        as much).
+    head_drift_s : float
+        Time constant of the drift, seconds.
+    head_jitter_mm, head_jitter_deg : float
+        Standard deviation of the small fast jitter added on top (per frame,
+        smoothed over about two frames), mm and degrees.
     audio_rate : int
         Audio sample rate, Hz.
 
@@ -62,8 +71,11 @@ class RigParams(Params):
     spike_rate: float = 2e-4
     spike_mm: float = 15.0
     texture_noise: float = 0.01
-    head_motion_deg: float = 2.0
-    head_shift_mm: float = 1.5
+    head_drift_mm: float = 3.0
+    head_drift_deg: float = 1.2
+    head_drift_s: float = 15.0
+    head_jitter_mm: float = 0.08
+    head_jitter_deg: float = 0.04
     audio_rate: int = 16000
 
     def __post_init__(self):
@@ -76,8 +88,11 @@ class RigParams(Params):
             "spike_rate": (0.0, 1.0, True),
             "spike_mm": (0.0, 1000.0, True),
             "texture_noise": (0.0, 1.0, True),
-            "head_motion_deg": (0.0, 20.0, True),
-            "head_shift_mm": (0.0, 50.0, True),
+            "head_drift_mm": (0.0, 20.0, True),
+            "head_drift_deg": (0.0, 10.0, True),
+            "head_drift_s": (0.1, 3600.0, True),
+            "head_jitter_mm": (0.0, 5.0, True),
+            "head_jitter_deg": (0.0, 2.0, True),
         }
         for name, val in check_bounded("RigParams", limits, self).items():
             set_(self, name, val)

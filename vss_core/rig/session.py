@@ -47,8 +47,9 @@ class SessionScript:
         ``ceil(last end * fps)``.
     mouth : (n_frames, 4) float32
         Mouth parameters per frame (:data:`vss_core.rig.speech.MOUTH_PARAMS`).
-    pose : (n_frames, 3) float32
-        yaw (deg), pitch (deg), vertical shift (mm) per frame.
+    pose : (n_frames, 6) float32
+        Head pose per frame (:data:`vss_core.rig.speech.POSE_PARAMS`: translation mm,
+        yaw / pitch / roll degrees) from the speaker's rest pose.
     """
 
     params: RigParams

@@ -10,7 +10,7 @@ holds everything that is not pixels:
 * :func:`mouth_trajectory` -- per-frame mouth parameters from Cohen--Massaro
   dominance blending, so that coarticulation is real: a phone with weak dominance on
   a parameter takes that parameter from its neighbours;
-* :func:`head_pose` -- smooth small head motion;
+* :func:`head_pose` -- rigid head motion: slow drift plus jitter, six degrees of freedom;
 * :func:`synth_audio` -- a crude but time-aligned source--filter sound track.
 
 Whole sessions are :mod:`vss_core.rig.session`; the parameters :mod:`vss_core.rig.params`.
@@ -39,6 +39,8 @@ __all__ = [
     "mouth_targets",
     "mouth_trajectory",
     "head_pose",
+    "max_pose_extent",
+    "POSE_PARAMS",
     "synth_audio",
 ]
 
@@ -342,34 +344,64 @@ def _smooth_noise(n: int, rng: np.random.Generator, sigma_frames: float) -> np.n
     return np.convolve(white, k, mode="valid")[:n]
 
 
+POSE_PARAMS = ("tx_mm", "ty_mm", "tz_mm", "yaw_deg", "pitch_deg", "roll_deg")
+"""Columns of :func:`head_pose`: translation (mm, camera axes: x right, y down, z away
+from the camera) and rotation (degrees, the convention of
+:func:`vss_core.geometry.rotation_matrix`) of the head from its rest pose."""
+
+_DRIFT_CLIP = 2.6  # the drift never goes beyond this many standard deviations
+
+
+def _drift(n: int, rng: np.random.Generator, fps: float, tau_s: float) -> np.ndarray:
+    """Unit-variance Ornstein--Uhlenbeck process of n frames, softly clipped (float64)."""
+    a = math.exp(-1.0 / (tau_s * fps))
+    w = rng.standard_normal(n)
+    inp = math.sqrt(1.0 - a * a) * w
+    if n:
+        inp[0] = w[0]  # start in the stationary distribution
+    x = signal.lfilter([1.0], [1.0, -a], inp)  # x[i] = a x[i-1] + sqrt(1 - a^2) w[i]
+    return _DRIFT_CLIP * np.tanh(x / _DRIFT_CLIP)
+
+
 def head_pose(n_frames: int, rng: np.random.Generator, params: RigParams) -> np.ndarray:
-    """Smooth small head motion.
+    """Rigid head motion of an unconstrained speaker: slow drift plus small jitter.
+
+    Each of the six degrees of freedom is a mean-reverting random walk (standard
+    deviation ``head_drift_mm`` / ``head_drift_deg``, time constant ``head_drift_s``;
+    z and roll drift 0.6 times as much) plus white jitter smoothed over about two
+    frames (``head_jitter_mm`` / ``head_jitter_deg``).  The drift is softly clipped at
+    2.6 standard deviations, so the rig's canvases bound every pose.
 
     Parameters
     ----------
     n_frames : int
     rng : numpy.random.Generator
     params : RigParams
-        ``head_motion_deg`` bounds yaw and pitch, ``head_shift_mm`` the shift.
 
     Returns
     -------
-    (n_frames, 3) float32
-        yaw (deg, positive turns the face towards +x), pitch (deg, positive tips the
-        face towards +y, downwards in the image) and vertical shift (mm, +y).
+    (n_frames, 6) float32
+        Columns :data:`POSE_PARAMS`.
     """
     n_frames = int(n_frames)
     if n_frames < 0:
         raise ValueError(f"head_pose: n_frames must be >= 0, got {n_frames}")
-    fps = params.fps
-    out = np.empty((n_frames, 3), dtype=np.float32)
-    for j, (sigma_s, bound) in enumerate(
-        [(0.8, params.head_motion_deg), (0.5, params.head_motion_deg),
-         (0.6, params.head_shift_mm)]
-    ):
-        z = _smooth_noise(n_frames, rng, max(sigma_s * fps, 0.5))
-        out[:, j] = bound * np.tanh(0.45 * z)  # smooth, and never beyond the bound
+    fps, tau = params.fps, params.head_drift_s
+    drift = (params.head_drift_mm, params.head_drift_mm, 0.6 * params.head_drift_mm,
+             params.head_drift_deg, params.head_drift_deg, 0.6 * params.head_drift_deg)
+    jitter = (params.head_jitter_mm,) * 3 + (params.head_jitter_deg,) * 3
+    out = np.empty((n_frames, 6), dtype=np.float32)
+    for j in range(6):
+        slow = _drift(n_frames, rng, fps, tau) * drift[j]
+        fast = _smooth_noise(n_frames, rng, 0.8) * jitter[j]
+        out[:, j] = slow + fast
     return out
+
+
+def max_pose_extent(params: RigParams) -> tuple[float, float]:
+    """Bounds of :func:`head_pose`: (largest |translation| mm, largest |angle| deg)."""
+    return (_DRIFT_CLIP * params.head_drift_mm + 5.0 * params.head_jitter_mm,
+            _DRIFT_CLIP * params.head_drift_deg + 5.0 * params.head_jitter_deg)
 
 
 # ---------------------------------------------------------------------------

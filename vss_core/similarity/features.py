@@ -1,7 +1,7 @@
 """Per-frame wavelet features: the blocks (modality x level) the hierarchical PCA works on.
 
-For a span of frames of one session this module reads the corpus,
-fills depth holes, decomposes depth and each texture channel with the non-standard
+For a span of frames of one session this module reads the corpus, removes the head
+motion (when given a stabiliser, :mod:`vss_core.similarity.warp`), fills depth holes, decomposes depth and each texture channel with the non-standard
 Haar transform (:mod:`vss_core.similarity.wavelets`), median-filters the finest level(s) over
 3 x 3 x 3 (frames x rows x columns, :mod:`vss_core.similarity.median`) without ever mixing two
 sessions, and returns the coefficients of each block as ``(G, n, m)`` float32 groups.
@@ -91,8 +91,13 @@ def session_spans(sessions, span: int) -> list[tuple[int, int, int, int]]:
     return out
 
 
-def depth_fill_partial(depth_arr, lo: int, hi: int, chunk: int):
+def depth_fill_partial(depth_arr, lo: int, hi: int, chunk: int, stab=None):
     """Sums and counts of finite depth per pixel over frames ``lo:hi``.
+
+    Parameters
+    ----------
+    stab : Stabiliser, optional
+        Stabilise the frames first (:class:`vss_core.similarity.warp.Stabiliser`).
 
     Returns
     -------
@@ -102,6 +107,8 @@ def depth_fill_partial(depth_arr, lo: int, hi: int, chunk: int):
     count = np.zeros(depth_arr.shape[1:], dtype=np.int64)
     for a in range(lo, hi, chunk):
         d = depth_arr[a:min(a + chunk, hi)]
+        if stab is not None:
+            d = stab.frames(a, d)[0]
         ok = np.isfinite(d)
         total += np.where(ok, d, 0).sum(axis=0)
         count += ok.sum(axis=0)
@@ -159,7 +166,8 @@ def depth_offset(fill: np.ndarray) -> float:
 
 
 def span_features(depth_arr, texture_arr, fill: np.ndarray, lo: int, hi: int,
-                  session_lo: int, session_hi: int, params: WaveletParams) -> dict:
+                  session_lo: int, session_hi: int, params: WaveletParams,
+                  stab=None) -> dict:
     """Wavelet features of frames ``lo:hi`` (inside one session).
 
     Parameters
@@ -174,6 +182,9 @@ def span_features(depth_arr, texture_arr, fill: np.ndarray, lo: int, hi: int,
         Bounds of the session: the temporal median never looks beyond them (one
         frame of halo is read on each side that is not a session boundary).
     params : WaveletParams
+    stab : Stabiliser, optional
+        Stabilise the frames (head pose removed) before the transform
+        (:class:`vss_core.similarity.warp.Stabiliser`, covering the frames read).
 
     Returns
     -------
@@ -190,11 +201,15 @@ def span_features(depth_arr, texture_arr, fill: np.ndarray, lo: int, hi: int,
     halo_lo, halo_hi = lo - r0, r1 - hi
     med = params.median_levels
     d = depth_arr[r0:r1]
+    tex = np.asarray(texture_arr[r0:r1])
+    if stab is not None:
+        d, tex = stab.frames(r0, d, tex)
     d = np.where(np.isfinite(d), d, fill[None]).astype(np.float32)
     d -= np.float32(depth_offset(fill))
     blocks = _transform(d, 1, dl, med, first, last, halo_lo, halo_hi)
     del d
-    t = np.moveaxis(np.asarray(texture_arr[r0:r1]), -1, 0).astype(np.float32, order="C")
+    t = np.moveaxis(tex, -1, 0).astype(np.float32, order="C")
+    del tex
     t = t.reshape(-1, *t.shape[2:])  # (3 * T, TH, TW), channel-major planes (a view)
     blocks += _transform(t, 3, tl, med, first, last, halo_lo, halo_hi)
     return dict(zip(names, blocks))

@@ -112,11 +112,14 @@ class HierarchicalPCA:
     projections: np.ndarray
     depth_fill: np.ndarray
     score_mean: np.ndarray | None = None
+    n_used: int = 0
+    """Frames the basis was fit on (frames without a head pose are left out)."""
 
 
 # -- the passes ----------------------------------------------------------------
 
-def _pass_task(kind, depth_arr, texture_arr, fill, span, wparams, mats, centres=None):
+def _pass_task(kind, depth_arr, texture_arr, fill, span, wparams, mats, centres=None,
+               stab=None, keep=None):
     """One span of one pass.  ``mats[name]`` is the pass's (D, s) matrix per block.
 
     Features come as ``(G, n, m)`` groups (see :func:`vss_core.similarity.features.span_features`);
@@ -126,12 +129,16 @@ def _pass_task(kind, depth_arr, texture_arr, fill, span, wparams, mats, centres=
     ``"gram"``: per block ``(sums (D,), sum of squares, A = X^T (X V) (D, s))``;
     ``"project"``: per block ``(lo, rows X V (n, s) float64, s2)`` with ``s2`` the sum of
     ``|x - centres[name]|^2`` over the span's frames (None without ``centres``).
+    ``stab`` stabilises the frames (:class:`~vss_core.similarity.warp.Stabiliser`);
+    ``keep`` (n,) bool: the frames a ``"gram"`` pass sums over (default all).
     """
     lo, hi, slo, shi = span
-    feats = span_features(depth_arr, texture_arr, fill, lo, hi, slo, shi, wparams)
+    feats = span_features(depth_arr, texture_arr, fill, lo, hi, slo, shi, wparams, stab)
     out = {}
     for name in list(feats):
         x = feats.pop(name)
+        if kind == "gram" and keep is not None and not keep.all():
+            x = np.ascontiguousarray(x[:, keep])
         g, n, m = x.shape
         v = mats[name].reshape(g, m, -1)
         y = np.zeros((n, v.shape[-1]), dtype=np.float32)
@@ -176,7 +183,7 @@ def _orth(y: np.ndarray) -> np.ndarray:
 
 
 def fit_hierarchical_pca(corpus, wparams: WaveletParams | None = None,
-                         params: PCAParams | None = None, *,
+                         params: PCAParams | None = None, *, stab=None, fit_mask=None,
                          progress: Callable[[Progress], None] | None = None,
                          num_workers: int | None = None) -> HierarchicalPCA:
     """Fit the per-block PCAs and choose the similarity basis, streaming the corpus.
@@ -187,6 +194,10 @@ def fit_hierarchical_pca(corpus, wparams: WaveletParams | None = None,
         The corpus (only its zarr arrays and attributes are used).
     wparams : WaveletParams, optional
     params : PCAParams, optional
+    stab : Stabiliser, optional
+        Head stabilisation of every corpus frame (:mod:`vss_core.similarity.warp`).
+    fit_mask : (F,) bool, optional
+        Frames the basis is fit on (default all); every frame is projected.
     progress : callable, optional
         Receives :class:`~vss_core.progress.Progress` in frames per pass.
     num_workers : int, optional
@@ -206,10 +217,13 @@ def fit_hierarchical_pca(corpus, wparams: WaveletParams | None = None,
 
     wparams, params = wparams or WaveletParams(), params or PCAParams()
     attrs = read_corpus_attrs(corpus)
-    n = int(attrs["n_frames"])
+    n_all = int(attrs["n_frames"])
+    fit_mask = np.ones(n_all, bool) if fit_mask is None else np.asarray(fit_mask, bool)
+    n = int(fit_mask.sum())
     if n < max(params.n_components, 2):
-        raise CorpusError(f"{corpus}: {n} frames; the PCA needs at least as many frames as "
-                          f"components ({params.n_components}) and at least 2")
+        which = "" if n == n_all else f" with a head pose (of {n_all})"
+        raise CorpusError(f"{corpus}: {n} frames{which}; the PCA needs at least as many "
+                          f"frames as components ({params.n_components}) and at least 2")
     depth_arr = zarr.open_array(f"{corpus}/depth", mode="r")
     texture_arr = zarr.open_array(f"{corpus}/texture", mode="r")
     chunk = int(depth_arr.chunks[0])
@@ -224,7 +238,11 @@ def fit_hierarchical_pca(corpus, wparams: WaveletParams | None = None,
         sums[0] += r[0]
         sums[1] += r[1]
 
-    run_tasks(depth_fill_partial, [(depth_arr, lo, hi, chunk) for lo, hi, _, _ in spans],
+    def sub(lo, hi):  # the stabiliser of a span and its halo (small to ship)
+        return None if stab is None else stab.subset(lo - 1, hi + 1)
+
+    run_tasks(depth_fill_partial, [(depth_arr, lo, hi, chunk, sub(lo, hi))
+                                   for lo, hi, _, _ in spans],
               weights, stage="pca depth fill", progress=progress, num_workers=num_workers,
               combine=add_fill)
     fill = finish_depth_fill(*sums)
@@ -236,7 +254,8 @@ def fit_hierarchical_pca(corpus, wparams: WaveletParams | None = None,
     common = (depth_arr, texture_arr, fill)
 
     def run(kind, mats, label, combine):
-        run_tasks(_pass_task, [(kind, *common, sp, wparams, mats) for sp in spans],
+        run_tasks(_pass_task, [(kind, *common, sp, wparams, mats, None, sub(sp[0], sp[1]),
+                                fit_mask[sp[0]:sp[1]]) for sp in spans],
                   weights, stage=label, progress=progress, num_workers=num_workers,
                   combine=combine)
 
@@ -262,7 +281,7 @@ def fit_hierarchical_pca(corpus, wparams: WaveletParams | None = None,
         del acc
 
     # last pass: every frame's coordinates on the basis, then a small SVD per block
-    rows = {b.name: np.zeros((n, sketch[b.name])) for b in blocks}
+    rows = {b.name: np.zeros((n_all, sketch[b.name])) for b in blocks}
 
     def put(_, r):
         for name, (lo, y, _s2) in r.items():
@@ -273,10 +292,10 @@ def fit_hierarchical_pca(corpus, wparams: WaveletParams | None = None,
     results = []
     for b in blocks:
         p = rows[b.name] - means[b.name] @ basis[b.name]  # centred coordinates on V
-        u, sv, wt = np.linalg.svd(p, full_matrices=False)
+        _, sv, wt = np.linalg.svd(p[fit_mask], full_matrices=False)
         k = min(params.per_level, len(sv))
         comps = (basis[b.name] @ wt[:k].T).T  # (k, D), orthonormal rows
-        proj = u[:, :k] * sv[:k]
+        proj = p @ wt[:k].T  # every frame's coordinates (U S on the fit frames)
         flip = np.sign(comps[np.arange(k), np.abs(comps).argmax(axis=1)])
         flip[flip == 0] = 1.0
         comps, proj = comps * flip[:, None], proj * flip[None, :]
@@ -285,10 +304,11 @@ def fit_hierarchical_pca(corpus, wparams: WaveletParams | None = None,
                                 variance=(sv[:k] ** 2) / (n - 1),
                                 total_variance=total_var[b.name],
                                 projections=proj.astype(np.float32)))
-    return select_basis(results, params, fill)
+    return select_basis(results, params, fill, fit_mask)
 
 
-def select_basis(blocks: list, params: PCAParams, depth_fill=None) -> HierarchicalPCA:
+def select_basis(blocks: list, params: PCAParams, depth_fill=None,
+                 fit_mask=None) -> HierarchicalPCA:
     """The global level of the hierarchy: PCA of all blocks' weighted scores.
 
     Each block's scores (its frames' coordinates on its own components) are scaled
@@ -303,6 +323,8 @@ def select_basis(blocks: list, params: PCAParams, depth_fill=None) -> Hierarchic
     blocks : list of BlockPCA
     params : PCAParams
     depth_fill : (H, W) float32, optional
+    fit_mask : (F,) bool, optional
+        Frames the global PCA is fit on (default all); every frame is projected.
 
     Returns
     -------
@@ -323,10 +345,12 @@ def select_basis(blocks: list, params: PCAParams, depth_fill=None) -> Hierarchic
     index = [(b.block.name, j) for b in blocks for j in range(b.projections.shape[1])]
     z = np.concatenate([b.projections.astype(np.float64) * np.sqrt(scale[b.block.modality])
                         for b in blocks], axis=1)
-    zmean = z.mean(axis=0)
+    zf = z if fit_mask is None else z[np.asarray(fit_mask, bool)]
+    zmean = zf.mean(axis=0)
     z -= zmean
-    n = len(z)
-    evals, evecs = np.linalg.eigh(z.T @ z / (n - 1))
+    zf = z if fit_mask is None else z[np.asarray(fit_mask, bool)]
+    n = len(zf)
+    evals, evecs = np.linalg.eigh(zf.T @ zf / (n - 1))
     order = np.argsort(evals)[::-1]
     evals, evecs = np.clip(evals[order], 0.0, None), evecs[:, order]
     k = min(params.n_components, int(np.sum(evals > 1e-12 * max(evals[0], 1e-300))))
@@ -347,6 +371,7 @@ def select_basis(blocks: list, params: PCAParams, depth_fill=None) -> Hierarchic
         projections=(z @ w).astype(np.float32),
         depth_fill=depth_fill,
         score_mean=zmean,
+        n_used=n,
     )
 
 
@@ -387,7 +412,7 @@ class SimilarityBasis:
 
 
 def project_frames(corpus, basis: SimilarityBasis, sessions, wparams: WaveletParams | None = None,
-                   *, progress: Callable[[Progress], None] | None = None,
+                   *, stab=None, progress: Callable[[Progress], None] | None = None,
                    num_workers: int | None = None) -> tuple[np.ndarray, float]:
     """Weighted coordinates of some sessions' frames in a kept similarity basis.
 
@@ -404,6 +429,8 @@ def project_frames(corpus, basis: SimilarityBasis, sessions, wparams: WaveletPar
         Corpus session records, contiguous in frame order.
     wparams : WaveletParams, optional
         Those the basis was fit with.
+    stab : Stabiliser, optional
+        Head stabilisation of the frames (:mod:`vss_core.similarity.warp`).
 
     Returns
     -------
@@ -435,7 +462,9 @@ def project_frames(corpus, basis: SimilarityBasis, sessions, wparams: WaveletPar
             ss[name] += s2
 
     run_tasks(_pass_task, [("project", depth_arr, texture_arr, basis.depth_fill, sp, wparams,
-                            mats, basis.means) for sp in spans],
+                            mats, basis.means,
+                            None if stab is None else stab.subset(sp[0] - 1, sp[1] + 1))
+                           for sp in spans],
               [hi - lo for lo, hi, _, _ in spans], stage="projection", progress=progress,
               num_workers=num_workers, combine=put)
     scale = basis.modality_scale

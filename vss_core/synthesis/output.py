@@ -1,13 +1,16 @@
 """``vss synthesize``: write a synthesis -- EXR frames, provenance manifest, 3D preview.
 
 :func:`synthesize` plans the synthesis (:func:`vss_core.synthesis.planning.plan`), then streams
-the played-back frames out of the corpus one chunk at a time and writes (the synthesis
-output format, ``docs/architecture.md``)::
+the played-back frames out of the corpus one chunk at a time -- head-stabilised
+(:mod:`vss_core.synthesis.playback`), so joins never show the capture's head jumping --
+and writes (the synthesis output format, ``docs/architecture.md``)::
 
-    <out>/frames/<n>.exr     two parts: "depth" (Z, mm) and "texture" (R, G, B)
+    <out>/frames/<n>.exr     two parts: "depth" (Z, mm) and "texture" (R, G, B): the
+                             played frame, head-stabilised (or as captured)
     <out>/manifest.csv       out_frame, time, session, source_frame, target_phone, unit, jump
-    <out>/preview.mp4        the textured depth surface rendered in 3D under a seeded head
-                             motion, the input audio muxed
+    <out>/preview.mp4        the textured depth surface rendered in 3D under a head motion
+                             of its own (noise rotations, a smooth captured pose track, or
+                             none), the input audio muxed
     <out>/contact_sheet.png  evenly spaced preview frames with their provenance
     <out>/synthesis.json     what was asked, the units chosen, substitutions, timings
     <out>/target.TextGrid    the target phones as synthesised (also for --text)
@@ -25,14 +28,13 @@ import shutil
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from ..capture.exr import write_frame
 from ..capture.labels import PhoneIntervals, write_textgrid
-from ..corpus.frames import FrameFetcher
 from ..errors import SynthesisInputError
 from ..params import RenderParams
 from ..progress import Progress
@@ -41,6 +43,7 @@ from ..render.renderer import FaceRenderer
 from ..render.video import encode_mp4
 from .planning import plan as make_plan
 from .planning import write_manifest
+from .playback import HEAD_POSES, PlaybackFrames, captured_motion
 
 __all__ = ["SynthesisResult", "check_out_dir", "synthesize"]
 
@@ -166,7 +169,8 @@ def _sheet(picks: dict, rows: list, fps: float, out: Path) -> Path:
 def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str = "viterbi",
                version: str | None = None, render: RenderParams | None = None, seed: int = 0,
                overwrite: bool = False, frames: bool = True, preview: bool = True,
-               exclude_sessions=(), progress: Callable[[Progress], None] | None = None,
+               stabilise: bool = True, head_pose: str = "noise", exclude_sessions=(),
+               progress: Callable[[Progress], None] | None = None,
                sheet_frames: int = 8) -> SynthesisResult:
     """Synthesise ``target`` from a built corpus and write the outputs to ``out``.
 
@@ -181,16 +185,24 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
     audio : path-like, optional
         WAV muxed into the preview; check it first with
         :func:`vss_core.synthesis.targets.check_audio`.
-    method : {"viterbi", "greedy", "random"}
+    method : {"viterbi", "paper", "greedy", "random"}
     version : str, optional
         Corpus version (default: the current one).
     render : RenderParams, optional
+        Its ``field_mm`` is replaced by the corpus's capture geometry.
     seed : int
         Head motion (and the random baseline).
     overwrite : bool
         Replace an existing non-empty ``out``.
     frames, preview : bool
         Write the EXR frames / the preview video and contact sheet.
+    stabilise : bool
+        Play (and write) the frames with the captured head motion removed; False:
+        as captured (joins then show the capture's head jumping).
+    head_pose : {"noise", "captured", "none"}
+        The head motion applied to the preview: seeded noise rotations of at most
+        ``render.head_motion_deg`` (the paper), a smooth captured pose track
+        (:func:`~vss_core.synthesis.playback.captured_motion`), or none.
     exclude_sessions : iterable of str
         Sessions whose units may not be used.
     progress : callable, optional
@@ -207,8 +219,12 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
     CorpusError
         Unbuilt corpus or unknown version (from planning).
     """
-    from ..corpus.versions import current_version
+    from ..corpus.store import pixel_mm
+    from ..corpus.versions import current_version, version_attrs
+    from ..geometry import field_mm
 
+    if head_pose not in HEAD_POSES:
+        raise SynthesisInputError(f"head pose is {head_pose!r}; expected one of {HEAD_POSES}")
     render = render or RenderParams()
     corpus = Path(corpus)
     out = check_out_dir(out, corpus, overwrite)
@@ -219,6 +235,8 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
                   version=version)
     seconds["plan"] = time.perf_counter() - t0
     n = len(p.source)
+    snap = version_attrs(corpus, version)
+    render = replace(render, field_mm=field_mm(snap["depth_shape"], pixel_mm(snap)))
     _sweep(out)
     stage = out.parent / f".{out.name}.partial-{os.getpid()}"
     shutil.rmtree(stage, ignore_errors=True)
@@ -229,8 +247,12 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
         files["manifest"] = write_manifest(p.rows, stage / "manifest.csv")
         write_textgrid(stage / "target.TextGrid",
                        list(zip(target.start, target.end, target.phone)))
-        fetch = FrameFetcher(corpus)
-        angles = head_motion(n, p.fps, seed, render.head_motion_deg)
+        fetch = PlaybackFrames(corpus, version, stabilise=stabilise)
+        motion = np.zeros((n, 6))
+        if head_pose == "noise":
+            motion[:, :3] = head_motion(n, p.fps, seed, render.head_motion_deg)
+        elif head_pose == "captured" and fetch.track is not None:
+            motion = captured_motion(fetch.track, snap["sessions"], n, p.fps, seed)
         picks = set(np.linspace(0, n - 1, min(sheet_frames, n)).round().astype(int).tolist())
         shown = {}
         width = len(str(max(n - 1, 0)))
@@ -252,7 +274,8 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
                         nonlocal pivot
                         if pivot is None and np.isfinite(d).any():  # first frame with a surface
                             pivot = float(np.nanmedian(d))
-                        img = renderer.render(d, t, angles[k], pivot_depth_mm=pivot)
+                        img = renderer.render(d, t, motion[k, :3], pivot_depth_mm=pivot,
+                                              translation_mm=motion[k, 3:])
                         if k in picks:
                             shown[k] = img
                         yield img
@@ -281,6 +304,11 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
                 "n_frames": n, "fps": p.fps, "units": [int(u) for u in p.path],
                 "joins": int(sum(r["jump"] for r in p.rows)),
                 "substitutions": [list(s) for s in p.substitutions],
+                "frames_hold": "head-stabilised" if fetch.stabilised else "as captured",
+                "head_motion_kind": head_pose if head_pose != "captured" or
+                fetch.track is not None else "none",
+                "head_motion": [[round(float(v), 5) for v in r[:3]] for r in motion],
+                "head_translation_mm": [[round(float(v), 5) for v in r[3:]] for r in motion],
                 "render": render.to_dict(), "seconds": seconds}
         (stage / "synthesis.json").write_text(json.dumps(info, indent=1))
         _publish(stage, out, overwrite)

@@ -1,11 +1,17 @@
 """Synthesis planning: target phones -> units -> one captured frame per output frame.
 
-:func:`plan` loads one version of a built corpus (its unit graph, unit table and
-session table, all from that version even while a rebuild runs), selects units for the target (Viterbi
-or a baseline), scales them onto the target timing (:mod:`vss_core.synthesis.timing`) and
-returns the provenance of every output frame: the rows of ``manifest.csv``
-(``out_frame, time, session, source_frame, target_phone, unit, jump``).  Writing the
-frames and the preview is the synthesis command's job.
+:func:`plan` loads one version of a built corpus (its unit graph, unit table, session
+table, frame coordinates and head poses, all from that version even while a rebuild
+runs), selects units for the target, scales them onto the target timing
+(:mod:`vss_core.synthesis.timing`) and returns the provenance of every output frame:
+the rows of ``manifest.csv`` (``out_frame, time, session, source_frame, target_phone,
+unit, jump``).  Writing the frames and the preview is the synthesis command's job.
+
+Methods (:data:`METHODS`): ``viterbi`` -- joins and the context target cost in one
+search (:mod:`vss_core.graph.context`, weight chosen by the build); ``paper`` -- the
+paper's transition-only Viterbi; ``greedy`` -- longest-match tiling (Cao et al. 2003);
+``random`` -- a random unit of the right class.  Units that contain a frame without a
+head pose are never used.
 """
 
 from __future__ import annotations
@@ -19,13 +25,15 @@ import numpy as np
 from ..capture.labels import PhoneIntervals
 from ..corpus.versions import current_version, open_stage, version_attrs
 from ..errors import CorpusError, SynthesisInputError
+from ..graph.context import ContextModel
 from ..graph.selection import SelectionGraph, candidates, greedy_tiles, random_units
 from ..graph.store import read_units
 from .timing import frame_plan, unit_spans
 
 __all__ = ["Plan", "Planner", "plan", "write_manifest", "METHODS"]
 
-METHODS = ("viterbi", "greedy", "random")
+METHODS = ("viterbi", "paper", "greedy", "random")
+DEFAULT_CONTEXT_WEIGHT = 1.0  # for versions built before the build chose one
 MANIFEST_COLUMNS = ("out_frame", "time", "session", "source_frame", "target_phone", "unit",
                     "jump")
 
@@ -92,27 +100,66 @@ class Planner:
     """
 
     def __init__(self, corpus, version: str | None = None):
+        version, attrs, g = _graph(Path(corpus), version)
+        pose = open_stage(corpus, "pose", version) if "pose" in attrs.get("fingerprints", {}) \
+            else None
+        self._setup(corpus, version, attrs, g, open_stage(corpus, "similarity", version), pose)
+
+    @classmethod
+    def from_groups(cls, corpus, attrs: dict, graph, similarity, pose=None,
+                    version: str | None = None) -> Planner:
+        """A planner on stage groups not (yet) published -- a build's staging folder.
+
+        Parameters
+        ----------
+        corpus : path-like
+        attrs : dict
+            The snapshot the groups were made from (``sessions``, ``n_frames``, ``fps``).
+        graph, similarity, pose : zarr.Group
+            The ``graph``, ``similarity`` and (optional) ``pose`` stage groups.
+        """
+        out = object.__new__(cls)
+        out._setup(corpus, version, attrs, graph, similarity, pose)
+        return out
+
+    def _setup(self, corpus, version, attrs, g, similarity, pose):
         self.corpus = Path(corpus)
-        self.version, self.attrs, self._g = _graph(self.corpus, version)
+        self.version, self.attrs, self._g = version, attrs, g
         self.prob = self._g["prob"][:]
         self.units = read_units(self._g)
         self.names = [s["name"] for s in self.attrs["sessions"]]
-        self._sess_of = np.empty(self.attrs["n_frames"], dtype=np.int64)
+        n = int(self.attrs["n_frames"])
+        self._sess_of = np.empty(n, dtype=np.int64)
         for k, s in enumerate(self.attrs["sessions"]):
             self._sess_of[s["frame_start"]:s["frame_start"] + s["n_frames"]] = k
+        self.y = similarity["projections"][:]
+        self.posed = np.ones(n, bool)  # frames with a head pose of their own
+        if pose is not None:
+            self.posed = np.asarray(pose["valid"][:], dtype=bool)
+        # a unit is usable when every frame of it has a pose
+        bad = np.concatenate([[0], np.cumsum(~self.posed)])
+        self.usable = (bad[self.units.end + 1] - bad[self.units.start]) == 0
+        self.context_weight = float(self.attrs.get("selection", {}).get(
+            "context_weight", DEFAULT_CONTEXT_WEIGHT))
         self._selection = None
+        self._context = None
 
     def plan(self, target: PhoneIntervals, method: str = "viterbi", *, seed: int = 0,
-             exclude_sessions=(), exclude_frames=()) -> Plan:
+             exclude_sessions=(), exclude_frames=(), context_weight: float | None = None,
+             warn: bool = True) -> Plan:
         """Plan the synthesis of a target.
 
         Parameters
         ----------
         target : PhoneIntervals
             Target phones (internal symbols) and their timing in seconds.
-        method : {"viterbi", "greedy", "random"}
+        method : {"viterbi", "paper", "greedy", "random"}
         seed : int
             For ``"random"``.
+        context_weight : float, optional
+            Weight of the context target cost (``"viterbi"``; default: the version's).
+        warn : bool
+            Log the class substitutions (repeated plans of one target pass False).
         exclude_sessions : iterable of str
             Sessions whose units may not be used.
         exclude_frames : iterable of (lo, hi)
@@ -137,17 +184,24 @@ class Planner:
         units, names, sess_of = self.units, self.names, self._sess_of
         excluded = {names.index(s) for s in exclude_sessions if s in names}
         allowed = np.array([int(s) not in excluded for s in units.session], dtype=bool)
+        allowed &= self.usable
         for lo, hi in exclude_frames:
             allowed &= (units.end < lo) | (units.start >= hi)
         if not allowed.any():
             raise CorpusError(f"{self.corpus}: no units left after excluding "
                               f"{sorted(exclude_sessions)} and frames {list(exclude_frames)}")
-        cands = candidates(list(target.phone), units, allowed)
+        cands = candidates(list(target.phone), units, allowed, warn=warn)
         pools = cands.units
-        if method == "viterbi":
+        if method in ("viterbi", "paper"):
             if self._selection is None:
                 self._selection = SelectionGraph(self.prob, units)
-            path, _ = self._selection.viterbi(pools)
+            costs = None
+            w = self.context_weight if context_weight is None else float(context_weight)
+            if method == "viterbi" and w > 0:
+                if self._context is None:
+                    self._context = ContextModel.fit(units, self.y, self.usable)
+                costs = self._context.costs(self._context.target_rows(target.phone), pools, w)
+            path, _ = self._selection.viterbi(pools, costs)
         elif method == "greedy":
             path = greedy_tiles(self.prob, pools, units)
         else:

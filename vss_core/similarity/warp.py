@@ -1,0 +1,332 @@
+"""Resampling frames into the reference head pose (the kernels of head stabilisation).
+
+A frame whose head sits at pose ``(R, t)`` about the centre ``c`` (see
+:mod:`vss_core.geometry`) is *stabilised* by moving every surface point back,
+``Q = R^T (X - c - t) + c``, and seeing the moved surface along the optical axis again.
+Written ``Q = A (X - c) + c + b`` with ``A = R^T`` and ``b = -R^T t``.
+
+Depth: for every output pixel ``p`` the frame point ``X`` with ``Q(X).xy = p`` is found
+by a fixed-point iteration on the frame's depth map (bilinear, NaN-aware: a sample is a
+surface when at least half of its bilinear weight lies on finite pixels); the output is
+``Q(X).z``, NaN where the frame has no surface there.  Where the frame has no surface
+the iteration continues on a *fallback* depth (the reference surface), so the mapping
+stays smooth.  Texture: the displacement from output pixel to frame position, known at
+depth-pixel centres, is interpolated bilinearly at texture-pixel centres and the
+texture sampled there (bilinear, edges clamped).
+
+Both kernels are compiled (numba) and take one frame; :class:`Stabiliser` applies them
+to runs of corpus frames given their poses, leaving frames that moved less than a
+threshold exactly as captured.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+__all__ = ["Stabiliser", "warp_depth", "warp_texture", "inverse_matrices", "max_shift_mm"]
+
+_ITERATIONS = 4  # fixed-point steps: on the fallback surface, then the frame's own
+
+
+@numba.njit(cache=True, nogil=True)
+def _sample_nan(img, r, c):  # pragma: no cover - compiled
+    """Bilinear sample of (H, W) float32 at pixel coordinates (r, c), NaN-aware: NaN
+    outside the map or where less than half of the bilinear weight is on finite pixels."""
+    h, w = img.shape
+    inside = (r >= -0.5) & (c >= -0.5) & (r <= h - 0.5) & (c <= w - 0.5)
+    r = min(max(r, 0.0), h - 1.0)
+    c = min(max(c, 0.0), w - 1.0)
+    r0 = min(int(r), max(h - 2, 0))
+    c0 = min(int(c), max(w - 2, 0))
+    r1 = min(r0 + 1, h - 1)
+    c1 = min(c0 + 1, w - 1)
+    fr = r - r0
+    fc = c - c0
+    acc = 0.0
+    wsum = 0.0
+    for v, wt in ((img[r0, c0], (1.0 - fr) * (1.0 - fc)), (img[r0, c1], (1.0 - fr) * fc),
+                  (img[r1, c0], fr * (1.0 - fc)), (img[r1, c1], fr * fc)):
+        ok = v == v
+        acc += wt * v if ok else 0.0
+        wsum += wt if ok else 0.0
+    if wsum < 0.5 or not inside:
+        return np.nan
+    return acc / wsum
+
+
+@numba.njit(cache=True, nogil=True)
+def _sample(img, r, c):  # pragma: no cover - compiled
+    """Bilinear sample of a finite (H, W) float32 image, coordinates clamped."""
+    h, w = img.shape
+    r = min(max(r, 0.0), h - 1.0)
+    c = min(max(c, 0.0), w - 1.0)
+    r0 = min(int(r), max(h - 2, 0))
+    c0 = min(int(c), max(w - 2, 0))
+    r1 = min(r0 + 1, h - 1)
+    c1 = min(c0 + 1, w - 1)
+    fr = r - r0
+    fc = c - c0
+    top = img[r0, c0] + (img[r0, c1] - img[r0, c0]) * fc
+    bot = img[r1, c0] + (img[r1, c1] - img[r1, c0]) * fc
+    return top + (bot - top) * fr
+
+
+@numba.njit(cache=True, nogil=True)
+def _warp_depth_kernel(depth, fallback, a, b, cen, py, px, out, disp):  # pragma: no cover
+    h, w = depth.shape
+    a00, a01, a02 = a[0, 0], a[0, 1], a[0, 2]
+    a10, a11, a12 = a[1, 0], a[1, 1], a[1, 2]
+    a20, a21, a22 = a[2, 0], a[2, 1], a[2, 2]
+    c0, c1, c2 = cen[0], cen[1], cen[2]
+    b0, b1, b2 = b[0], b[1], b[2]
+    iy, ix = 1.0 / py, 1.0 / px
+    qx = np.empty(w)
+    qy = np.empty(w)
+    xs = np.empty(w)
+    for k in range(w):
+        xs[k] = (k + 0.5 - 0.5 * w) * px
+    for r in range(h):
+        y = (r + 0.5 - 0.5 * h) * py
+        for k in range(w):
+            qx[k] = xs[k]
+            qy[k] = y
+        # iterations outside, pixels inside: the pixels of a row are independent, so
+        # their (latency-bound) iterations overlap
+        for it in range(_ITERATIONS):
+            last = it == _ITERATIONS - 1
+            for k in range(w):
+                rr = qy[k] * iy + 0.5 * h - 0.5
+                cc = qx[k] * ix + 0.5 * w - 0.5
+                if last:  # a final step on the frame's own surface where it has one
+                    zz = _sample_nan(depth, rr, cc)
+                    if zz != zz:
+                        zz = _sample(fallback, rr, cc)
+                else:  # converge on the smooth fallback surface first
+                    zz = _sample(fallback, rr, cc)
+                ux = qx[k] - c0
+                uy = qy[k] - c1
+                uz = zz - c2
+                qx[k] -= a00 * ux + a01 * uy + a02 * uz + c0 + b0 - xs[k]
+                qy[k] -= a10 * ux + a11 * uy + a12 * uz + c1 + b1 - y
+        for k in range(w):
+            z = _sample_nan(depth, qy[k] * iy + 0.5 * h - 0.5, qx[k] * ix + 0.5 * w - 0.5)
+            disp[0, r, k] = (qy[k] - y) * iy
+            disp[1, r, k] = (qx[k] - xs[k]) * ix
+            if z == z:
+                out[r, k] = (a20 * (qx[k] - c0) + a21 * (qy[k] - c1) + a22 * (z - c2)
+                             + c2 + b2)
+            else:
+                out[r, k] = np.nan
+
+
+@numba.njit(cache=True, nogil=True)
+def _warp_texture_kernel(tex, disp, out):  # pragma: no cover - compiled
+    th, tw, ch = tex.shape
+    h, w = disp.shape[1], disp.shape[2]
+    sy = h / th
+    sx = w / tw
+    col0 = np.empty(tw, np.int64)
+    colf = np.empty(tw)
+    for j in range(tw):
+        dc = min(max((j + 0.5) * sx - 0.5, 0.0), w - 1.0)
+        c0 = min(int(dc), max(w - 2, 0))
+        col0[j] = c0
+        colf[j] = dc - c0
+    c1_off = 1 if w > 1 else 0
+    rdy = np.empty(w)
+    rdx = np.empty(w)
+    for i in range(th):
+        dr = min(max((i + 0.5) * sy - 0.5, 0.0), h - 1.0)
+        r0 = min(int(dr), max(h - 2, 0))
+        r1 = min(r0 + 1, h - 1)
+        fr = dr - r0
+        for k in range(w):  # the displacement (texture pixels) interpolated to this row
+            rdy[k] = (disp[0, r0, k] + (disp[0, r1, k] - disp[0, r0, k]) * fr) / sy
+            rdx[k] = (disp[1, r0, k] + (disp[1, r1, k] - disp[1, r0, k]) * fr) / sx
+        for j in range(tw):
+            c0 = col0[j]
+            fc = colf[j]
+            ti = i + rdy[c0] + (rdy[c0 + c1_off] - rdy[c0]) * fc
+            tj = j + rdx[c0] + (rdx[c0 + c1_off] - rdx[c0]) * fc
+            if ti < 0.0:
+                ti = 0.0
+            if ti > th - 1.0:
+                ti = th - 1.0
+            if tj < 0.0:
+                tj = 0.0
+            if tj > tw - 1.0:
+                tj = tw - 1.0
+            a0 = int(ti)
+            b0 = int(tj)
+            if a0 > th - 2:
+                a0 = max(th - 2, 0)
+            if b0 > tw - 2:
+                b0 = max(tw - 2, 0)
+            a1 = min(a0 + 1, th - 1)
+            b1 = min(b0 + 1, tw - 1)
+            gi = np.float32(ti - a0)
+            gj = np.float32(tj - b0)
+            for q in range(ch):
+                p00 = tex[a0, b0, q]
+                p01 = tex[a0, b1, q]
+                p10 = tex[a1, b0, q]
+                p11 = tex[a1, b1, q]
+                top = p00 + (p01 - p00) * gj
+                bot = p10 + (p11 - p10) * gj
+                out[i, j, q] = top + (bot - top) * gi
+
+
+def inverse_matrices(rot: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(A, b)`` of the stabilising map ``Q = A (X - c) + c + b`` for a pose ``(R, t)``.
+
+    Parameters
+    ----------
+    rot : (3, 3) float
+    t : (3,) float
+
+    Returns
+    -------
+    A : (3, 3) float64
+    b : (3,) float64
+    """
+    a = np.asarray(rot, dtype=np.float64).T
+    return np.ascontiguousarray(a), -a @ np.asarray(t, dtype=np.float64)
+
+
+def warp_depth(depth: np.ndarray, a: np.ndarray, b: np.ndarray, centre, pixel_mm,
+               fallback: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Stabilise one depth map.
+
+    Parameters
+    ----------
+    depth : (H, W) float32
+        mm, NaN where there is no surface.
+    a, b : (3, 3), (3,) float64
+        The stabilising map (:func:`inverse_matrices`).
+    centre : (3,) float
+        Rotation centre, mm.
+    pixel_mm : (float, float)
+        Pitch (rows, cols).
+    fallback : (H, W) float32
+        Finite depth to iterate on where the frame has no surface.
+
+    Returns
+    -------
+    depth : (H, W) float32
+        The stabilised map.
+    disp : (2, H, W) float64
+        Per output pixel, the offset (rows, cols, in depth pixels) to the frame
+        position it shows (for :func:`warp_texture`).
+    """
+    d = np.ascontiguousarray(depth, dtype=np.float32)
+    out = np.empty_like(d)
+    disp = np.empty((2, *d.shape), dtype=np.float64)
+    _warp_depth_kernel(d, np.ascontiguousarray(fallback, dtype=np.float32),
+                       np.ascontiguousarray(a, dtype=np.float64),
+                       np.ascontiguousarray(b, dtype=np.float64),
+                       np.ascontiguousarray(centre, dtype=np.float64), float(pixel_mm[0]),
+                       float(pixel_mm[1]), out, disp)
+    return out, disp
+
+
+def warp_texture(texture: np.ndarray, disp: np.ndarray) -> np.ndarray:
+    """Stabilise one texture with the displacement :func:`warp_depth` found.
+
+    Parameters
+    ----------
+    texture : (TH, TW, 3) float16 or float32
+    disp : (2, H, W) float64
+
+    Returns
+    -------
+    (TH, TW, 3) float32
+    """
+    t = np.ascontiguousarray(texture, dtype=np.float32)  # numba has no float16
+    out = np.empty(t.shape, dtype=np.float32)
+    _warp_texture_kernel(t, disp, out)
+    return out
+
+
+def max_shift_mm(a: np.ndarray, b: np.ndarray, centre, box: np.ndarray) -> float:
+    """Largest displacement of the stabilising map over the corners of ``box``.
+
+    Parameters
+    ----------
+    box : (8, 3) float
+        Corners of the face's bounding box, mm.
+    """
+    c = np.asarray(centre, dtype=np.float64)
+    moved = (box - c) @ np.asarray(a).T + c + np.asarray(b)
+    return float(np.abs(moved - box).max())
+
+
+class Stabiliser:
+    """Stabilise runs of corpus frames with their stored poses.
+
+    Parameters
+    ----------
+    rotation : (F, 3, 3) float64
+        Per corpus frame, the head rotation ``R`` (reference -> frame).
+    translation : (F, 3) float64
+        Per frame, ``t`` (mm).
+    centre : (3,) float
+    pixel_mm : (float, float)
+    fallback : (H, W) float32
+        The reference surface with its holes filled (see :func:`warp_depth`).
+    box : (8, 3) float
+        Corners of the face's bounding box (mm): frames whose map moves no corner by
+        ``min_shift_mm`` or more are returned as captured.
+    min_shift_mm : float
+    """
+
+    def __init__(self, rotation, translation, centre, pixel_mm, fallback, box,
+                 min_shift_mm: float, *, offset: int = 0):
+        self.centre = np.asarray(centre, dtype=np.float64)
+        self.pixel_mm = (float(pixel_mm[0]), float(pixel_mm[1]))
+        self.fallback = np.ascontiguousarray(fallback, dtype=np.float32)
+        self.offset = int(offset)
+        self._ab = [inverse_matrices(r, t) for r, t in zip(rotation, translation)]
+        self._box, self._min_shift = np.asarray(box, dtype=np.float64), float(min_shift_mm)
+        self.moves = np.array([max_shift_mm(a, b, self.centre, self._box) >= min_shift_mm
+                               for a, b in self._ab], dtype=bool)
+
+    def __len__(self) -> int:
+        return len(self._ab)
+
+    def subset(self, lo: int, hi: int) -> Stabiliser:
+        """The same stabiliser for corpus frames ``lo:hi`` only (small to ship to a task)."""
+        lo, hi = max(lo, self.offset), min(hi, self.offset + len(self))
+        out = object.__new__(Stabiliser)
+        out.centre, out.pixel_mm, out.fallback = self.centre, self.pixel_mm, self.fallback
+        out.offset, out._box, out._min_shift = lo, self._box, self._min_shift
+        out._ab = self._ab[lo - self.offset:hi - self.offset]
+        out.moves = self.moves[lo - self.offset:hi - self.offset]
+        return out
+
+    def frame(self, f: int, depth: np.ndarray, texture: np.ndarray | None = None):
+        """Stabilise corpus frame ``f``: ``(depth (H, W) float32, texture or None)``.
+
+        A frame that does not move is returned unchanged (the same arrays)."""
+        k = f - self.offset
+        if not self.moves[k]:
+            return depth, texture
+        a, b = self._ab[k]
+        d, disp = warp_depth(depth, a, b, self.centre, self.pixel_mm, self.fallback)
+        return d, (None if texture is None else warp_texture(texture, disp))
+
+    def frames(self, f0: int, depth: np.ndarray, texture: np.ndarray | None = None):
+        """Stabilise frames ``f0 .. f0 + n - 1`` given as ``(n, H, W)`` (and
+        ``(n, TH, TW, 3)``); returns new arrays (float32 texture when any frame moved)."""
+        n = len(depth)
+        moving = self.moves[f0 - self.offset:f0 - self.offset + n]
+        if not moving.any():
+            return depth, texture
+        d_out = np.array(depth, dtype=np.float32, copy=True)
+        t_out = None if texture is None else np.array(texture, dtype=np.float32, copy=True)
+        for i in np.flatnonzero(moving):
+            d, t = self.frame(f0 + int(i), depth[i], None if texture is None else texture[i])
+            d_out[i] = d
+            if t_out is not None:
+                t_out[i] = t
+        return d_out, t_out

@@ -1,0 +1,114 @@
+"""The frames synthesis plays: corpus frames with the captured head motion removed.
+
+A corpus version's ``pose`` stage holds every frame's head pose against a reference
+pose (:mod:`vss_core.similarity.pose`).  :class:`PlaybackFrames` reads frames in playback
+order (one zarr chunk at a time, :class:`~vss_core.corpus.frames.FrameFetcher`) and
+stabilises each to the reference pose, so consecutive output frames taken from different
+places of the capture show the head in one place: a join never shows the capture's
+head jumping.  The synthesis then applies a head motion of its own (the renderer's).
+``stabilise=False`` (or a version built without stabilisation) plays frames as captured.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..corpus.frames import FrameFetcher
+from ..corpus.versions import open_stage, version_attrs
+from ..params import PoseParams
+from ..similarity.pose import PoseReference, PoseTrack, track_stabiliser
+from ..similarity.store import read_pose
+
+__all__ = ["PlaybackFrames", "load_pose", "captured_motion", "HEAD_POSES"]
+
+
+def load_pose(corpus, version: str) -> tuple[PoseReference | None, PoseTrack | None, dict]:
+    """A version's head poses: (reference or None, track or None, pose group attributes).
+
+    Versions built before head stabilisation existed have no ``pose`` stage: (None, None,
+    {}).
+    """
+    if "pose" not in version_attrs(corpus, version).get("fingerprints", {}):
+        return None, None, {}
+    g = open_stage(corpus, "pose", version)
+    ref, track = read_pose(g)
+    return ref, track, dict(g.attrs)
+
+
+class PlaybackFrames:
+    """Frames of one corpus version as synthesis plays them.
+
+    Parameters
+    ----------
+    corpus : path-like
+    version : str
+    stabilise : bool
+        Remove the captured head motion (when the version has poses).
+    cache : int
+        Zarr chunks kept (see :class:`~vss_core.corpus.frames.FrameFetcher`).
+
+    Attributes
+    ----------
+    stabilised : bool
+        Whether frames come out stabilised.
+    reference : PoseReference or None
+    track : PoseTrack or None
+    """
+
+    def __init__(self, corpus, version: str, *, stabilise: bool = True, cache: int = 3):
+        self.fetch = FrameFetcher(corpus, cache=cache)
+        self.reference, self.track, attrs = load_pose(Path(corpus), version)
+        self._stab = None
+        if stabilise and self.reference is not None:
+            params = PoseParams.from_dict(attrs["params"]["pose"]) if "params" in attrs \
+                else PoseParams()
+            self._stab = track_stabiliser(self.reference, self.track, params)
+        self.stabilised = self._stab is not None
+        self.depth, self.texture = self.fetch.depth, self.fetch.texture
+
+    def __call__(self, f: int) -> tuple[np.ndarray, np.ndarray]:
+        """Depth ``(H, W) float32`` and texture ``(TH, TW, 3)`` of corpus frame ``f`` as
+        played (float32 texture when stabilised, the stored dtype otherwise)."""
+        d, t = self.fetch(int(f))
+        return self.stabilise(int(f), d, t)
+
+    def stabilise(self, f: int, depth: np.ndarray, texture: np.ndarray):
+        """Corpus frame ``f``'s ``depth`` and ``texture`` (read elsewhere) as played."""
+        if self._stab is None:
+            return depth, texture
+        return self._stab.frame(int(f), depth, texture)
+
+
+HEAD_POSES = ("noise", "captured", "none")
+"""Head motion a synthesis applies: the paper's low-magnitude noise rotations, a smooth
+captured pose track, or none."""
+
+
+def captured_motion(track: PoseTrack, sessions, n: int, fps: float, seed: int,
+                    smooth_s: float = 0.3) -> np.ndarray:
+    """A smooth captured head-pose track for ``n`` output frames.
+
+    A run of ``n`` consecutive frames of the longest session (starting at a seeded
+    place; reflected at the session's end when it is shorter), low-pass filtered
+    (Gaussian, ``smooth_s`` seconds) and centred on its own mean pose: the captured
+    speaker's real drift and sway, without the jitter.
+
+    Returns
+    -------
+    (n, 6) float64
+        Yaw, pitch, roll (degrees) and translation x, y, z (mm) per output frame.
+    """
+    from scipy.ndimage import gaussian_filter1d
+
+    s = max(sessions, key=lambda r: int(r["n_frames"]))
+    f0, m = int(s["frame_start"]), int(s["n_frames"])
+    pose = np.concatenate([track.rotation[f0:f0 + m], track.translation[f0:f0 + m]], axis=1)
+    start = int(np.random.default_rng(seed).integers(0, max(m - n, 0) + 1))
+    idx = np.arange(start, start + n)
+    period = 2 * max(m - 1, 1)
+    idx = idx % period
+    idx = np.where(idx >= m, period - idx, idx)
+    out = gaussian_filter1d(pose[idx], max(smooth_s * fps, 0.5), axis=0, mode="nearest")
+    return out - out.mean(axis=0)
