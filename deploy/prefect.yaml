@@ -33,7 +33,8 @@ deployments:
   - name: on-demand
     entrypoint: flows/synthesize.py:synthesize
     description: >-
-      Synthesise a phone file (.TextGrid/.lab) or text from a corpus version: EXR
+      Synthesise a phone file (.TextGrid/.lab), a recording (audio, with or without
+      its transcript) or text (spoken by eSpeak NG) from a corpus version: EXR
       frames, manifest.csv, preview.mp4 and a contact sheet in OUT.
     tags: [vss, synthesis]
     parameters:

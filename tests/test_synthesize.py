@@ -20,7 +20,7 @@ from vss_core.capture.exr import read_depth, read_frame, read_texture
 from vss_core.capture.labels import read_labels
 from vss_core.cli import app
 from vss_core.corpus.ingest import ingest
-from vss_core.errors import LabelError, SynthesisInputError
+from vss_core.errors import PronunciationError, SynthesisInputError
 from vss_core.evaluation.evaluate import evaluate, find_sentences
 from vss_core.params import BuildParams, PCAParams, TransitionParams, WaveletParams
 from vss_core.render.video import probe_mp4
@@ -114,9 +114,9 @@ def test_text_target_uses_cmudict_and_corpus_durations(rig, tmp_path):
     assert np.all(t.end > t.start) and np.all(t.start[1:] == t.end[:-1])
     k = t.phone.index("l")
     assert t.end[k] - t.start[k] == pytest.approx(durations["l"])
-    with pytest.raises(LabelError, match="'qwzxv' is not in CMUdict"):
+    with pytest.raises(PronunciationError, match="'qwzxv' is not in CMUdict"):
         text_target("hello qwzxv", durations)
-    with pytest.raises(LabelError, match="no words"):
+    with pytest.raises(PronunciationError, match="no words"):
         text_target(" ... ", durations)
     out = tmp_path / "text"
     res = synth(["--corpus", corpus, "--text", "the cat sat on the mat", "--out", out,
@@ -137,7 +137,7 @@ def write_wav(path: Path, seconds: float, rate: int):
 
 
 @pytest.mark.parametrize("case", ["empty_lab", "malformed_textgrid", "silence_only",
-                                  "beyond_audio", "sample_rate", "not_wav", "exists",
+                                  "beyond_audio", "not_wav", "exists",
                                   "inside_corpus", "contains_corpus", "both_inputs"])
 def test_bad_synthesis_input_is_refused_and_writes_nothing(rig, tmp_path, case):
     caps, corpus = rig
@@ -161,10 +161,6 @@ def test_bad_synthesis_input_is_refused_and_writes_nothing(rig, tmp_path, case):
         audio = tmp_path / "short.wav"
         write_wav(audio, 1.0, RigParams().audio_rate)
         expect = "after the end of the audio"
-    elif case == "sample_rate":
-        audio = tmp_path / "rate.wav"
-        write_wav(audio, 60.0, 8000)
-        expect = f"8000 Hz; expected {RigParams().audio_rate} Hz"
     elif case == "not_wav":
         audio = tmp_path / "noise.wav"
         audio.write_bytes(b"RIFF but not really")

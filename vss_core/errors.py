@@ -8,7 +8,12 @@ file, the value that was found and what was expected.
 from __future__ import annotations
 
 __all__ = [
+    "AlignmentError",
+    "AudioError",
     "ClusterError",
+    "PronunciationError",
+    "SpeechInputError",
+    "TTSError",
     "VideoInputError",
     "VideoError",
     "RenderInputError",
@@ -119,3 +124,24 @@ class VideoInputError(VSSError, ValueError):
 
 class ClusterError(VSSError, ConnectionError):
     """A dask scheduler that cannot be reached or has no workers."""
+
+
+class SpeechInputError(VSSError, ValueError):
+    """Speech input (audio, transcript or text) that cannot be turned into phones."""
+
+
+class AudioError(SpeechInputError):
+    """An audio file that is missing, not a WAV file, silent, clipped or too short."""
+
+
+class PronunciationError(SpeechInputError):
+    """Words no pronunciation dictionary knows, a token that cannot be spoken, or a bad
+    user pronunciation dictionary file."""
+
+
+class AlignmentError(SpeechInputError):
+    """A transcript that could not be aligned to its audio (they do not match)."""
+
+
+class TTSError(VSSError, RuntimeError):
+    """The text-to-speech engine (eSpeak NG) is missing or failed."""

@@ -7,6 +7,8 @@ A session is a folder::
     <session>/texture/<n>.exr   channels R, G, B
     <session>/phones.TextGrid   or phones.lab
     <session>/audio.wav         optional
+    <session>/transcript.txt    optional: with audio.wav and no label file, the labels
+                                are made by forced alignment (a labeller, given by ingest)
 
 :func:`open_session` checks everything that can be checked without decoding pixels
 (JSON, frame numbering, every file's header and size, the labels against the
@@ -30,9 +32,11 @@ from .exr import exr_size, read_depth, read_texture
 from .labels import PhoneIntervals, read_labels
 from .phones import PHONE_SETS
 
-__all__ = ["CaptureSession", "open_session", "discover_sessions", "LABEL_FILES"]
+__all__ = ["CaptureSession", "open_session", "discover_sessions", "LABEL_FILES",
+           "TRANSCRIPT_FILE"]
 
 LABEL_FILES = ("phones.TextGrid", "phones.lab")
+TRANSCRIPT_FILE = "transcript.txt"
 _FRAME_RE = re.compile(r"^(\d+)\.exr$", re.IGNORECASE)
 
 
@@ -51,14 +55,20 @@ class CaptureSession:
     depth_files, texture_files : tuple of Path, length n_frames
         Frame ``n``'s files at index ``n``.
     depth_shape, texture_shape : (int, int)
-    intervals : PhoneIntervals
+    intervals : PhoneIntervals or None
+        None only for a session to be labelled by alignment when no labeller was given
+        (:func:`open_session`).
     labels_path : Path
+        The label file, or ``transcript.txt`` for labels made by alignment.
     audio : dict or None
         ``{"path", "rate", "duration"}`` of ``audio.wav`` when present.
     meta : dict
         The whole ``session.json``.
     fingerprint : str
-        Digest of the metadata, labels and frame file names and sizes.
+        Digest of the metadata, labels (or transcript and audio) and frame file names
+        and sizes.
+    labels_source : dict
+        ``{"labels_source": "file"}``, or ``{"labels_source": "aligned", "aligner": ...}``.
     """
 
     name: str
@@ -75,6 +85,7 @@ class CaptureSession:
     audio: dict | None
     meta: dict = field(repr=False)
     fingerprint: str = ""
+    labels_source: dict = field(default_factory=lambda: {"labels_source": "file"})
 
     @property
     def n_frames(self) -> int:
@@ -114,7 +125,7 @@ class CaptureSession:
             "labels": self.labels_path.name,
             "audio": self.audio,
             "fingerprint": self.fingerprint,
-        }
+        } | self.labels_source
 
 
 def _err(session: str, msg: str, path=None) -> CaptureFormatError:
@@ -198,16 +209,17 @@ def _audio_info(path: Path, name: str) -> dict | None:
     return {"path": "audio.wav", "rate": rate, "duration": n / rate if rate else 0.0}
 
 
-def _fingerprint(path: Path, labels: Path, files) -> str:
+def _fingerprint(path: Path, labels: Path, files, extra=()) -> str:
     h = hashlib.sha256()
-    for p in (path / "session.json", labels):
+    for p in (path / "session.json", labels, *extra):
         h.update(p.read_bytes())
     for p in files:
         h.update(f"{p.parent.name}/{p.name}:{p.stat().st_size};".encode())
     return h.hexdigest()[:32]
 
 
-def open_session(path, *, depth_shape=None, texture_shape=None) -> CaptureSession:
+def open_session(path, *, depth_shape=None, texture_shape=None,
+                 labeller=None) -> CaptureSession:
     """Validate a capture session folder without decoding its pixels.
 
     Parameters
@@ -217,6 +229,12 @@ def open_session(path, *, depth_shape=None, texture_shape=None) -> CaptureSessio
     depth_shape, texture_shape : (int, int), optional
         Sizes every frame must have (those of the corpus it will join); by default
         the first frame's sizes, which all other frames must share.
+    labeller : callable, optional
+        For a session with ``audio.wav`` and ``transcript.txt`` but no label file:
+        ``labeller(audio_path, transcript_path, duration=seconds, session=name)``
+        returns ``(PhoneIntervals, provenance dict)`` (ingest passes
+        :func:`vss_core.speech.align.label_capture`).  Without one such a session
+        opens with ``intervals=None`` (enough to compare its fingerprint).
 
     Returns
     -------
@@ -250,16 +268,27 @@ def open_session(path, *, depth_shape=None, texture_shape=None) -> CaptureSessio
         shapes[kind] = want
 
     present = [path / f for f in LABEL_FILES if (path / f).is_file()]
-    if not present:
-        raise LabelError(f"{path}: no phone labels; expected one of {list(LABEL_FILES)}",
+    wav, transcript = path / "audio.wav", path / TRANSCRIPT_FILE
+    to_align = not present and wav.is_file() and transcript.is_file()
+    if not present and not to_align:
+        raise LabelError(f"{path}: no phone labels; expected one of {list(LABEL_FILES)}, "
+                         f"or audio.wav and {TRANSCRIPT_FILE} to label by forced alignment",
                          session=name, path=str(path))
     if len(present) > 1:
         raise LabelError(f"{path}: both {present[0].name} and {present[1].name} present; "
                          "expected exactly one label file", session=name, path=str(path))
-    labels_path = present[0]
-    intervals = read_labels(labels_path, meta.get("phone_set", "arpabet"), session=name)
     fps = float(meta["fps"])
-    intervals.check_within(n, fps, session=name)
+    labels_source = {"labels_source": "file"}
+    if to_align:
+        labels_path, extra = transcript, (wav,)
+        intervals = None
+        if labeller is not None:
+            intervals, labels_source = labeller(wav, transcript, duration=n / fps, session=name)
+    else:
+        labels_path, extra = present[0], ()
+        intervals = read_labels(labels_path, meta.get("phone_set", "arpabet"), session=name)
+    if intervals is not None:
+        intervals.check_within(n, fps, session=name)
 
     return CaptureSession(
         name=name,
@@ -275,7 +304,8 @@ def open_session(path, *, depth_shape=None, texture_shape=None) -> CaptureSessio
         labels_path=labels_path,
         audio=_audio_info(path, name),
         meta=meta,
-        fingerprint=_fingerprint(path, labels_path, depth_files + texture_files),
+        fingerprint=_fingerprint(path, labels_path, depth_files + texture_files, extra),
+        labels_source=labels_source,
     )
 
 

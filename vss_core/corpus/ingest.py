@@ -1,6 +1,8 @@
 """Ingest: decode capture sessions in parallel and append them to a corpus store.
 
-Each new session is validated (:func:`vss_core.capture.session.open_session`), then its
+Each new session is validated (:func:`vss_core.capture.session.open_session`; a session
+with ``audio.wav`` and ``transcript.txt`` but no label file is labelled by forced
+alignment, :func:`vss_core.speech.align.label_capture`), then its
 frames are decoded by dask tasks, one task per zarr chunk of frames, each writing
 its own chunk region (tasks never share a chunk, so parallel writes are safe), so no
 more than ``workers x frames_per_chunk`` frames are in memory at once.  Every
@@ -21,6 +23,7 @@ from ..capture.session import discover_sessions, open_session
 from ..compute import run_tasks
 from ..errors import CorpusError, CorpusLockedError, IngestError, VSSError
 from ..progress import Progress
+from ..speech.align import label_capture
 from .store import CorpusTransaction, is_corpus, read_corpus_attrs
 
 __all__ = ["IngestReport", "ingest", "ingest_session"]
@@ -197,7 +200,7 @@ def ingest(captures, corpus, params=None, *,
                 else:
                     report.skipped.append(name)
                 continue
-            session = open_session(folder, **shapes)
+            session = open_session(folder, **shapes, labeller=label_capture)
             create = {"fps": session.fps, "depth_shape": session.depth_shape,
                       "texture_shape": session.texture_shape, "params": params}
             try:

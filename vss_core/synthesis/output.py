@@ -167,7 +167,7 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
                version: str | None = None, render: RenderParams | None = None, seed: int = 0,
                overwrite: bool = False, frames: bool = True, preview: bool = True,
                exclude_sessions=(), progress: Callable[[Progress], None] | None = None,
-               sheet_frames: int = 8) -> SynthesisResult:
+               sheet_frames: int = 8, target_info: dict | None = None) -> SynthesisResult:
     """Synthesise ``target`` from a built corpus and write the outputs to ``out``.
 
     Parameters
@@ -195,6 +195,9 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
         Sessions whose units may not be used.
     progress : callable, optional
     sheet_frames : int
+    target_info : dict, optional
+        How the target was made (the provenance of
+        :func:`vss_core.synthesis.targets.prepare_target`), stored in ``synthesis.json``.
 
     Returns
     -------
@@ -281,7 +284,7 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
                 "n_frames": n, "fps": p.fps, "units": [int(u) for u in p.path],
                 "joins": int(sum(r["jump"] for r in p.rows)),
                 "substitutions": [list(s) for s in p.substitutions],
-                "render": render.to_dict(), "seconds": seconds}
+                "render": render.to_dict(), "seconds": seconds, "target_info": target_info}
         (stage / "synthesis.json").write_text(json.dumps(info, indent=1))
         _publish(stage, out, overwrite)
     except BaseException:

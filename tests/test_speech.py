@@ -1,0 +1,247 @@
+"""Speech input without a corpus: text normalisation, the pronunciation dictionary, WAV
+reading, eSpeak NG's phone timings, forced alignment and phone recognition, and the
+comparison of two labellings -- with every bad input the issue names."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.io import wavfile
+
+from vss_core.capture.phones import SILENCE
+from vss_core.errors import AlignmentError, AudioError, PronunciationError, VSSError
+from vss_core.speech.align import align
+from vss_core.speech.audio import Audio, read_audio, resample, write_wav
+from vss_core.speech.compare import onset_errors, pair_phones, phone_error_rate
+from vss_core.speech.recognise import recognise, recognised_phones
+from vss_core.speech.text import Lexicon, normalise
+from vss_core.speech.tts import engine_version, speak, spoken_phones
+
+SENTENCES = ["The quick brown fox jumps over the lazy dog.",
+             "Please call Stella and ask her to bring these things with her.",
+             "Six spoons of fresh snow peas, five thick slabs of blue cheese."]
+
+
+@pytest.fixture(scope="module")
+def spoken(tmp_path_factory):
+    """eSpeak NG speech of SENTENCES as WAV files, with its own phone timings."""
+    root = tmp_path_factory.mktemp("speech")
+    out = []
+    for k, text in enumerate(SENTENCES):
+        s = speak(text)
+        out.append((text, write_wav(root / f"s{k}.wav", s.samples, s.rate), spoken_phones(s)))
+    return out
+
+
+def test_numbers_ordinals_years_and_accents_become_words():
+    assert normalise("I have 2 cats") == ["i", "have", "two", "cats"]
+    assert normalise("naïve café") == ["naive", "cafe"]
+    assert normalise("On the 21st of May, 1999.") == [
+        "on", "the", "twenty", "first", "of", "may", ",", "nineteen", "ninety", "nine", "."]
+    assert normalise("3.5% & 1,000") == ["three", "point", "five", "percent", "and", "one",
+                                        "thousand"]
+    assert normalise("\u201cDon\u2019t\u201d -- stop (now)") == ["don't", "stop", "now"]
+
+
+@pytest.mark.parametrize("text,named", [("hello @ world", "'@'"), ("call #5", "'#'"),
+                                        ("go → there", "'→'"), ("Ωmega", "'Ωmega'"),
+                                        (" ... !", "no words to speak")])
+def test_a_token_that_cannot_be_spoken_is_an_error_naming_it(text, named):
+    with pytest.raises(PronunciationError) as err:
+        normalise(text, source="--text")
+    assert named in str(err.value) and "--text" in str(err.value)
+
+
+def test_user_dictionary_comes_before_cmudict_and_missing_words_are_named(tmp_path):
+    lex = Lexicon()
+    assert lex.missing(["hello", "zorblax", "hello", "vsswug"]) == ["zorblax", "vsswug"]
+    with pytest.raises(PronunciationError, match="'zorblax', 'vsswug' are not in CMUdict"):
+        lex.require(["zorblax", "vsswug"], "--transcript")
+    d = tmp_path / "mine.dict"
+    d.write_text("# my words\nZORBLAX Z AO1 R B L AE2 K S\nhello HH EH1 L OW0\n"
+                 "hello(2) HH AH0 L OW1\n")
+    mine = Lexicon.from_file(d)
+    assert mine.pronunciations("zorblax") == [["Z", "AO1", "R", "B", "L", "AE2", "K", "S"]]
+    assert mine.pronunciations("Hello") == [["HH", "EH1", "L", "OW0"], ["HH", "AH0", "L", "OW1"]]
+    assert mine.pronunciations("world") == Lexicon().pronunciations("world")
+    bad = tmp_path / "bad.dict"
+    bad.write_text("ok OW1 K EY1\nzorblax Z QQ\n")
+    with pytest.raises(PronunciationError, match=r"bad.dict: line 2: phone 'QQ'"):
+        Lexicon.from_file(bad)
+    with pytest.raises(PronunciationError, match="not found"):
+        Lexicon.from_file(tmp_path / "none.dict")
+
+
+@pytest.mark.parametrize("rate,channels,dtype", [(8000, 1, np.uint8), (44100, 2, np.int16),
+                                                 (48000, 1, np.int32), (22050, 2, np.float32),
+                                                 (16000, 6, np.int16)])
+def test_wav_of_any_common_rate_channels_and_sample_type_is_read(tmp_path, rate, channels,
+                                                                 dtype):
+    rng = np.random.default_rng(rate + channels)
+    x = rng.uniform(-0.5, 0.5, (rate // 2, channels))
+    if dtype == np.uint8:
+        data = np.round(x * 128 + 128).astype(np.uint8)
+        back = (data.astype(np.float64) - 128) / 128
+    elif np.dtype(dtype).kind == "i":
+        full = 2 ** (8 * np.dtype(dtype).itemsize - 1)
+        data = np.round(x * full).astype(dtype)
+        back = data.astype(np.float64) / full
+    else:
+        data = x.astype(dtype)
+        back = data.astype(np.float64)
+    path = tmp_path / "a.wav"
+    wavfile.write(path, rate, data if channels > 1 else data[:, 0])
+    a = read_audio(path)
+    assert (a.rate, a.channels, len(a.samples)) == (rate, channels, rate // 2)
+    np.testing.assert_allclose(a.samples, back.mean(axis=1), atol=1e-6)
+    assert a.duration == pytest.approx(0.5)
+    y = resample(a.samples, rate, 16000)
+    assert len(y) == 8000
+
+
+def test_resampling_keeps_a_tone(tmp_path):
+    t = np.arange(44100) / 44100
+    y = resample(np.sin(2 * np.pi * 440 * t), 44100, 16000)
+    spec = np.abs(np.fft.rfft(y))
+    assert np.argmax(spec) * 16000 / len(y) == pytest.approx(440, abs=1.5)
+
+
+@pytest.mark.parametrize("case", ["mp3", "text", "flac", "silent", "clipped", "missing",
+                                  "truncated"])
+def test_bad_audio_is_refused_naming_the_file_and_what_is_accepted(tmp_path, case):
+    path = tmp_path / f"{case}.wav"
+    if case == "mp3":
+        path.write_bytes(b"ID3\x03\x00" + bytes(200))
+        expect = "is an MP3 file"
+    elif case == "text":
+        path.write_text("hello, I am not audio")
+        expect = "is not a WAV file"
+    elif case == "flac":
+        path.write_bytes(b"fLaC" + bytes(200))
+        expect = "is a FLAC file"
+    elif case == "silent":
+        write_wav(path, np.zeros(16000, np.int16), 16000)
+        expect = "silent"
+    elif case == "clipped":
+        x = np.clip(3 * np.sin(np.arange(16000) / 5.0), -1, 1)
+        write_wav(path, x, 16000)
+        expect = "clipped"
+    elif case == "missing":
+        expect = "not found"
+    else:
+        write_wav(path, np.ones(1000, np.int16), 16000)
+        path.write_bytes(path.read_bytes()[:30])
+        expect = "not a readable PCM WAV"
+    with pytest.raises(AudioError) as err:
+        align(path, "hello world")
+    msg = str(err.value)
+    assert str(path) in msg and expect in msg, msg
+    if case in ("mp3", "text", "flac", "missing"):
+        assert "WAV files (RIFF, RIFX or RF64)" in msg
+    assert isinstance(err.value, VSSError) and isinstance(err.value, ValueError)
+
+
+def test_espeak_reports_phone_timings_covering_its_audio(spoken):
+    assert engine_version().startswith("eSpeak NG ")
+    s = speak("Take two cups.")
+    burst, closure = spoken_phones(s, stop_onset="burst"), spoken_phones(s)
+    assert burst.phone == closure.phone
+    assert burst.start[0] == 0 and burst.last_end == pytest.approx(s.duration)
+    assert np.all(burst.end > burst.start) and np.all(burst.start[1:] == burst.end[:-1])
+    assert [p for p in burst.phone if p != SILENCE] == ["t", "eɪ", "k", "t", "uː", "k", "ʌ",
+                                                        "p", "s"]
+    # a stop's closure is exact digital silence before its burst: "closure" starts it there
+    stops = [k for k, p in enumerate(closure.phone) if p in ("t", "k", "p")]
+    moved = [k for k in stops if closure.start[k] < burst.start[k] - 0.009]
+    assert moved, "no stop had a silent closure"
+    for k in moved:
+        lo, hi = (np.array([closure.start[k], burst.start[k]]) * s.rate).round().astype(int)
+        assert not np.any(s.samples[lo:hi]), "the closure is not silent"
+
+
+def test_alignment_of_generated_speech_lands_near_the_known_timings(spoken):
+    errs = []
+    for text, wav, ref in spoken:
+        res = align(wav, text)
+        assert [w for _, _, w in res.words] == [t for t in normalise(text)
+                                                 if t.isalpha() or "'" in t]
+        assert res.phones.start[0] == 0 and res.phones.last_end == pytest.approx(
+            read_audio(wav).duration)
+        assert phone_error_rate(ref, res.phones) < 0.15
+        errs.append(onset_errors(ref, res.phones))
+        assert res.aligner.startswith("pocketsphinx 5")
+    errs = np.concatenate(errs)
+    assert len(errs) > 90
+    assert np.median(errs) <= 0.015
+    assert np.mean(errs <= 0.05) >= 0.9
+
+
+def test_audio_at_another_rate_and_stereo_aligns_the_same(spoken, tmp_path):
+    text, wav, ref = spoken[0]
+    a = read_audio(wav)
+    x = resample(a.samples, a.rate, 44100)
+    stereo = tmp_path / "stereo44k.wav"
+    wavfile.write(stereo, 44100, np.stack([x, x], axis=1).astype(np.float32))
+    one, two = align(a, text), align(stereo, text)
+    assert one.phones.phone == two.phones.phone
+    assert np.max(np.abs(one.phones.start - two.phones.start)) <= 0.02
+
+
+@pytest.mark.parametrize("transcript", ["she sells sea shells by the sea shore",
+                                        "hello world",
+                                        "one two three four five six seven eight nine ten "
+                                        "eleven twelve thirteen fourteen"])
+def test_a_transcript_that_does_not_match_is_refused_suggesting_audio_alone(spoken, transcript):
+    _, wav, _ = spoken[0]
+    with pytest.raises(AlignmentError) as err:
+        align(wav, transcript, source="script.txt")
+    msg = str(err.value)
+    assert "does not match" in msg and str(wav) in msg and "script.txt" in msg
+    assert "--audio alone" in msg
+
+
+def test_audio_shorter_than_the_transcript_and_bad_transcripts_are_refused(spoken):
+    _, wav, _ = spoken[0]
+    with pytest.raises(AudioError, match="shorter than the transcript"):
+        align(wav, " ".join(["antidisestablishmentarianism"] * 12))
+    with pytest.raises(PronunciationError, match="no words to speak"):
+        align(wav, "?! ... ,")
+    with pytest.raises(PronunciationError, match="'zorblax' is not in CMUdict"):
+        align(wav, "the zorblax jumps")
+
+
+def test_recognised_phones_cover_the_audio_and_are_near_the_truth(spoken):
+    pers = []
+    for text, wav, ref in spoken:
+        rec = recognised_phones(wav)
+        assert rec.start[0] == 0 and rec.last_end == pytest.approx(read_audio(wav).duration)
+        assert np.all(rec.end > rec.start) and np.all(rec.start[1:] == rec.end[:-1])
+        assert "recognised" in rec.source
+        pers.append(phone_error_rate(ref, rec))
+        assert phone_error_rate(ref, align(wav, text).phones) < pers[-1]
+    assert np.mean(pers) < 0.8  # far from perfect (the benchmark says how far), not noise
+    silent = Audio(samples=np.zeros(16000, np.float32), rate=16000, channels=1, path="z.wav")
+    with pytest.raises(AudioError, match="z.wav: the audio is silent"):
+        recognise(silent)
+
+
+def _levenshtein(a, b):
+    if not a or not b:
+        return len(a) + len(b)
+    return min(_levenshtein(a[1:], b) + 1, _levenshtein(a, b[1:]) + 1,
+               _levenshtein(a[1:], b[1:]) + (a[0] != b[0]))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.sampled_from("abc"), max_size=6), st.lists(st.sampled_from("abc"),
+                                                                max_size=6))
+def test_phone_pairing_is_a_minimum_edit_distance_alignment(a, b):
+    pairs, dist = pair_phones(a, b)
+    assert dist == _levenshtein(a, b)
+    assert all(i1 < i2 and j1 < j2 for (i1, j1), (i2, j2) in itertools.pairwise(pairs))
+    subs = sum(a[i] != b[j] for i, j in pairs)
+    assert dist == subs + (len(a) - len(pairs)) + (len(b) - len(pairs))
