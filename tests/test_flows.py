@@ -3,6 +3,7 @@ new, incremental rebuild, artifacts, bad inbox) and synthesize (outputs, version
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import shutil
@@ -17,6 +18,7 @@ from prefect.testing.utilities import prefect_test_harness  # noqa: E402
 from vss_core.corpus.store import corpus_lock  # noqa: E402
 from vss_core.corpus.versions import current_version, list_versions  # noqa: E402
 from vss_core.errors import CaptureFormatError, CorpusLockedError, CorpusVersionError  # noqa: E402
+from vss_core.render.video import probe_mp4  # noqa: E402
 from vss_core.rig.capture import write_capture_set  # noqa: E402
 from vss_core.rig.params import RigParams  # noqa: E402
 
@@ -165,3 +167,8 @@ def test_synthesize_flow_writes_outputs_and_names_missing_versions(harness, inbo
     with pytest.raises(CorpusVersionError, match="v0042"):
         synthesize(str(corpus), str(tmp_path / "o2"), text="hello", version="v0042")
     assert not (tmp_path / "o2").exists()
+    # text is spoken (eSpeak NG), aligned, and heard in the preview
+    res = synthesize(str(corpus), str(tmp_path / "o3"), text="Hello there, my friend.")
+    info = json.loads(open(os.path.join(res["out"], "synthesis.json")).read())["target_info"]
+    assert info["labels"] == "tts+aligned"
+    assert probe_mp4(res["files"]["preview"])["has_audio"]
