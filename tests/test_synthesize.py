@@ -119,8 +119,8 @@ def test_text_target_uses_cmudict_and_corpus_durations(rig, tmp_path):
     with pytest.raises(PronunciationError, match="no words"):
         text_target(" ... ", durations)
     out = tmp_path / "text"
-    res = synth(["--corpus", corpus, "--text", "the cat sat on the mat", "--out", out,
-                 "--no-frames"])
+    res = synth(["--corpus", corpus, "--text", "the cat sat on the mat", "--no-tts",
+                 "--out", out, "--no-frames"])
     assert res.exit_code == 0, res.output
     rows = read_manifest(out)
     assert len(rows) == probe_mp4(out / "preview.mp4")["n_frames"]

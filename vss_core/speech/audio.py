@@ -101,11 +101,14 @@ def read_audio(path) -> Audio:
         raise AudioError(f"{path}: audio file not found; expected {ACCEPTED}")
     with open(path, "rb") as fh:
         head = fh.read(12)
-    if not (head[:4] in (b"RIFF", b"RIFX", b"RF64") and head[8:12] == b"WAVE"):
+    if head[:4] in (b"RIFF", b"RIFX", b"RF64") and head[8:12] != b"WAVE":
+        raise AudioError(f"{path}: not a readable PCM WAV file (a RIFF file without a WAVE "
+                         f"header, or truncated: {len(head)} header bytes); expected {ACCEPTED}")
+    if head[:4] not in (b"RIFF", b"RIFX", b"RF64"):
         kind = _what_is(head)
         found = f"is {kind} file" if kind else "is not a WAV file"
         raise AudioError(f"{path}: {found}; vss reads {ACCEPTED} (convert it first, e.g. "
-                         f"'ffmpeg -i {path.name} {path.stem}.wav')")
+                         f"'ffmpeg -i {path.name} out.wav')")
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", wavfile.WavFileWarning)
