@@ -152,3 +152,21 @@ def staged_inbox(root: Path, seed: int):
     for name in ("rig-s000", "rig-s001"):
         shutil.copytree(staged / name, inbox / name)
     return staged, inbox
+
+
+def built_rig(root: Path, *, n_sessions: int, sentences: int, seed: int, build_params):
+    """Small rig sessions (40x40 depth, 64x64 texture) written, ingested and built;
+    returns (captures, corpus)."""
+    from vss_core.build import build
+    from vss_core.corpus.ingest import ingest
+    from vss_core.rig.capture import write_capture_set
+    from vss_core.rig.params import RigParams
+
+    caps = root / "captures"
+    write_capture_set(caps, n_sessions=n_sessions, sentences_per_session=sentences, seed=seed,
+                      params=RigParams(depth_shape=(40, 40), texture_shape=(64, 64)),
+                      num_workers=2)
+    corpus = root / "corpus.zarr"
+    ingest(caps, corpus, num_workers=2)
+    build(corpus, build_params, num_workers=2)
+    return caps, corpus

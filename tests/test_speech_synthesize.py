@@ -9,11 +9,10 @@ import shutil
 
 import numpy as np
 import pytest
-from conftest import make_session, tree_digest
+from conftest import built_rig, make_session, tree_digest
 from scipy.io import wavfile
 from typer.testing import CliRunner
 
-from vss_core.build import build
 from vss_core.capture.labels import read_labels
 from vss_core.cli import app
 from vss_core.corpus.ingest import ingest
@@ -22,8 +21,6 @@ from vss_core.corpus.store import read_corpus_attrs
 from vss_core.errors import IngestError
 from vss_core.params import BuildParams, PCAParams, TransitionParams, WaveletParams
 from vss_core.render.video import probe_mp4
-from vss_core.rig.capture import write_capture_set
-from vss_core.rig.params import RigParams
 from vss_core.speech.audio import read_audio, write_wav
 from vss_core.speech.tts import speak
 
@@ -37,13 +34,7 @@ SAID = "We have two cats and a dog."
 def rig(tmp_path_factory):
     """Two small rig sessions, ingested and built, and eSpeak NG speech of SAID."""
     root = tmp_path_factory.mktemp("rig")
-    caps = root / "captures"
-    write_capture_set(caps, n_sessions=2, sentences_per_session=3, seed=5,
-                      params=RigParams(depth_shape=(40, 40), texture_shape=(64, 64)),
-                      num_workers=2)
-    corpus = root / "corpus.zarr"
-    ingest(caps, corpus, num_workers=2)
-    build(corpus, PARAMS, num_workers=2)
+    caps, corpus = built_rig(root, n_sessions=2, sentences=3, seed=5, build_params=PARAMS)
     s = speak(SAID)
     wav = write_wav(root / "said.wav", s.samples, s.rate)
     return caps, corpus, wav

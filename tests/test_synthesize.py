@@ -12,10 +12,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import tree_digest
+from conftest import built_rig, tree_digest
 from typer.testing import CliRunner
 
-from vss_core.build import build
 from vss_core.capture.exr import read_depth, read_frame, read_texture
 from vss_core.capture.labels import read_labels
 from vss_core.cli import app
@@ -24,7 +23,6 @@ from vss_core.errors import PronunciationError, SynthesisInputError
 from vss_core.evaluation.evaluate import evaluate, find_sentences
 from vss_core.params import BuildParams, PCAParams, TransitionParams, WaveletParams
 from vss_core.render.video import probe_mp4
-from vss_core.rig.capture import write_capture_set
 from vss_core.rig.params import RigParams
 from vss_core.synthesis.planning import plan
 from vss_core.synthesis.targets import phone_durations, read_target, text_target
@@ -37,15 +35,8 @@ PARAMS = BuildParams(wavelet=WaveletParams(texture_levels=4), pca=PCAParams(n_co
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory):
     """Three small rig sessions of three sentences, ingested and built."""
-    root = tmp_path_factory.mktemp("rig")
-    caps = root / "captures"
-    write_capture_set(caps, n_sessions=3, sentences_per_session=3, seed=3,
-                      params=RigParams(depth_shape=(40, 40), texture_shape=(64, 64)),
-                      num_workers=2)
-    corpus = root / "corpus.zarr"
-    ingest(caps, corpus, num_workers=2)
-    build(corpus, PARAMS, num_workers=2)
-    return caps, corpus
+    return built_rig(tmp_path_factory.mktemp("rig"), n_sessions=3, sentences=3, seed=3,
+                     build_params=PARAMS)
 
 
 def synth(args):
