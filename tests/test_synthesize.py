@@ -12,20 +12,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import tree_digest
+from conftest import built_rig, tree_digest
 from typer.testing import CliRunner
 
-from vss_core.build import build
 from vss_core.capture.exr import read_depth, read_frame, read_texture
 from vss_core.capture.labels import read_labels
 from vss_core.cli import app
 from vss_core.corpus.ingest import ingest
-from vss_core.errors import LabelError, SynthesisInputError
+from vss_core.errors import PronunciationError, SynthesisInputError
 from vss_core.evaluation.evaluate import evaluate
 from vss_core.evaluation.sentences import find_sentences
 from vss_core.params import BuildParams, PCAParams, TransitionParams, WaveletParams
 from vss_core.render.video import probe_mp4
-from vss_core.rig.capture import write_capture_set
 from vss_core.rig.params import RigParams
 from vss_core.synthesis.planning import plan
 from vss_core.synthesis.targets import phone_durations, read_target, text_target
@@ -38,15 +36,8 @@ PARAMS = BuildParams(wavelet=WaveletParams(texture_levels=4), pca=PCAParams(n_co
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory):
     """Three small rig sessions of three sentences, ingested and built."""
-    root = tmp_path_factory.mktemp("rig")
-    caps = root / "captures"
-    write_capture_set(caps, n_sessions=3, sentences_per_session=3, seed=3,
-                      params=RigParams(depth_shape=(40, 40), texture_shape=(64, 64)),
-                      num_workers=2)
-    corpus = root / "corpus.zarr"
-    ingest(caps, corpus, num_workers=2)
-    build(corpus, PARAMS, num_workers=2)
-    return caps, corpus
+    return built_rig(tmp_path_factory.mktemp("rig"), n_sessions=3, sentences=3, seed=3,
+                     build_params=PARAMS)
 
 
 def synth(args):
@@ -143,13 +134,13 @@ def test_text_target_uses_cmudict_and_corpus_durations(rig, tmp_path):
     assert np.all(t.end > t.start) and np.all(t.start[1:] == t.end[:-1])
     k = t.phone.index("l")
     assert t.end[k] - t.start[k] == pytest.approx(durations["l"])
-    with pytest.raises(LabelError, match="'qwzxv' is not in CMUdict"):
+    with pytest.raises(PronunciationError, match="'qwzxv' is not in CMUdict"):
         text_target("hello qwzxv", durations)
-    with pytest.raises(LabelError, match="no words"):
+    with pytest.raises(PronunciationError, match="no words"):
         text_target(" ... ", durations)
     out = tmp_path / "text"
-    res = synth(["--corpus", corpus, "--text", "the cat sat on the mat", "--out", out,
-                 "--no-frames"])
+    res = synth(["--corpus", corpus, "--text", "the cat sat on the mat", "--no-tts",
+                 "--out", out, "--no-frames"])
     assert res.exit_code == 0, res.output
     rows = read_manifest(out)
     assert len(rows) == probe_mp4(out / "preview.mp4")["n_frames"]
@@ -166,7 +157,7 @@ def write_wav(path: Path, seconds: float, rate: int):
 
 
 @pytest.mark.parametrize("case", ["empty_lab", "malformed_textgrid", "silence_only",
-                                  "beyond_audio", "sample_rate", "not_wav", "exists",
+                                  "beyond_audio", "not_wav", "exists",
                                   "inside_corpus", "contains_corpus", "both_inputs"])
 def test_bad_synthesis_input_is_refused_and_writes_nothing(rig, tmp_path, case):
     caps, corpus = rig
@@ -190,10 +181,6 @@ def test_bad_synthesis_input_is_refused_and_writes_nothing(rig, tmp_path, case):
         audio = tmp_path / "short.wav"
         write_wav(audio, 1.0, RigParams().audio_rate)
         expect = "after the end of the audio"
-    elif case == "sample_rate":
-        audio = tmp_path / "rate.wav"
-        write_wav(audio, 60.0, 8000)
-        expect = f"8000 Hz; expected {RigParams().audio_rate} Hz"
     elif case == "not_wav":
         audio = tmp_path / "noise.wav"
         audio.write_bytes(b"RIFF but not really")

@@ -8,6 +8,8 @@ A session is a folder::
     <session>/texture/<n>.exr   channels R, G, B
     <session>/phones.TextGrid   or phones.lab
     <session>/audio.wav         optional
+    <session>/transcript.txt    optional: with audio.wav and no label file, the labels
+                                are made by forced alignment (a labeller, given by ingest)
 
 :func:`open_session` checks everything that can be checked without decoding pixels
 (JSON, frame numbering, every file's header and size, the labels against the
@@ -32,9 +34,10 @@ from .labels import PhoneIntervals, read_labels
 from .phones import PHONE_SETS
 
 __all__ = ["CaptureSession", "open_session", "discover_sessions", "LABEL_FILES",
-           "DEFAULT_PIXEL_MM", "parse_pixel_mm"]
+           "DEFAULT_PIXEL_MM", "parse_pixel_mm", "TRANSCRIPT_FILE"]
 
 LABEL_FILES = ("phones.TextGrid", "phones.lab")
+TRANSCRIPT_FILE = "transcript.txt"
 DEFAULT_PIXEL_MM = (1.0, 1.0)
 """Capture geometry when ``session.json`` gives none: 1 mm per depth pixel (rows, cols).
 
@@ -61,8 +64,11 @@ class CaptureSession:
     depth_files, texture_files : tuple of Path, length n_frames
         Frame ``n``'s files at index ``n``.
     depth_shape, texture_shape : (int, int)
-    intervals : PhoneIntervals
+    intervals : PhoneIntervals or None
+        None only for a session to be labelled by alignment when no labeller was given
+        (:func:`open_session`).
     labels_path : Path
+        The label file, or ``transcript.txt`` for labels made by alignment.
     audio : dict or None
         ``{"path", "rate", "duration"}`` of ``audio.wav`` when present.
     pixel_mm : (float, float)
@@ -73,7 +79,10 @@ class CaptureSession:
     meta : dict
         The whole ``session.json``.
     fingerprint : str
-        Digest of the metadata, labels and frame file names and sizes.
+        Digest of the metadata, labels (or transcript and audio) and frame file names
+        and sizes.
+    labels_source : dict
+        ``{"labels_source": "file"}``, or ``{"labels_source": "aligned", "aligner": ...}``.
     """
 
     name: str
@@ -92,6 +101,7 @@ class CaptureSession:
     pixel_mm_default: bool = True
     meta: dict = field(repr=False, default_factory=dict)
     fingerprint: str = ""
+    labels_source: dict = field(default_factory=lambda: {"labels_source": "file"})
 
     @property
     def n_frames(self) -> int:
@@ -133,7 +143,7 @@ class CaptureSession:
             "pixel_mm": list(self.pixel_mm),
             "pixel_mm_default": self.pixel_mm_default,
             "fingerprint": self.fingerprint,
-        }
+        } | self.labels_source
 
 
 def _err(session: str, msg: str, path=None) -> CaptureFormatError:
@@ -237,16 +247,17 @@ def _audio_info(path: Path, name: str) -> dict | None:
     return {"path": "audio.wav", "rate": rate, "duration": n / rate if rate else 0.0}
 
 
-def _fingerprint(path: Path, labels: Path, files) -> str:
+def _fingerprint(path: Path, labels: Path, files, extra=()) -> str:
     h = hashlib.sha256()
-    for p in (path / "session.json", labels):
+    for p in (path / "session.json", labels, *extra):
         h.update(p.read_bytes())
     for p in files:
         h.update(f"{p.parent.name}/{p.name}:{p.stat().st_size};".encode())
     return h.hexdigest()[:32]
 
 
-def open_session(path, *, depth_shape=None, texture_shape=None) -> CaptureSession:
+def open_session(path, *, depth_shape=None, texture_shape=None,
+                 labeller=None) -> CaptureSession:
     """Validate a capture session folder without decoding its pixels.
 
     Parameters
@@ -256,6 +267,12 @@ def open_session(path, *, depth_shape=None, texture_shape=None) -> CaptureSessio
     depth_shape, texture_shape : (int, int), optional
         Sizes every frame must have (those of the corpus it will join); by default
         the first frame's sizes, which all other frames must share.
+    labeller : callable, optional
+        For a session with ``audio.wav`` and ``transcript.txt`` but no label file:
+        ``labeller(audio_path, transcript_path, duration=seconds, session=name)``
+        returns ``(PhoneIntervals, provenance dict)`` (ingest passes
+        :func:`vss_core.speech.align.label_capture`).  Without one such a session
+        opens with ``intervals=None`` (enough to compare its fingerprint).
 
     Returns
     -------
@@ -289,16 +306,27 @@ def open_session(path, *, depth_shape=None, texture_shape=None) -> CaptureSessio
         shapes[kind] = want
 
     present = [path / f for f in LABEL_FILES if (path / f).is_file()]
-    if not present:
-        raise LabelError(f"{path}: no phone labels; expected one of {list(LABEL_FILES)}",
+    wav, transcript = path / "audio.wav", path / TRANSCRIPT_FILE
+    to_align = not present and wav.is_file() and transcript.is_file()
+    if not present and not to_align:
+        raise LabelError(f"{path}: no phone labels; expected one of {list(LABEL_FILES)}, "
+                         f"or audio.wav and {TRANSCRIPT_FILE} to label by forced alignment",
                          session=name, path=str(path))
     if len(present) > 1:
         raise LabelError(f"{path}: both {present[0].name} and {present[1].name} present; "
                          "expected exactly one label file", session=name, path=str(path))
-    labels_path = present[0]
-    intervals = read_labels(labels_path, meta.get("phone_set", "arpabet"), session=name)
     fps = float(meta["fps"])
-    intervals.check_within(n, fps, session=name)
+    labels_source = {"labels_source": "file"}
+    if to_align:
+        labels_path, extra = transcript, (wav,)
+        intervals = None
+        if labeller is not None:
+            intervals, labels_source = labeller(wav, transcript, duration=n / fps, session=name)
+    else:
+        labels_path, extra = present[0], ()
+        intervals = read_labels(labels_path, meta.get("phone_set", "arpabet"), session=name)
+    if intervals is not None:
+        intervals.check_within(n, fps, session=name)
 
     return CaptureSession(
         name=name,
@@ -316,7 +344,8 @@ def open_session(path, *, depth_shape=None, texture_shape=None) -> CaptureSessio
         pixel_mm=parse_pixel_mm(meta["pixel_mm"]) if "pixel_mm" in meta else DEFAULT_PIXEL_MM,
         pixel_mm_default="pixel_mm" not in meta,
         meta=meta,
-        fingerprint=_fingerprint(path, labels_path, depth_files + texture_files),
+        fingerprint=_fingerprint(path, labels_path, depth_files + texture_files, extra),
+        labels_source=labels_source,
     )
 
 

@@ -171,7 +171,7 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
                overwrite: bool = False, frames: bool = True, preview: bool = True,
                stabilise: bool = True, head_pose: str = "noise", exclude_sessions=(),
                progress: Callable[[Progress], None] | None = None,
-               sheet_frames: int = 8) -> SynthesisResult:
+               sheet_frames: int = 8, target_info: dict | None = None) -> SynthesisResult:
     """Synthesise ``target`` from a built corpus and write the outputs to ``out``.
 
     Parameters
@@ -207,6 +207,9 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
         Sessions whose units may not be used.
     progress : callable, optional
     sheet_frames : int
+    target_info : dict, optional
+        How the target was made (the provenance of
+        :func:`vss_core.synthesis.targets.prepare_target`), stored in ``synthesis.json``.
 
     Returns
     -------
@@ -309,7 +312,7 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
                 fetch.track is not None else "none",
                 "head_motion": [[round(float(v), 5) for v in r[:3]] for r in motion],
                 "head_translation_mm": [[round(float(v), 5) for v in r[3:]] for r in motion],
-                "render": render.to_dict(), "seconds": seconds}
+                "render": render.to_dict(), "seconds": seconds, "target_info": target_info}
         (stage / "synthesis.json").write_text(json.dumps(info, indent=1))
         _publish(stage, out, overwrite)
     except BaseException:
