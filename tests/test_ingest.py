@@ -381,3 +381,49 @@ def test_kill_after_commit_keeps_the_committed_session(tmp_path, monkeypatch):
     ds = open_corpus(corpus)
     assert [s["name"] for s in ds.attrs["sessions"]] == ["a", "b"]
     assert np.array_equal(ds.depth.values[:6], d1, equal_nan=True)
+
+
+# ---------------------------------------------------------------------------
+# capture geometry (pixel pitch) in session.json
+# ---------------------------------------------------------------------------
+
+def _set_meta(folder, **kw):
+    meta = json.loads((folder / "session.json").read_text())
+    meta.update(kw)
+    (folder / "session.json").write_text(json.dumps(meta))
+
+
+def test_pixel_pitch_recorded_default_said_once(session_factory, tmp_path, caplog):
+    import logging
+
+    f1, _, _ = session_factory("s1", n_frames=8, seed=1)
+    f2, _, _ = session_factory("s2", n_frames=8, seed=2)
+    _set_meta(f2, pixel_mm=[1.0, 1.0])
+    corpus = tmp_path / "c.zarr"
+    with caplog.at_level(logging.WARNING, logger="vss_core.corpus.ingest"):
+        ingest(session_factory.root, corpus, PARAMS, num_workers=2)
+        ingest(session_factory.root, corpus, PARAMS, num_workers=2)  # nothing new: silent
+    said = [r for r in caplog.records if "pixel_mm" in r.getMessage()]
+    assert len(said) == 1 and "'s1'" in said[0].getMessage()
+    attrs = open_corpus(corpus).attrs
+    assert attrs["pixel_mm"] == [1.0, 1.0]
+    rec = {s["name"]: s for s in attrs["sessions"]}
+    assert rec["s1"]["pixel_mm_default"] and not rec["s2"]["pixel_mm_default"]
+
+
+def test_pixel_pitch_mismatch_and_malformed(session_factory, tmp_path):
+    f1, _, _ = session_factory("s1", n_frames=8, seed=1)
+    _set_meta(f1, pixel_mm=0.5)
+    corpus = tmp_path / "c.zarr"
+    ingest(session_factory.root, corpus, PARAMS, num_workers=2)
+    before = tree_digest(corpus)
+    f2, _, _ = session_factory("s2", n_frames=8, seed=2)
+    _set_meta(f2, pixel_mm=[0.5, 0.6])
+    f3, _, _ = session_factory("s3", n_frames=8, seed=3)
+    _set_meta(f3, pixel_mm="wide")
+    with pytest.raises(IngestError) as err:
+        ingest(session_factory.root, corpus, PARAMS, num_workers=2)
+    fails = err.value.failures
+    assert "pixel_mm [0.5, 0.6] differs from the corpus's [0.5, 0.5]" in str(fails["s2"])
+    assert isinstance(fails["s3"], CaptureFormatError) and "pixel_mm is 'wide'" in str(fails["s3"])
+    assert tree_digest(corpus) == before

@@ -203,13 +203,14 @@ def span_features(depth_arr, texture_arr, fill: np.ndarray, lo: int, hi: int,
     d = depth_arr[r0:r1]
     tex = np.asarray(texture_arr[r0:r1])
     if stab is not None:
-        d, tex = stab.frames(r0, d, tex)
+        d, t = stab.span(r0, d, tex)  # t: (3, T, TH, TW) planes
+    else:
+        t = np.moveaxis(tex, -1, 0).astype(np.float32, order="C")
+    del tex
     d = np.where(np.isfinite(d), d, fill[None]).astype(np.float32)
     d -= np.float32(depth_offset(fill))
     blocks = _transform(d, 1, dl, med, first, last, halo_lo, halo_hi)
     del d
-    t = np.moveaxis(tex, -1, 0).astype(np.float32, order="C")
-    del tex
     t = t.reshape(-1, *t.shape[2:])  # (3 * T, TH, TW), channel-major planes (a view)
     blocks += _transform(t, 3, tl, med, first, last, halo_lo, halo_hi)
     return dict(zip(names, blocks))

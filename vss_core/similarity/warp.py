@@ -122,6 +122,7 @@ def _warp_depth_kernel(depth, fallback, a, b, cen, py, px, out, disp):  # pragma
 
 @numba.njit(cache=True, nogil=True)
 def _warp_texture_kernel(tex, disp, out):  # pragma: no cover - compiled
+    """tex (TH, TW, C) float32 -> out (C, TH, TW) float32 (channel planes)."""
     th, tw, ch = tex.shape
     h, w = disp.shape[1], disp.shape[2]
     sy = h / th
@@ -174,7 +175,17 @@ def _warp_texture_kernel(tex, disp, out):  # pragma: no cover - compiled
                 p11 = tex[a1, b1, q]
                 top = p00 + (p01 - p00) * gj
                 bot = p10 + (p11 - p10) * gj
-                out[i, j, q] = top + (bot - top) * gi
+                out[q, i, j] = top + (bot - top) * gi
+
+
+@numba.njit(cache=True, nogil=True)
+def _planes_kernel(tex, out):  # pragma: no cover - compiled
+    """tex (TH, TW, C) float32 -> out (C, TH, TW): the frame as captured, as planes."""
+    th, tw, ch = tex.shape
+    for i in range(th):
+        for j in range(tw):
+            for q in range(ch):
+                out[q, i, j] = tex[i, j, q]
 
 
 def inverse_matrices(rot: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -230,22 +241,28 @@ def warp_depth(depth: np.ndarray, a: np.ndarray, b: np.ndarray, centre, pixel_mm
     return out, disp
 
 
-def warp_texture(texture: np.ndarray, disp: np.ndarray) -> np.ndarray:
+def warp_texture(texture: np.ndarray, disp: np.ndarray, out: np.ndarray | None = None
+                 ) -> np.ndarray:
     """Stabilise one texture with the displacement :func:`warp_depth` found.
 
     Parameters
     ----------
     texture : (TH, TW, 3) float16 or float32
     disp : (2, H, W) float64
+    out : (3, TH, TW) float32, optional
+        Write the result here as channel planes (what the wavelet stage reads).
 
     Returns
     -------
-    (TH, TW, 3) float32
+    (TH, TW, 3) float32, or ``out``
     """
     t = np.ascontiguousarray(texture, dtype=np.float32)  # numba has no float16
-    out = np.empty(t.shape, dtype=np.float32)
-    _warp_texture_kernel(t, disp, out)
-    return out
+    if out is not None:
+        _warp_texture_kernel(t, disp, out)
+        return out
+    planes = np.empty((t.shape[2], t.shape[0], t.shape[1]), dtype=np.float32)
+    _warp_texture_kernel(t, disp, planes)
+    return np.ascontiguousarray(np.moveaxis(planes, 0, -1))
 
 
 def max_shift_mm(a: np.ndarray, b: np.ndarray, centre, box: np.ndarray) -> float:
@@ -314,6 +331,36 @@ class Stabiliser:
         a, b = self._ab[k]
         d, disp = warp_depth(depth, a, b, self.centre, self.pixel_mm, self.fallback)
         return d, (None if texture is None else warp_texture(texture, disp))
+
+    def span(self, f0: int, depth: np.ndarray, texture: np.ndarray) -> tuple:
+        """Frames ``f0 .. f0 + n - 1`` stabilised, ready for the wavelet stage.
+
+        Parameters
+        ----------
+        depth : (n, H, W) float32
+        texture : (n, TH, TW, 3) float16 or float32
+
+        Returns
+        -------
+        depth : (n, H, W) float32
+            A new array (frames that do not move copied as they are).
+        planes : (3, n, TH, TW) float32
+            The textures as channel planes (channel-major, then frame).
+        """
+        n = len(depth)
+        d_out = np.array(depth, dtype=np.float32, copy=True)
+        tex = np.asarray(texture).astype(np.float32)  # contiguous: the fast conversion
+        planes = np.empty((tex.shape[3], n, tex.shape[1], tex.shape[2]), dtype=np.float32)
+        for i in range(n):
+            k = f0 + i - self.offset
+            if k < 0 or k >= len(self.moves) or not self.moves[k]:
+                _planes_kernel(tex[i], planes[:, i])
+                continue
+            a, b = self._ab[k]
+            d_out[i], disp = warp_depth(depth[i], a, b, self.centre, self.pixel_mm,
+                                        self.fallback)
+            _warp_texture_kernel(tex[i], disp, planes[:, i])
+        return d_out, planes
 
     def frames(self, f0: int, depth: np.ndarray, texture: np.ndarray | None = None):
         """Stabilise frames ``f0 .. f0 + n - 1`` given as ``(n, H, W)`` (and

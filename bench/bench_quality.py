@@ -1,0 +1,210 @@
+"""Synthesis quality as a viewer sees it, on rig corpora whose heads move.
+
+Parts (``--parts``, default all), on a full-resolution direct-mode rig corpus of
+``--frames`` frames (default head motion: a slow drift of a few mm and degrees plus
+jitter), built in a fresh process:
+
+* ``pose``     head-pose recovery against the rig's known motion: per frame the
+               translation error (mm, at the face's centre) and the rotation error
+               (degrees) once the reference's own pose is taken out;
+* ``loo``      ``vss evaluate``'s leave-one-sentence-out resynthesis of ``--k`` sentences:
+               the true mouth error of context Viterbi, the paper's Viterbi, greedy tiling
+               and random units (ratio to random), mouth-region errors, head jumps at
+               joins against the capture's own frame-to-frame head motion;
+* ``preview``  the head jump a viewer sees in the 480x480 preview: the face's centroid
+               in rendered frames at joins, against the capture's own frame-to-frame
+               motion rendered as captured; stabilised playback vs playback as captured.
+
+Figures are printed and written to ``bench/results/quality.json``; corpora live under
+``--workdir`` (default /tmp/vss-bench), never in git.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+from common import child
+
+RESULTS = Path(__file__).parent / "results" / "quality.json"
+
+
+def corpus_path(workdir: Path, frames: int, seed: int) -> Path:
+    path = workdir / f"corpus-quality-{frames}-s{seed}"
+    if not (path / "zarr.json").exists():
+        from vss_core.rig.capture import write_direct_corpus
+
+        t = time.perf_counter()
+        write_direct_corpus(path, frames, seed=seed, sentences_per_session=10)
+        print(f"  wrote {frames}-frame rig corpus in {time.perf_counter() - t:.0f} s", flush=True)
+    return path
+
+
+def child_build(corpus: str) -> dict:
+    """A whole default build (run in a fresh process)."""
+    from vss_core.build import build
+
+    t = time.perf_counter()
+    rep = build(corpus, force=True)
+    return {"seconds": time.perf_counter() - t, "stage_seconds": rep.seconds,
+            "pose": rep.figures["pose"], "context_weight": rep.figures["context_weight"],
+            "explained": rep.figures["explained"]}
+
+
+def part_pose(corpus: Path) -> dict:
+    from vss_core.corpus.versions import open_stage, version_attrs
+    from vss_core.evaluation.truth import load_ground_truth
+    from vss_core.geometry import rotation_angles, rotation_matrix
+    from vss_core.rig.face import FaceModel
+    from vss_core.rig.params import RigParams
+    from vss_core.similarity.store import read_pose
+
+    snap = version_attrs(corpus)
+    ref, track = read_pose(open_stage(corpus, "pose"))
+    truth = load_ground_truth(corpus, snap)
+    c_true = FaceModel(RigParams(), 0).rotation_centre
+    r_est, c_est = track.matrices(), ref.centre
+    rel_r, rel_t = [], []
+    for f in range(len(track)):
+        rt = rotation_matrix(truth.pose[f, 3:])
+        rel_r.append(r_est[f].T @ rt)
+        rel_t.append(r_est[f].T @ (c_true + truth.pose[f, :3] - c_est - track.translation[f]
+                                   - rt @ c_true) + c_est)
+    u, _, vt = np.linalg.svd(np.sum(rel_r, axis=0))
+    r0, t0 = u @ vt, np.median(rel_t, axis=0)
+    t_err = np.array([np.linalg.norm((rel_r[f] - r0) @ c_est + rel_t[f] - t0)
+                      for f in range(len(track))])
+    r_err = np.array([np.abs(rotation_angles(rel_r[f] @ r0.T)).max() for f in range(len(track))])
+    motion = np.linalg.norm(truth.pose[:, :3] - truth.pose[:, :3].mean(axis=0), axis=1)
+
+    def stats(v):
+        return {"median": round(float(np.median(v)), 4), "p95": round(float(np.percentile(v, 95)), 4),
+                "max": round(float(v.max()), 4)}
+
+    out = {"frames": len(track), "valid": int(track.valid.sum()),
+           "translation_error_mm": stats(t_err), "rotation_error_deg": stats(r_err),
+           "true_motion_mm": stats(motion),
+           "true_rotation_deg": stats(np.abs(truth.pose[:, 3:] - truth.pose[:, 3:].mean(0)).max(1))}
+    print(json.dumps(out, indent=1), flush=True)
+    return out
+
+
+def part_loo(corpus: Path, k: int) -> dict:
+    from vss_core.evaluation.evaluate import evaluate
+
+    t = time.perf_counter()
+    res = evaluate(corpus, k=k, random_seeds=5, out=corpus.parent / (corpus.name + ".eval"))
+    out = {"k": res["k"], "sentences_available": res["sentences_available"],
+           "context_weight": res["context_weight"], "capture_step_mm": res["capture_step_mm"],
+           "capture_step_px": res["capture_step_px"], "summary": res["summary"],
+           "seconds": round(time.perf_counter() - t, 1)}
+    print(json.dumps(out, indent=1), flush=True)
+    return out
+
+
+def _centroids(frames) -> np.ndarray:
+    """Face-mask centroid (x, y) px of rendered frames (the background is one exact grey:
+    every other pixel, the dark mouth included, is face)."""
+    out = []
+    for img in frames:
+        face = np.any(img != img[0, 0], axis=2)
+        ys, xs = np.nonzero(face)
+        out.append((xs.mean(), ys.mean()) if len(xs) else (np.nan, np.nan))
+    return np.array(out)
+
+
+def part_preview(corpus: Path, k: int) -> dict:
+    """Render LOO syntheses (no synthetic head motion, so only the played frames move the
+    face) and measure the face centroid's jump at joins."""
+    from vss_core.evaluation.sentences import (
+        find_sentences,
+        read_intervals,
+        sentence_target,
+        spread_pick,
+    )
+    from vss_core.geometry import field_mm
+    from vss_core.params import RenderParams
+    from vss_core.render.renderer import FaceRenderer
+    from vss_core.synthesis.planning import Planner
+    from vss_core.synthesis.playback import PlaybackFrames
+
+    planner = Planner(corpus)
+    snap = planner.attrs
+    ivs = read_intervals(corpus, snap["n_intervals"])
+    chosen = spread_pick(find_sentences(snap, ivs), k)
+    render = RenderParams(field_mm=field_mm(snap["depth_shape"], snap.get("pixel_mm", (1, 1))))
+    plays = {"stabilised": PlaybackFrames(corpus, planner.version),
+             "as captured": PlaybackFrames(corpus, planner.version, stabilise=False)}
+    out = {}
+    with FaceRenderer(snap["depth_shape"], snap["texture_shape"], render) as r:
+        pivot = None
+        # the capture's own frame-to-frame motion, rendered as captured
+        own = []
+        for s in chosen:
+            imgs = []
+            for f in range(s.frame0, s.frame0 + s.n_frames):
+                d, t = plays["as captured"](f)
+                pivot = pivot or float(np.nanmedian(d))
+                imgs.append(r.render(d, t, (0, 0, 0), pivot_depth_mm=pivot))
+            c = _centroids(imgs)
+            own.append(np.linalg.norm(np.diff(c, axis=0), axis=1))
+        own = np.concatenate(own)
+        out["capture_step_px_median"] = round(float(np.nanmedian(own)), 3)
+        for method in ("viterbi", "paper", "greedy", "random"):
+            for mode, play in plays.items():
+                jumps = []
+                for si, s in enumerate(chosen):
+                    p = planner.plan(sentence_target(s, ivs), method, seed=si,
+                                     exclude_frames=[(s.frame0, s.frame0 + s.n_frames)],
+                                     warn=False)
+                    imgs = [r.render(*play(int(f)), (0, 0, 0), pivot_depth_mm=pivot)
+                            for f in p.source]
+                    c = _centroids(imgs)
+                    step = np.linalg.norm(np.diff(c, axis=0), axis=1)
+                    at = [j - 1 for j in range(1, len(p.rows)) if p.rows[j]["jump"]]
+                    jumps += [float(step[j]) for j in at if math.isfinite(step[j])]
+                out[f"{method} ({mode})"] = {
+                    "joins": len(jumps), "jump_px_median": round(float(np.median(jumps)), 3),
+                    "jump_px_mean": round(float(np.mean(jumps)), 3),
+                    "jump_px_max": round(float(np.max(jumps)), 3)}
+    print(json.dumps(out, indent=1), flush=True)
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--parts", default="pose,loo,preview")
+    ap.add_argument("--workdir", type=Path, default=Path("/tmp/vss-bench"))
+    ap.add_argument("--frames", type=int, default=3000)
+    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--k", type=int, default=40, help="sentences left out (loo)")
+    ap.add_argument("--k-preview", type=int, default=6, help="sentences rendered (preview)")
+    ap.add_argument("--no-build", action="store_true", help="reuse the corpus's current version")
+    args = ap.parse_args()
+    args.workdir.mkdir(parents=True, exist_ok=True)
+    res = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+    corpus = corpus_path(args.workdir, args.frames, args.seed)
+    key = f"{args.frames}-s{args.seed}"
+    entry = res.setdefault(key, {"frames": args.frames, "seed": args.seed})
+    if not args.no_build:
+        entry["build"] = child("bench_quality:child_build", corpus)
+        print(json.dumps(entry["build"], indent=1), flush=True)
+    for part in args.parts.split(","):
+        print(f"== {part}", flush=True)
+        if part == "pose":
+            entry["pose"] = part_pose(corpus)
+        elif part == "loo":
+            entry["loo"] = part_loo(corpus, args.k)
+        elif part == "preview":
+            entry["preview"] = part_preview(corpus, args.k_preview)
+        RESULTS.parent.mkdir(parents=True, exist_ok=True)
+        RESULTS.write_text(json.dumps(res, indent=2) + "\n")
+    print(f"results: {RESULTS}")
+
+
+if __name__ == "__main__":
+    main()
