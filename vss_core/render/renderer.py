@@ -45,8 +45,8 @@ from scipy import ndimage
 from ..errors import RenderError, RenderInputError
 from ..params import RenderParams
 
-__all__ = ["FaceRenderer", "RenderError", "RenderInputError", "rotation_matrix",
-           "surface_normals"]
+__all__ = ["FaceRenderer", "RenderError", "RenderInputError", "mesh_grid", "rotation_matrix",
+           "surface_arrays", "surface_normals"]
 
 _MESA_HINT = ("an OpenGL 3.3 context through EGL is needed; on Debian/Ubuntu Mesa's EGL "
               "comes with: apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1")
@@ -223,6 +223,72 @@ def surface_normals(depth: np.ndarray, spacing, smooth_px: float = 0.0) -> np.nd
     return n
 
 
+def mesh_grid(shape, step: int) -> tuple[np.ndarray, np.ndarray]:
+    """Depth rows and columns that carry a mesh vertex: every ``step``-th, and the last.
+
+    Parameters
+    ----------
+    shape : (int, int)
+        Depth map rows and columns ``(H, W)``.
+    step : int
+        Depth pixels between vertices (``RenderParams.mesh_step``).
+
+    Returns
+    -------
+    rows : (h,) int64
+    cols : (w,) int64
+    """
+    H, W = shape
+    return (np.unique(np.r_[np.arange(0, H, step), H - 1]),
+            np.unique(np.r_[np.arange(0, W, step), W - 1]))
+
+
+def surface_arrays(depth: np.ndarray, spacing, smooth_px: float, step: int):
+    """What a frame's surface is drawn from: per-pixel normal and validity, vertex depths.
+
+    The kernel of :meth:`FaceRenderer.render` (and of the web viewer, which draws the
+    same surface with WebGL).  A vertex has depth when a valid pixel lies within
+    ``step + 1`` pixels (per axis): then every fragment with bilinear validity > 0
+    lies in a quad whose four corners have depth.
+
+    Parameters
+    ----------
+    depth : (H, W) float32
+        mm from the capture camera, NaN where there is no surface.
+    spacing : (float, float)
+        mm between rows and between columns.
+    smooth_px : float
+        Gaussian sigma (pixels) of the NaN-aware smoothing before the normals are taken.
+    step : int
+        Depth pixels between mesh vertices (see :func:`mesh_grid`).
+
+    Returns
+    -------
+    surface : (H, W, 4) float32
+        Unit normal in camera coordinates (x right, y down, z away from the camera;
+        see :func:`surface_normals`) and the validity (1 where ``depth`` is finite).
+    vertex_depth : (h, w) float32
+        Depth of the vertices of :func:`mesh_grid`: the smoothed depth over its
+        support, else the mean valid depth in a ``2 (step + 1) + 1`` window; NaN where
+        the vertex has no depth (no valid pixel near it).
+    """
+    z = np.asarray(depth, dtype=_F32)
+    valid = np.isfinite(z)
+    vf = valid.astype(_F32)
+    zf = np.where(valid, z, _F32(0.0))
+    zs, support = _smoothed(zf, vf, valid, float(smooth_px))
+    surface = np.empty(z.shape + (4,), _F32)
+    _normals_into(surface[..., :3], zs, valid, support, spacing)
+    surface[..., 3] = vf
+    rows, cols = np.ix_(*mesh_grid(z.shape, step))
+    window = 2 * (step + 1) + 1
+    num = ndimage.uniform_filter(zf, window)[rows, cols]
+    den = ndimage.uniform_filter(vf, window)[rows, cols]
+    has = den > _F32(0.5 / window**2)
+    vz = np.where(support[rows, cols], zs[rows, cols], num / np.where(has, den, _F32(1.0)))
+    return surface, np.where(has, vz, _F32(np.nan)).astype(_F32)
+
+
 def _shape2(name, v, min_size=2):
     try:
         out = tuple(int(x) for x in v)
@@ -305,8 +371,7 @@ class FaceRenderer:
         self._spacing = (fy_mm / H, fx_mm / W)
         # mesh vertices: every mesh_step-th pixel centre, and the last row / column
         step = p.mesh_step
-        self._rows = np.unique(np.r_[np.arange(0, H, step), H - 1])
-        self._cols = np.unique(np.r_[np.arange(0, W, step), W - 1])
+        self._rows, self._cols = mesh_grid((H, W), step)
         h, w = self._rows.size, self._cols.size
         xy = np.empty((h, w, 2), _F32)
         xy[..., 0] = ((self._cols + 0.5) * self._spacing[1] - fx_mm / 2)[None, :]
@@ -314,9 +379,6 @@ class FaceRenderer:
         a = (np.arange(h - 1)[:, None] * w + np.arange(w - 1)[None, :]).ravel()
         self._quads = np.stack([a, a + w, a + 1, a + 1, a + w, a + w + 1],
                                axis=1).astype(np.uint32)
-        # a vertex has depth when a valid pixel lies within step + 1 pixels (per axis):
-        # then every fragment with bilinear validity > 0 lies in a quad that is drawn
-        self._window = 2 * (step + 1) + 1
         self._static = ctx.buffer(xy.tobytes())
         self._zbuf = ctx.buffer(reserve=h * w * 4, dynamic=True)
         self._index = ctx.buffer(reserve=self._quads.nbytes, dynamic=True)
@@ -327,7 +389,6 @@ class FaceRenderer:
         self._surface = ctx.texture((W, H), 4, dtype="f4")
         self._surface.filter = (moderngl.LINEAR, moderngl.LINEAR)
         self._surface.repeat_x = self._surface.repeat_y = False
-        self._surface_px = np.empty((H, W, 4), _F32)
         self._textures = {}  # made on first use, one per upload dtype
         # framebuffers: the drawing target (multisampled if asked), read from a plain
         # one; the shader writes sRGB-encoded colour (an sRGB framebuffer, encoding and
@@ -367,24 +428,13 @@ class FaceRenderer:
         tex.write(texture)
         return tex
 
-    def _upload_surface(self, z: np.ndarray, valid: np.ndarray, pivot: float) -> int:
+    def _upload_surface(self, z: np.ndarray, pivot: float) -> int:
         """Surface texture, vertex depths and quads of one frame; returns index count."""
-        vf = valid.astype(_F32)
-        zf = np.where(valid, z, _F32(0.0))
-        zs, support = _smoothed(zf, vf, valid, self.params.normal_smooth_px)
-        px = self._surface_px
-        _normals_into(px[..., :3], zs, valid, support, self._spacing)
-        px[..., 3] = vf
+        p = self.params
+        px, vz = surface_arrays(z, self._spacing, p.normal_smooth_px, p.mesh_step)
         self._surface.write(px)
-        # vertex depth: smoothed depth over its support, else the window mean
-        rows, cols = np.ix_(self._rows, self._cols)
-        num = ndimage.uniform_filter(zf, self._window)[rows, cols]
-        den = ndimage.uniform_filter(vf, self._window)[rows, cols]
-        has = den > _F32(0.5 / self._window**2)
-        vz = np.where(support[rows, cols], zs[rows, cols],
-                      num / np.where(has, den, _F32(1.0)))
-        vz = np.where(has, vz, _F32(pivot)).astype(_F32)
-        self._zbuf.write(vz)
+        has = np.isfinite(vz)
+        self._zbuf.write(np.where(has, vz, _F32(pivot)).astype(_F32))
         draw = (has[:-1, :-1] & has[1:, :-1] & has[:-1, 1:] & has[1:, 1:]).ravel()
         quads = self._quads[draw]
         if quads.size:
@@ -458,7 +508,7 @@ class FaceRenderer:
             if valid.any():
                 pivot = float(np.median(z[valid])) if pivot_depth_mm is None \
                     else float(pivot_depth_mm)
-                n_index = self._upload_surface(z, valid, pivot)
+                n_index = self._upload_surface(z, pivot)
                 if n_index:
                     self._albedo(texture).use(0)
                     self._surface.use(1)
