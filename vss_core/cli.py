@@ -398,6 +398,54 @@ def demo(
                f"  evaluation     {ev['files']['markdown']}  (+ .json, .png)")
 
 
+@_command()
+def view(
+    out: Path = typer.Argument(None, help="Synthesis folder to show (written by "
+                               "'vss synthesize')."),
+    corpus: Path = typer.Option(None, help="Browse this corpus instead: sessions, sentences "
+                                "and units, with their own audio."),
+    version: str = typer.Option(None, help="Corpus version for --corpus (default: the "
+                                "current one)."),
+    port: int = typer.Option(0, help="Port on 127.0.0.1 (0: a free one)."),
+    open_browser: bool = typer.Option(None, "--open/--no-open", help="Open a browser on the "
+                                      "page (default: only where there is a display)."),
+    verbose: bool = typer.Option(False, "--verbose", "-v", help="Log every request."),
+):
+    """Serve a web viewer of a synthesis folder (or --corpus DIR) on 127.0.0.1 and print its URL.
+
+    The page draws the textured 3D surface with WebGL (three.js, served by vss): free
+    orbit, presets, play / loop / step / speed with the audio driving the frame shown, a
+    timeline of target phones, unit boundaries and joins, head motion and display
+    toggles.  Frames stream on demand.  Runs until Ctrl-C."""
+    import os
+
+    from .viewer import default_registry, make_app, serve
+
+    if (out is None) == (corpus is None):
+        _fail(ValueError("give a synthesis folder OUT, or --corpus DIR (not both)"), 2)
+    if version is not None and corpus is None:
+        _fail(ValueError("--version needs --corpus"), 2)
+    try:
+        app_ = make_app(out, corpus=corpus, version=version)
+    except VSSError as err:
+        _fail(err)
+    if open_browser is None:
+        open_browser = bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+                            or sys.platform in ("darwin", "win32"))
+
+    def ready(url: str):
+        typer.echo(f"vss viewer of {app_.target} ({app_.kind}) at {url}  (Ctrl-C stops it)")
+        if open_browser:
+            import webbrowser
+
+            webbrowser.open(url)
+
+    try:
+        serve(app_, port=port, registry=default_registry(), ready=ready, verbose=verbose)
+    except VSSError as err:
+        _fail(err)
+
+
 def main():  # pragma: no cover - console entry point
     app()
 

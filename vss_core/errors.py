@@ -24,6 +24,8 @@ __all__ = [
     "CorpusVersionError",
     "IngestError",
     "MedianInputError",
+    "ViewerInputError",
+    "ViewerServerError",
 ]
 
 
@@ -119,3 +121,13 @@ class VideoInputError(VSSError, ValueError):
 
 class ClusterError(VSSError, ConnectionError):
     """A dask scheduler that cannot be reached or has no workers."""
+
+
+class ViewerInputError(VSSError, ValueError):
+    """A synthesis folder or corpus the viewer cannot show: missing, or a file that does
+    not follow the synthesis output format, or a frame, clip or session out of range."""
+
+
+class ViewerServerError(VSSError, OSError):
+    """The viewer cannot serve: its port is taken or not allowed, or its browser-side
+    files (three.js from ``npm ci``) are missing."""

@@ -204,13 +204,19 @@ def write_frame(path, depth: np.ndarray, texture: np.ndarray, *, half: bool = Tr
     OpenEXR.File(parts).write(str(path))
 
 
-def read_frame(path) -> tuple[np.ndarray, np.ndarray]:
+def read_frame(path, texture_dtype=np.float32) -> tuple[np.ndarray, np.ndarray]:
     """Read a frame written by :func:`write_frame`.
+
+    Parameters
+    ----------
+    path : path-like
+    texture_dtype : numpy dtype
+        Of the returned texture (float16 keeps a HALF texture as stored, no conversion).
 
     Returns
     -------
     depth : (H, W) float32
-    texture : (TH, TW, 3) float32
+    texture : (TH, TW, 3) texture_dtype
 
     Raises
     ------
@@ -228,5 +234,6 @@ def read_frame(path) -> tuple[np.ndarray, np.ndarray]:
         raise CaptureFormatError(f"{path}: parts {sorted(parts)}; expected 'depth' and "
                                  "'texture'", path=str(path))
     depth = parts["depth"]["Z"].pixels.astype(np.float32)
-    tex = np.stack([parts["texture"][c].pixels for c in "RGB"], axis=-1).astype(np.float32)
+    tex = np.stack([parts["texture"][c].pixels for c in "RGB"], axis=-1).astype(
+        texture_dtype, copy=False)
     return depth, tex

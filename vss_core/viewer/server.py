@@ -1,0 +1,399 @@
+"""The viewer's HTTP server: the page, three.js, and a source's data, on 127.0.0.1.
+
+Routes (all ``GET``)::
+
+    /                           the page (static/index.html)
+    /static/<file>              the page's own scripts and style
+    /vendor/three/<path>        three.js from node_modules/three (build/, examples/jsm/)
+    /api/health                 {"ok", "pid", "kind", "target", "token"}
+    /api/info                   what is shown: geometry, and for a corpus the lists to browse
+    /api/clip[?first=F&stop=S]  a playable clip (a synthesis: the whole; a corpus: F..S-1)
+    /api/frame/<track>/<n>      one frame, binary (vss_core.viewer.wire); track main or
+                                reference (a synthesis), corpus (a corpus)
+    /api/audio/synthesis        the synthesis's audio (HTTP range requests, for seeking)
+    /api/audio/session/<i>      a corpus session's audio
+
+Errors answer JSON ``{"error": message}`` (404 for what is missing or malformed, 400 for
+a bad request), which the page shows as it is.  A synthesis folder is re-read when its
+``synthesis.json`` or ``manifest.csv`` is replaced (a re-synthesis with
+``--overwrite``), so the page shows the new one on reload, or the error if the folder
+went bad.  Encoded frames are kept in a small LRU cache (one decode per frame even when
+requests overlap), so memory stays bounded whatever is scrubbed.
+"""
+
+from __future__ import annotations
+
+import json
+import mimetypes
+import os
+import re
+import secrets
+import threading
+from collections import OrderedDict
+from collections.abc import Callable
+from concurrent.futures import Future
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+from urllib.parse import parse_qs, urlsplit
+
+from ..errors import CorpusError, ViewerInputError, ViewerServerError
+from .wire import encode_frame
+
+__all__ = ["FrameCache", "ViewerApp", "ViewerServer", "STATIC_DIR", "default_three_dir"]
+
+STATIC_DIR = Path(__file__).parent / "static"
+_THREE_PARTS = ("build", "examples/jsm")
+_FRAME = re.compile(r"^/api/frame/(main|reference|corpus)/(\d{1,9})$")
+_SESSION_AUDIO = re.compile(r"^/api/audio/session/(\d{1,6})$")
+_RANGE = re.compile(r"^bytes=(\d*)-(\d*)$")
+
+
+def default_three_dir() -> Path:
+    """``node_modules/three`` of the vss checkout (where ``npm ci`` puts it)."""
+    return Path(__file__).resolve().parents[2] / "node_modules" / "three"
+
+
+class FrameCache:
+    """A bounded LRU of encoded frames; concurrent requests for one key decode it once.
+
+    Parameters
+    ----------
+    size : int
+        Entries kept.
+    """
+
+    def __init__(self, size: int = 48):
+        self.size = int(size)
+        self._done: OrderedDict = OrderedDict()
+        self._pending: dict = {}
+        self._lock = threading.Lock()
+        self.misses = 0
+
+    def get(self, key, make: Callable[[], bytes]) -> bytes:
+        """The value of ``key``, made by ``make()`` on a miss (errors are not cached)."""
+        with self._lock:
+            if key in self._done:
+                self._done.move_to_end(key)
+                return self._done[key]
+            fut = self._pending.get(key)
+            owner = fut is None
+            if owner:
+                fut = self._pending[key] = Future()
+                self.misses += 1
+        if not owner:
+            return fut.result()
+        try:
+            value = make()
+        except BaseException as err:
+            with self._lock:
+                del self._pending[key]
+            fut.set_exception(err)
+            raise
+        with self._lock:
+            del self._pending[key]
+            self._done[key] = value
+            while len(self._done) > self.size:
+                self._done.popitem(last=False)
+        fut.set_result(value)
+        return value
+
+    def __len__(self) -> int:
+        return len(self._done)
+
+
+class ViewerApp:
+    """What the server serves: one source (a synthesis folder or a corpus version).
+
+    Parameters
+    ----------
+    open_source : callable
+        Returns a fresh :class:`~vss_core.viewer.synthesis.SynthesisSource` or
+        :class:`~vss_core.viewer.corpus.CorpusSource`; called now (its errors propagate:
+        the CLI reports them) and again when the source's files change.
+    three_dir : path-like, optional
+        three.js package folder (default :func:`default_three_dir`).
+    cache_frames : int
+        Encoded frames kept.
+
+    Raises
+    ------
+    ViewerServerError
+        three.js is not installed.
+    ViewerInputError, CorpusError
+        From ``open_source``.
+    """
+
+    def __init__(self, open_source: Callable, *, three_dir=None, cache_frames: int = 48):
+        self.three_dir = Path(three_dir) if three_dir else default_three_dir()
+        if not (self.three_dir / "build" / "three.module.js").is_file():
+            raise ViewerServerError(f"{self.three_dir}: three.js is not installed there "
+                                    "(no build/three.module.js); run 'npm ci' in the vss "
+                                    "checkout ('make setup' does)")
+        self._open = open_source
+        self._lock = threading.Lock()
+        self._source = open_source()
+        self._sig = self._source.signature()
+        self._generation = 0
+        self.kind = self._source.kind
+        self.target = str(getattr(self._source, "folder", None)
+                          or getattr(self._source, "corpus", ""))
+        self.cache = FrameCache(cache_frames)
+        self.token = secrets.token_hex(8)
+
+
+    def source(self):
+        """The current source, re-opened if its files changed (raises its errors)."""
+        with self._lock:
+            src = self._source
+            if src is not None and src.signature() == self._sig:
+                return src, self._generation
+            self._source = None
+            self._generation += 1
+            src = self._open()  # a ViewerInputError leaves no source: the next call retries
+            self._source, self._sig = src, src.signature()
+            return src, self._generation
+
+    def frame(self, track: str, n: int) -> bytes:
+        """One encoded frame (cached): ``track`` main or reference (a synthesis), corpus."""
+        src, gen = self.source()
+        tracks = {"corpus": ("corpus",), "synthesis": ("main", "reference")}[src.kind]
+        if track not in tracks:
+            raise ViewerInputError(f"frame track {track!r} does not exist for a {src.kind}; "
+                                   f"expected one of {tracks}")
+        read = src.read_reference if track == "reference" else src.read
+        (fy, fx), smooth = src.render.field_mm, src.render.normal_smooth_px
+
+        def encode(frame) -> bytes:
+            d, t = frame
+            H, W = d.shape
+            return encode_frame(d, t, (fy / H, fx / W), smooth)
+
+        def make() -> bytes:
+            return encode(read(n))
+
+        return self.cache.get((gen, track, n), make)
+
+
+
+def _json_bytes(obj) -> bytes:
+    return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+
+
+class _Handler(BaseHTTPRequestHandler):
+    server_version = "vss-viewer"
+    protocol_version = "HTTP/1.1"
+    app: ViewerApp  # set on the subclass made per server
+    verbose = False
+
+    def log_message(self, fmt, *args):  # quiet unless asked
+        if self.verbose:
+            super().log_message(fmt, *args)
+
+    # -- answers ----------------------------------------------------------------------
+    def _send(self, status: int, body: bytes, ctype: str, extra: dict | None = None):
+        self.send_response(status)
+        self.send_header("Content-Type", ctype)
+        self.send_header("Content-Length", str(len(body)))
+        self.send_header("Cache-Control", "no-cache")
+        for k, v in (extra or {}).items():
+            self.send_header(k, v)
+        self.end_headers()
+        if self.command != "HEAD":
+            self.wfile.write(body)
+
+    def _json(self, obj, status: int = 200):
+        self._send(status, _json_bytes(obj), "application/json")
+
+    def _error(self, status: int, message: str):
+        self._json({"error": message}, status)
+
+    def _file(self, path: Path, ctype: str | None = None):
+        try:
+            body = path.read_bytes()
+        except OSError:
+            self._error(404, f"{self.path}: not found")
+            return
+        ctype = ctype or mimetypes.guess_type(path.name)[0] or "application/octet-stream"
+        if ctype in ("text/javascript", "application/javascript"):
+            ctype = "text/javascript; charset=utf-8"
+        self._send(200, body, ctype)
+
+    def _ranged(self, path: Path, ctype: str):
+        """A file with HTTP range support (media elements seek with it)."""
+        try:
+            size = path.stat().st_size
+            fh = open(path, "rb")
+        except OSError as err:
+            self._error(404, f"{path}: cannot be read ({err})")
+            return
+        with fh:
+            lo, hi, status = 0, size - 1, 200
+            rng = self.headers.get("Range")
+            if rng:
+                m = _RANGE.match(rng.strip())
+                if not m or (m.group(1) == m.group(2) == ""):
+                    self._send(416, b"", ctype, {"Content-Range": f"bytes */{size}"})
+                    return
+                if m.group(1) == "":
+                    lo = max(size - int(m.group(2)), 0)
+                else:
+                    lo = int(m.group(1))
+                    hi = min(int(m.group(2)), size - 1) if m.group(2) else size - 1
+                if lo > hi or lo >= size:
+                    self._send(416, b"", ctype, {"Content-Range": f"bytes */{size}"})
+                    return
+                status = 206
+            fh.seek(lo)
+            body = fh.read(hi - lo + 1)
+        extra = {"Accept-Ranges": "bytes"}
+        if status == 206:
+            extra["Content-Range"] = f"bytes {lo}-{hi}/{size}"
+        self._send(status, body, ctype, extra)
+
+    # -- routing ----------------------------------------------------------------------
+    def do_HEAD(self):
+        self.do_GET()
+
+    def do_GET(self):
+        url = urlsplit(self.path)
+        path = url.path
+        try:
+            self._route(path, parse_qs(url.query))
+        except ViewerInputError as err:
+            self._error(404, str(err))
+        except CorpusError as err:
+            self._error(404, str(err))
+        except (BrokenPipeError, ConnectionResetError):
+            pass
+        except Exception as err:  # a bug: say what, keep serving
+            self._error(500, f"{type(err).__name__}: {err}")
+
+    def _route(self, path: str, query: dict):
+        app = self.app
+        if path in ("/", "/index.html"):
+            page = (STATIC_DIR / "index.html").read_text().replace("{{kind}}", app.kind)
+            return self._send(200, page.encode(), "text/html; charset=utf-8")
+        if path.startswith("/static/"):
+            name = path[len("/static/"):]
+            if "/" in name or name.startswith("."):
+                return self._error(404, f"{path}: not found")
+            return self._file(STATIC_DIR / name)
+        if path.startswith("/vendor/three/"):
+            rel = path[len("/vendor/three/"):]
+            target = (app.three_dir / rel).resolve()
+            roots = [(app.three_dir / p).resolve() for p in _THREE_PARTS]
+            if target.suffix != ".js" or not any(r in target.parents for r in roots):
+                return self._error(404, f"{path}: not found")
+            return self._file(target, "text/javascript")
+        if path == "/api/health":
+            return self._json({"ok": True, "pid": os.getpid(), "kind": app.kind,
+                               "target": app.target, "token": app.token})
+        if path == "/api/info":
+            src, _ = app.source()
+            return self._json(src.describe())
+        if path == "/api/clip":
+            src, _ = app.source()
+            if src.kind == "synthesis":
+                return self._json(src.clip())
+            try:
+                first, stop = int(query["first"][0]), int(query["stop"][0])
+            except (KeyError, ValueError, IndexError):
+                return self._error(400, f"{self.path}: expected ?first=F&stop=S (corpus "
+                                        "frames, integers)")
+            return self._json(src.clip(first, stop))
+        m = _FRAME.match(path)
+        if m:
+            body = app.frame(m.group(1), int(m.group(2)))
+            return self._send(200, body, "application/octet-stream")
+        if path == "/api/audio/synthesis":
+            src, _ = app.source()
+            wav = src.audio_path() if src.kind == "synthesis" else None
+            if wav is None:
+                return self._error(404, f"{app.target}: no audio (no audio.wav, and "
+                                        "synthesis.json names no audio file that exists)")
+            return self._ranged(wav, "audio/wav")
+        m = _SESSION_AUDIO.match(path)
+        if m:
+            src, _ = app.source()
+            if src.kind != "corpus":
+                return self._error(404, f"{path}: not found")
+            wav = src.audio_path(int(m.group(1)))
+            if wav is None:
+                return self._error(404, f"session {m.group(1)}: no audio.wav in its capture "
+                                        "folder")
+            return self._ranged(wav, "audio/wav")
+        return self._error(404, f"{path}: not found")
+
+
+def _quiet_disconnects(handle_error):
+    """A page that moves on closes connections mid-answer: not worth a traceback."""
+    import sys
+
+    def handle(request, client_address):
+        if isinstance(sys.exc_info()[1], ConnectionError):
+            return
+        handle_error(request, client_address)
+    return handle
+
+
+class ViewerServer:
+    """The HTTP server of one :class:`ViewerApp`, bound on creation.
+
+    Parameters
+    ----------
+    app : ViewerApp
+    host : str
+        Address to bind (default the loopback; the viewer is for this machine).
+    port : int
+        0 picks a free port.
+    verbose : bool
+        Log every request to stderr.
+
+    Raises
+    ------
+    ViewerServerError
+        The port is taken or not allowed.
+    """
+
+    def __init__(self, app: ViewerApp, host: str = "127.0.0.1", port: int = 0,
+                 verbose: bool = False):
+        handler = type("Handler", (_Handler,), {"app": app, "verbose": verbose})
+        try:
+            self.httpd = ThreadingHTTPServer((host, int(port)), handler)
+        except OSError as err:
+            raise ViewerServerError(f"cannot serve on {host}:{port} ({err.strerror or err}); "
+                                    "expected a free port (pass --port 0 for any)") from None
+        self.httpd.daemon_threads = True
+        self.httpd.handle_error = _quiet_disconnects(self.httpd.handle_error)
+        self.app = app
+        self.host, self.port = self.httpd.server_address[:2]
+        self._thread = None
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.host}:{self.port}/"
+
+    def serve_forever(self) -> None:
+        """Serve until :meth:`shutdown` (or KeyboardInterrupt)."""
+        self.httpd.serve_forever(poll_interval=0.2)
+
+    def start(self) -> ViewerServer:
+        """Serve from a background thread (tests, benchmarks)."""
+        self._thread = threading.Thread(target=self.serve_forever, daemon=True,
+                                        name="vss-viewer")
+        self._thread.start()
+        return self
+
+    def shutdown(self) -> None:
+        """Stop serving and release the port (idempotent)."""
+        if self._thread is not None:
+            self.httpd.shutdown()
+            self._thread.join()
+            self._thread = None
+        self.httpd.server_close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.shutdown()

@@ -1,0 +1,445 @@
+// The vss viewer page: one clip at a time (a synthesis, or a range of a corpus session),
+// its frames streamed on demand, the audio clock driving the frame shown.
+import * as THREE from "three";
+import { OrbitControls } from "three/addons/controls/OrbitControls.js";
+import { Face, parseFrame } from "./face.js";
+import { FrameStore } from "./frames.js";
+import { Timeline } from "./timeline.js";
+
+THREE.ColorManagement.enabled = false;  // the shader writes sRGB itself, as the preview does
+
+const READ_AHEAD = 10;  // frames requested ahead of the one shown (scaled by the speed)
+const $ = (id) => document.getElementById(id);
+
+async function getJSON(url) {
+  const resp = await fetch(url);
+  let body = null;
+  try { body = await resp.json(); } catch (e) { /* not JSON */ }
+  if (!resp.ok || body === null) {
+    throw new Error((body && body.error) || `${url}: HTTP ${resp.status}`);
+  }
+  return body;
+}
+
+function showError(message) {
+  document.body.dataset.state = "error";
+  const box = $("error");
+  box.hidden = false;
+  box.textContent = message;
+}
+
+/** The clock of playback: the audio element's when there is audio, else the wall's. */
+class Clock {
+  constructor(audio, offset) {
+    this.audio = audio;
+    this.offset = offset;
+    this.speed = 1;
+    this.base = 0;
+    this.t0 = null;
+  }
+  get playing() { return this.audio ? !this.audio.paused : this.t0 !== null; }
+  time() {
+    if (this.audio) return this.audio.currentTime - this.offset;
+    return this.t0 === null ? this.base
+      : this.base + ((performance.now() - this.t0) / 1000) * this.speed;
+  }
+  async play(t) {
+    this.seek(t);
+    if (this.audio) await this.audio.play();
+    else this.t0 = performance.now();
+  }
+  pause() {
+    if (this.audio) this.audio.pause();
+    else if (this.t0 !== null) { this.base = this.time(); this.t0 = null; }
+  }
+  seek(t) {
+    if (this.audio) this.audio.currentTime = this.offset + t;
+    else { this.base = t; if (this.t0 !== null) this.t0 = performance.now(); }
+  }
+  setSpeed(s) {
+    if (this.audio) this.audio.playbackRate = s;
+    else { this.base = this.time(); if (this.t0 !== null) this.t0 = performance.now(); }
+    this.speed = s;
+  }
+}
+
+class Viewer {
+  constructor(info) {
+    this.info = info;
+    this.canvas = $("view");
+    this.renderer = new THREE.WebGLRenderer({ canvas: this.canvas, antialias: false,
+      preserveDrawingBuffer: false });
+    this.renderer.outputColorSpace = THREE.LinearSRGBColorSpace;
+    const g = info.geometry;
+    this.renderer.setClearColor(new THREE.Color(g.background, g.background, g.background), 1);
+    this.camera = new THREE.PerspectiveCamera(g.fov_deg, 1, 10, 20000);
+    this.controls = new OrbitControls(this.camera, this.canvas);
+    this.controls.addEventListener("change", () => { this.dirty = true; });
+    this.main = new Face(g);
+    this.ref = new Face(g);
+    this.scenes = [new THREE.Scene(), new THREE.Scene()];
+    this.scenes[0].add(this.main.mesh);
+    this.scenes[1].add(this.ref.mesh);
+    this.clip = null;
+    this.frame = 0;        // the frame wanted
+    this.shown = -1;       // the frame on screen
+    this.shownRef = -1;
+    this.dirty = true;
+    this.log = [];         // [frame, ms] of every frame drawn while playing
+    this.firstFrameMs = null;
+    this.pendingFirst = false;
+    this.loopRange = null;
+    this.timeline = new Timeline($("timeline"), $("tip"), {
+      onSeek: (k) => this.seek(k), onLoop: (r) => { this.loopRange = r; },
+    });
+    new ResizeObserver(() => this.resize()).observe(this.canvas);
+    this.resize();
+    this.bindControls();
+    requestAnimationFrame((t) => this.tick(t));
+  }
+
+  resize() {
+    const fixed = new URLSearchParams(location.search).get("size");  // "WxH" CSS pixels
+    if (fixed && /^\d+x\d+$/.test(fixed)) {
+      const [fw, fh] = fixed.split("x");
+      Object.assign(this.canvas.style, { width: `${fw}px`, height: `${fh}px`, flex: "none" });
+    }
+    const w = this.canvas.clientWidth, h = this.canvas.clientHeight;
+    this.renderer.setPixelRatio(window.devicePixelRatio || 1);
+    this.renderer.setSize(w, h, false);
+    this.dirty = true;
+  }
+
+  get side() { return $("side").checked && !!(this.clip && this.clip.reference); }
+
+  // -- clips ----------------------------------------------------------------------
+  async load(clip, frame0 = null) {
+    this.pause();
+    this.clip = clip;
+    const n = clip.n_frames;
+    const first = clip.first || 0;
+    this.store = new FrameStore((k) => `/api/${clip.frame_url}${first + k}`, n);
+    this.store.onError = (k, err) => this.status(`frame ${k}: ${err.message}`, true);
+    this.refStore = clip.reference
+      ? new FrameStore((k) => `/api/${clip.reference.frame_url}${k}`, clip.reference.n_frames)
+      : null;
+    $("side-label").hidden = !clip.reference;
+    if (this.audio) { this.audio.pause(); this.audio.removeAttribute("src"); this.audio.load(); }
+    this.audio = null;
+    if (clip.audio) {
+      this.audio = new Audio(`/api/${clip.audio.url}`);
+      this.audio.preload = "auto";
+      this.audio.preservesPitch = true;
+      this.audio.addEventListener("ended", () => this.pause());
+    }
+    this.clock = new Clock(this.audio, clip.audio ? clip.audio.offset : 0);
+    this.clock.setSpeed(Number($("speed").value));
+    this.main.setPivot(clip.pivot_mm);
+    this.ref.setPivot(clip.pivot_mm);
+    this.timeline.setClip(clip);
+    this.loopRange = null;
+    this.frame = 0;
+    this.shown = this.shownRef = -1;
+    this.preset("front");
+    const notes = clip.notes || [];
+    $("notes").textContent = notes.join("; ");
+    await (frame0 ? this.store.adopt(0, frame0) : this.store.load(0));
+    this.dirty = true;
+  }
+
+  // -- playback -------------------------------------------------------------------
+  get playing() { return this.clock ? this.clock.playing : false; }
+
+  async play() {
+    if (!this.clip || this.playing) return;
+    let k = this.frame;
+    const range = this.range();
+    if (k >= range[1] - 1 || k < range[0]) k = range[0];
+    // a short buffer before the clock starts, so the first frames are not dropped
+    const ahead = [];
+    for (let j = k; j < Math.min(k + 6, this.clip.n_frames); j++) ahead.push(this.store.load(j));
+    await Promise.allSettled(ahead);
+    this.frame = k;
+    this.log = [];
+    $("play").innerHTML = "&#10074;&#10074;";
+    document.body.dataset.state = "playing";
+    await this.clock.play(k / this.clip.fps);
+  }
+
+  pause() {
+    if (this.clock) this.clock.pause();
+    $("play").innerHTML = "&#9654;";
+    if (document.body.dataset.state === "playing") document.body.dataset.state = "ready";
+  }
+
+  range() {
+    return $("loop").checked && this.loopRange ? this.loopRange : [0, this.clip.n_frames];
+  }
+
+  seek(k) {
+    if (!this.clip) return;
+    k = Math.max(0, Math.min(this.clip.n_frames - 1, k));
+    this.frame = k;
+    if (this.playing) this.clock.seek(k / this.clip.fps);
+    this.store.load(k).catch(() => {});
+    this.dirty = true;
+  }
+
+  step(d) { this.pause(); this.seek(this.frame + d); }
+
+  /** Frames to request after k: while playing, those that can still arrive in time
+   *  (a frame due sooner than the fetch latency is skipped), READ_AHEAD of them. */
+  aheadOf(k) {
+    if (this.firstFrameMs === null) return [];  // the first frame first
+    const speed = Number($("speed").value);
+    const out = [];
+    const perFrame = 1 / (this.clip.fps * speed);
+    for (let j = k + 1; out.length < Math.ceil(READ_AHEAD * Math.max(1, speed))
+      && j < this.clip.n_frames; j++) {
+      if (!this.playing || (j - k) * perFrame > this.store.latency) out.push(j);
+    }
+    return out;
+  }
+
+  /** Which frame the clock asks for now (looping and stopping at the ends). */
+  clockFrame() {
+    const c = this.clip;
+    let k = Math.floor(this.clock.time() * c.fps + 1e-6);
+    const [a, b] = this.range();
+    if ($("loop").checked && k >= b) {
+      this.clock.seek(a / c.fps);
+      this.log.push([-1, performance.now()]);  // a loop restart, not a drop
+      k = a;
+    }
+    if (k >= c.n_frames) { this.pause(); k = c.n_frames - 1; }
+    return Math.max(0, k);
+  }
+
+  tick(now) {
+    requestAnimationFrame((t) => this.tick(t));
+    if (this.pendingFirst) {  // the first frame reached the screen in the previous task
+      this.firstFrameMs = now;
+      this.pendingFirst = false;
+      document.body.dataset.state = "ready";
+    }
+    if (!this.clip) return;
+    if (this.playing) this.frame = this.clockFrame();
+    const k = this.frame;
+    const ahead = this.aheadOf(k);
+    this.store.want(this.playing ? ahead : [k, ...ahead]);
+    let changed = false;
+    // the frame the clock asks for, else (playing, it is late) the newest one before it
+    const show = this.store.has(k) ? k
+      : (this.playing && this.shown < k ? this.store.latest(this.shown, k) : -1);
+    if (show >= 0 && show !== this.shown) {
+      this.main.upload(this.store.get(show));
+      this.shown = show;
+      changed = true;
+    }
+    const angles = $("head-motion").checked && this.clip.head_motion
+      ? this.clip.head_motion[this.shown >= 0 ? this.shown : 0] : [0, 0, 0];
+    if (String(angles) !== String(this.main.angles)) { this.main.setAngles(angles); changed = true; }
+    if (this.side) {
+      const r = Math.min(k, this.clip.reference.n_frames - 1);
+      this.refStore.want([r, ...ahead.map((j) => Math.min(j, this.clip.reference.n_frames - 1))]);
+      if (r !== this.shownRef && this.refStore.has(r)) {
+        this.ref.upload(this.refStore.get(r));
+        this.shownRef = r;
+        changed = true;
+      }
+    }
+    if (changed || this.dirty) {
+      this.draw();
+      this.dirty = false;
+      if (changed && this.playing) this.log.push([this.shown, now]);
+      if (this.firstFrameMs === null && this.main.loaded) this.pendingFirst = true;
+      this.timeline.setFrame(this.shown);
+      this.updateStatus();
+    }
+  }
+
+  draw() {
+    const r = this.renderer;
+    const w = this.canvas.clientWidth, h = this.canvas.clientHeight;
+    const panes = this.side ? [[this.main, 0, 0, w / 2], [this.ref, 1, w / 2, w / 2]]
+      : [[this.main, 0, 0, w]];
+    this.camera.aspect = panes[0][3] / h;
+    this.camera.updateProjectionMatrix();
+    this.camera.updateMatrixWorld();
+    r.setScissorTest(true);
+    for (const [face, s, x, pw] of panes) {
+      r.setViewport(x, 0, pw, h);
+      r.setScissor(x, 0, pw, h);
+      face.beforeDraw(this.camera);
+      r.render(this.scenes[s], this.camera);
+    }
+    r.setScissorTest(false);
+    $("label-main").textContent = this.side ? "synthesis" : "";
+    $("label-ref").textContent = this.side
+      ? `captured ${this.clip.reference.session}:${this.clip.reference.first + this.shownRef}` : "";
+    $("label-ref").hidden = !this.side;
+  }
+
+  updateStatus() {
+    const c = this.clip, k = this.shown, rows = c.rows;
+    if (k < 0) return;
+    document.body.dataset.frame = String(k);
+    this.status(`frame ${k + 1}/${c.n_frames}  ${(k / c.fps).toFixed(2)} s  `
+      + `${rows.session[k]}:${rows.source_frame[k]}  /${rows.phone[k]}/`);
+  }
+
+  status(text, isError = false) {
+    const s = $("status");
+    s.textContent = text;
+    s.style.color = isError ? "#ff8a7e" : "";
+  }
+
+  // -- camera -----------------------------------------------------------------------
+  preset(name) {
+    const g = this.info.geometry;
+    const target = new THREE.Vector3(0, 0, -this.main.pivotZ);
+    const d = this.main.pivotZ + g.camera_offset_mm;
+    const deg = { front: 0, reset: 0, "three-quarter": 45, profile: 90 }[name];
+    const a = (deg * Math.PI) / 180;
+    this.controls.target.copy(target);
+    this.camera.position.set(target.x + d * Math.sin(a), target.y, target.z + d * Math.cos(a));
+    this.camera.up.set(0, 1, 0);
+    this.camera.lookAt(target);
+    this.controls.update();
+    this.dirty = true;
+  }
+
+  bindControls() {
+    $("play").addEventListener("click", () => (this.playing ? this.pause() : this.play()));
+    $("step-back").addEventListener("click", () => this.step(-1));
+    $("step-fwd").addEventListener("click", () => this.step(1));
+    $("speed").addEventListener("change", (e) => {
+      if (this.clock) this.clock.setSpeed(Number(e.target.value));
+    });
+    $("mode").addEventListener("change", (e) => {
+      this.main.setMode(e.target.value);
+      this.ref.setMode(e.target.value);
+      this.dirty = true;
+    });
+    for (const id of ["head-motion", "side", "loop"]) {
+      $(id).addEventListener("change", () => { this.dirty = true; });
+    }
+    for (const b of document.querySelectorAll("[data-preset]")) {
+      b.addEventListener("click", () => this.preset(b.dataset.preset));
+    }
+    window.addEventListener("keydown", (e) => {
+      if (e.target.tagName === "INPUT" && e.target.type !== "checkbox") return;
+      if (e.key === " ") { e.preventDefault(); $("play").click(); }
+      else if (e.key === "," || e.key === "ArrowLeft") this.step(-1);
+      else if (e.key === "." || e.key === "ArrowRight") this.step(1);
+    });
+  }
+
+  /** For tests and benchmarks: what is on screen and what playback did. */
+  state() {
+    return {
+      frame: this.frame, shown: this.shown, shownRef: this.shownRef, playing: this.playing,
+      firstFrameMs: this.firstFrameMs, log: this.log.slice(),
+      fetched: this.store ? this.store.fetched : 0,
+      audioTime: this.audio ? this.audio.currentTime : null,
+      angles: this.main.angles, n: this.clip ? this.clip.n_frames : 0,
+      side: this.side, camera: this.camera.position.toArray(),
+    };
+  }
+}
+
+// -- corpus browsing ----------------------------------------------------------------
+function browse(viewer, info) {
+  $("browse").hidden = false;
+  let tab = "sessions";
+  const items = () => {
+    if (tab === "sessions") {
+      return info.sessions.map((s) => ({ text: `${s.name}  (${s.n_frames} frames)`,
+        first: s.first, stop: s.first + s.n_frames }));
+    }
+    if (tab === "sentences") {
+      return info.sentences.map((s) => ({ text: `${s.name} ${s.start_s.toFixed(1)} s: ${s.phones}`,
+        first: s.first, stop: s.first + s.n_frames }));
+    }
+    const u = info.units;
+    if (!u) return [];
+    return u.phone.map((p, i) => ({ text: `#${i} /${p}/  ${info.sessions[u.session[i]].name}`
+      + `:${u.start[i] - info.sessions[u.session[i]].first}`, first: u.start[i], stop: u.end[i] + 1 }));
+  };
+  const render = () => {
+    const want = $("filter").value.trim().toLowerCase();
+    const list = $("list");
+    list.textContent = "";
+    const all = items().filter((it) => !want || it.text.toLowerCase().includes(want));
+    for (const it of all.slice(0, 2000)) {
+      const li = document.createElement("li");
+      li.textContent = it.text;
+      li.addEventListener("click", async () => {
+        for (const x of list.querySelectorAll(".on")) x.classList.remove("on");
+        li.classList.add("on");
+        await open(viewer, it.first, it.stop);
+      });
+      list.append(li);
+    }
+    if (all.length > 2000) {
+      const li = document.createElement("li");
+      li.textContent = `... ${all.length - 2000} more (filter to narrow)`;
+      list.append(li);
+    }
+  };
+  for (const b of document.querySelectorAll("[data-tab]")) {
+    b.addEventListener("click", () => {
+      tab = b.dataset.tab;
+      for (const x of document.querySelectorAll("[data-tab]")) x.classList.toggle("on", x === b);
+      render();
+    });
+  }
+  $("filter").addEventListener("input", render);
+  render();
+}
+
+async function open(viewer, first, stop) {
+  try {
+    await viewer.load(await getJSON(`/api/clip?first=${first}&stop=${stop}`));
+  } catch (err) {
+    viewer.status(err.message, true);
+  }
+}
+
+async function main() {
+  performance.mark("vss:module");
+  const early = window.vssEarly;
+  let info;
+  try {
+    info = await early.info;
+  } catch (err) {
+    showError(err.message);
+    return;
+  }
+  $("title").textContent = info.title;
+  $("subtitle").textContent = info.kind === "synthesis"
+    ? `synthesis (${info.method || "?"}) from ${info.corpus || "?"} ${info.version || ""}`
+    : `corpus ${info.path}, version ${info.version || "none"}: ${info.n_frames} frames, `
+      + `${info.sessions.length} sessions`;
+  const viewer = new Viewer(info);
+  window.vss = viewer;
+  viewer.renderer.compile(viewer.scenes[0], viewer.camera);  // while the frames travel
+  performance.mark("vss:webgl");
+  try {
+    if (info.kind === "synthesis") {
+      const clip = await early.clip;
+      performance.mark("vss:clip");
+      await viewer.load(clip, early.frame0.then((b) => (b ? parseFrame(b) : null)));
+      performance.mark("vss:frame0");
+    } else {
+      browse(viewer, info);
+      $("notes").textContent = (info.notes || []).join("; ");
+      const s = info.sessions[0];
+      if (s) await open(viewer, s.first, Math.min(s.first + s.n_frames, s.first + 250));
+    }
+  } catch (err) {
+    showError(err.message);
+  }
+}
+
+main();
