@@ -46,7 +46,8 @@ def write_synthesis(corpus: str, target, out: str, audio: str | None, method: st
 @flow(name="synthesize", log_prints=True)
 def synthesize(corpus: str, out: str, phones: str | None = None, text: str | None = None,
                audio: str | None = None, method: str = "viterbi", version: str | None = None,
-               phone_set: str = "arpabet", seed: int = 0, overwrite: bool = False) -> dict:
+               phone_set: str = "arpabet", seed: int = 0, overwrite: bool = False,
+               viewer_registry: str | None = None) -> dict:
     """Synthesise ``phones`` (a .TextGrid/.lab file) or ``text`` from ``corpus`` into
     ``out``: frames/<n>.exr, manifest.csv, preview.mp4, contact_sheet.png.
 
@@ -63,7 +64,13 @@ def synthesize(corpus: str, out: str, phones: str | None = None, text: str | Non
     phone_set : {"arpabet", "ipa"}
     seed : int
     overwrite : bool
+    viewer_registry : str, optional
+        Folder of the running viewers' records (default
+        ``vss_core.viewer.registry.default_registry()``): when a ``vss view`` of ``out``
+        is running, the artifact links to it.
     """
+    from vss_core.viewer.registry import default_registry, viewer_url
+
     log = get_run_logger()
     version, target, _ = prepare(corpus, version, phones, text, phone_set, audio)
     log.info("reading corpus %s version %s; target %s (%d phones)", corpus, version,
@@ -76,10 +83,17 @@ def synthesize(corpus: str, out: str, phones: str | None = None, text: str | Non
              f"version {version}, method {method}, {res['joins']} joins, "
              f"{res['seconds']['total']:.1f} s.", "", "| output | path |", "|---|---|"]
     lines += [f"| {k} | `{v}` |" for k, v in res["files"].items()]
+    viewer = viewer_url(viewer_registry or default_registry(), res["out"])
+    lines += ["", f"Viewer: [{viewer}]({viewer})" if viewer else
+              f"View it in 3D: `vss view {res['out']}`"]
     create_markdown_artifact(key=key, markdown="\n".join(lines),
                              description=f"vss synthesis into {out}")
     for name, path in res["files"].items():
         create_link_artifact(link=Path(path).resolve().as_uri(), link_text=name,
                              description=f"synthesis {name}")
+    if viewer:
+        create_link_artifact(key=f"{key}-viewer", link=viewer, link_text="viewer",
+                             description=f"the running vss viewer of {out}")
+        log.info("a viewer shows it at %s", viewer)
     log.info("outputs in %s", res["out"])
     return res

@@ -152,3 +152,38 @@ def staged_inbox(root: Path, seed: int):
     for name in ("rig-s000", "rig-s001"):
         shutil.copytree(staged / name, inbox / name)
     return staged, inbox
+
+
+def viewer_synthesis(root: Path, seed: int = 11):
+    """A small built rig corpus (3 sessions of 2 sentences, 50x50 depth, 128x128 texture)
+    and a leave-one-out resynthesis of session ``rig-s001`` (its phones and audio, units
+    of the other sessions only), with the ``reference`` to its captured frames in
+    ``synthesis.json``.  Returns ``(captures, corpus, out)``."""
+    import json
+
+    from vss_core.build import build
+    from vss_core.corpus.ingest import ingest
+    from vss_core.params import BuildParams, PCAParams, TransitionParams
+    from vss_core.rig.capture import write_capture_set
+    from vss_core.rig.params import RigParams
+    from vss_core.synthesis.output import synthesize
+    from vss_core.synthesis.targets import prepare_target
+
+    caps, corpus, out = root / "captures", root / "corpus.zarr", root / "synthesis"
+    write_capture_set(caps, n_sessions=3, sentences_per_session=2, seed=seed,
+                      params=RigParams(depth_shape=(50, 50), texture_shape=(128, 128)),
+                      num_workers=2)
+    ingest(caps, corpus, num_workers=2)
+    build(corpus, BuildParams(pca=PCAParams(n_components=8),
+                              transitions=TransitionParams(block=256)), num_workers=2)
+    sess = caps / "rig-s001"
+    version, target, _ = prepare_target(corpus, phones=sess / "phones.TextGrid",
+                                        audio=sess / "audio.wav")
+    res = synthesize(corpus, target, out, audio=sess / "audio.wav", version=version,
+                     exclude_sessions=("rig-s001",))
+    info = json.loads((out / "synthesis.json").read_text())
+    n_captured = len(list((sess / "depth").glob("*.exr")))
+    info["reference"] = {"session": "rig-s001",
+                         "source_frames": [0, min(n_captured, res.n_frames)]}
+    (out / "synthesis.json").write_text(json.dumps(info, indent=1))
+    return caps, corpus, out

@@ -125,7 +125,7 @@ def _frame_files(folder: Path, n: int) -> list[Path]:
             found[int(p.stem)] = p
     missing = [k for k in range(n) if k not in found]
     if missing:
-        raise _bad(frames, f"{len(missing)} of {n} frames missing (first: {missing[0]}.exr)")
+        raise _bad(frames, f"{len(missing)} of {n} frames missing (the first: frame {missing[0]})")
     return [found[k] for k in range(n)]
 
 
