@@ -15,7 +15,8 @@ import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
-__all__ = ["CHROMIUM", "FLAGS", "browser_page", "chromium_path"]
+__all__ = ["CHROMIUM", "FLAGS", "browser_page", "chromium", "chromium_path", "errors",
+           "new_page"]
 
 CHROMIUM = "/usr/bin/chromium"
 FLAGS = ("--headless=new", "--no-sandbox", "--disable-gpu", "--no-first-run",
@@ -31,12 +32,9 @@ def chromium_path() -> str | None:
 
 
 @contextmanager
-def browser_page(width: int = 960, height: int = 720):
-    """A fresh headless Chromium page; yields ``(page, messages)``.
-
-    ``messages`` collects ``(type, text)`` of every console message and ``("pageerror",
-    text)`` of every uncaught exception, in order.
-    """
+def chromium():
+    """A fresh headless Chromium (its own profile folder, removed after); yields the
+    Playwright browser context."""
     from playwright.sync_api import sync_playwright
 
     exe = chromium_path()
@@ -47,15 +45,38 @@ def browser_page(width: int = 960, height: int = 720):
     try:
         with sync_playwright() as pw:
             ctx = pw.chromium.launch_persistent_context(
-                profile, executable_path=exe, headless=True, args=list(FLAGS),
-                viewport={"width": width, "height": height})
+                profile, executable_path=exe, headless=True, args=list(FLAGS))
             try:
-                page = ctx.pages[0] if ctx.pages else ctx.new_page()
-                messages: list = []
-                page.on("console", lambda m: messages.append((m.type, m.text)))
-                page.on("pageerror", lambda e: messages.append(("pageerror", str(e))))
-                yield page, messages
+                yield ctx
             finally:
                 ctx.close()
     finally:
         shutil.rmtree(profile, ignore_errors=True)
+
+
+def new_page(ctx, width: int = 960, height: int = 720):
+    """A page of ``ctx``; returns ``(page, messages)``.
+
+    ``messages`` collects ``(type, text)`` of every console message and ``("pageerror",
+    text)`` of every uncaught exception, in order.
+    """
+    page = ctx.new_page()
+    page.set_viewport_size({"width": width, "height": height})
+    messages: list = []
+    page.on("console", lambda m: messages.append((m.type, m.text)))
+    page.on("pageerror", lambda e: messages.append(("pageerror", str(e))))
+    return page, messages
+
+
+def errors(messages) -> list:
+    """The console errors and uncaught exceptions among ``messages``."""
+    return [m for m in messages if m[0] in ("error", "pageerror")]
+
+
+@contextmanager
+def browser_page(width: int = 960, height: int = 720):
+    """One page of a fresh headless Chromium; yields ``(page, messages)`` (see
+    :func:`new_page`)."""
+    with chromium() as ctx:
+        page, messages = new_page(ctx, width, height)
+        yield page, messages

@@ -119,7 +119,7 @@ class Viewer {
     const n = clip.n_frames;
     const first = clip.first || 0;
     this.store = new FrameStore((k) => `/api/${clip.frame_url}${first + k}`, n);
-    this.store.onError = (k, err) => this.status(`frame ${k}: ${err.message}`, true);
+    this.store.onError = () => this.updateStatus();
     this.refStore = clip.reference
       ? new FrameStore((k) => `/api/${clip.reference.frame_url}${k}`, clip.reference.n_frames)
       : null;
@@ -167,7 +167,13 @@ class Viewer {
   }
 
   pause() {
-    if (this.clock) this.clock.pause();
+    if (this.clock && this.clock.playing) {
+      this.clock.pause();
+      // the frame of where the clock stopped (it may have moved since the last tick)
+      const k = Math.floor(this.clock.time() * this.clip.fps + 1e-6);
+      this.frame = Math.max(0, Math.min(this.clip.n_frames - 1, k));
+      this.store.load(this.frame).catch(() => {});
+    }
     $("play").innerHTML = "&#9654;";
     if (document.body.dataset.state === "playing") document.body.dataset.state = "ready";
   }
@@ -248,6 +254,7 @@ class Viewer {
         changed = true;
       }
     }
+    if (k !== this.statusFrame) { this.statusFrame = k; this.updateStatus(); }
     if (changed || this.dirty) {
       this.draw();
       this.dirty = false;
@@ -282,6 +289,11 @@ class Viewer {
 
   updateStatus() {
     const c = this.clip, k = this.shown, rows = c.rows;
+    const err = this.store.errors.get(this.frame);
+    if (err) {  // the frame asked for cannot be shown: say why, as long as it is asked for
+      this.status(`frame ${this.frame + 1}/${c.n_frames} cannot be shown: ${err}`, true);
+      return;
+    }
     if (k < 0) return;
     document.body.dataset.frame = String(k);
     this.status(`frame ${k + 1}/${c.n_frames}  ${(k / c.fps).toFixed(2)} s  `

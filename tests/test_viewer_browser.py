@@ -1,0 +1,294 @@
+"""The viewer's page in a real browser (Debian's headless Chromium, software WebGL):
+loads without console errors, shows the face from the front and in profile, draws the
+preview renderer's picture, plays in step with the audio clock, jumps to a join clicked
+on the timeline, toggles head motion / display mode / side by side / loop, browses a
+corpus, and says clearly what is wrong with a broken synthesis folder.
+
+Pictures are judged by pixel statistics (face pixels: those that differ from the
+background grey), not golden images."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import shutil
+
+import numpy as np
+import pytest
+from conftest import viewer_synthesis
+from PIL import Image
+
+from vss_core.params import RenderParams
+from vss_core.render.renderer import FaceRenderer
+from vss_core.viewer import SynthesisSource, ViewerServer, make_app
+from vss_core.viewer.headless import chromium, errors, new_page
+
+SIZE = "?size=480x480"
+
+
+@pytest.fixture(scope="module")
+def synth(tmp_path_factory):
+    return viewer_synthesis(tmp_path_factory.mktemp("viewer-browser"))
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with chromium() as ctx:
+        yield ctx
+
+
+@pytest.fixture(scope="module")
+def server(synth):
+    with ViewerServer(make_app(synth[2])).start() as srv:
+        yield srv
+
+
+@pytest.fixture
+def page(browser):
+    page, messages = new_page(browser)
+    yield page, messages
+    page.close()
+
+
+def ready(page, url):
+    page.goto(url)
+    page.wait_for_function("['ready', 'error'].includes(document.body.dataset.state)",
+                           timeout=30_000)
+
+
+def settle(page):
+    """Two animation frames: what was asked for is drawn and on screen."""
+    page.evaluate("() => new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
+
+
+def shot(page, selector="#view") -> np.ndarray:
+    settle(page)
+    box = page.locator(selector).bounding_box()
+    assert all(float(v).is_integer() for v in box.values()), box  # no resampling
+    png = page.screenshot(clip=box)
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int16)
+
+
+def face_mask(img: np.ndarray, background: float = RenderParams().background) -> np.ndarray:
+    g = round(background * 255)
+    return np.abs(img - g).max(axis=-1) > 10
+
+
+def state(page) -> dict:
+    return page.evaluate("window.vss.state()")
+
+
+def test_page_loads_clean_and_shows_the_face_from_front_and_profile(page, server, tmp_path):
+    page, messages = page
+    ready(page, server.url + SIZE)
+    assert page.evaluate("document.body.dataset.state") == "ready"
+    front = shot(page)
+    page.click("[data-preset=profile]")
+    profile = shot(page)
+    page.click("[data-preset=three-quarter]")
+    quarter = shot(page)
+    Image.fromarray(front.astype(np.uint8)).save(tmp_path / "front.png")
+    Image.fromarray(profile.astype(np.uint8)).save(tmp_path / "profile.png")
+    assert errors(messages) == []
+    mf, mp, mq = face_mask(front), face_mask(profile), face_mask(quarter)
+    assert front.shape == (480, 480, 3)
+    # the face fills a good part of the front view, in skin colours (red over blue)
+    assert 0.15 < mf.mean() < 0.8
+    assert front[mf][:, 0].mean() > front[mf][:, 2].mean() + 10
+    # in profile it is a narrow band: a depth surface seen from the side
+    assert 0.01 < mp.mean() < 0.6 * mf.mean()
+
+    def width(m):
+        cols = np.flatnonzero(m.any(axis=0))
+        return cols[-1] - cols[0]
+
+    assert width(mp) < 0.6 * width(mf)
+    assert width(mp) < width(mq) < width(mf)
+    assert (mf & mp).sum() / (mf | mp).sum() < 0.5
+    assert np.abs(front - profile).mean() > 10
+
+
+def test_the_front_view_is_the_preview_renderers_picture(page, server, synth):
+    page, messages = page
+    ready(page, server.url + SIZE)
+    got = shot(page)
+    src = SynthesisSource(synth[2])
+    clip = src.clip()
+    d, t = src.read(0)
+    params = RenderParams.from_dict(src.info["render"] | {"mesh_step": 1})
+    with FaceRenderer(d.shape, t.shape, params) as r:
+        want = r.render(d, t, clip["head_motion"][0],
+                        pivot_depth_mm=clip["pivot_mm"]).astype(np.int16)
+    mg, mw = face_mask(got), face_mask(want)
+    iou = (mg & mw).sum() / (mg | mw).sum()
+    both = mg & mw
+    diff = np.abs(got - want)[both].mean()
+    assert iou > 0.97, iou
+    assert diff < 4.0, diff  # 0..255 levels: 8-bit albedo and normals, another rasteriser
+    assert errors(messages) == []
+
+
+def test_playing_advances_the_shown_frame_with_the_audio_clock(page, server):
+    page, messages = page
+    ready(page, server.url + SIZE)
+    st = state(page)
+    assert st["shown"] == 0 and not st["playing"]
+    page.click("#play")
+    page.wait_for_function("window.vss.state().playing && window.vss.state().audioTime > 1.5",
+                           timeout=20_000)
+    samples = [state(page) for _ in range(3)]
+    page.click("#play")  # pause
+    page.wait_for_function("!window.vss.state().playing")
+    fps = page.evaluate("window.vss.clip.fps")
+    # paused, the frame shown is the one of the audio clock's time, exactly
+    page.wait_for_function(
+        f"(() => {{ const s = window.vss.state(); "
+        f"return s.shown === Math.floor(s.audioTime * {fps} + 1e-6); }})()", timeout=10_000)
+    end = state(page)
+    assert end["audioTime"] > 1.5 and end["shown"] >= int(1.5 * fps)
+    shown = [s["shown"] for s in samples] + [end["shown"]]
+    assert shown == sorted(shown) and shown[-1] > shown[0]
+    for s in samples:  # while playing, never ahead of the clock and not far behind it
+        assert s["shown"] <= s["audioTime"] * fps + 1
+        assert s["shown"] >= s["audioTime"] * fps - 0.5 * fps
+    log = [k for k, _ in end["log"] if k >= 0]
+    assert log == sorted(log) and len(set(log)) > 10
+    assert errors(messages) == []
+
+
+def test_clicking_a_join_on_the_timeline_shows_that_frame(page, server, synth):
+    page, messages = page
+    ready(page, server.url + SIZE)
+    joins = page.evaluate("window.vss.timeline.joins")
+    assert len(joins) >= 3
+    i = len(joins) // 2
+    k = joins[i]
+    x = page.evaluate(f"window.vss.timeline.joinX({i})")
+    box = page.locator("#timeline").bounding_box()
+    before = shot(page)
+    page.mouse.click(box["x"] + x, box["y"] + box["height"] / 2)
+    page.wait_for_function(f"window.vss.state().shown === {k}", timeout=10_000)
+    with open(synth[2] / "manifest.csv", newline="") as fh:
+        row = list(csv.DictReader(fh))[k]
+    assert int(row["jump"]) == 1
+    status = page.inner_text("#status")
+    assert f"frame {k + 1}/" in status and f"{row['session']}:{row['source_frame']}" in status
+    assert page.evaluate("document.body.dataset.frame") == str(k)
+    assert np.abs(shot(page) - before).mean() > 0.5  # another frame is drawn
+    # hovering the join tells its provenance and cost
+    page.mouse.move(box["x"] + x, box["y"] + box["height"] / 2 + 1)
+    tip = page.inner_text("#tip")
+    assert f"frame {k} " in tip and f"{row['session']}:{row['source_frame']}" in tip
+    assert "join" in tip and "join cost" in tip and f"/{row['target_phone']}/" in tip
+    assert errors(messages) == []
+
+
+def test_toggles_head_motion_display_modes_side_by_side_and_loop(page, server):
+    page, messages = page
+    ready(page, server.url + SIZE)
+    moving = shot(page)
+    assert state(page)["angles"] != [0, 0, 0]
+    page.uncheck("#head-motion")
+    still = shot(page)
+    assert state(page)["angles"] == [0, 0, 0]
+    assert np.abs(moving - still).mean() > 0.3
+    page.select_option("#mode", "shaded")
+    shaded = shot(page)
+    m = face_mask(shaded)
+    assert np.abs(shaded[m][:, 0] - shaded[m][:, 2]).mean() < 2  # grey: no albedo
+    page.select_option("#mode", "wireframe")
+    wire = shot(page)
+    assert np.abs(wire - shaded).mean() > 1
+    page.select_option("#mode", "texture")
+    # side by side with the captured sentence: a face in each half
+    assert page.is_visible("#side-label")
+    page.check("#side")
+    page.wait_for_function("window.vss.state().shownRef === 0", timeout=10_000)
+    side = shot(page)
+    left, right = face_mask(side[:, :240]), face_mask(side[:, 240:])
+    assert left.mean() > 0.1 and right.mean() > 0.1
+    assert "captured rig-s001:0" in page.inner_text("#label-ref")
+    page.uncheck("#side")
+    # loop a range shift-dragged on the timeline
+    box = page.locator("#timeline").bounding_box()
+    n = state(page)["n"]
+    x0 = box["x"] + box["width"] * 20.5 / n
+    x1 = box["x"] + box["width"] * 34.5 / n
+    y = box["y"] + 10
+    page.keyboard.down("Shift")
+    page.mouse.move(x0, y)
+    page.mouse.down()
+    page.mouse.move(x1, y, steps=5)
+    page.mouse.up()
+    page.keyboard.up("Shift")
+    assert page.evaluate("window.vss.loopRange") == [20, 35]
+    page.check("#loop")
+    page.click("#play")
+    page.wait_for_function("window.vss.state().log.some(([k]) => k === -1)", timeout=20_000)
+    page.wait_for_timeout(700)
+    page.click("#play")
+    log = [k for k, _ in state(page)["log"] if k >= 0]
+    assert log and all(20 <= k < 35 for k in log)
+    assert errors(messages) == []
+
+
+def test_a_missing_or_malformed_folder_gives_a_clear_page(page, synth, tmp_path):
+    page, _ = page
+    copy = tmp_path / "s"
+    shutil.copytree(synth[2], copy)
+    with ViewerServer(make_app(copy)).start() as srv:
+        (copy / "manifest.csv").rename(copy / "manifest.bak")
+        ready(page, srv.url)
+        assert page.evaluate("document.body.dataset.state") == "error"
+        text = page.inner_text("#error")
+        assert f"{copy}/manifest.csv: missing" in text
+        assert "expected a synthesis folder written by 'vss synthesize'" in text
+        (copy / "manifest.bak").rename(copy / "manifest.csv")
+        ready(page, srv.url)
+        assert page.evaluate("document.body.dataset.state") == "ready"
+        # a frame that went bad while shown (one not fetched yet): the status line names it
+        n = state(page)["n"]
+        bad = sorted((copy / "frames").iterdir())[n - 2]
+        bad.write_bytes(b"garbage")
+        box = page.locator("#timeline").bounding_box()
+        page.mouse.click(box["x"] + box["width"] * (n - 1.5) / n, box["y"] + 5)
+        page.wait_for_function("document.querySelector('#status').textContent"
+                               ".includes('not a readable OpenEXR')", timeout=10_000)
+        assert str(bad) in page.inner_text("#status")
+        shutil.rmtree(copy)
+        ready(page, srv.url)
+        assert "does not exist" in page.inner_text("#error")
+
+
+def test_the_corpus_page_browses_sentences_and_units_with_their_audio(page, synth):
+    page, messages = page
+    _, corpus, _ = synth
+    with ViewerServer(make_app(corpus=corpus)).start() as srv:
+        ready(page, srv.url + SIZE)
+        info = json.loads(page.evaluate("JSON.stringify(window.vss.info)"))
+        assert page.is_visible("#browse")
+        page.click("[data-tab=sentences]")
+        items = page.locator("#list li")
+        assert items.count() == len(info["sentences"])
+        s = info["sentences"][2]
+        items.nth(2).click()
+        page.wait_for_function(f"window.vss.state().n === {s['n_frames']} && "
+                               "window.vss.state().shown === 0", timeout=10_000)
+        assert s["name"] in page.inner_text("#status")
+        img = shot(page)
+        assert face_mask(img).mean() > 0.1
+        assert state(page)["audioTime"] is not None
+        page.click("#play")
+        page.wait_for_function("window.vss.state().shown > 10", timeout=20_000)
+        page.click("#play")
+        page.click("[data-tab=units]")
+        page.fill("#filter", "/m/")
+        texts = page.locator("#list li").all_inner_texts()
+        assert texts and all("/m/" in t for t in texts)
+        assert len(texts) == sum(p == "m" for p in info["units"]["phone"])
+        page.locator("#list li").first.click()
+        u = info["units"]["phone"].index("m")
+        n = info["units"]["end"][u] - info["units"]["start"][u] + 1
+        page.wait_for_function(f"window.vss.state().n === {n}", timeout=10_000)
+    assert errors(messages) == []
