@@ -34,8 +34,16 @@ from vss_core.graph.store import read_graph, read_units
 from vss_core.params import RenderParams
 from vss_core.render.headmotion import head_motion
 from vss_core.render.renderer import surface_arrays, surface_normals
-from vss_core.viewer import (CorpusSource, FrameCache, SynthesisSource, ViewerServer,
-                             live_viewers, make_app, register, viewer_url)
+from vss_core.viewer import (
+    CorpusSource,
+    FrameCache,
+    SynthesisSource,
+    ViewerServer,
+    live_viewers,
+    make_app,
+    register,
+    viewer_url,
+)
 from vss_core.viewer.wire import decode_frame, encode_frame, srgb8
 
 runner = CliRunner()
@@ -142,9 +150,17 @@ def test_synthesis_source_matches_the_files_the_graph_and_the_corpus(synth):
     # head motion: none recorded, so the preview's own (seed, head_motion_deg)
     want = head_motion(n, info["fps"], info["seed"], info["render"]["head_motion_deg"])
     np.testing.assert_allclose(clip["head_motion"], want, atol=1e-6)
-    # join costs: -ln P of the graph's edge between the units, read whole here
-    gr = read_graph(open_stage(corpus, "graph", info["version"]))
-    for k in starts[1:]:
+    # joins: unit switches where the frame jumps, other than the capture's own
+    # continuation (the evaluation's rule); their cost -ln P of the graph's edge, the
+    # graph read whole here
+    g = open_stage(corpus, "graph", info["version"])
+    gr, ut = read_graph(g), read_units(g)
+    own = [k for k in starts[1:] if ut.session[units[k]] == ut.session[units[k - 1]]
+           and ut.interval[units[k]] == ut.interval[units[k - 1]] + 1]
+    assert clip["joins"] == [k for k in starts[1:] if k not in own and int(rows[k]["jump"])]
+    assert len(clip["joins"]) >= 3
+    assert set(clip["costs"]) == {str(k) for k in clip["joins"]}
+    for k in clip["joins"]:
         p = float(gr.prob[units[k - 1], units[k]])
         got = clip["costs"][str(k)]
         assert (got is None) if p == 0 else got == pytest.approx(-np.log(p), abs=1e-4)

@@ -173,14 +173,14 @@ def test_clicking_a_join_on_the_timeline_shows_that_frame(page, server, synth):
         row = list(csv.DictReader(fh))[k]
     assert int(row["jump"]) == 1
     status = page.inner_text("#status")
-    assert f"frame {k + 1}/" in status and f"{row['session']}:{row['source_frame']}" in status
+    assert f"frame {k} of" in status and f"{row['session']}:{row['source_frame']}" in status
     assert page.evaluate("document.body.dataset.frame") == str(k)
     assert np.abs(shot(page) - before).mean() > 0.5  # another frame is drawn
     # hovering the join tells its provenance and cost
     page.mouse.move(box["x"] + x, box["y"] + box["height"] / 2 + 1)
     tip = page.inner_text("#tip")
     assert f"frame {k} " in tip and f"{row['session']}:{row['source_frame']}" in tip
-    assert "join" in tip and "join cost" in tip and f"/{row['target_phone']}/" in tip
+    assert "join, cost -ln P = " in tip and f"/{row['target_phone']}/" in tip
     assert errors(messages) == []
 
 
@@ -199,6 +199,8 @@ def test_toggles_head_motion_display_modes_side_by_side_and_loop(page, server):
     assert np.abs(shaded[m][:, 0] - shaded[m][:, 2]).mean() < 2  # grey: no albedo
     page.select_option("#mode", "wireframe")
     wire = shot(page)
+    mw = face_mask(wire)
+    assert mw.mean() > 0.3 * m.mean() and (mw & m).sum() > 0.9 * mw.sum()  # the face's lines
     assert np.abs(wire - shaded).mean() > 1
     page.select_option("#mode", "texture")
     # side by side with the captured sentence: a face in each half

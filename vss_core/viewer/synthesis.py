@@ -193,7 +193,7 @@ class SynthesisSource:
         self._lock = threading.Lock()
         self._corpus_fetch = None
         self.reference, self.reference_error = self._reference()
-        self.join_costs, self.costs_error = self._join_costs()
+        self.joins, self.join_costs, self.costs_error = self._join_costs()
 
     # -- what changes on disk ---------------------------------------------------------
     def signature(self) -> tuple:
@@ -286,25 +286,34 @@ class SynthesisSource:
                 "corpus_frame": int(rec["frame_start"]) + first}, None
 
     def _join_costs(self):
-        """``-ln P`` at every output frame where the unit changes (None: play-on)."""
-        unit = self.manifest["unit"]
+        """The joins -- unit switches where the frame shown does not follow its
+        predecessor (``jump``) and the units are not the capture's own continuation (the
+        next phone's unit of the same session, as :mod:`vss_core.evaluation` counts
+        them) -- and their cost ``-ln P`` (None where P = 0).  Without the corpus, every
+        unit switch whose frame jumps counts as a join, cost unknown."""
+        unit, jump = self.manifest["unit"], self.manifest["jump"]
         switches = [k for k in range(1, self.n_frames) if unit[k] != unit[k - 1]]
-        if not switches:
-            return {}, None
         try:
             from ..corpus.versions import open_stage
+            from ..graph.store import read_units
 
             corpus, attrs = self._version()
             g = open_stage(corpus, "graph", attrs["version"])
-            a = np.array([unit[k - 1] for k in switches])
-            b = np.array([unit[k] for k in switches])
-            p = np.asarray(g["prob"].get_coordinate_selection((a, b)), dtype=np.float64)
+            units = read_units(g)
+            a = np.array([unit[k - 1] for k in switches], dtype=np.int64)
+            b = np.array([unit[k] for k in switches], dtype=np.int64)
+            play_on = (units.session[a] == units.session[b]) & \
+                (units.interval[b] == units.interval[a] + 1)
+            keep = ~play_on & np.array([bool(jump[k]) for k in switches], dtype=bool)
+            joins = [k for k, j in zip(switches, keep) if j]
+            p = np.asarray(g["prob"].get_coordinate_selection((a[keep], b[keep])),
+                           dtype=np.float64) if keep.any() else np.zeros(0)
         except (CorpusError, OSError, KeyError, IndexError, ValueError) as err:
-            return {}, f"join costs unavailable: {err}"
+            return [k for k in switches if jump[k]], {}, f"join costs unavailable: {err}"
         with np.errstate(divide="ignore"):
             cost = -np.log(p)
-        return {k: (round(float(c), 4) + 0.0 if np.isfinite(c) else None)
-                for k, c in zip(switches, cost)}, None
+        return joins, {k: (round(float(c), 4) + 0.0 if np.isfinite(c) else None)
+                       for k, c in zip(joins, cost)}, None
 
     # -- the page's data --------------------------------------------------------------
     def audio_path(self) -> Path | None:
@@ -336,6 +345,7 @@ class SynthesisSource:
                      "phone": m["target_phone"], "unit": m["unit"], "jump": m["jump"]},
             "unit_starts": [0] + [k for k in range(1, self.n_frames)
                                   if m["unit"][k] != m["unit"][k - 1]],
+            "joins": self.joins,
             "costs": {str(k): v for k, v in self.join_costs.items()},
             "notes": [e for e in (self.reference_error, self.costs_error) if e],
             "head_motion": self.head_motion,

@@ -113,6 +113,9 @@ export class Face {
     this.zAttr = new THREE.BufferAttribute(new Float32Array(H * W), 1);
     this.zAttr.setUsage(THREE.DynamicDrawUsage);
     g.setAttribute("z", this.zAttr);
+    // unused by the shaders: three.js builds the wireframe mode's line index only for a
+    // geometry with a position attribute
+    g.setAttribute("position", new THREE.BufferAttribute(new Float32Array(H * W * 3), 3));
     this.index = new THREE.BufferAttribute(index, 1);
     this.index.setUsage(THREE.DynamicDrawUsage);
     g.setIndex(this.index);

@@ -29,11 +29,7 @@ export class Timeline {
       if (last && last.phone === rows.phone[k]) last.stop = k + 1;
       else this.phones.push({ phone: rows.phone[k], first: k, stop: k + 1 });
     }
-    // a join: the unit changes and the frame does not follow its predecessor in the
-    // capture (within a unit, a jump is the timing's repeat or skip of a frame)
-    this.joins = [];
-    const starts = new Set(clip.unit_starts || []);
-    for (let k = 1; k < clip.n_frames; k++) if (rows.jump[k] && starts.has(k)) this.joins.push(k);
+    this.joins = clip.joins.slice();  // unit switches that are not the capture's own
     this.loop = null;
     this.frame = 0;
     this.draw();
@@ -104,10 +100,10 @@ export class Timeline {
     const t = (k / c.fps).toFixed(2);
     let s = `frame ${k} (${t} s)  ${r.session[k]}:${r.source_frame[k]}  /${r.phone[k]}/`;
     if (r.unit) s += `  unit ${r.unit[k]}`;
-    if (this.joins.includes(k)) s += "  join";
-    if (String(k) in c.costs) {
+    if (this.joins.includes(k)) {
       const cost = c.costs[String(k)];
-      s += cost === null ? "  join cost: P = 0" : `  join cost -ln P = ${cost.toFixed(3)}`;
+      s += cost === undefined ? "  join (cost unknown)"
+        : cost === null ? "  join, P = 0" : `  join, cost -ln P = ${cost.toFixed(3)}`;
     }
     return s;
   }

@@ -291,12 +291,12 @@ class Viewer {
     const c = this.clip, k = this.shown, rows = c.rows;
     const err = this.store.errors.get(this.frame);
     if (err) {  // the frame asked for cannot be shown: say why, as long as it is asked for
-      this.status(`frame ${this.frame + 1}/${c.n_frames} cannot be shown: ${err}`, true);
+      this.status(`frame ${this.frame} of ${c.n_frames} cannot be shown: ${err}`, true);
       return;
     }
     if (k < 0) return;
     document.body.dataset.frame = String(k);
-    this.status(`frame ${k + 1}/${c.n_frames}  ${(k / c.fps).toFixed(2)} s  `
+    this.status(`frame ${k} of ${c.n_frames}  ${(k / c.fps).toFixed(2)} s  `
       + `${rows.session[k]}:${rows.source_frame[k]}  /${rows.phone[k]}/`);
   }
 
