@@ -165,3 +165,37 @@ def test_synthesize_flow_writes_outputs_and_names_missing_versions(harness, inbo
     with pytest.raises(CorpusVersionError, match="v0042"):
         synthesize(str(corpus), str(tmp_path / "o2"), text="hello", version="v0042")
     assert not (tmp_path / "o2").exists()
+
+
+def test_synthesize_flow_links_the_running_viewer_of_its_output(harness, inbox, tmp_path):
+    import json
+    import urllib.request
+
+    from flows.synthesize import synthesize
+    from vss_core.viewer import ViewerServer, make_app, register
+
+    root, staged, _ = inbox
+    corpus = root / "corpus.zarr"
+    if not corpus.exists() or current_version(corpus) is None:  # run alone: build it
+        from flows.build_corpus import build_corpus
+
+        build_corpus(str(inbox[2]), str(corpus), n_components=8)
+    sess = staged / "rig-s000"
+    out, reg = tmp_path / "shown", tmp_path / "viewers"
+    args = dict(phones=str(sess / "phones.TextGrid"), viewer_registry=str(reg))
+    synthesize(str(corpus), str(out), **args)  # no viewer yet: no link
+    assert _artifacts("synthesis-shown-viewer") == []
+    assert "vss view" in _artifacts("synthesis-shown")[0].data
+    app = make_app(out)
+    with ViewerServer(app).start() as srv:
+        register(reg, url=srv.url, kind=app.kind, target=out, token=app.token)
+        before = json.loads(urllib.request.urlopen(srv.url + "api/clip").read())
+        res = synthesize(str(corpus), str(out), **args, overwrite=True, seed=7)
+        link = _artifacts("synthesis-shown-viewer")
+        assert [a.data for a in link] == [f"[viewer]({srv.url})"]  # how Prefect keeps a link
+        md = max(_artifacts("synthesis-shown"), key=lambda a: a.created).data  # this run's
+        assert f"Viewer: [{srv.url}]({srv.url})" in md
+        # the viewer shows the new synthesis (another head motion seed)
+        after = json.loads(urllib.request.urlopen(srv.url + "api/clip").read())
+        assert after["n_frames"] == res["n_frames"]
+        assert after["head_motion"] != before["head_motion"]
