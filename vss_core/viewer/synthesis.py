@@ -125,7 +125,8 @@ def _frame_files(folder: Path, n: int) -> list[Path]:
             found[int(p.stem)] = p
     missing = [k for k in range(n) if k not in found]
     if missing:
-        raise _bad(frames, f"{len(missing)} of {n} frames missing (the first: frame {missing[0]})")
+        raise _bad(frames, f"{len(missing)} of {n} frames missing "
+                           f"(the first: frame {missing[0]})")
     return [found[k] for k in range(n)]
 
 

@@ -1,0 +1,233 @@
+"""The web viewer (``vss view``) in headless Chromium: first frame, playback, server memory.
+
+Every figure is measured against a ``vss view`` started as its own process (a cold
+CLI, as a user runs it) and a fresh headless Chromium (Debian's, software WebGL on
+SwiftShader), on a full-size synthesis (200x200 depth mesh, 512x512 texture):
+
+* **first frame**: ms from the page's navigation start to the animation frame after
+  the first surface was drawn (the page's own clock), over fresh browsers and servers;
+  beside it, in the same page, the time to fetch every frame of the synthesis -- what
+  a viewer that loads a synthesis before showing it would make you wait;
+* **playback**: the whole synthesis played at 1x on a 480x480 canvas (the preview's
+  frame size) with its audio; frames drawn, frames never drawn (dropped), the drawn
+  frame rate against the capture's;
+* **memory**: the server's RSS while a client scrubs a full-size corpus
+  (``vss view --corpus``): random frames all over it, then a sequential run, sampled
+  every 100 frames.
+
+Prints the figures and writes ``bench/results/viewer.json``.  The machine's load
+average is recorded with each part (the machine may be shared).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import statistics
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+RESULTS = Path(__file__).parent / "results" / "viewer.json"
+VSS = str(Path(sys.executable).parent / "vss")
+CORPUS_18K = Path("/work/bench-data/corpus-18k")
+
+
+def make_synthesis(work: Path) -> Path:
+    """A full-size rig corpus (3 sessions of 3 sentences) and a leave-one-out
+    resynthesis of session rig-s001 with its audio (reused when present)."""
+    from vss_core.build import build
+    from vss_core.corpus.ingest import ingest
+    from vss_core.rig.capture import write_capture_set
+    from vss_core.synthesis.output import synthesize
+    from vss_core.synthesis.targets import prepare_target
+
+    out = work / "synthesis"
+    if (out / "synthesis.json").exists():
+        return out
+    caps, corpus = work / "captures", work / "corpus.zarr"
+    if not caps.exists():
+        write_capture_set(caps, n_sessions=3, sentences_per_session=3, seed=2)
+    ingest(caps, corpus)
+    build(corpus)
+    sess = caps / "rig-s001"
+    version, target, _ = prepare_target(corpus, phones=sess / "phones.TextGrid",
+                                        audio=sess / "audio.wav")
+    synthesize(corpus, target, out, audio=sess / "audio.wav", version=version,
+               exclude_sessions=("rig-s001",), overwrite=True)
+    return out
+
+
+class Viewer:
+    """``vss view ARGS`` as a process; its URL once it serves."""
+
+    def __init__(self, *args):
+        self.t0 = time.perf_counter()
+        self.proc = subprocess.Popen([VSS, "view", *map(str, args), "--no-open"],
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        line = self.proc.stdout.readline()
+        m = re.search(r"(http://127\.0\.0\.1:\d+/)", line)
+        if not m:
+            raise RuntimeError(f"vss view did not start: {line}{self.proc.stderr.read()}")
+        self.url = m.group(1)
+        self.startup_s = time.perf_counter() - self.t0
+
+    def rss_mib(self) -> float:
+        import psutil
+
+        return psutil.Process(self.proc.pid).memory_info().rss / 2**20
+
+    def close(self):
+        self.proc.terminate()
+        self.proc.wait(30)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def ready(page, url):
+    page.goto(url)
+    page.wait_for_function("['ready', 'error'].includes(document.body.dataset.state)",
+                           timeout=60_000)
+    if page.evaluate("document.body.dataset.state") != "ready":
+        raise RuntimeError(page.inner_text("#error"))
+
+
+def first_frame(synthesis: Path, trials: int) -> dict:
+    from vss_core.viewer.headless import browser_page
+
+    firsts, startups, alls = [], [], []
+    for _ in range(trials):
+        with Viewer(synthesis) as v, browser_page(960, 720) as (page, _msgs):
+            startups.append(v.startup_s)
+            ready(page, v.url)
+            firsts.append(page.evaluate("window.vss.firstFrameMs"))
+            # the alternative: every frame fetched before anything is shown
+            alls.append(page.evaluate("""async () => {
+                const n = window.vss.clip.n_frames, t0 = performance.now();
+                for (let k = 0; k < n; k += 4) {
+                  await Promise.all([0, 1, 2, 3].filter((j) => k + j < n).map((j) =>
+                    fetch(`/api/frame/main/${k + j}`).then((r) => r.arrayBuffer())));
+                }
+                return performance.now() - t0; }"""))
+    med = statistics.median(firsts)
+    return {"trials": trials, "first_frame_ms": firsts, "first_frame_ms_median": med,
+            "first_frame_ms_max": max(firsts), "cli_startup_s": startups,
+            "load_all_first_ms": alls, "load_all_first_ms_median": statistics.median(alls),
+            "ratio_load_all_vs_streamed": statistics.median(alls) / med}
+
+
+def playback(synthesis: Path, size: str) -> dict:
+    from vss_core.viewer.headless import browser_page, errors
+
+    with Viewer(synthesis) as v, browser_page(1000, 760) as (page, msgs):
+        ready(page, v.url + f"?size={size}")
+        n = page.evaluate("window.vss.clip.n_frames")
+        fps = page.evaluate("window.vss.clip.fps")
+        page.wait_for_timeout(500)
+        load0 = os.getloadavg()[0]
+        page.click("#play")
+        page.wait_for_function("window.vss.state().playing", timeout=10_000)
+        page.wait_for_function("!window.vss.state().playing", timeout=int(1000 * (n / fps + 30)),
+                               polling=250)
+        st = page.evaluate("window.vss.state()")
+        if errors(msgs):
+            raise RuntimeError(f"console errors: {errors(msgs)}")
+    log = [(k, t) for k, t in st["log"] if k >= 0]
+    drawn = sorted({k for k, _ in log})
+    dropped = [k for k in range(drawn[0], n) if k not in set(drawn)]
+    runs, run = [], 0
+    for k in range(drawn[0], n):
+        run = run + 1 if k in set(dropped) else 0
+        runs.append(run)
+    span_s = (log[-1][1] - log[0][1]) / 1000
+    return {"canvas": size, "n_frames": n, "fps": fps, "frames_drawn": len(drawn),
+            "frames_dropped": len(dropped), "longest_drop_run": max(runs),
+            "drawn_fps": (len(drawn) - 1) / span_s, "audio_end_s": st["audioTime"],
+            "load_avg_1min_before": load0, "load_avg_1min_after": os.getloadavg()[0]}
+
+
+def memory(corpus: Path, random_frames: int, sequential: int) -> dict:
+    import numpy as np
+
+    from vss_core.corpus.store import read_corpus_attrs
+
+    n = int(read_corpus_attrs(corpus)["n_frames"])
+    rng = np.random.default_rng(0)
+    frames = list(rng.integers(0, n, random_frames)) + list(range(n // 2, n // 2 + sequential))
+    samples = []
+    size_gb = sum(p.stat().st_size for p in corpus.rglob("*") if p.is_file()) / 1e9
+    with Viewer("--corpus", corpus) as v:
+        urllib.request.urlopen(v.url + "api/info").read()
+        t0 = time.perf_counter()
+        for i, f in enumerate(frames):
+            with urllib.request.urlopen(v.url + f"api/frame/corpus/{f}") as r:
+                r.read()
+            if i % 100 == 0 or i == len(frames) - 1:
+                samples.append((i + 1, round(v.rss_mib(), 1)))
+        dt = time.perf_counter() - t0
+    rss = [r for _, r in samples]
+    half = len(rss) // 2
+    return {"corpus": str(corpus), "corpus_frames": n, "corpus_gb_on_disk": round(size_gb, 2),
+            "requests": len(frames), "random": random_frames, "sequential": sequential,
+            "seconds": dt, "frames_per_s": len(frames) / dt, "rss_samples": samples,
+            "rss_first_mib": rss[0], "rss_max_mib": max(rss), "rss_last_mib": rss[-1],
+            "rss_max_first_half_mib": max(rss[:half]), "rss_max_second_half_mib": max(rss[half:]),
+            "load_avg_1min": os.getloadavg()[0]}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--parts", default="first,playback,memory")
+    ap.add_argument("--synthesis", type=Path, help="a synthesis folder with audio "
+                    "(default: one made in --workdir)")
+    ap.add_argument("--workdir", type=Path, default=Path("work/bench-viewer"))
+    ap.add_argument("--corpus", type=Path, default=CORPUS_18K,
+                    help="corpus for the memory part (default: the 18,000-frame one)")
+    ap.add_argument("--trials", type=int, default=5)
+    ap.add_argument("--random", type=int, default=1500)
+    ap.add_argument("--sequential", type=int, default=500)
+    ap.add_argument("--canvas", default="480x480")
+    a = ap.parse_args(argv)
+    parts = a.parts.split(",")
+    res = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+    if "first" in parts or "playback" in parts:
+        syn = a.synthesis or make_synthesis(a.workdir)
+        res["synthesis"] = str(syn)
+    if "first" in parts:
+        r = res["first_frame"] = first_frame(syn, a.trials)
+        print(f"first frame after the page opens: median {r['first_frame_ms_median']:.0f} ms, "
+              f"max {r['first_frame_ms_max']:.0f} ms over {a.trials} fresh servers + browsers "
+              f"(target <= 1000 ms); fetching every frame first: median "
+              f"{r['load_all_first_ms_median']:.0f} ms "
+              f"({r['ratio_load_all_vs_streamed']:.1f}x later)")
+    if "playback" in parts:
+        r = res["playback"] = playback(syn, a.canvas)
+        print(f"playback of {r['n_frames']} frames at {r['fps']:g} fps, {r['canvas']} canvas: "
+              f"{r['frames_drawn']} drawn, {r['frames_dropped']} dropped (longest run "
+              f"{r['longest_drop_run']}), {r['drawn_fps']:.2f} frames/s drawn; load average "
+              f"{r['load_avg_1min_before']:.1f} -> {r['load_avg_1min_after']:.1f}")
+    if "memory" in parts:
+        if not (a.corpus / "zarr.json").exists():
+            print(f"memory: {a.corpus} does not exist; make it with 'vss synth-captures "
+                  f"--corpus {a.corpus} --frames 18000'")
+        else:
+            r = res["memory"] = memory(a.corpus, a.random, a.sequential)
+            print(f"server RSS scrubbing {r['corpus_frames']} frames ({r['corpus_gb_on_disk']} GB): "
+                  f"{r['rss_first_mib']:.0f} MiB after the first frame, max "
+                  f"{r['rss_max_first_half_mib']:.0f} / {r['rss_max_second_half_mib']:.0f} MiB "
+                  f"in the first / second half of {r['requests']} requests, "
+                  f"{r['frames_per_s']:.1f} frames/s")
+    RESULTS.parent.mkdir(exist_ok=True)
+    RESULTS.write_text(json.dumps(res, indent=1))
+
+
+if __name__ == "__main__":
+    main()
