@@ -11,6 +11,7 @@ output format, ``docs/architecture.md``)::
     <out>/contact_sheet.png  evenly spaced preview frames with their provenance
     <out>/synthesis.json     what was asked, the units chosen, substitutions, timings
     <out>/target.TextGrid    the target phones as synthesised (also for --text)
+    <out>/audio.wav          a copy of the input audio (when given)
 
 Everything is written into a hidden staging folder beside ``out`` and renamed into
 place at the end, so a failed synthesis leaves no half-written output (and, with
@@ -283,6 +284,8 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
                 "substitutions": [list(s) for s in p.substitutions],
                 "render": render.to_dict(), "seconds": seconds}
         (stage / "synthesis.json").write_text(json.dumps(info, indent=1))
+        if audio:  # the viewer plays it from here, wherever the input lives
+            files["audio"] = Path(shutil.copyfile(audio, stage / "audio.wav"))
         _publish(stage, out, overwrite)
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
