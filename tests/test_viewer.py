@@ -180,7 +180,8 @@ def test_synthesis_source_matches_the_files_the_graph_and_the_corpus(synth):
         np.testing.assert_array_equal(rd, ds["depth"][rec["frame_start"] + k].values)
         np.testing.assert_array_equal(rt, ds["texture"][rec["frame_start"] + k].values)
     assert clip["audio"] == {"url": "audio/synthesis", "offset": 0.0}
-    assert src.audio_path() == Path(info["audio"])
+    assert src.audio_path() == out / "audio.wav"  # the synthesis's own copy
+    assert (out / "audio.wav").read_bytes() == Path(info["audio"]).read_bytes()
     assert clip["pivot_mm"] == pytest.approx(float(np.nanmedian(src.read(0)[0])))
 
 
@@ -188,6 +189,9 @@ def test_recorded_head_motion_is_used_as_it_is(synth, tmp_path):
     _, _, out = synth
     copy = tmp_path / "s"
     shutil.copytree(out, copy)
+    (copy / "audio.wav").unlink()  # an older synthesis: the audio synthesis.json names
+    assert SynthesisSource(copy).audio_path() == Path(
+        json.loads((copy / "synthesis.json").read_text())["audio"])
     info = json.loads((copy / "synthesis.json").read_text())
     n = info["n_frames"]
     motion = [[0.5 * k, -0.25, 1.0] for k in range(n)]
