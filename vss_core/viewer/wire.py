@@ -105,13 +105,23 @@ def encode_frame(depth: np.ndarray, texture: np.ndarray, spacing, smooth_px: flo
     surface, vz = surface_arrays(d, spacing, smooth_px, 1)
     valid = np.isfinite(d)
     median = float(np.median(d[valid])) if valid.any() else 0.0
-    surf = np.empty((H, W, 4), np.uint8)
-    np.rint((surface[..., :3] + 1.0) * 127.5, out=surface[..., :3])
-    surf[..., :3] = surface[..., :3]
-    surf[..., 3] = np.where(valid, 255, 0)
-    vz = np.where(np.isfinite(vz), vz, np.float32(0.0)).astype("<f4")
-    return b"".join((_HEADER.pack(MAGIC, H, W, TH, TW, median), vz.tobytes(),
-                     surf.tobytes(), srgb8(texture).tobytes()))
+    buf = bytearray(frame_bytes((H, W), (TH, TW)))
+    _HEADER.pack_into(buf, 0, MAGIC, H, W, TH, TW, median)
+    o = HEADER_BYTES
+    out_z = np.frombuffer(buf, "<f4", H * W, o).reshape(H, W)
+    np.copyto(out_z, vz)
+    out_z[~np.isfinite(vz)] = 0.0
+    o += H * W * 4
+    out_s = np.frombuffer(buf, np.uint8, H * W * 4, o).reshape(H, W, 4)
+    surface[..., 3] *= 2.0  # validity 0 / 1 -> -1 / 1, so that it ends as 0 / 255
+    surface[..., 3] -= 1.0
+    surface += 1.0  # (n + 1) * 127.5, rounded
+    surface *= 127.5
+    np.rint(surface, out=surface)
+    out_s[...] = surface
+    o += H * W * 4
+    np.frombuffer(buf, np.uint8, TH * TW * 4, o).reshape(TH, TW, 4)[...] = srgb8(texture)
+    return bytes(buf)
 
 
 def decode_frame(buf: bytes) -> dict:
