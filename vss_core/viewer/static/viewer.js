@@ -124,6 +124,7 @@ class Viewer {
       ? new FrameStore((k) => `/api/${clip.reference.frame_url}${k}`, clip.reference.n_frames)
       : null;
     $("side-label").hidden = !clip.reference;
+    $("head-motion").parentElement.hidden = !clip.head_motion;  // a corpus clip has none
     if (this.audio) { this.audio.pause(); this.audio.removeAttribute("src"); this.audio.load(); }
     this.audio = null;
     if (clip.audio) {
