@@ -8,9 +8,10 @@ SwiftShader), on a full-size synthesis (200x200 depth mesh, 512x512 texture):
   the first surface was drawn (the page's own clock), over fresh browsers and servers;
   beside it, in the same page, the time to fetch every frame of the synthesis -- what
   a viewer that loads a synthesis before showing it would make you wait;
-* **playback**: the whole synthesis played at 1x on a 480x480 canvas (the preview's
-  frame size) with its audio; frames drawn, frames never drawn (dropped), the drawn
-  frame rate against the capture's;
+* **playback**: the whole synthesis played at 1x with its audio on a 480x480 canvas
+  (the preview's frame size) and a 240x240 one, streamed from the server and with every
+  frame fetched into the page first (what the browser alone can draw); frames drawn,
+  frames never drawn (dropped), the drawn frame rate against the capture's;
 * **memory**: the server's RSS while a client scrubs a full-size corpus
   (``vss view --corpus``): random frames all over it, then a sequential run, sampled
   every 100 frames.
@@ -124,13 +125,20 @@ def first_frame(synthesis: Path, trials: int) -> dict:
             "ratio_load_all_vs_streamed": statistics.median(alls) / med}
 
 
-def playback(synthesis: Path, size: str) -> dict:
+def playback(synthesis: Path, size: str, preload: bool = False) -> dict:
+    """Play the whole synthesis; with ``preload`` every frame is fetched into the page
+    first (the server out of the loop: what the browser alone can draw)."""
     from vss_core.viewer.headless import browser_page, errors
 
     with Viewer(synthesis) as v, browser_page(1000, 760) as (page, msgs):
         ready(page, v.url + f"?size={size}")
         n = page.evaluate("window.vss.clip.n_frames")
         fps = page.evaluate("window.vss.clip.fps")
+        if preload:
+            page.evaluate("""async () => { const v = window.vss, n = v.clip.n_frames;
+                v.store.size = n + 1;
+                for (let k = 0; k < n; k += 8) await Promise.all(
+                  [...Array(Math.min(8, n - k)).keys()].map((j) => v.store.load(k + j))); }""")
         page.wait_for_timeout(500)
         load0 = os.getloadavg()[0]
         page.click("#play")
@@ -148,7 +156,7 @@ def playback(synthesis: Path, size: str) -> dict:
         run = run + 1 if k in set(dropped) else 0
         runs.append(run)
     span_s = (log[-1][1] - log[0][1]) / 1000
-    return {"canvas": size, "n_frames": n, "fps": fps, "frames_drawn": len(drawn),
+    return {"canvas": size, "preloaded": preload, "n_frames": n, "fps": fps, "frames_drawn": len(drawn),
             "frames_dropped": len(dropped), "longest_drop_run": max(runs),
             "drawn_fps": (len(drawn) - 1) / span_s, "audio_end_s": st["audioTime"],
             "load_avg_1min_before": load0, "load_avg_1min_after": os.getloadavg()[0]}
@@ -194,7 +202,8 @@ def main(argv=None):
     ap.add_argument("--trials", type=int, default=5)
     ap.add_argument("--random", type=int, default=1500)
     ap.add_argument("--sequential", type=int, default=500)
-    ap.add_argument("--canvas", default="480x480")
+    ap.add_argument("--canvas", default="480x480,240x240",
+                    help="canvas sizes (CSS pixels) to play on, comma-separated")
     a = ap.parse_args(argv)
     parts = a.parts.split(",")
     res = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
@@ -209,11 +218,17 @@ def main(argv=None):
               f"{r['load_all_first_ms_median']:.0f} ms "
               f"({r['ratio_load_all_vs_streamed']:.1f}x later)")
     if "playback" in parts:
-        r = res["playback"] = playback(syn, a.canvas)
-        print(f"playback of {r['n_frames']} frames at {r['fps']:g} fps, {r['canvas']} canvas: "
-              f"{r['frames_drawn']} drawn, {r['frames_dropped']} dropped (longest run "
-              f"{r['longest_drop_run']}), {r['drawn_fps']:.2f} frames/s drawn; load average "
-              f"{r['load_avg_1min_before']:.1f} -> {r['load_avg_1min_after']:.1f}")
+        res["playback"] = []
+        for canvas in a.canvas.split(","):
+            for preload in (False, True):
+                r = playback(syn, canvas, preload)
+                res["playback"].append(r)
+                print(f"playback of {r['n_frames']} frames at {r['fps']:g} fps, {canvas} canvas"
+                      f"{', frames preloaded' if preload else ', streamed'}: "
+                      f"{r['frames_drawn']} drawn, {r['frames_dropped']} dropped (longest run "
+                      f"{r['longest_drop_run']}), {r['drawn_fps']:.2f} frames/s drawn; load "
+                      f"average {r['load_avg_1min_before']:.1f} -> "
+                      f"{r['load_avg_1min_after']:.1f}")
     if "memory" in parts:
         if not (a.corpus / "zarr.json").exists():
             print(f"memory: {a.corpus} does not exist; make it with 'vss synth-captures "
