@@ -45,8 +45,8 @@ from scipy import ndimage
 from ..errors import RenderError, RenderInputError
 from ..params import RenderParams
 
-__all__ = ["FaceRenderer", "RenderError", "RenderInputError", "mesh_grid", "rotation_matrix",
-           "surface_arrays", "surface_normals"]
+__all__ = ["FaceRenderer", "RenderError", "RenderInputError", "SRGB_GLSL", "mesh_grid",
+           "rotation_matrix", "surface_arrays", "surface_normals"]
 
 _MESA_HINT = ("an OpenGL 3.3 context through EGL is needed; on Debian/Ubuntu Mesa's EGL "
               "comes with: apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1")
@@ -73,6 +73,21 @@ void main() {
 }
 """
 
+SRGB_GLSL = """
+vec3 to_srgb(vec3 c) {
+    // 1.055 c^(1/2.4) - 0.055 within 0.25/255 by three square roots (pow is slow on
+    // software rasterisers); linear below 0.0031308
+    c = clamp(c, 0.0, 1.0);
+    vec3 s1 = sqrt(c);
+    vec3 s2 = sqrt(s1);
+    vec3 s3 = sqrt(s2);
+    vec3 hi = 0.662002687 * s1 + 0.684122060 * s2 - 0.323583601 * s3 - 0.0225411470 * c;
+    return mix(12.92 * c, hi, step(0.0031308, c));
+}
+"""
+"""The sRGB encoding of the fragment shader (GLSL 3.30 and GLSL ES 3.00 alike; the web
+viewer's page uses the same)."""
+
 _FRAGMENT = """
 #version 330
 uniform sampler2D albedo;  // linear RGB
@@ -83,17 +98,7 @@ uniform float ambient;
 uniform float diffuse;
 in vec2 v_uv;
 out vec4 f_color;
-vec3 to_srgb(vec3 c) {
-    // 1.055 c^(1/2.4) - 0.055 within 0.25/255 by three square roots (pow is slow on
-    // llvmpipe); linear below 0.0031308
-    c = clamp(c, 0.0, 1.0);
-    vec3 s1 = sqrt(c);
-    vec3 s2 = sqrt(s1);
-    vec3 s3 = sqrt(s2);
-    vec3 hi = 0.662002687 * s1 + 0.684122060 * s2 - 0.323583601 * s3 - 0.0225411470 * c;
-    return mix(12.92 * c, hi, step(0.0031308, c));
-}
-void main() {
+{srgb}void main() {
     vec4 s = texture(surface, v_uv);
     float cover = clamp((s.w - 0.5) / max(fwidth(s.w), 1e-3) + 0.5, 0.0, 1.0);
     if (s.w < 0.5 || cover <= 0.0) discard;
@@ -102,7 +107,7 @@ void main() {
     float lam = max(dot(normalize(rot * s.xyz), light), 0.0);
     f_color = vec4(to_srgb(a * (ambient + diffuse * lam)), cover);
 }
-"""
+""".replace("{srgb}", SRGB_GLSL)
 
 
 def rotation_matrix(angles) -> np.ndarray:

@@ -44,15 +44,10 @@ def unregister(path) -> None:
 
 
 def _pid_alive(pid) -> bool:
-    if isinstance(pid, bool) or not isinstance(pid, int) or pid <= 0:
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
+    import psutil
+
+    return not isinstance(pid, bool) and isinstance(pid, int) and pid > 0 and \
+        psutil.pid_exists(pid)
 
 
 def _answers(rec: dict, timeout: float) -> bool:

@@ -37,6 +37,7 @@ from pathlib import Path
 from urllib.parse import parse_qs, urlsplit
 
 from ..errors import CorpusError, ViewerInputError, ViewerServerError
+from ..render.renderer import SRGB_GLSL
 from .wire import encode_frame
 
 __all__ = ["FrameCache", "ViewerApp", "ViewerServer", "STATIC_DIR", "default_three_dir"]
@@ -271,7 +272,8 @@ class _Handler(BaseHTTPRequestHandler):
     def _route(self, path: str, query: dict):
         app = self.app
         if path in ("/", "/index.html"):
-            page = (STATIC_DIR / "index.html").read_text().replace("{{kind}}", app.kind)
+            page = (STATIC_DIR / "index.html").read_text().replace("{{kind}}", app.kind) \
+                .replace("{{srgb_glsl}}", SRGB_GLSL)  # the preview shader's colour encoding
             return self._send(200, page.encode(), "text/html; charset=utf-8")
         if path.startswith("/static/"):
             name = path[len("/static/"):]

@@ -37,16 +37,7 @@ uniform float diffuse;
 uniform int mode;           // 0 texture, 1 shaded geometry, 2 wireframe
 in vec2 vUv;
 out vec4 color;
-vec3 toSrgb(vec3 c) {
-  // 1.055 c^(1/2.4) - 0.055 within 0.25/255 by three square roots, as the preview's
-  // shader does (pow is slow on software rasterisers); linear below 0.0031308
-  c = clamp(c, 0.0, 1.0);
-  vec3 s1 = sqrt(c);
-  vec3 s2 = sqrt(s1);
-  vec3 s3 = sqrt(s2);
-  vec3 hi = 0.662002687 * s1 + 0.684122060 * s2 - 0.323583601 * s3 - 0.0225411470 * c;
-  return mix(12.92 * c, hi, step(0.0031308, c));
-}
+${document.getElementById("srgb-glsl").textContent}
 void main() {
   vec4 s = texture(surface, vUv);
   float cover = clamp((s.a - 0.5) / max(fwidth(s.a), 1e-3) + 0.5, 0.0, 1.0);
@@ -54,7 +45,7 @@ void main() {
   vec3 a = mode == 0 ? texture(albedo, vUv).rgb : vec3(0.55);
   vec3 n = normalize(normalToView * (s.rgb * 2.0 - 1.0));
   float lam = max(dot(n, light), 0.0);
-  color = vec4(toSrgb(a * (ambient + diffuse * lam)), mode == 2 ? 1.0 : cover);
+  color = vec4(to_srgb(a * (ambient + diffuse * lam)), mode == 2 ? 1.0 : cover);
 }`;
 
 /** Head rotation for [yaw, pitch, roll] degrees (vss_core.render.renderer.rotation_matrix):
