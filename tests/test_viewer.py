@@ -195,9 +195,16 @@ def test_recorded_head_motion_is_used_as_it_is(synth, tmp_path):
     info = json.loads((copy / "synthesis.json").read_text())
     n = info["n_frames"]
     motion = [[0.5 * k, -0.25, 1.0] for k in range(n)]
-    info["head_motion"] = motion
+    shift = [[0.1 * k, 2.0, -1.5] for k in range(n)]
+    info["head_motion"], info["head_translation_mm"] = motion, shift
     (copy / "synthesis.json").write_text(json.dumps(info))
-    assert SynthesisSource(copy).clip()["head_motion"] == motion
+    clip = SynthesisSource(copy).clip()
+    assert clip["head_motion"] == motion and clip["head_translation"] == shift
+    assert SynthesisSource(out).clip()["head_translation"] is None
+    info["head_translation_mm"] = shift[:-1]
+    (copy / "synthesis.json").write_text(json.dumps(info))
+    with pytest.raises(ViewerInputError, match=f"head_translation_mm has shape \\({n - 1}, 3\\)"):
+        SynthesisSource(copy)
 
 
 def _break(folder: Path, how: str) -> str:

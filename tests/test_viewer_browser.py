@@ -294,3 +294,25 @@ def test_the_corpus_page_browses_sentences_and_units_with_their_audio(page, synt
         n = info["units"]["end"][u] - info["units"]["start"][u] + 1
         page.wait_for_function(f"window.vss.state().n === {n}", timeout=10_000)
     assert errors(messages) == []
+
+
+def test_recorded_head_translation_moves_the_face_as_the_preview_does(page, synth, tmp_path):
+    page, messages = page
+    copy = tmp_path / "s"
+    shutil.copytree(synth[2], copy)
+    info = json.loads((copy / "synthesis.json").read_text())
+    n = info["n_frames"]
+    info["head_motion"] = [[0.0, 0.0, 0.0]] * n
+    info["head_translation_mm"] = [[30.0, -20.0, 0.0]] * n  # right and up in the image
+    (copy / "synthesis.json").write_text(json.dumps(info))
+    with ViewerServer(make_app(copy)).start() as srv:
+        ready(page, srv.url + SIZE)
+        moved = face_mask(shot(page))
+        page.uncheck("#head-motion")
+        still = face_mask(shot(page))
+    (ry, rx), (sy, sx) = (np.argwhere(m).mean(axis=0) for m in (moved, still))
+    # 30 mm at ~580 mm with a 24 degree field of view over 480 px: about 58 px
+    px_per_mm = 240 / np.tan(np.radians(12)) / float(SynthesisSource(copy).pivot_mm())
+    assert rx - sx == pytest.approx(30 * px_per_mm, rel=0.15)
+    assert sy - ry == pytest.approx(20 * px_per_mm, rel=0.15)
+    assert errors(messages) == []

@@ -184,7 +184,7 @@ class CorpusSource:
             "rows": {"session": [s["name"]] * n,
                      "source_frame": list(range(first - s0, stop - s0)),
                      "phone": phone, "unit": None, "jump": [0] * n},
-            "unit_starts": unit_starts, "joins": [], "costs": {}, "notes": [], "head_motion": None,
+            "unit_starts": unit_starts, "joins": [], "costs": {}, "notes": [], "head_motion": None, "head_translation": None,
             "audio": {"url": f"audio/session/{k}", "offset": (first - s0) / self.fps}
             if audio else None,
             "reference": None,

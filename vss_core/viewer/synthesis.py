@@ -8,7 +8,8 @@ frames one at a time.  Optional parts are used when present:
 * ``synthesis.json["head_motion"]`` -- the per-frame ``[yaw, pitch, roll]`` degrees the
   preview applied; without it the motion is recomputed exactly as the preview does
   (:func:`vss_core.render.headmotion.head_motion` with the recorded seed and
-  ``render["head_motion_deg"]``);
+  ``render["head_motion_deg"]``); ``["head_translation_mm"]``, the per-frame ``[x, y,
+  z]`` mm added after the rotation, when present;
 * ``synthesis.json["reference"] = {"session": NAME, "source_frames": [first, stop]}`` --
   the captured frames a leave-one-out resynthesis reproduces, read from the corpus
   version named in ``synthesis.json``;
@@ -130,6 +131,22 @@ def _frame_files(folder: Path, n: int) -> list[Path]:
     return [found[k] for k in range(n)]
 
 
+def _translation(info: dict, path: Path, n: int) -> list | None:
+    """``head_translation_mm`` of synthesis.json: per frame ``[x, y, z]`` mm (camera axes)
+    added after the rotation, as the preview does; None when absent."""
+    shift = info.get("head_translation_mm")
+    if shift is None:
+        return None
+    try:
+        a = np.asarray(shift, dtype=np.float64)
+    except (TypeError, ValueError):
+        a = np.asarray(shift, dtype=object)
+    if a.dtype != np.float64 or a.shape != (n, 3) or not np.isfinite(a).all():
+        raise _bad(path, f"head_translation_mm has shape {np.shape(a)}; expected {n} rows of "
+                         "[x, y, z] finite mm")
+    return a.tolist()
+
+
 def _head_motion(info: dict, path: Path, n: int, fps: float, render: RenderParams) -> list:
     motion = info.get("head_motion")
     if motion is None:
@@ -188,6 +205,7 @@ class SynthesisSource:
         self.manifest = _read_manifest(self.folder / "manifest.csv", n)
         self.files = _frame_files(self.folder, n)
         self.head_motion = _head_motion(info, jpath, n, self.fps, self.render)
+        self.head_translation = _translation(info, jpath, n)
         d, t = self.read(0)
         self.depth_shape, self.texture_shape = d.shape, t.shape[:2]
         self._pivot = float(np.nanmedian(d)) if np.isfinite(d).any() else None
@@ -349,7 +367,7 @@ class SynthesisSource:
             "joins": self.joins,
             "costs": {str(k): v for k, v in self.join_costs.items()},
             "notes": [e for e in (self.reference_error, self.costs_error) if e],
-            "head_motion": self.head_motion,
+            "head_motion": self.head_motion, "head_translation": self.head_translation,
             "audio": {"url": "audio/synthesis", "offset": 0.0} if self.audio_path() else None,
             "reference": None if ref is None else {
                 "frame_url": "frame/reference/", "n_frames": ref["n_frames"],

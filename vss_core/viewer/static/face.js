@@ -16,12 +16,13 @@ uniform mat4 modelViewMatrix;
 uniform mat4 projectionMatrix;
 uniform mat3 headRot;     // capture-camera coordinates
 uniform float pivotZ;     // mm, on the optical axis
+uniform vec3 shift;       // head translation after the rotation, mm
 uniform float fallbackZ;  // depth of vertices without one (never drawn: validity 0)
 uniform vec2 field;       // (x extent, y extent) mm
 out vec2 vUv;
 void main() {
   vec3 pivot = vec3(0.0, 0.0, pivotZ);
-  vec3 p = headRot * (vec3(xy, z > 0.0 ? z : fallbackZ) - pivot) + pivot;
+  vec3 p = headRot * (vec3(xy, z > 0.0 ? z : fallbackZ) - pivot) + pivot + shift;
   gl_Position = projectionMatrix * modelViewMatrix * vec4(p.x, -p.y, -p.z, 1.0);
   vUv = xy / field + 0.5;
 }`;
@@ -126,6 +127,7 @@ export class Face {
     this.uniforms = {
       headRot: { value: new THREE.Matrix3() },
       pivotZ: { value: 0 },
+      shift: { value: new THREE.Vector3() },
       fallbackZ: { value: 0 },
       field: { value: new THREE.Vector2(fx, fy) },
       albedo: { value: this.albedo },
@@ -166,6 +168,9 @@ export class Face {
     this.angles = angles;
     this.uniforms.headRot.value.copy(rotationMatrix(angles));
   }
+
+  /** Head translation [x, y, z] mm (capture-camera axes), after the rotation. */
+  setShift(mm) { this.uniforms.shift.value.set(mm[0], mm[1], mm[2]); }
 
   /** Upload one parsed frame. */
   upload(f) {

@@ -246,6 +246,9 @@ class Viewer {
     const angles = $("head-motion").checked && this.clip.head_motion
       ? this.clip.head_motion[this.shown >= 0 ? this.shown : 0] : [0, 0, 0];
     if (String(angles) !== String(this.main.angles)) { this.main.setAngles(angles); changed = true; }
+    const shift = $("head-motion").checked && this.clip.head_translation
+      ? this.clip.head_translation[this.shown >= 0 ? this.shown : 0] : [0, 0, 0];
+    if (String(shift) !== String(this.shift)) { this.main.setShift(shift); this.shift = shift; changed = true; }
     if (this.side) {
       const r = Math.min(k, this.clip.reference.n_frames - 1);
       this.refStore.want([r, ...ahead.map((j) => Math.min(j, this.clip.reference.n_frames - 1))]);
