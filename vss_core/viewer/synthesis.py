@@ -131,20 +131,23 @@ def _frame_files(folder: Path, n: int) -> list[Path]:
     return [found[k] for k in range(n)]
 
 
+def _per_frame(value, path: Path, name: str, n: int, what: str) -> list:
+    """A per-frame ``(n, 3)`` list of finite numbers from synthesis.json, checked."""
+    try:
+        a = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        a = np.asarray(value, dtype=object)
+    if a.dtype != np.float64 or a.shape != (n, 3) or not np.isfinite(a).all():
+        raise _bad(path, f"{name} has shape {np.shape(a)}; expected {n} rows of {what}")
+    return a.tolist()
+
+
 def _translation(info: dict, path: Path, n: int) -> list | None:
     """``head_translation_mm`` of synthesis.json: per frame ``[x, y, z]`` mm (camera axes)
     added after the rotation, as the preview does; None when absent."""
     shift = info.get("head_translation_mm")
-    if shift is None:
-        return None
-    try:
-        a = np.asarray(shift, dtype=np.float64)
-    except (TypeError, ValueError):
-        a = np.asarray(shift, dtype=object)
-    if a.dtype != np.float64 or a.shape != (n, 3) or not np.isfinite(a).all():
-        raise _bad(path, f"head_translation_mm has shape {np.shape(a)}; expected {n} rows of "
-                         "[x, y, z] finite mm")
-    return a.tolist()
+    return None if shift is None else \
+        _per_frame(shift, path, "head_translation_mm", n, "[x, y, z] finite mm")
 
 
 def _head_motion(info: dict, path: Path, n: int, fps: float, render: RenderParams) -> list:
@@ -154,14 +157,7 @@ def _head_motion(info: dict, path: Path, n: int, fps: float, render: RenderParam
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise _bad(path, f"seed is {seed!r}; expected an integer >= 0")
         return head_motion(n, fps, seed, render.head_motion_deg).round(6).tolist()
-    try:
-        a = np.asarray(motion, dtype=np.float64)
-    except (TypeError, ValueError):
-        a = np.asarray(motion, dtype=object)
-    if a.dtype != np.float64 or a.shape != (n, 3) or not np.isfinite(a).all():
-        raise _bad(path, f"head_motion has shape {np.shape(a)}; expected {n} rows of "
-                         "[yaw, pitch, roll] finite degrees")
-    return a.tolist()
+    return _per_frame(motion, path, "head_motion", n, "[yaw, pitch, roll] finite degrees")
 
 
 class SynthesisSource:
