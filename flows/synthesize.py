@@ -54,7 +54,7 @@ def synthesize(corpus: str, out: str, phones: str | None = None, text: str | Non
                audio: str | None = None, transcript: str | None = None, tts: bool = True,
                dictionary: str | None = None, method: str = "viterbi",
                version: str | None = None, phone_set: str = "arpabet", seed: int = 0,
-               overwrite: bool = False) -> dict:
+               overwrite: bool = False, viewer_registry: str | None = None) -> dict:
     """Synthesise ``phones`` (a .TextGrid/.lab file), ``audio`` (with its ``transcript``
     aligned, or alone: phones recognised) or ``text`` (spoken by eSpeak NG and aligned;
     ``tts=False``: dictionary durations) from ``corpus`` into ``out``: frames/<n>.exr,
@@ -73,14 +73,20 @@ def synthesize(corpus: str, out: str, phones: str | None = None, text: str | Non
         With ``text``: speak it (default) or use dictionary durations.
     dictionary : str, optional
         User pronunciations file (``WORD PH1 PH2 ...``, ARPAbet).
-    method : {"viterbi", "greedy", "random"}
+    method : {"viterbi", "paper", "greedy", "random"}
     version : str, optional
         Corpus version (default: the current one when the run starts).
     phone_set : {"arpabet", "ipa"}
     seed : int
     overwrite : bool
+    viewer_registry : str, optional
+        Folder of the running viewers' records (default
+        ``vss_core.viewer.registry.default_registry()``): when a ``vss view`` of ``out``
+        is running, the artifact links to it.
     """
     import tempfile
+
+    from vss_core.viewer.registry import default_registry, viewer_url
 
     log = get_run_logger()
     with tempfile.TemporaryDirectory(prefix="vss-tts-") as tts_dir:
@@ -101,10 +107,17 @@ def synthesize(corpus: str, out: str, phones: str | None = None, text: str | Non
              f"{res['joins']} joins, "
              f"{res['seconds']['total']:.1f} s.", "", "| output | path |", "|---|---|"]
     lines += [f"| {k} | `{v}` |" for k, v in res["files"].items()]
+    viewer = viewer_url(viewer_registry or default_registry(), res["out"])
+    lines += ["", f"Viewer: [{viewer}]({viewer})" if viewer else
+              f"View it in 3D: `vss view {res['out']}`"]
     create_markdown_artifact(key=key, markdown="\n".join(lines),
                              description=f"vss synthesis into {out}")
     for name, path in res["files"].items():
         create_link_artifact(link=Path(path).resolve().as_uri(), link_text=name,
                              description=f"synthesis {name}")
+    if viewer:
+        create_link_artifact(key=f"{key}-viewer", link=viewer, link_text="viewer",
+                             description=f"the running vss viewer of {out}")
+        log.info("a viewer shows it at %s", viewer)
     log.info("outputs in %s", res["out"])
     return res

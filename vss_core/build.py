@@ -590,7 +590,7 @@ def publish_version(plan: BuildPlan, report: BuildReport, pose: dict, sim: dict,
                   "params": plan.params.metric_dict()}
     report.figures = _figures(a, pose, sim, tr, gr, plan.drift) | {
         "context_weight": selection["context_weight"]}
-    record = {k: a[k] for k in vs.SNAPSHOT_KEYS} | {
+    record = {k: a[k] for k in vs.SNAPSHOT_KEYS if k in a} | {
         "vss_version_format": 1, "fingerprints": plan.fingerprints,
         "params": plan.params.to_dict(), "mode": plan.mode, "reason": plan.reason,
         "metric": metric, "drift": plan.drift, "unexplained_new": plan.unexplained_new,

@@ -29,6 +29,8 @@ __all__ = [
     "CorpusVersionError",
     "IngestError",
     "MedianInputError",
+    "ViewerInputError",
+    "ViewerServerError",
 ]
 
 
@@ -145,3 +147,13 @@ class AlignmentError(SpeechInputError):
 
 class TTSError(VSSError, RuntimeError):
     """The text-to-speech engine (eSpeak NG) is missing or failed."""
+
+
+class ViewerInputError(VSSError, ValueError):
+    """A synthesis folder or corpus the viewer cannot show: missing, or a file that does
+    not follow the synthesis output format, or a frame, clip or session out of range."""
+
+
+class ViewerServerError(VSSError, OSError):
+    """The viewer cannot serve: its port is taken or not allowed, or its browser-side
+    files (three.js from ``npm ci``) are missing."""

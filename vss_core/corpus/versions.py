@@ -56,7 +56,7 @@ POINTER = "CURRENT"
 STAGING = ".vss-build"
 NEXT = "next"
 SNAPSHOT_KEYS = ("n_frames", "n_intervals", "sessions", "fps", "depth_shape", "texture_shape",
-                 "ingest_params")
+                 "ingest_params", "pixel_mm")
 _ID = re.compile(r"^v(\d{4,})$")
 
 

@@ -14,6 +14,7 @@ and writes (the synthesis output format, ``docs/architecture.md``)::
     <out>/contact_sheet.png  evenly spaced preview frames with their provenance
     <out>/synthesis.json     what was asked, the units chosen, substitutions, timings
     <out>/target.TextGrid    the target phones as synthesised (also for --text)
+    <out>/audio.wav          a copy of the input audio (when given)
 
 Everything is written into a hidden staging folder beside ``out`` and renamed into
 place at the end, so a failed synthesis leaves no half-written output (and, with
@@ -310,10 +311,12 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
                 "frames_hold": "head-stabilised" if fetch.stabilised else "as captured",
                 "head_motion_kind": head_pose if head_pose != "captured" or
                 fetch.track is not None else "none",
-                "head_motion": [[round(float(v), 5) for v in r[:3]] for r in motion],
-                "head_translation_mm": [[round(float(v), 5) for v in r[3:]] for r in motion],
+                "head_motion": [[float(v) for v in r[:3]] for r in motion],
+                "head_translation_mm": [[float(v) for v in r[3:]] for r in motion],
                 "render": render.to_dict(), "seconds": seconds, "target_info": target_info}
         (stage / "synthesis.json").write_text(json.dumps(info, indent=1))
+        if audio:  # the viewer plays it from here, wherever the input lives
+            files["audio"] = Path(shutil.copyfile(audio, stage / "audio.wav"))
         _publish(stage, out, overwrite)
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
