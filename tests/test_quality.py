@@ -91,9 +91,13 @@ def test_the_build_chooses_and_records_the_context_weight(built, tmp_path):
     sel = version_attrs(path)["selection"]
     assert sel["chosen"] == "leave-one-sentence-out" and sel["sentences"] == 6
     assert sel["context_weight"] in (0.0, 1.0, 4.0)
-    errors = dict((w, e) for w, e in sel["errors"])
+    errors = {w: (e, se) for w, e, se in sel["errors"]}
     assert set(errors) == {0.0, 1.0, 4.0}
-    assert errors[sel["context_weight"]] == min(errors.values())
+    best = min(errors, key=lambda w: errors[w][0])
+    assert sel["best_weight"] == best
+    # the smallest weight within one standard error of the best
+    near = [w for w in errors if errors[w][0] <= errors[best][0] + errors[best][1]]
+    assert sel["context_weight"] == min(near)
     assert rep.figures["context_weight"] == sel["context_weight"]
     assert Planner(path).context_weight == sel["context_weight"]
     # a weight that is given is used as given (and only the selection is redone)

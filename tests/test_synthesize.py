@@ -314,3 +314,22 @@ def test_a_failed_overwrite_keeps_the_previous_output(rig, tmp_path, monkeypatch
     assert (out / "old.txt").read_text() == "old" and sorted(p.name for p in out.iterdir()) == \
         ["old.txt"]
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out.")]
+
+
+def test_leave_out_resynthesis_records_its_reference(rig, tmp_path):
+    caps, corpus = rig
+    sess = caps / "rig-s001"
+    out = tmp_path / "loo"
+    res = synth(["--corpus", corpus, "--phones", sess / "phones.TextGrid", "--out", out,
+                 "--leave-out", "rig-s001", "--no-preview", "--no-frames"])
+    assert res.exit_code == 0, res.output
+    rows = read_manifest(out)
+    assert "rig-s001" not in {r["session"] for r in rows}
+    meta = json.loads((out / "synthesis.json").read_text())
+    n_cap = len(list((sess / "depth").glob("*.exr")))
+    assert meta["reference"] == {"session": "rig-s001",
+                                 "source_frames": [0, min(n_cap, len(rows))]}
+    res = synth(["--corpus", corpus, "--phones", sess / "phones.TextGrid", "--out",
+                 tmp_path / "bad", "--leave-out", "rig-s999", "--no-preview"])
+    assert res.exit_code == 1 and "no such session" in res.output
+    assert not (tmp_path / "bad").exists()

@@ -303,6 +303,9 @@ def synthesize(
     stabilise: bool = typer.Option(True, help="Play the frames with the captured head motion "
                                    "removed (--no-stabilise: as captured; joins then show the "
                                    "capture's head jumping)."),
+    leave_out: str = typer.Option(None, help="A leave-one-out resynthesis: never use this "
+                                  "session's units, and record the session as the captured "
+                                  "reference (vss view shows it side by side)."),
     overwrite: bool = typer.Option(False, help="Replace an existing output folder."),
     frames: bool = typer.Option(True, help="Write frames/<n>.exr."),
     preview: bool = typer.Option(True, help="Render preview.mp4 and contact_sheet.png."),
@@ -354,7 +357,9 @@ def synthesize(
                                  render=RenderParams(head_motion_deg=head_motion), seed=seed,
                                  stabilise=stabilise, head_pose=head_pose,
                                  overwrite=overwrite, frames=frames, preview=preview,
-                                 progress=_progress(), target_info=prov)
+                                 progress=_progress(), target_info=prov,
+                                 exclude_sessions=(leave_out,) if leave_out else (),
+                                 reference=leave_out)
     except (VSSError, ValueError) as err:
         _fail(err)
     for pos, want, used in res.substitutions:

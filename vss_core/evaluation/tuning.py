@@ -1,10 +1,14 @@
 """Choosing the context target cost's weight by leave-one-sentence-out resynthesis.
 
 The build resynthesises up to ``k`` captured sentences, each from the rest of the
-corpus with its own phone timing, for every weight of a grid, and keeps the weight
-whose played frames come closest to the captured ones in the similarity metric (the
-mean distance between played and captured frame; the metric is computed on
-head-stabilised frames, so it measures the face, not the head).  Only planning runs --
+corpus with its own phone timing, for every weight of a grid, and measures how close
+the played frames come to the captured ones in the similarity metric (the mean
+distance between played and captured frame; the metric is computed on head-stabilised
+frames, so it measures the face, not the head).  It keeps the *smallest* weight whose
+mean error is within one standard error of the best (the one-standard-error rule of
+cross-validation): the metric's own space rewards ever larger weights by ever smaller
+margins, which on the synthetic rig's true mouth state stopped paying around the
+rule's choice.  Only planning runs --
 no frame is read -- so the whole search takes seconds even on a large corpus.  The
 chosen weight and the table behind it are recorded in the version's attributes
 (``selection``).
@@ -42,10 +46,10 @@ def tune_context_weight(planner: Planner, *, weights=WEIGHTS, k: int = 40,
     Returns
     -------
     dict
-        ``context_weight`` (the best weight; the smallest among ties), ``errors``
-        (mean distance to the captured frames per weight, as ``[[weight, error], ...]``),
-        ``sentences`` (how many were resynthesised) and ``seconds``.  With fewer than two
-        sentences nothing can be left out: the weight is 1 and ``sentences`` is 0.
+        ``context_weight`` (the chosen weight), ``best_weight`` (the lowest mean error),
+        ``errors`` (``[[weight, mean error, standard error], ...]``), ``sentences`` (how
+        many were resynthesised) and ``seconds``.  With fewer than two sentences nothing
+        can be left out: the weight is 1 and ``sentences`` is 0.
     """
     t0 = time.perf_counter()
     snap = planner.attrs
@@ -65,6 +69,9 @@ def tune_context_weight(planner: Planner, *, weights=WEIGHTS, k: int = 40,
             n = min(len(p.source), s.n_frames)
             errs[w].append(float(np.linalg.norm(y[p.source[:n]] - y[lo:lo + n], axis=1).mean()))
     mean = {w: float(np.mean(v)) for w, v in errs.items()}
+    se = {w: float(np.std(v, ddof=1) / np.sqrt(len(v))) for w, v in errs.items()}
     best = min(mean, key=lambda w: (round(mean[w], 12), w))
-    return {"context_weight": best, "errors": [[w, e] for w, e in mean.items()],
+    chosen_w = min(w for w in mean if mean[w] <= mean[best] + se[best])
+    return {"context_weight": chosen_w, "best_weight": best,
+            "errors": [[w, mean[w], se[w]] for w in mean],
             "sentences": len(chosen), "seconds": time.perf_counter() - t0}

@@ -9,15 +9,18 @@ so its first and last frames *are* its captured context.  With ``mu_c`` and ``va
 the mean and variance (per component) of the centre frames of class ``c`` in the
 corpus, the cost of unit ``u`` at target position ``t`` is
 
-    cost = w * ( D(y[start_u], c_{t-1}) + D(y[end_u], c_{t+1}) ) / 2,
+    cost = w * ( (D(y[start_u], c_{t-1}) + D(y[end_u], c_{t+1})) / 2 + ln(d_u / d_t)^2 ),
     D(y, c) = mean_k (y_k - mu_{c,k})^2 / var_{c,k}     (halved: a Gaussian's -ln L)
 
 -- small when the unit's captured neighbours look like the target's neighbours
 usually do, whatever their labels (a captured /z/ context serves a target /s/),
 large otherwise; classes that vary a lot with context (weak dominance: /h/, /k/)
 have a large variance and weigh less.  A target end (no neighbour) costs nothing on
-that side.  The weight ``w`` is in the units of the join cost ``-ln P``; the build
-chooses it by leave-one-sentence-out resynthesis (:mod:`vss_core.evaluation.tuning`).
+that side.  The last term prefers units spoken at the target's pace: ``d_u`` is the
+captured phone's duration, ``d_t`` the target phone's (a phone said fast is
+articulated less than the same phone said slowly; linear timing only rescales it).
+The weight ``w`` is in the units of the join cost ``-ln P``; the build chooses it by
+leave-one-sentence-out resynthesis (:mod:`vss_core.evaluation.tuning`).
 """
 
 from __future__ import annotations
@@ -46,6 +49,8 @@ class ContextModel:
         The coordinates of every unit's first and last frame.
     mean, var : (C, K) float32
         Per class, the mean and variance of its units' centre frames.
+    duration : (U,) float64
+        Every unit's phone duration, seconds (NaN: unknown; no duration term).
     """
 
     classes: tuple
@@ -53,6 +58,7 @@ class ContextModel:
     end: np.ndarray
     mean: np.ndarray
     var: np.ndarray
+    duration: np.ndarray
 
     @classmethod
     def fit(cls, units: UnitTable, y: np.ndarray, allowed=None) -> ContextModel:
@@ -84,7 +90,7 @@ class ContextModel:
             if len(pts) > 1:
                 var[i] = np.maximum(pts.var(axis=0), floor)
         return cls(classes=classes, start=y[units.start], end=y[units.end], mean=mean,
-                   var=var)
+                   var=var, duration=np.asarray(units.duration, np.float64))
 
     def _row(self, phone: str) -> int:
         """Row of a target phone's class (its viseme's classes if absent; -1: none)."""
@@ -108,7 +114,7 @@ class ContextModel:
         d = feats - self.mean[row]
         return 0.5 * np.mean(d * d / self.var[row], axis=1)
 
-    def costs(self, rows: np.ndarray, cands: list, weight: float) -> list:
+    def costs(self, rows: np.ndarray, cands: list, weight: float, durations=None) -> list:
         """Target costs of every candidate at every position.
 
         Parameters
@@ -118,6 +124,8 @@ class ContextModel:
         cands : list of (k_t,) int64
             Candidate units per position.
         weight : float
+        durations : (T,) float, optional
+            The target phones' durations, seconds (no duration term without them).
 
         Returns
         -------
@@ -133,6 +141,11 @@ class ContextModel:
                     cost += self._distance(self.start[c], int(rows[t - 1]))
                 if t + 1 < n:
                     cost += self._distance(self.end[c], int(rows[t + 1]))
-                cost *= 0.5 * weight
+                cost *= 0.5
+                if durations is not None and durations[t] > 0:
+                    d = self.duration[c]
+                    pace = np.log(np.maximum(d, 1e-3) / float(durations[t])) ** 2
+                    cost += np.where(np.isfinite(d), pace, 0.0)
+                cost *= weight
             out.append(cost)
         return out

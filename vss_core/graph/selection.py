@@ -28,7 +28,8 @@ import numpy as np
 from ..capture.phones import SILENCE, inventory
 from .units import UnitTable
 
-__all__ = ["Candidates", "SelectionGraph", "candidates", "viterbi", "log_weights", "path_log_prob",
+__all__ = ["Candidates", "SelectionGraph", "candidates", "viterbi", "log_weights", "class_order",
+           "path_log_prob",
            "greedy_tiles", "random_units", "FLOOR"]
 
 log = logging.getLogger(__name__)
@@ -93,6 +94,11 @@ def candidates(target_phones, units: UnitTable, allowed=None, *,
         log.warning("corpus lacks %d target class(es); substituted: %s", len(subs),
                     ", ".join(f"#{t} {w} -> {u}" for t, w, u in subs))
     return Candidates(out, subs)
+
+
+def class_order(units: UnitTable) -> np.ndarray:
+    """(U,) int64: the units sorted by class (stable), the order of :class:`SelectionGraph`."""
+    return np.argsort(units.cls.astype(str), kind="stable")
 
 
 def log_weights(prob: np.ndarray, floor: float = FLOOR) -> np.ndarray:
@@ -225,7 +231,10 @@ class SelectionGraph:
 
     Units are renumbered class by class, so that every candidate set (a whole class)
     is a contiguous run of rows and columns of the log-weight matrix; the search then
-    reads memory in order.  Build once per corpus (about half a second at 6,000 units).
+    reads memory in order.  The build stores this matrix in the version
+    (:func:`class_order`, :func:`vss_core.graph.store.write_graph`), so a synthesis only
+    reads it (:meth:`from_stored`); made from the edge weights it costs about 1.5 s at
+    6,000 units.
 
     Parameters
     ----------
@@ -235,11 +244,22 @@ class SelectionGraph:
     """
 
     def __init__(self, prob: np.ndarray, units: UnitTable, floor: float = FLOOR):
-        self.units = units
-        self.perm = np.argsort(units.cls.astype(str), kind="stable")
-        self.inv = np.empty_like(self.perm)
-        self.inv[self.perm] = np.arange(len(self.perm))
-        self.logw = log_weights(np.ascontiguousarray(prob[np.ix_(self.perm, self.perm)]), floor)
+        perm = class_order(units)
+        self._set(perm, log_weights(np.ascontiguousarray(prob[np.ix_(perm, perm)]), floor))
+
+    @classmethod
+    def from_stored(cls, perm: np.ndarray, logw: np.ndarray) -> SelectionGraph:
+        """The graph from its stored class order ``(U,) int64`` and log-weights
+        ``(U, U) float32`` (rows and columns in that order)."""
+        out = object.__new__(cls)
+        out._set(np.asarray(perm, dtype=np.int64), np.ascontiguousarray(logw, np.float32))
+        return out
+
+    def _set(self, perm: np.ndarray, logw: np.ndarray) -> None:
+        self.perm = perm
+        self.inv = np.empty_like(perm)
+        self.inv[perm] = np.arange(len(perm))
+        self.logw = logw
 
     def viterbi(self, cands: list, costs: list | None = None) -> tuple[list[int], float]:
         """As :func:`viterbi`, on this graph (unit indices in, unit indices out)."""

@@ -1,19 +1,24 @@
 """Storage of a version's ``graph`` stage.
 
-``units/{phone, cls, session, start, centre, end, interval, centre_pos}`` (unit);
+``units/{phone, cls, session, start, centre, end, interval, centre_pos, duration}`` (unit);
+``selection/{order (unit), logw (from_unit, to_unit)}``: the units in class order and the
+log edge weights in that order, what a Viterbi search reads (:class:`SelectionGraph`);
 ``prob``, ``stitch_from``, ``stitch_to`` (from_unit, to_unit); attribute ``counts``.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import zarr
 
 from .edges import UnitGraph
+from .selection import SelectionGraph, class_order, log_weights
 from .units import UnitTable
 
-__all__ = ["write_graph", "read_graph", "read_units"]
+__all__ = ["write_graph", "read_graph", "read_units", "read_selection"]
 
-_UNIT_FIELDS = ("phone", "cls", "session", "start", "centre", "end", "interval", "centre_pos")
+_UNIT_FIELDS = ("phone", "cls", "session", "start", "centre", "end", "interval", "centre_pos",
+                "duration")
 
 
 def write_graph(group, units: UnitTable, gr: UnitGraph) -> None:
@@ -29,7 +34,27 @@ def write_graph(group, units: UnitTable, gr: UnitGraph) -> None:
         data = getattr(gr, name)
         group.create_array(name, data=data if name == "prob" else data.astype(np.int32),
                            dimension_names=("from_unit", "to_unit"))
+    perm = class_order(units)
+    sel = group.create_group("selection")
+    sel.create_array("order", data=perm.astype(np.int64), dimension_names=("rank",),
+                     attributes={"long_name": "units sorted by class"})
+    u_n = len(perm)
+    logw = log_weights(np.ascontiguousarray(gr.prob[np.ix_(perm, perm)]))
+    sel.create_array("logw", data=logw, chunks=(max(1, min(u_n, 1024)), max(1, u_n)),
+                     compressors=(zarr.codecs.BloscCodec(cname="lz4", clevel=1,
+                                                         shuffle="shuffle"),),
+                     dimension_names=("from_rank", "to_rank"),
+                     attributes={"long_name": "log edge weight, class order"})
     group.attrs.update({"counts": gr.counts})
+
+
+def read_selection(group) -> SelectionGraph | None:
+    """The stored :class:`SelectionGraph` of a ``graph`` group (None: made before it was
+    stored)."""
+    if "selection" not in group:
+        return None
+    sel = group["selection"]
+    return SelectionGraph.from_stored(sel["order"][:], sel["logw"][:])
 
 
 def read_units(group) -> UnitTable:
@@ -37,6 +62,9 @@ def read_units(group) -> UnitTable:
     u = group["units"]
     cols = {}
     for name in _UNIT_FIELDS:
+        if name == "duration" and name not in u:  # a version made before it was stored
+            cols[name] = np.full(len(cols["phone"]), np.nan)
+            continue
         v = u[name][:]
         cols[name] = (np.asarray([str(x) for x in v], dtype=object) if name in ("phone", "cls")
                       else np.asarray(v))

@@ -48,6 +48,8 @@ class UnitTable:
     centre_pos : (U,) float64
         The phone's exact middle as a corpus frame position (``centre`` is it rounded),
         the anchor of linear timing.
+    duration : (U,) float64
+        The phone's duration in seconds (its interval's, or its gap's).
     """
 
     phone: np.ndarray
@@ -58,6 +60,7 @@ class UnitTable:
     end: np.ndarray
     interval: np.ndarray
     centre_pos: np.ndarray
+    duration: np.ndarray
 
     def __len__(self) -> int:
         return len(self.phone)
@@ -71,7 +74,7 @@ class UnitTable:
 
     def to_dict(self) -> dict:
         return {k: getattr(self, k) for k in ("phone", "cls", "session", "start", "centre",
-                                              "end", "interval", "centre_pos")}
+                                              "end", "interval", "centre_pos", "duration")}
 
 
 def make_units(sessions, interval_session, interval_start, interval_end, interval_phone,
@@ -99,7 +102,7 @@ def make_units(sessions, interval_session, interval_start, interval_end, interva
     for i, name in enumerate(interval_session):
         rows[by_name[str(name)]].append(i)
     cols = {k: [] for k in ("phone", "cls", "session", "start", "centre", "end", "interval",
-                            "centre_pos")}
+                            "centre_pos", "duration")}
     for k, s in enumerate(sessions):
         idx = rows[k]
         if not idx:
@@ -124,6 +127,7 @@ def make_units(sessions, interval_session, interval_start, interval_end, interva
             cols["end"].append(max(end, centres[j]))
             cols["interval"].append(int(i_arr[row[j]]) if row[j] >= 0 else -1)
             cols["centre_pos"].append(f0 + min(max(float(mids[j]), 0.0), n - 1.0))
+            cols["duration"].append(float(en[j] - st[j]))
     return UnitTable(
         phone=np.asarray(cols["phone"], dtype=object),
         cls=np.asarray(cols["cls"], dtype=object),
@@ -133,6 +137,7 @@ def make_units(sessions, interval_session, interval_start, interval_end, interva
         end=np.asarray(cols["end"], dtype=np.int64),
         interval=np.asarray(cols["interval"], dtype=np.int64),
         centre_pos=np.asarray(cols["centre_pos"], dtype=np.float64),
+        duration=np.asarray(cols["duration"], dtype=np.float64),
     )
 
 

@@ -142,28 +142,48 @@ def _publish(stage: Path, out: Path, overwrite: bool) -> None:
     shutil.rmtree(trash, ignore_errors=True)
 
 
-def _sheet(picks: dict, rows: list, fps: float, out: Path) -> Path:
-    """Contact sheet of the rendered preview frames ``picks`` (out_frame -> image)."""
-    import matplotlib
+def _font(size: int):
+    """DejaVu Sans (it has the IPA letters; matplotlib ships it), else Pillow's own."""
+    import importlib.util
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from PIL import ImageFont
+
+    spec = importlib.util.find_spec("matplotlib")
+    if spec is not None and spec.submodule_search_locations:
+        ttf = Path(spec.submodule_search_locations[0]) / "mpl-data/fonts/ttf/DejaVuSans.ttf"
+        if ttf.is_file():
+            return ImageFont.truetype(str(ttf), size)
+    return ImageFont.load_default(size=size)
+
+
+def _sheet(picks: dict, rows: list, fps: float, out: Path, tile: int = 320) -> Path:
+    """Contact sheet of the rendered preview frames ``picks`` (out_frame -> image): a grid
+    of four columns, each frame labelled with its time, target phone and source frame."""
+    from PIL import Image, ImageDraw
 
     keys = sorted(picks)
     cols = min(len(keys), 4)
     nrows = -(-len(keys) // cols)
-    fig, axes = plt.subplots(nrows, cols, figsize=(3.0 * cols, 3.7 * nrows), squeeze=False)
-    for ax in axes.flat:
-        ax.axis("off")
-    for ax, n in zip(axes.flat, keys):
+    head, label = 34, 38
+    font, title = _font(13), _font(16)
+    sheet = Image.new("RGB", (cols * tile, head + nrows * (tile + label)), "white")
+    draw = ImageDraw.Draw(sheet)
+    draw.text((10, 8), f"synthesis preview: {len(rows)} frames at {fps:g} fps", fill="black",
+              font=title)
+    for i, n in enumerate(keys):
         r = rows[n]
-        ax.imshow(picks[n])
-        ax.set_title(f"{n / fps:.2f} s  /{r['target_phone']}/\n{r['session']}:{r['source_frame']}"
-                     f"{'  (join)' if r['jump'] else ''}", fontsize=8)
-    fig.suptitle(f"synthesis preview: {len(rows)} frames at {fps:g} fps", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
+        x, y = (i % cols) * tile, head + (i // cols) * (tile + label)
+        prev = rows[n - 1] if n else None
+        join = prev is not None and r["unit"] != prev["unit"] and not (
+            r["unit"] == prev["unit"] + 1 and r["session"] == prev["session"])
+        draw.text((x + 6, y + 2), f"{n / fps:.2f} s  /{r['target_phone']}/  unit {r['unit']}"
+                  f"{'  (first frame after a join)' if join else ''}", fill="black", font=font)
+        draw.text((x + 6, y + 19), f"{r['session']}:{r['source_frame']}", fill=(70, 70, 70),
+                  font=font)
+        img = Image.fromarray(np.asarray(picks[n], dtype=np.uint8)).resize((tile, tile),
+                                                                           Image.LANCZOS)
+        sheet.paste(img, (x, y + label))
+    sheet.save(out, optimize=False)
     return out
 
 
@@ -172,7 +192,8 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
                overwrite: bool = False, frames: bool = True, preview: bool = True,
                stabilise: bool = True, head_pose: str = "noise", exclude_sessions=(),
                progress: Callable[[Progress], None] | None = None,
-               sheet_frames: int = 8, target_info: dict | None = None) -> SynthesisResult:
+               sheet_frames: int = 8, target_info: dict | None = None,
+               reference: str | None = None) -> SynthesisResult:
     """Synthesise ``target`` from a built corpus and write the outputs to ``out``.
 
     Parameters
@@ -206,6 +227,10 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
         (:func:`~vss_core.synthesis.playback.captured_motion`), or none.
     exclude_sessions : iterable of str
         Sessions whose units may not be used.
+    reference : str, optional
+        A session this synthesis resynthesises (left out): recorded in
+        ``synthesis.json`` as ``reference`` = ``{"session", "source_frames": [0, n]}``
+        so viewers can show the capture beside it.
     progress : callable, optional
     sheet_frames : int
     target_info : dict, optional
@@ -241,6 +266,14 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
     n = len(p.source)
     snap = version_attrs(corpus, version)
     render = replace(render, field_mm=field_mm(snap["depth_shape"], pixel_mm(snap)))
+    ref_info = None
+    if reference is not None:
+        rec = {r["name"]: r for r in snap["sessions"]}.get(reference)
+        if rec is None:
+            raise SynthesisInputError(f"--leave-out {reference!r}: no such session in "
+                                      f"{corpus} version {version}; expected one of "
+                                      f"{sorted(r['name'] for r in snap['sessions'])[:10]}")
+        ref_info = {"session": reference, "source_frames": [0, min(int(rec["n_frames"]), n)]}
     _sweep(out)
     stage = out.parent / f".{out.name}.partial-{os.getpid()}"
     shutil.rmtree(stage, ignore_errors=True)
@@ -265,10 +298,20 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
         pivot = None  # one rotation centre for the whole clip (from the first frame)
         with ThreadPoolExecutor(2) as pool:
             pending = []
+            # frames are read and stabilised ahead, in order, by one thread (the fetcher
+            # keeps a chunk cache: one reader), while this one renders and ffmpeg encodes
+            queue = []
+
+            def read_ahead(k):
+                return fetch(int(p.source[k]))
 
             def frames_out():
-                for k, f in enumerate(p.source):
-                    d, t = fetch(int(f))
+                for k in range(min(4, n)):
+                    queue.append(reader.submit(read_ahead, k))
+                for k in range(n):
+                    d, t = queue.pop(0).result()
+                    if k + 4 < n:
+                        queue.append(reader.submit(read_ahead, k + 4))
                     if frames:
                         pending.append(pool.submit(write_frame,
                                                    stage / "frames" / f"{k:0{width}d}.exr", d, t))
@@ -286,6 +329,7 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
                     if progress is not None:
                         progress(Progress("synthesize", k + 1, n, time.perf_counter() - t1))
 
+            reader = ThreadPoolExecutor(1)
             try:
                 if renderer is not None:
                     files["preview"] = encode_mp4(frames_out(), stage / "preview.mp4", p.fps,
@@ -297,6 +341,9 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
                 for fut in pending:
                     fut.result()
             finally:
+                for fut in queue:
+                    fut.cancel()
+                reader.shutdown(wait=True)
                 if renderer is not None:
                     renderer.close()
         seconds["frames"] = time.perf_counter() - t1
@@ -314,6 +361,8 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
                 "head_motion": [[float(v) for v in r[:3]] for r in motion],
                 "head_translation_mm": [[float(v) for v in r[3:]] for r in motion],
                 "render": render.to_dict(), "seconds": seconds, "target_info": target_info}
+        if ref_info is not None:
+            info["reference"] = ref_info
         (stage / "synthesis.json").write_text(json.dumps(info, indent=1))
         if audio:  # the viewer plays it from here, wherever the input lives
             files["audio"] = Path(shutil.copyfile(audio, stage / "audio.wav"))

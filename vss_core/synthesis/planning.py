@@ -27,7 +27,7 @@ from ..corpus.versions import current_version, open_stage, version_attrs
 from ..errors import CorpusError, SynthesisInputError
 from ..graph.context import ContextModel
 from ..graph.selection import SelectionGraph, candidates, greedy_tiles, random_units
-from ..graph.store import read_units
+from ..graph.store import read_selection, read_units
 from .timing import frame_plan, unit_spans
 
 __all__ = ["Plan", "Planner", "plan", "write_manifest", "METHODS"]
@@ -125,7 +125,7 @@ class Planner:
     def _setup(self, corpus, version, attrs, g, similarity, pose):
         self.corpus = Path(corpus)
         self.version, self.attrs, self._g = version, attrs, g
-        self.prob = self._g["prob"][:]
+        self._prob = None
         self.units = read_units(self._g)
         self.names = [s["name"] for s in self.attrs["sessions"]]
         n = int(self.attrs["n_frames"])
@@ -143,6 +143,13 @@ class Planner:
             "context_weight", DEFAULT_CONTEXT_WEIGHT))
         self._selection = None
         self._context = None
+
+    @property
+    def prob(self) -> np.ndarray:
+        """(U, U) float32 edge weights of the unit graph (read on first use)."""
+        if self._prob is None:
+            self._prob = self._g["prob"][:]
+        return self._prob
 
     def plan(self, target: PhoneIntervals, method: str = "viterbi", *, seed: int = 0,
              exclude_sessions=(), exclude_frames=(), context_weight: float | None = None,
@@ -194,13 +201,14 @@ class Planner:
         pools = cands.units
         if method in ("viterbi", "paper"):
             if self._selection is None:
-                self._selection = SelectionGraph(self.prob, units)
+                self._selection = read_selection(self._g) or SelectionGraph(self.prob, units)
             costs = None
             w = self.context_weight if context_weight is None else float(context_weight)
             if method == "viterbi" and w > 0:
                 if self._context is None:
                     self._context = ContextModel.fit(units, self.y, self.usable)
-                costs = self._context.costs(self._context.target_rows(target.phone), pools, w)
+                costs = self._context.costs(self._context.target_rows(target.phone), pools, w,
+                                            np.asarray(target.end) - np.asarray(target.start))
             path, _ = self._selection.viterbi(pools, costs)
         elif method == "greedy":
             path = greedy_tiles(self.prob, pools, units)
