@@ -22,6 +22,8 @@ __all__ = [
     "CorpusMismatchError",
     "CorpusLockedError",
     "CorpusVersionError",
+    "CorpusIntegrityError",
+    "StorageError",
     "IngestError",
     "MedianInputError",
 ]
@@ -69,6 +71,16 @@ class CorpusMismatchError(CorpusError):
 
 class CorpusVersionError(CorpusError):
     """A corpus version that does not exist (the message lists the available ones)."""
+
+
+class CorpusIntegrityError(CorpusError):
+    """A committed chunk file of a corpus that is missing or damaged (the message names
+    the file, the array, the chunk and the frames it holds)."""
+
+
+class StorageError(VSSError, OSError):
+    """The file system refused a write or a read (no space left, read-only, permission,
+    I/O error); the message names the file, what happened and what to do."""
 
 
 class CorpusLockedError(VSSError, RuntimeError):

@@ -44,6 +44,8 @@ __all__ = [
     "INTERVAL_VARS",
     "CorpusTransaction",
     "corpus_lock",
+    "recover",
+    "write_root",
     "consolidate",
     "open_corpus",
     "read_corpus_attrs",
@@ -58,6 +60,7 @@ INTERVAL_VARS = ("interval_session", "interval_start", "interval_end", "interval
                  "interval_label")
 _COORD_CHUNK = 4096
 _JOURNAL = ".vss-journal"
+_FRAME_ARRAYS = ("depth", "texture")
 _LOCK = ".vss-lock"
 
 
@@ -215,8 +218,7 @@ def _create(path: Path, fps: float, depth_shape, texture_shape, params: IngestPa
                               ("interval_label", str, "")):
         g.create_array(name, shape=(0,), chunks=(_COORD_CHUNK,), dtype=dtype, fill_value=fill,
                        dimension_names=("interval",))
-    g.attrs.update({
-        "vss_format": CORPUS_FORMAT,
+    return g, {  # written at commit: until then the folder is not a corpus
         "fps": float(fps),
         "depth_shape": list(depth_shape),
         "texture_shape": list(texture_shape),
@@ -224,8 +226,79 @@ def _create(path: Path, fps: float, depth_shape, texture_shape, params: IngestPa
         "n_frames": 0,
         "n_intervals": 0,
         "sessions": [],
-    })
-    return g
+        "generation": 0,
+    }
+
+
+def _chunk_entries(cdir: Path, first: int):
+    """Chunk files of an array (below ``<array>/c``) whose first index is ``>= first``."""
+    if not cdir.is_dir():
+        return []
+    out = []
+    for entry in cdir.iterdir():
+        if entry.name.isdigit() and int(entry.name) >= first:
+            out += [entry] if entry.is_file() else [p for p in entry.rglob("*") if p.is_file()]
+    return out
+
+
+def _save(src: Path, dst: Path) -> None:
+    """Keep ``src``'s current content at ``dst``: a hard link (zarr replaces files by
+    rename, never in place, so the link keeps the old bytes), a copy where links fail."""
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)
+
+
+def write_root(path, attrs: dict) -> None:
+    """Commit ``attrs`` as the corpus's root attributes together with the consolidated
+    metadata of everything below, in one atomic file replace (the commit point).
+
+    The consolidated metadata is made by zarr itself (:func:`zarr.consolidate_metadata`)
+    on a mirror of the metadata files, then renamed over ``<corpus>/zarr.json``: a
+    reader sees the old attributes with the old metadata or the new with the new.
+    """
+    path = Path(path)
+    mirror = path / f".vss-meta-{os.getpid()}"
+    shutil.rmtree(mirror, ignore_errors=True)
+    try:
+        for meta in _metadata_files(path):
+            rel = meta.relative_to(path)
+            (mirror / rel).parent.mkdir(parents=True, exist_ok=True)
+            if rel == Path("zarr.json"):
+                continue
+            shutil.copyfile(meta, mirror / rel)
+        (mirror / "zarr.json").write_text(json.dumps(
+            {"zarr_format": 3, "node_type": "group", "attributes": attrs}))
+        consolidate(mirror)
+        fd = os.open(mirror / "zarr.json", os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(mirror / "zarr.json", path / "zarr.json")
+    finally:
+        shutil.rmtree(mirror, ignore_errors=True)
+
+
+def _metadata_files(path: Path):
+    """Every ``zarr.json`` of the hierarchy (hidden folders such as ``.vss-build`` and
+    chunk folders ``c`` left out)."""
+    for dirpath, dirnames, filenames in os.walk(path):
+        dirnames[:] = [d for d in dirnames if not d.startswith(".") and d != "c"]
+        if "zarr.json" in filenames:
+            yield Path(dirpath) / "zarr.json"
+
+
+def recover(path) -> None:
+    """Finish or undo a write that a killed process left (call under the corpus lock).
+
+    Every writer (ingest, build, remove) calls this first, so no write ever starts on
+    top of another's half-done transaction.
+    """
+    tx = CorpusTransaction(path)
+    tx._recover()
 
 
 class CorpusTransaction:
@@ -236,6 +309,15 @@ class CorpusTransaction:
     created is removed, so the corpus is byte-for-byte as before (a corpus that
     the transaction created is removed entirely).
 
+    The journal keeps (hard-links) every file the write may replace: all metadata,
+    every chunk of the small arrays (frame coordinates and the interval table, so a
+    transaction may rewrite them anywhere) and the chunks of ``depth``/``texture``
+    from frame ``rewrite_from`` on (by default only the partial last chunk: an
+    append).  The commit point is one atomic replace of the root ``zarr.json``
+    (:func:`write_root`), which also bumps the ``generation`` attribute; a
+    checksum manifest of the frame arrays for that generation is written just
+    before it (:mod:`vss_core.corpus.integrity`).
+
     Parameters
     ----------
     path : path-like
@@ -244,16 +326,22 @@ class CorpusTransaction:
         ``{"fps", "depth_shape", "texture_shape", "params"}`` for a new corpus.
     wait : bool
         Block until the lock is free instead of raising :class:`CorpusLockedError`.
+    rewrite_from : int, optional
+        First frame whose ``depth``/``texture`` chunks this transaction may rewrite
+        (removing or replacing sessions); default: the end of the corpus.
     """
 
-    def __init__(self, path, *, create: dict | None = None, wait: bool = False):
+    def __init__(self, path, *, create: dict | None = None, wait: bool = False,
+                 rewrite_from: int | None = None):
         self.path = Path(path)
         self._create = create
         self._wait = wait
+        self._rewrite_from = rewrite_from
         self._lock_fh = None
         self.group = None
         self.created = False
         self.attrs: dict = {}
+        self._first: dict = {}
 
     # -- locking and journal ------------------------------------------------
     def _lock(self):
@@ -272,68 +360,91 @@ class CorpusTransaction:
     def _begin_journal(self):
         j = self._journal
         j.mkdir()
-        lengths = {}
-        saved = []
+        lengths, saved, first = {}, [], {}
         if not self.created:
             with no_consolidated_warning():
                 arrays = list(self.group.arrays())
+            n = self.attrs["n_frames"]
+            start = n if self._rewrite_from is None else min(n, self._rewrite_from)
             for name, arr in arrays:
-                lengths[name] = [int(arr.shape[0]), int(arr.chunks[0])]
-            for rel in ["zarr.json"] + [f"{n}/zarr.json" for n in lengths]:
-                saved.append(rel)
-            for name, (length, chunk) in lengths.items():
-                first = length // chunk
-                cdir = self.path / name / "c"
-                if cdir.is_dir():
-                    for entry in cdir.iterdir():
-                        if entry.name.isdigit() and int(entry.name) >= first:
-                            for f in ([entry] if entry.is_file() else
-                                      [p for p in entry.rglob("*") if p.is_file()]):
-                                saved.append(str(f.relative_to(self.path)))
+                length, chunk = int(arr.shape[0]), int(arr.chunks[0])
+                lengths[name] = [length, chunk]
+                first[name] = start // chunk if name in _FRAME_ARRAYS else 0
+            saved = [p for p in _metadata_files(self.path)]
+            for name in lengths:
+                saved += _chunk_entries(self.path / name / "c", first[name])
+            saved = [str(p.relative_to(self.path)) for p in saved]
             for rel in saved:
-                dst = j / "files" / rel
-                dst.parent.mkdir(parents=True, exist_ok=True)
-                shutil.copy2(self.path / rel, dst)
+                _save(self.path / rel, j / "files" / rel)
         had_c = {name: (self.path / name / "c").is_dir() for name in lengths}
-        record = {"created": self.created, "lengths": lengths, "saved": saved, "had_c": had_c,
+        self._first = first
+        record = {"created": self.created, "lengths": lengths, "first": first, "saved": saved,
+                  "had_c": had_c, "generation": int(self.attrs.get("generation", 0)),
                   "sessions_before": len(self.attrs.get("sessions", []))}
         tmp = j / "journal.json.tmp"
         tmp.write_text(json.dumps(record))
         os.replace(tmp, j / "journal.json")
 
-    def _rollback(self):
+    def _recover(self):
+        """Roll a dead write's journal back (or forward, if it had committed)."""
         j = self._journal
+        for leftover in self.path.glob(".vss-meta-*"):
+            shutil.rmtree(leftover, ignore_errors=True)
+        done = self.path / (_JOURNAL + ".done")
+        if done.exists():
+            shutil.rmtree(done)
+        if not j.exists():
+            return
         if not (j / "journal.json").is_file():
-            if j.exists():
-                shutil.rmtree(j)  # died before the journal was complete: nothing written
+            shutil.rmtree(j)  # died before the journal was complete: nothing written
             return
         record = json.loads((j / "journal.json").read_text())
+        from .integrity import prune_manifests
+
         if self._committed(record):
-            # the process died after writing the new root attributes: the transaction
-            # is committed; finish it (metadata may still need consolidating)
-            consolidate(self.path)
-            shutil.rmtree(j)
+            # died after the commit point: the transaction stands; tidy up after it
+            prune_manifests(self.path, int(_root_attrs(self.path)["generation"]))
+            self._finish_journal()
             return
+        self._rollback(record)
+
+    def _rollback(self, record: dict | None = None):
+        j = self._journal
+        if record is None:
+            if not (j / "journal.json").is_file():
+                if j.exists():
+                    shutil.rmtree(j)
+                return
+            record = json.loads((j / "journal.json").read_text())
+        from .integrity import prune_manifests
+
         if record["created"]:
             for entry in self.path.iterdir():
                 if entry.name != _LOCK:
                     shutil.rmtree(entry) if entry.is_dir() else entry.unlink()
             return
-        for name, (length, chunk) in record["lengths"].items():
-            first = length // chunk
-            cdir = self.path / name / "c"
-            if cdir.is_dir():
-                for entry in cdir.iterdir():
-                    if entry.name.isdigit() and int(entry.name) >= first:
-                        shutil.rmtree(entry) if entry.is_dir() else entry.unlink()
+        first = record.get("first") or {n: ln // ch for n, (ln, ch) in record["lengths"].items()}
+        for name in record["lengths"]:
+            for f in _chunk_entries(self.path / name / "c", first[name]):
+                f.unlink()
         for rel in record["saved"]:
             dst = self.path / rel
             dst.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copy2(j / "files" / rel, dst)
+            os.replace(j / "files" / rel, dst)
         for name, had in record.get("had_c", {}).items():
             cdir = self.path / name / "c"
             if not had and cdir.is_dir():
                 shutil.rmtree(cdir)
+        # arrays created by the transaction (absent from the journal) go too
+        for entry in self.path.iterdir():
+            if (entry.is_dir() and not entry.name.startswith(".") and entry.name != "versions"
+                    and entry.name not in record["lengths"]):
+                shutil.rmtree(entry)
+        prune_manifests(self.path, record["generation"])
+        # the saved root is the state before; re-consolidate what is on disk now
+        attrs = _root_attrs(self.path)
+        if attrs is not None:
+            write_root(self.path, attrs)
         shutil.rmtree(j)
 
     def _committed(self, record: dict) -> bool:
@@ -341,6 +452,8 @@ class CorpusTransaction:
         attrs = _root_attrs(self.path)
         if attrs is None:
             return False
+        if "generation" in attrs:
+            return int(attrs["generation"]) > int(record.get("generation", 0))
         return len(attrs.get("sessions", [])) > record.get("sessions_before", 0)
 
     def _finish_journal(self):
@@ -352,11 +465,7 @@ class CorpusTransaction:
     def __enter__(self):
         self._lock()
         try:
-            if self._journal.exists():
-                self._rollback()  # a previous write died: restore its starting state
-            done = self.path / (_JOURNAL + ".done")
-            if done.exists():
-                shutil.rmtree(done)
+            self._recover()  # a previous write died: finish or undo it first
             if is_corpus(self.path):
                 self.attrs = read_corpus_attrs(self.path)
                 with no_consolidated_warning():
@@ -373,9 +482,10 @@ class CorpusTransaction:
             self._begin_journal()
             if self.created:
                 c = self._create
-                self.group = _create(self.path, c["fps"], c["depth_shape"],
-                                     c["texture_shape"], c["params"])
-                self.attrs = dict(self.group.attrs)
+                self.group, self.attrs = _create(self.path, c["fps"], c["depth_shape"],
+                                                 c["texture_shape"], c["params"])
+                with no_consolidated_warning():
+                    self._first = {name: 0 for name, _ in self.group.arrays()}
         except BaseException:
             self._unlock()
             raise
@@ -434,5 +544,10 @@ class CorpusTransaction:
         self.attrs["n_intervals"] += n_intervals
 
     def _commit(self):
-        self.group.attrs.update(self.attrs)
-        consolidate(self.path)
+        from .integrity import prune_manifests, write_frames_manifest
+
+        gen = int(self.attrs.get("generation", 0)) + 1
+        self.attrs = self.attrs | {"vss_format": CORPUS_FORMAT, "generation": gen}
+        write_frames_manifest(self.path, self.group, self._first, gen)
+        write_root(self.path, self.attrs)  # the commit point
+        prune_manifests(self.path, gen)

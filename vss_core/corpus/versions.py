@@ -35,18 +35,20 @@ present.
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import re
 import shutil
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 from ..errors import CorpusError, CorpusVersionError
-from .store import consolidate, no_consolidated_warning, read_corpus_attrs
+from .store import no_consolidated_warning, read_corpus_attrs, write_root
 
 __all__ = ["STAGES", "KEEP", "current_version", "list_versions", "version_path",
-           "version_attrs", "open_stage"]
+           "version_attrs", "open_stage", "lease_version", "pointer_problem"]
 
 STAGES = ("similarity", "transitions", "graph")
 KEEP = 2  #: versions kept after a publish (the current one always among them)
@@ -85,16 +87,56 @@ def list_versions(corpus) -> list[str]:
     return _ids(_corpus(corpus))
 
 
-def _pointer(corpus: Path) -> str | None:
+def _read_pointer(corpus: Path) -> str | None:
+    """What ``versions/CURRENT`` names, if it names a version id at all."""
     try:
-        v = (corpus / VERSIONS / POINTER).read_text().strip()
-    except FileNotFoundError:
+        v = (corpus / VERSIONS / POINTER).read_bytes().decode("utf-8").strip()
+    except (FileNotFoundError, NotADirectoryError, IsADirectoryError, UnicodeDecodeError):
         return None
     return v if _ID.match(v) else None
 
 
+def pointer_problem(corpus) -> str | None:
+    """What is wrong with ``versions/CURRENT`` (None when it names a present version, or
+    when there is no version at all)."""
+    corpus = Path(corpus)
+    ids = _ids(corpus)
+    if not ids:
+        return None
+    path = corpus / VERSIONS / POINTER
+    try:
+        raw = path.read_bytes()
+    except (FileNotFoundError, NotADirectoryError):
+        return f"{path} is missing"
+    except IsADirectoryError:
+        return f"{path} is a folder"
+    try:
+        text = raw.decode("utf-8").strip()
+    except UnicodeDecodeError:
+        return f"{path} holds bytes that are not UTF-8 text"
+    if not _ID.match(text):
+        return f"{path} holds {text[:40]!r}, not a version id like 'v0001'"
+    if text not in ids:
+        return f"{path} names {text!r}, which does not exist"
+    return None
+
+
+def _pointer(corpus: Path) -> str | None:
+    """The served version: what the pointer names when that version is present, else
+    the newest complete version (what the next build's recovery points it at: a
+    version folder newer than the pointer was renamed into place complete)."""
+    ids = _ids(corpus)
+    v = _read_pointer(corpus)
+    if v is not None and v in ids:
+        return v
+    return ids[-1] if ids else None
+
+
 def current_version(corpus) -> str | None:
-    """Id of the current (served) version, or None if the corpus was never built."""
+    """Id of the current (served) version, or None if the corpus was never built.
+
+    A pointer that is missing, unreadable or names a version that does not exist
+    is read as the newest complete version (``vss build`` rewrites it so)."""
     return _pointer(_corpus(corpus))
 
 
@@ -163,13 +205,12 @@ def open_stage(corpus, stage: str, version: str | None = None):
     CorpusError, CorpusVersionError
         As :func:`version_path`.
     """
-    import zarr
+    from .integrity import open_verified
 
     if stage not in STAGES:
         raise ValueError(f"stage is {stage!r}; expected one of {STAGES}")
     path = version_path(corpus, version) / stage
-    with no_consolidated_warning():
-        return zarr.open_group(str(path), mode="r")
+    return open_verified(corpus, stage=path)
 
 
 # -- writing (used by vss_core.build, under the corpus lock) --------------------------
@@ -205,11 +246,14 @@ def finish_stage(path: Path, stamp: dict) -> None:
     """Stamp every array and the group of a stage, then consolidate it (its completion)."""
     import zarr
 
+    from .integrity import write_stage_manifest
+
     with no_consolidated_warning():
         g = zarr.open_group(str(path), mode="r+", use_consolidated=False)
         for _name, arr in _all_arrays(g):
             arr.attrs.update(stamp)
         g.attrs.update(stamp)
+        write_stage_manifest(path)  # checksums of every chunk file, before completion
         zarr.consolidate_metadata(str(path))
 
 
@@ -273,10 +317,16 @@ def publish(corpus: Path, attrs: dict, version: str) -> str:
     with no_consolidated_warning():
         zarr.open_group(str(corpus / VERSIONS), mode="a", zarr_format=3)
     os.replace(nxt, corpus / VERSIONS / version)  # the version exists, complete ...
+    _reconsolidate(corpus)  # ... the root metadata lists it (xarray's group= finds it) ...
     _write_pointer(corpus, version)  # ... and now it serves
-    collect_garbage(corpus)
-    consolidate(corpus)  # the root metadata lists the versions present
+    if collect_garbage(corpus):
+        _reconsolidate(corpus)
     return version
+
+
+def _reconsolidate(corpus: Path) -> None:
+    """Rewrite the root metadata (same attributes) to list the versions present."""
+    write_root(corpus, read_corpus_attrs(corpus))
 
 
 def _trash(corpus: Path, path: Path) -> None:
@@ -288,14 +338,68 @@ def _trash(corpus: Path, path: Path) -> None:
 
 
 def collect_garbage(corpus: Path, keep: int = KEEP) -> list[str]:
-    """Remove all but the newest ``keep`` versions (never the current one)."""
+    """Remove all but the newest ``keep`` versions (never the current one, never one that
+    a reader holds a lease on: :func:`lease_version`; those go at a later publish)."""
     corpus = Path(corpus)
     ids = _ids(corpus)
     cur = _pointer(corpus)
-    gone = [v for v in ids[:-keep] if v != cur] if keep > 0 else [v for v in ids if v != cur]
-    for v in gone:
-        _trash(corpus, corpus / VERSIONS / v)
+    old = [v for v in ids[:-keep] if v != cur] if keep > 0 else [v for v in ids if v != cur]
+    gone = []
+    for v in old:
+        path = corpus / VERSIONS / v
+        try:
+            fh = open(path / "zarr.json", "rb")
+        except FileNotFoundError:
+            continue
+        try:
+            try:
+                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                continue  # a synthesis or an evaluation is reading it
+            _trash(corpus, path)
+            gone.append(v)
+        finally:
+            fh.close()
     return gone
+
+
+@contextmanager
+def lease_version(corpus, version: str | None = None):
+    """Hold a version for reading: garbage collection never removes it meanwhile.
+
+    A shared ``flock`` on the version's ``zarr.json`` (which is never rewritten once
+    published, so a read-only file system or a read-only corpus works too).
+
+    Yields
+    ------
+    str
+        The version id (the current one when ``version`` is None).
+
+    Raises
+    ------
+    CorpusError, CorpusVersionError
+        As :func:`version_path`.
+    """
+    corpus = _corpus(corpus)
+    for _ in range(3):
+        path = version_path(corpus, version)
+        try:
+            fh = open(path / "zarr.json", "rb")
+        except FileNotFoundError:
+            continue  # collected between resolving and opening: resolve again
+        try:
+            fcntl.flock(fh, fcntl.LOCK_SH)
+            try:
+                still = os.stat(path / "zarr.json").st_ino == os.fstat(fh.fileno()).st_ino
+            except FileNotFoundError:
+                still = False
+            if still:
+                yield path.name
+                return
+        finally:
+            fh.close()
+    raise CorpusVersionError(f"{corpus}: version {version or 'current'} was removed while "
+                             "being opened; run the command again")
 
 
 def recover(corpus: Path) -> None:
@@ -303,13 +407,19 @@ def recover(corpus: Path) -> None:
 
     A version folder newer than the pointer was renamed into place complete, so the
     build that made it was killed just before repointing: the pointer rolls forward.
-    Leftovers in the staging area other than ``next`` (which a build resumes from)
-    are removed.
+    A pointer that is missing, unreadable or names no present version is rewritten
+    to the newest version.  Leftovers in the staging area other than ``next`` (which
+    a build resumes from) are removed.
     """
+    from .store import recover as recover_transaction
+
     corpus = Path(corpus)
+    recover_transaction(corpus)  # an ingest or removal that died: finish or undo it first
     ids = _ids(corpus)
-    cur = _pointer(corpus)
-    if ids and (cur is None or int(ids[-1][1:]) > int(cur[1:])):
+    raw = _read_pointer(corpus)
+    if ids and (raw is None or raw not in ids or int(ids[-1][1:]) > int(raw[1:])):
+        # killed before repointing, or a pointer that is missing, empty, not UTF-8 or
+        # names a version that does not exist: the newest complete version serves
         _write_pointer(corpus, ids[-1])
         collect_garbage(corpus)
     tmp = corpus / VERSIONS / f".{POINTER}.tmp"
@@ -321,4 +431,4 @@ def recover(corpus: Path) -> None:
             if entry.name != NEXT:
                 shutil.rmtree(entry) if entry.is_dir() else entry.unlink()
     if ids:
-        consolidate(corpus)  # in case a build died between publishing and consolidating
+        _reconsolidate(corpus)  # in case a build died between publishing and consolidating
