@@ -141,7 +141,7 @@ class IcechunkCorpus:
             attrs = dict(g.attrs)
             f0, i0 = attrs["n_frames"], attrs["n_intervals"]
             n, m = src.n_frames, len(src.intervals)
-            for name, arr in g.arrays():
+            for _name, arr in g.arrays():
                 dim = arr.metadata.dimension_names[0]
                 arr.resize(((f0 + n) if dim == "frame" else (i0 + m), *arr.shape[1:]))
             depth, texture = g["depth"], g["texture"]
@@ -234,8 +234,7 @@ def _read_all(group, workers=2) -> int:
 def _read_xarray(ds) -> int:
     n = ds.sizes["frame"]
     for lo in range(0, n, CHUNK):
-        ds["depth"][lo:lo + CHUNK].values
-        ds["texture"][lo:lo + CHUNK].values
+        _ = ds["depth"][lo:lo + CHUNK].values, ds["texture"][lo:lo + CHUNK].values
     return n
 
 

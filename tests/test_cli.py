@@ -111,7 +111,11 @@ def test_killed_ingest_rolls_back_and_resumes(tmp_path):
     ds = open_corpus(corpus)
     assert np.array_equal(ds.depth.values, np.concatenate([d1, d2]), equal_nan=True)
     assert not (corpus / ".vss-journal").exists()
-    assert before.keys() <= tree_digest(corpus).keys()
+    # every file of the committed corpus is still there (the checksum manifest of
+    # generation 1 is superseded by generation 2's, by design)
+    kept = {k for k in before if not k.startswith(".vss-manifest/")}
+    assert kept <= tree_digest(corpus).keys()
+    assert (corpus / ".vss-manifest" / "frames-00000002.json").is_file()
 
 
 def test_run_tasks_waits_for_running_tasks_after_an_interrupt():

@@ -556,15 +556,20 @@ def build(corpus, params: BuildParams | None = None, *, force: bool = False,
         Another ingest or build holds the corpus.
     """
     t_start = time.perf_counter()
+    from .corpus.integrity import require_intact
+
     params = params or BuildParams()
-    corpus = Path(corpus)
+    corpus = Path(corpus).absolute()  # dask workers may run in another directory
     read_corpus_attrs(corpus)  # clear errors for a missing path or a non-corpus
     report = BuildReport(corpus=str(corpus))
     kw = {"progress": progress, "num_workers": num_workers}
     with corpus_lock(corpus):
+        vs.recover(corpus)  # a killed ingest or build: finish or undo it first
         attrs = read_corpus_attrs(corpus)  # under the lock: no ingest commits meanwhile
-        vs.recover(corpus)
         cur = vs.current_version(corpus)
+        # refuse missing or truncated chunks (of the frames; of the current version
+        # unless everything is recomputed)
+        require_intact(corpus, None if force else cur)
         cur_frames = vs.version_attrs(corpus, cur)["n_frames"] if cur else 0
         report.frames_added = attrs["n_frames"] - cur_frames
         t_plan = time.perf_counter()

@@ -6,6 +6,7 @@ no logic lives here beyond argument handling, progress display and exit codes.
 
 from __future__ import annotations
 
+import functools
 import logging
 import sys
 import time
@@ -13,7 +14,7 @@ from pathlib import Path
 
 import typer
 
-from .errors import IngestError, VSSError
+from .errors import IngestError, VSSError, storage_error
 from .progress import ProgressReporter
 
 __all__ = ["app", "main"]
@@ -41,10 +42,32 @@ def _paragraphs(doc: str | None) -> str:
 
 
 def _command(name: str | None = None):
-    """``app.command`` with the function's docstring as unwrapped help text."""
+    """``app.command`` with the function's docstring as unwrapped help text, and no
+    Python traceback for an operational fault: a file system that refuses (no space,
+    read-only, permissions, I/O error) or a vss error becomes one message naming the
+    file, what happened and what to do."""
     def register(fn):
-        return app.command(name, help=_paragraphs(fn.__doc__))(fn)
+        @functools.wraps(fn)
+        def run(*args, **kwargs):
+            try:
+                return fn(*args, **kwargs)
+            except VSSError as err:
+                _fail(err)
+            except OSError as err:
+                _fail(storage_error(err, f"running 'vss {name or fn.__name__}'"))
+        return app.command(name, help=_paragraphs(fn.__doc__))(run)
     return register
+
+
+def _workers(n: int | None) -> int | None:
+    if n is not None and n < 1:
+        _fail(ValueError(f"--workers is {n}; expected a number of threads >= 1"), 2)
+    return n
+
+
+def _abs(path: Path | None) -> Path | None:
+    """An absolute path (dask workers may run in another working directory)."""
+    return None if path is None else Path(path).expanduser().absolute()
 
 
 _reporters: list = []
@@ -126,33 +149,94 @@ def ingest(
                                  "progress and rejections as they happen."),
     scheduler: str = typer.Option(None, help="Address of a dask.distributed scheduler "
                                   "(tcp://HOST:PORT) to run on instead of this machine."),
+    replace: list[str] = typer.Option(None, "--replace", help="Re-ingest this session from "
+                                      "its files although the corpus holds it (repeatable)."),
 ):
     """Append every capture session the corpus does not hold yet (idempotent).
 
     Each session lands whole or not at all; bad sessions are reported with the file and
-    what was expected, and the command exits 1 if any was rejected."""
+    what was expected, and the command exits 1 if any was rejected.  A session already
+    ingested whose labels changed (a corrected phones.TextGrid) gets its labels replaced,
+    frames kept; one whose frames changed is left as ingested unless named with
+    --replace."""
+    from .cluster import connect
     from .corpus.ingest import ingest as run_ingest
     from .params import IngestParams
 
     _setup_logging(verbose)
     params = IngestParams(**({"frames_per_chunk": frames_per_chunk} if frames_per_chunk else {}))
-    from .cluster import connect
-
-    try:
-        with connect(scheduler):
-            report = run_ingest(captures, corpus, params, progress=_progress(),
-                                num_workers=workers, raise_on_failure=False)
-    except VSSError as err:
-        _fail(err)
+    captures, corpus = _abs(captures), _abs(corpus)
+    with connect(scheduler, corpus=corpus):
+        report = run_ingest(captures, corpus, params, progress=_progress(),
+                            num_workers=_workers(workers), raise_on_failure=False,
+                            replace=replace or ())
+    for r in _reporters:
+        r.close()
     for name in report.changed:
-        typer.secho(f"warning: session {name!r} changed since it was ingested; left as ingested",
+        typer.secho(f"warning: session {name!r}: its frames changed since it was ingested; "
+                    f"left as ingested (re-ingest with --replace {name})",
                     fg=typer.colors.YELLOW, err=True)
     where = f"corpus: {corpus}" if (corpus / "zarr.json").exists() else "no corpus written"
+    extra = "".join(f"; {len(v)} {k}" for k, v in (("relabelled", report.relabelled),
+                                                      ("replaced", report.replaced)) if v)
     typer.echo(f"ingested {len(report.added)} session(s), {report.frames_added} frames "
-               f"({report.fps:.1f} frames/s); {len(report.skipped)} already in the corpus; "
-               f"{where}")
+               f"({report.fps:.1f} frames/s); {len(report.skipped)} already in the corpus"
+               f"{extra}; {where}")
+    for name in report.relabelled:
+        typer.echo(f"  labels of {name!r} replaced (frames kept); the next build uses them")
+    if report.stopped is not None:
+        _fail(report.stopped)
     if report.failed:
         _fail(IngestError(report.failed))
+
+
+@_command()
+def verify(
+    corpus: Path = typer.Option(..., help="Corpus store."),
+    version: str = typer.Option("all", help="Version to check: an id, 'all' or 'none'."),
+    frames: bool = typer.Option(True, help="Check the frame arrays."),
+):
+    """Check that every committed chunk file of the corpus exists, with the size and
+    CRC-32C recorded when it was written (frames and versions).
+
+    Exits 1 and lists every missing or damaged file (array, chunk, frames and session)
+    if any is."""
+    from .corpus.integrity import verify as run_verify
+
+    t0 = time.perf_counter()
+    rep = run_verify(_abs(corpus), version, frames=frames)
+    for line in rep.problems:
+        typer.secho(f"damaged: {line}", fg=typer.colors.RED, err=True)
+    typer.echo(f"checked {rep.checked} chunk files in {time.perf_counter() - t0:.1f} s: "
+               + ("all intact" if rep.ok else f"{len(rep.problems)} missing or damaged"))
+    if not rep.ok:
+        if rep.damaged_sessions:
+            typer.echo("damaged sessions: " + ", ".join(sorted(rep.damaged_sessions))
+                       + " (restore a good copy, or 'vss ingest CAPTURES --corpus ... "
+                       "--replace SESSION')")
+        if rep.damaged_versions:
+            typer.echo("damaged versions: " + ", ".join(sorted(rep.damaged_versions))
+                       + " ('vss build --force' publishes a new one)")
+        raise typer.Exit(1)
+
+
+@_command()
+def remove(
+    sessions: list[str] = typer.Argument(..., help="Session names (as 'vss info' lists)."),
+    corpus: Path = typer.Option(..., help="Corpus store."),
+):
+    """Take sessions out of a corpus (their frames are compacted away).
+
+    Later sessions' frames move down to close the gap, so every version built on frames
+    that moved is retired; the next 'vss build' publishes a version without the removed
+    sessions."""
+    from .corpus.edit import remove_sessions
+
+    rep = remove_sessions(_abs(corpus), sessions)
+    retired = ", ".join(rep["versions_retired"]) or "none"
+    typer.echo(f"removed {len(rep['removed'])} session(s), {rep['frames_removed']} frames; "
+               f"{rep['n_frames']} frames left; versions retired: {retired}")
+    typer.echo("run 'vss build' to publish a version without them")
 
 
 @_command()
@@ -192,10 +276,11 @@ def build(
                                            texture_weight=texture_weight,
                                            power_iterations=power_iterations),
                              incremental=IncrementalParams(drift_threshold=drift_threshold))
-        with connect(scheduler) as client:
+        corpus = _abs(corpus)
+        with connect(scheduler, corpus=corpus) as client:
             typer.echo(f"dask runs on the {describe(client)}")
             rep = run_build(corpus, params, force=force, full=full,
-                            progress=_progress(), num_workers=workers)
+                            progress=_progress(), num_workers=_workers(workers))
     except (VSSError, ValueError) as err:
         _fail(err)
     drift = "" if rep.drift is None else f", drift {rep.drift:.3f}"
@@ -219,7 +304,7 @@ def info(
     """Summarise a corpus: sessions, frames, duration, phones, size on disk, and its built
     versions (the current one marked *)."""
     from .corpus.store import open_corpus
-    from .corpus.versions import current_version, list_versions, version_attrs
+    from .corpus.versions import current_version, list_versions, pointer_problem, version_attrs
     from .evaluation.report import corpus_summary
 
     try:
@@ -228,6 +313,10 @@ def info(
         _fail(err)
     typer.echo(corpus_summary(ds, corpus))
     cur = current_version(corpus)
+    problem = pointer_problem(corpus)
+    if problem:
+        typer.secho(f"warning: {problem}; serving the newest version {cur} ('vss build' "
+                    "rewrites the pointer)", fg=typer.colors.YELLOW, err=True)
     if cur is None:
         typer.echo("  built      nothing yet (run vss build)")
     else:
@@ -271,19 +360,23 @@ def synthesize(
     Writes frames/<n>.exr (depth Z + RGB of each played-back frame), manifest.csv
     (which captured frame every output frame shows), preview.mp4 (3D render with head
     motion and the audio) and contact_sheet.png."""
+    from .corpus.versions import lease_version
     from .params import RenderParams
     from .synthesis.output import synthesize as run_synthesize
     from .synthesis.targets import prepare_target
 
+    corpus = _abs(corpus)
     try:
-        version, target, _ = prepare_target(corpus, version=version, phones=phones, text=text,
-                                            phone_set=phone_set, audio=audio)
-        typer.echo(f"target: {len(target)} phones, {target.last_end:.2f} s ({target.source}); "
-                   f"corpus version {version}")
-        res = run_synthesize(corpus, target, out, audio=audio, method=method, version=version,
-                             render=RenderParams(head_motion_deg=head_motion), seed=seed,
-                             overwrite=overwrite, frames=frames, preview=preview,
-                             progress=_progress())
+        with lease_version(corpus, version) as version:  # no cleanup removes it meanwhile
+            version, target, _ = prepare_target(corpus, version=version, phones=phones,
+                                                text=text, phone_set=phone_set, audio=audio)
+            typer.echo(f"target: {len(target)} phones, {target.last_end:.2f} s "
+                       f"({target.source}); corpus version {version}")
+            res = run_synthesize(corpus, target, out, audio=audio, method=method,
+                                 version=version,
+                                 render=RenderParams(head_motion_deg=head_motion), seed=seed,
+                                 overwrite=overwrite, frames=frames, preview=preview,
+                                 progress=_progress())
     except (VSSError, ValueError) as err:
         _fail(err)
     for pos, want, used in res.substitutions:
@@ -313,12 +406,15 @@ def evaluate(
     Each of K captured sentences is synthesised from the rest of the corpus with its own
     phone timings and compared frame by frame with the capture (similarity-space error,
     mouth texture RMSE, depth RMSE, joins per second, mean join cost)."""
+    from .corpus.versions import lease_version
     from .evaluation.evaluate import evaluate as run_evaluate
     from .evaluation.evaluate import markdown
 
+    corpus = _abs(corpus)
     try:
-        res = run_evaluate(corpus, k=k, out=out, version=version, min_pause_s=min_pause,
-                           seed=seed, progress=_progress())
+        with lease_version(corpus, version) as version:
+            res = run_evaluate(corpus, k=k, out=out, version=version, min_pause_s=min_pause,
+                               seed=seed, progress=_progress())
     except (VSSError, ValueError) as err:
         _fail(err)
     typer.echo(markdown(res))

@@ -17,12 +17,71 @@ from collections.abc import Iterator
 
 from .errors import ClusterError
 
-__all__ = ["ClusterError", "connect", "describe"]
+__all__ = ["ClusterError", "check_workers_see", "connect", "describe"]
+
+
+def _probe(path: str, token: str) -> dict:
+    """On a worker: what it sees at ``path`` (a probe file the client wrote)."""
+    import os
+    import socket
+
+    try:
+        with open(path) as fh:
+            seen = fh.read()
+    except OSError as err:
+        seen = f"<{type(err).__name__}: {err.strerror or err}>"
+    return {"host": socket.gethostname(), "cwd": os.getcwd(), "seen": seen == token,
+            "what": seen[:80]}
+
+
+def check_workers_see(client, corpus) -> None:
+    """Check that every worker sees ``corpus`` at the same path as this client.
+
+    The client writes a probe file with a random token in the corpus folder (or, for a
+    corpus not created yet, the folder that will hold it) and every worker must read
+    the same token there, before any task runs.
+
+    Raises
+    ------
+    ClusterError
+        Naming each worker that does not see it, and its working directory.
+    """
+    import os
+    import uuid
+    from pathlib import Path
+
+    corpus = Path(corpus)
+    if not corpus.is_absolute():
+        raise ClusterError(f"corpus path {corpus} is relative; on a cluster every path must "
+                           "be absolute (workers run in other working directories)")
+    where = corpus if corpus.is_dir() else corpus.parent
+    token = uuid.uuid4().hex
+    probe = where / f".vss-probe-{token[:12]}"
+    try:
+        probe.write_text(token)
+    except OSError as err:
+        raise ClusterError(f"{probe}: cannot write the probe file that checks the workers see "
+                           f"the corpus ({err.strerror or err})") from None
+    try:
+        seen = client.run(_probe, str(probe), token)
+    finally:
+        try:
+            os.unlink(probe)
+        except OSError:
+            pass
+    blind = {w: r for w, r in seen.items() if not r["seen"]}
+    if blind:
+        lines = [f"  {w} on {r['host']} (working directory {r['cwd']}): read {r['what']!r}"
+                 for w, r in blind.items()]
+        raise ClusterError(f"{len(blind)} of {len(seen)} dask worker(s) do not see the corpus "
+                           f"folder {where} that this machine sees:\n" + "\n".join(lines)
+                           + "\nexpected the corpus on a file system shared by this machine "
+                           "and every worker, at the same absolute path")
 
 
 @contextlib.contextmanager
 def connect(address: str | None, *, timeout: float = 20.0,
-            min_workers: int = 1) -> Iterator[object]:
+            min_workers: int = 1, corpus=None) -> Iterator[object]:
     """Run the enclosed vss work on the cluster at ``address`` (or locally if None).
 
     Parameters
@@ -32,6 +91,9 @@ def connect(address: str | None, *, timeout: float = 20.0,
     timeout : float
         Seconds to wait for the scheduler and for ``min_workers`` workers.
     min_workers : int
+    corpus : path-like, optional
+        The corpus the work reads and writes: every worker must see it at the same
+        absolute path (:func:`check_workers_see`) before anything runs.
 
     Yields
     ------
@@ -40,7 +102,8 @@ def connect(address: str | None, *, timeout: float = 20.0,
     Raises
     ------
     ClusterError
-        The scheduler is unreachable, or has no workers within ``timeout``.
+        The scheduler is unreachable, has no workers within ``timeout``, or a worker
+        does not see ``corpus``.
     """
     if not address:
         yield None
@@ -61,6 +124,8 @@ def connect(address: str | None, *, timeout: float = 20.0,
                                f"{len(client.scheduler_info()['workers'])} worker(s) after "
                                f"{timeout:g} s; expected at least {min_workers} "
                                f"({type(err).__name__})") from None
+        if corpus is not None:
+            check_workers_see(client, corpus)
         yield client
     finally:
         client.close()

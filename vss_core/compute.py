@@ -109,6 +109,8 @@ def run_tasks(func: Callable, args: Sequence[tuple], weights: Sequence[int], *, 
     import uuid
     from concurrent.futures import ThreadPoolExecutor
 
+    if num_workers is not None and (isinstance(num_workers, bool) or num_workers < 1):
+        raise ValueError(f"num_workers is {num_workers!r}; expected a number of threads >= 1")
     total = int(sum(weights))
     t0 = time.perf_counter()
     client = _client()

@@ -24,6 +24,7 @@ __all__ = [
     "CorpusVersionError",
     "CorpusIntegrityError",
     "StorageError",
+    "storage_error",
     "IngestError",
     "MedianInputError",
 ]
@@ -82,6 +83,9 @@ class StorageError(VSSError, OSError):
     """The file system refused a write or a read (no space left, read-only, permission,
     I/O error); the message names the file, what happened and what to do."""
 
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""
+
 
 class CorpusLockedError(VSSError, RuntimeError):
     """Another process holds the corpus write lock."""
@@ -131,3 +135,30 @@ class VideoInputError(VSSError, ValueError):
 
 class ClusterError(VSSError, ConnectionError):
     """A dask scheduler that cannot be reached or has no workers."""
+
+
+_ADVICE = {
+    "ENOSPC": "free space on that file system and run the command again",
+    "EDQUOT": "free space within your disk quota and run the command again",
+    "EROFS": "the file system is mounted read-only: remount it writable or work on a "
+             "writable copy",
+    "EACCES": "check the permissions of that file and its folder",
+    "EPERM": "check the permissions of that file and its folder",
+    "EIO": "the device reported an I/O error: check the disk (dmesg) and run 'vss verify'",
+}
+
+
+def storage_error(err: OSError, doing: str = "") -> StorageError:
+    """A :class:`StorageError` for an ``OSError`` met while ``doing`` something: the
+    file, what happened and what to do.  Whatever vss had committed is unchanged (an
+    interrupted ingest is rolled back, an interrupted build resumed, by the next run)."""
+    import errno as _errno
+
+    name = _errno.errorcode.get(err.errno or 0, "")
+    where = err.filename or "(file not reported)"
+    what = err.strerror or str(err)
+    advice = _ADVICE.get(name, "fix the cause and run the command again")
+    out = StorageError(f"{where}: {what}{f' while {doing}' if doing else ''} ({name or 'I/O'}); "
+                       f"{advice}.  Nothing committed was changed.")
+    out.errno, out.filename, out.strerror = err.errno, err.filename, err.strerror
+    return out

@@ -173,8 +173,9 @@ class PCAParams(Params):
                 raise ValueError(f"{name} is {v!r}; expected an integer >= 0")
         for name in ("depth_weight", "texture_weight"):
             v = getattr(self, name)
-            if not isinstance(v, int | float) or v < 0:
-                raise ValueError(f"{name} is {v!r}; expected a number >= 0")
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) \
+                    or v < 0:
+                raise ValueError(f"{name} is {v!r}; expected a finite number >= 0")
         if self.depth_weight + self.texture_weight <= 0:
             raise ValueError("depth_weight + texture_weight must be > 0")
 

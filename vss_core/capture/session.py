@@ -30,7 +30,8 @@ from .exr import exr_size, read_depth, read_texture
 from .labels import PhoneIntervals, read_labels
 from .phones import PHONE_SETS
 
-__all__ = ["CaptureSession", "open_session", "discover_sessions", "LABEL_FILES"]
+__all__ = ["CaptureSession", "open_session", "discover_sessions", "session_fingerprints",
+           "read_session_labels", "combined_fingerprint", "LABEL_FILES"]
 
 LABEL_FILES = ("phones.TextGrid", "phones.lab")
 _FRAME_RE = re.compile(r"^(\d+)\.exr$", re.IGNORECASE)
@@ -58,7 +59,11 @@ class CaptureSession:
     meta : dict
         The whole ``session.json``.
     fingerprint : str
-        Digest of the metadata, labels and frame file names and sizes.
+        Digest of the two below (changes when either does).
+    frames_fingerprint : str
+        Digest of ``fps`` and the frame file names and sizes (what the frames are).
+    labels_fingerprint : str
+        Digest of ``phone_set`` and the label file's bytes (what the labels are).
     """
 
     name: str
@@ -75,6 +80,8 @@ class CaptureSession:
     audio: dict | None
     meta: dict = field(repr=False)
     fingerprint: str = ""
+    frames_fingerprint: str = ""
+    labels_fingerprint: str = ""
 
     @property
     def n_frames(self) -> int:
@@ -100,6 +107,8 @@ class CaptureSession:
             depth[i] = read_depth(self.depth_files[lo + i], self.depth_shape, session=self.name)
             texture[i] = read_texture(self.texture_files[lo + i], self.texture_shape,
                                       dtype=texture_dtype, session=self.name)
+            _check_finite(self.name, self.depth_files[lo + i], self.texture_files[lo + i],
+                          depth[i], texture[i])
         return depth, texture
 
     def record(self) -> dict:
@@ -114,7 +123,28 @@ class CaptureSession:
             "labels": self.labels_path.name,
             "audio": self.audio,
             "fingerprint": self.fingerprint,
+            "frames_fingerprint": self.frames_fingerprint,
+            "labels_fingerprint": self.labels_fingerprint,
         }
+
+
+def _check_finite(name: str, depth_path: Path, texture_path: Path, depth: np.ndarray,
+                  texture: np.ndarray) -> None:
+    """Refuse texture that is not finite where the corpus stores it (NaN, inf, or FLOAT
+    above 65504, the largest float16) and infinite depth (NaN depth is a hole)."""
+    bad = ~np.isfinite(texture)
+    if bad.any():
+        k = int(bad.any(axis=-1).sum())
+        raise CaptureFormatError(
+            f"{texture_path}: {k} texture pixel(s) are NaN or infinite as stored "
+            f"({texture.dtype}; HALF/float16 holds at most 65504); expected finite linear RGB "
+            "- fix or drop this frame's texture and ingest again", session=name,
+            path=str(texture_path))
+    inf = np.isinf(depth)
+    if inf.any():
+        raise CaptureFormatError(
+            f"{depth_path}: {int(inf.sum())} depth pixel(s) are infinite; expected "
+            "millimetres, NaN where there is no surface", session=name, path=str(depth_path))
 
 
 def _err(session: str, msg: str, path=None) -> CaptureFormatError:
@@ -198,13 +228,70 @@ def _audio_info(path: Path, name: str) -> dict | None:
     return {"path": "audio.wav", "rate": rate, "duration": n / rate if rate else 0.0}
 
 
-def _fingerprint(path: Path, labels: Path, files) -> str:
-    h = hashlib.sha256()
-    for p in (path / "session.json", labels):
-        h.update(p.read_bytes())
+def combined_fingerprint(frames_fp: str, labels_fp: str) -> str:
+    """The session record's ``fingerprint``: frames and labels together."""
+    return hashlib.sha256(f"{frames_fp}:{labels_fp}".encode()).hexdigest()[:32]
+
+
+def _frames_fingerprint(meta: dict, files) -> str:
+    h = hashlib.sha256(f"fps={float(meta['fps'])!r};".encode())
     for p in files:
         h.update(f"{p.parent.name}/{p.name}:{p.stat().st_size};".encode())
     return h.hexdigest()[:32]
+
+
+def _labels_fingerprint(meta: dict, labels: Path) -> str:
+    h = hashlib.sha256(f"{labels.name};phone_set={meta.get('phone_set', 'arpabet')};".encode())
+    h.update(labels.read_bytes())
+    return h.hexdigest()[:32]
+
+
+def session_fingerprints(path) -> tuple[str, str] | None:
+    """``(frames_fingerprint, labels_fingerprint)`` of a session folder from file names,
+    sizes and the label bytes only -- no EXR header is read, so checking thousands of
+    ingested sessions is cheap.  None when the folder is not a readable session
+    (:func:`open_session` says why)."""
+    path = Path(path)
+    try:
+        meta = _read_meta(path, path.name)
+        files = []
+        for kind in ("depth", "texture"):
+            found = _frame_files(path / kind, path.name, kind)
+            files += [found[n] for n in sorted(found)]
+        labels = [path / f for f in LABEL_FILES if (path / f).is_file()]
+        if len(labels) != 1:
+            return None
+        return _frames_fingerprint(meta, files), _labels_fingerprint(meta, labels[0])
+    except (CaptureFormatError, OSError):
+        return None
+
+
+def read_session_labels(path, n_frames: int, fps: float) -> tuple[PhoneIntervals, dict]:
+    """Read and check a session's labels against frames already ingested.
+
+    Returns
+    -------
+    (PhoneIntervals, dict)
+        The intervals and ``{"labels", "phone_set", "labels_fingerprint"}`` for the
+        session record.
+
+    Raises
+    ------
+    CaptureFormatError, LabelError
+        As :func:`open_session`, naming the file.
+    """
+    path = Path(path)
+    name = path.name
+    meta = _read_meta(path, name)
+    present = [path / f for f in LABEL_FILES if (path / f).is_file()]
+    if len(present) != 1:
+        raise LabelError(f"{path}: expected exactly one of {list(LABEL_FILES)}, found "
+                         f"{[p.name for p in present]}", session=name, path=str(path))
+    phone_set = meta.get("phone_set", "arpabet")
+    intervals = read_labels(present[0], phone_set, session=name)
+    intervals.check_within(n_frames, fps, session=name)
+    return intervals, {"labels": present[0].name, "phone_set": phone_set,
+                       "labels_fingerprint": _labels_fingerprint(meta, present[0])}
 
 
 def open_session(path, *, depth_shape=None, texture_shape=None) -> CaptureSession:
@@ -261,6 +348,8 @@ def open_session(path, *, depth_shape=None, texture_shape=None) -> CaptureSessio
     fps = float(meta["fps"])
     intervals.check_within(n, fps, session=name)
 
+    frames_fp = _frames_fingerprint(meta, depth_files + texture_files)
+    labels_fp = _labels_fingerprint(meta, labels_path)
     return CaptureSession(
         name=name,
         path=path,
@@ -275,7 +364,9 @@ def open_session(path, *, depth_shape=None, texture_shape=None) -> CaptureSessio
         labels_path=labels_path,
         audio=_audio_info(path, name),
         meta=meta,
-        fingerprint=_fingerprint(path, labels_path, depth_files + texture_files),
+        fingerprint=combined_fingerprint(frames_fp, labels_fp),
+        frames_fingerprint=frames_fp,
+        labels_fingerprint=labels_fp,
     )
 
 

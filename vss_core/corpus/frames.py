@@ -5,9 +5,8 @@ from __future__ import annotations
 from collections import OrderedDict
 
 import numpy as np
-import zarr
 
-from .store import no_consolidated_warning
+from .integrity import open_verified
 
 __all__ = ["FrameFetcher"]
 
@@ -26,8 +25,7 @@ class FrameFetcher:
     """
 
     def __init__(self, corpus, cache: int = 3):
-        with no_consolidated_warning():
-            root = zarr.open_group(str(corpus), mode="r", use_consolidated=False)
+        root = open_verified(corpus)  # missing or damaged chunks raise, never read as zeros
         self.depth, self.texture = root["depth"], root["texture"]
         self.chunk = int(self.depth.chunks[0])
         self._cache: OrderedDict = OrderedDict()

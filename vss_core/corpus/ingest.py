@@ -19,7 +19,7 @@ import numpy as np
 
 from ..capture.session import discover_sessions, open_session
 from ..compute import run_tasks
-from ..errors import CorpusError, CorpusLockedError, IngestError, VSSError
+from ..errors import CorpusError, CorpusLockedError, IngestError, VSSError, storage_error
 from ..progress import Progress
 from .store import CorpusTransaction, is_corpus, read_corpus_attrs
 
@@ -39,20 +39,30 @@ class IngestReport:
     skipped : list of str
         Sessions already in the corpus (unchanged).
     changed : list of str
-        Sessions already in the corpus whose files differ from what was ingested
-        (left as ingested; a warning is logged).
+        Sessions already in the corpus whose frames differ from what was ingested
+        (left as ingested; a warning is logged; ``replace=`` re-ingests them).
+    relabelled : list of str
+        Sessions whose labels changed: their labels were replaced, frames kept.
+    replaced : list of str
+        Sessions re-ingested on request (``replace=``).
     failed : dict of str to Exception
         Sessions rejected, with the error.
     frames_added : int
     seconds : float
+    stopped : Exception or None
+        A file-system fault (no space, read-only ...) that stopped the ingest early;
+        the sessions before it landed.
     """
 
     added: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
     changed: list[str] = field(default_factory=list)
+    relabelled: list[str] = field(default_factory=list)
+    replaced: list[str] = field(default_factory=list)
     failed: dict[str, Exception] = field(default_factory=dict)
     frames_added: int = 0
     seconds: float = 0.0
+    stopped: Exception | None = None
 
     @property
     def fps(self) -> float:
@@ -141,12 +151,19 @@ def ingest_session(tx: CorpusTransaction, session, *,
 
 def ingest(captures, corpus, params=None, *,
            progress: Callable[[Progress], None] | None = None,
-           num_workers: int | None = None, raise_on_failure: bool = True) -> IngestReport:
+           num_workers: int | None = None, raise_on_failure: bool = True,
+           replace=()) -> IngestReport:
     """Append every session under ``captures`` that the corpus does not hold yet.
 
     Sessions are taken in name order, each in its own transaction: a bad session is
     reported and leaves the corpus untouched while the good ones land.  Re-running
-    on the same captures changes nothing.
+    on the same captures changes nothing.  A session already in the corpus is checked
+    by its fingerprints alone (file names and sizes, label bytes; no EXR header read):
+
+    * same frames, new labels (a corrected ``phones.TextGrid``): its labels are
+      replaced in the corpus (interval table and per-frame phones), frames kept;
+    * frames changed: left as ingested, reported in ``changed`` -- unless it is named
+      in ``replace``, then it is removed and ingested afresh in one transaction.
 
     Parameters
     ----------
@@ -160,6 +177,8 @@ def ingest(captures, corpus, params=None, *,
     num_workers : int, optional
     raise_on_failure : bool
         Raise :class:`IngestError` at the end if any session was rejected.
+    replace : iterable of str
+        Sessions to re-ingest from their files even though the corpus holds them.
 
     Returns
     -------
@@ -167,11 +186,14 @@ def ingest(captures, corpus, params=None, *,
     """
     import time
 
+    from ..capture.session import combined_fingerprint, read_session_labels, session_fingerprints
     from ..params import IngestParams
+    from .edit import compact, write_labels
 
     params = params or IngestParams()
-    corpus = Path(corpus)
-    if corpus.exists() and not is_corpus(corpus):
+    corpus = Path(corpus).absolute()
+    replace = set(replace)
+    if corpus.exists() and not is_corpus(corpus) and not (corpus / ".vss-journal").exists():
         entries = [p.name for p in corpus.iterdir() if not p.name.startswith(".vss-")]
         if entries:
             raise CorpusError(f"{corpus}: exists and is not a vss corpus (holds "
@@ -181,41 +203,68 @@ def ingest(captures, corpus, params=None, *,
     known = {}
     if is_corpus(corpus):
         known = {s["name"]: s for s in read_corpus_attrs(corpus)["sessions"]}
-    for folder in discover_sessions(captures):
+    folders = discover_sessions(captures)
+    missing = replace - {f.name for f in folders}
+    for name in sorted(missing):
+        report.failed[name] = CorpusError(f"--replace {name}: no session folder {name!r} "
+                                          f"in {captures}")
+    for folder in folders:
         name = folder.name
         try:
             shapes = {}
             if is_corpus(corpus):
                 a = read_corpus_attrs(corpus)
                 shapes = {"depth_shape": a["depth_shape"], "texture_shape": a["texture_shape"]}
-            if name in known:
-                session = open_session(folder, **shapes)
-                if session.fingerprint != known[name]["fingerprint"]:
-                    log.warning("session %r is in the corpus but its files changed since it "
-                                "was ingested; left as ingested", name)
-                    report.changed.append(name)
-                else:
+            old = known.get(name)
+            if old is not None and name not in replace:
+                fps = session_fingerprints(folder)
+                frames_same = fps is not None and fps[0] == old.get("frames_fingerprint")
+                labels_same = fps is not None and fps[1] == old.get("labels_fingerprint")
+                if "frames_fingerprint" not in old:  # a record from before the split
+                    frames_same = labels_same = fps is not None and \
+                        open_session(folder, **shapes).fingerprint == old["fingerprint"]
+                if frames_same and labels_same:
                     report.skipped.append(name)
+                elif frames_same:
+                    intervals, rec = read_session_labels(folder, old["n_frames"], old["fps"])
+                    rec["fingerprint"] = combined_fingerprint(fps[0], fps[1])
+                    with CorpusTransaction(corpus) as tx:
+                        write_labels(tx, name, intervals, rec)
+                    known[name] = next(s for s in tx.attrs["sessions"] if s["name"] == name)
+                    report.relabelled.append(name)
+                else:
+                    log.warning("session %r is in the corpus but its frames changed since it "
+                                "was ingested; left as ingested (re-ingest it with "
+                                "--replace %s)", name, name)
+                    report.changed.append(name)
                 continue
             session = open_session(folder, **shapes)
             create = {"fps": session.fps, "depth_shape": session.depth_shape,
                       "texture_shape": session.texture_shape, "params": params}
+            start = old["frame_start"] if old is not None else None
             try:
-                with CorpusTransaction(corpus, create=create) as tx:
-                    if any(s["name"] == name for s in tx.attrs.get("sessions", [])):
+                with CorpusTransaction(corpus, create=create, rewrite_from=start) as tx:
+                    here = {s["name"] for s in tx.attrs.get("sessions", [])}
+                    if old is None and name in here:
                         raise _AlreadyIngested  # another ingest landed it meanwhile
+                    if old is not None and name in here:
+                        compact(tx, [name])
                     ingest_session(tx, session, progress=progress, num_workers=num_workers)
             except _AlreadyIngested:
                 report.skipped.append(name)
                 continue
             known[name] = tx.attrs["sessions"][-1]
-            report.added.append(name)
+            (report.replaced if old is not None else report.added).append(name)
             report.frames_added += session.n_frames
         except CorpusLockedError:
             raise  # not this session's fault: the whole ingest waits or refuses
         except VSSError as err:
             log.info("rejected: %s", err)
             report.failed[name] = err
+        except OSError as err:  # the file system, not the session: stop here
+            report.failed[name] = storage_error(err, f"ingesting session {name!r}")
+            report.stopped = report.failed[name]
+            break
     report.seconds = time.perf_counter() - t0
     if report.failed and raise_on_failure:
         err = IngestError(report.failed)

@@ -370,7 +370,8 @@ class CorpusTransaction:
                 length, chunk = int(arr.shape[0]), int(arr.chunks[0])
                 lengths[name] = [length, chunk]
                 first[name] = start // chunk if name in _FRAME_ARRAYS else 0
-            saved = [p for p in _metadata_files(self.path)]
+            saved = [p for p in _metadata_files(self.path)  # versions are never rewritten
+                     if p.relative_to(self.path).parts[0] != "versions"]
             for name in lengths:
                 saved += _chunk_entries(self.path / name / "c", first[name])
             saved = [str(p.relative_to(self.path)) for p in saved]
@@ -404,6 +405,7 @@ class CorpusTransaction:
         if self._committed(record):
             # died after the commit point: the transaction stands; tidy up after it
             prune_manifests(self.path, int(_root_attrs(self.path)["generation"]))
+            self._after_commit()
             self._finish_journal()
             return
         self._rollback(record)
@@ -427,6 +429,10 @@ class CorpusTransaction:
         for name in record["lengths"]:
             for f in _chunk_entries(self.path / name / "c", first[name]):
                 f.unlink()
+        retired = j / "retired"
+        if retired.is_dir():  # versions taken out by a removal come back
+            for v in retired.iterdir():
+                os.replace(v, self.path / "versions" / v.name)
         for rel in record["saved"]:
             dst = self.path / rel
             dst.parent.mkdir(parents=True, exist_ok=True)
@@ -455,6 +461,53 @@ class CorpusTransaction:
         if "generation" in attrs:
             return int(attrs["generation"]) > int(record.get("generation", 0))
         return len(attrs.get("sessions", [])) > record.get("sessions_before", 0)
+
+    def retire_versions(self, from_frame: int) -> list[str]:
+        """Take out every published version built on frames from ``from_frame`` on (a
+        removal is about to move them): they go into the journal, come back on
+        rollback and are deleted at commit.
+
+        Raises
+        ------
+        CorpusLockedError
+            A version to retire is being read (it holds a lease).
+        """
+        from .versions import _ids
+
+        out = []
+        (self._journal / "retired").mkdir(exist_ok=True)
+        for v in _ids(self.path):
+            path = self.path / "versions" / v
+            try:
+                n = json.loads((path / "zarr.json").read_text())["attributes"]["n_frames"]
+            except (OSError, KeyError, json.JSONDecodeError):
+                n = None
+            if n is not None and n <= from_frame:
+                continue  # its frames stay where they are: it keeps serving
+            with open(path / "zarr.json", "rb") as fh:
+                try:
+                    fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except BlockingIOError:
+                    raise CorpusLockedError(
+                        f"{path}: version {v} is being read (a synthesis or evaluation holds "
+                        "it); run this again when that has finished") from None
+            os.replace(path, self._journal / "retired" / v)
+            out.append(v)
+        return out
+
+    def _after_commit(self):
+        """Point ``versions/CURRENT`` at a version that survived a removal (or at none)."""
+        from .versions import POINTER, _ids, _read_pointer, _write_pointer
+
+        if not (self._journal / "retired").is_dir():
+            return
+        ids = _ids(self.path)
+        cur = _read_pointer(self.path)
+        if cur is not None and cur not in ids:
+            if ids:
+                _write_pointer(self.path, ids[-1])
+            else:
+                (self.path / "versions" / POINTER).unlink(missing_ok=True)
 
     def _finish_journal(self):
         trash = self.path / (_JOURNAL + ".done")
@@ -551,3 +604,4 @@ class CorpusTransaction:
         write_frames_manifest(self.path, self.group, self._first, gen)
         write_root(self.path, self.attrs)  # the commit point
         prune_manifests(self.path, gen)
+        self._after_commit()

@@ -207,6 +207,8 @@ def evaluate(corpus, *, k: int = 12, methods=METHODS, version: str | None = None
     CorpusError
         Unbuilt corpus, or fewer than two sentences.
     """
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        raise ValueError(f"k is {k!r}; expected the number of sentences to evaluate, >= 1")
     corpus = Path(corpus)
     planner = Planner(corpus, version)  # one version, its graph loaded once
     version, snap, units, prob = planner.version, planner.attrs, planner.units, planner.prob

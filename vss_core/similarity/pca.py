@@ -200,8 +200,7 @@ def fit_hierarchical_pca(corpus, wparams: WaveletParams | None = None,
     CorpusError
         Fewer frames than components, or no variance at all.
     """
-    import zarr
-
+    from ..corpus.integrity import open_verified
     from ..corpus.store import read_corpus_attrs
 
     wparams, params = wparams or WaveletParams(), params or PCAParams()
@@ -210,8 +209,8 @@ def fit_hierarchical_pca(corpus, wparams: WaveletParams | None = None,
     if n < max(params.n_components, 2):
         raise CorpusError(f"{corpus}: {n} frames; the PCA needs at least as many frames as "
                           f"components ({params.n_components}) and at least 2")
-    depth_arr = zarr.open_array(f"{corpus}/depth", mode="r")
-    texture_arr = zarr.open_array(f"{corpus}/texture", mode="r")
+    frames = open_verified(corpus)  # a missing or damaged chunk is an error, not zeros
+    depth_arr, texture_arr = frames["depth"], frames["texture"]
     chunk = int(depth_arr.chunks[0])
     blocks = block_layout(attrs["depth_shape"], attrs["texture_shape"], wparams)
     spans = session_spans(attrs["sessions"], _SPAN)
@@ -413,11 +412,11 @@ def project_frames(corpus, basis: SimilarityBasis, sessions, wparams: WaveletPar
         Fraction of these frames' weighted variance about the basis's means that the
         basis leaves unexplained (compare ``basis.unexplained``).
     """
-    import zarr
+    from ..corpus.integrity import open_verified
 
     wparams = wparams or WaveletParams()
-    depth_arr = zarr.open_array(f"{corpus}/depth", mode="r")
-    texture_arr = zarr.open_array(f"{corpus}/texture", mode="r")
+    frames = open_verified(corpus)  # a missing or damaged chunk is an error, not zeros
+    depth_arr, texture_arr = frames["depth"], frames["texture"]
     f0 = int(sessions[0]["frame_start"])
     n = sum(int(s["n_frames"]) for s in sessions)
     spans = session_spans(sessions, _SPAN)

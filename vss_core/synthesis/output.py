@@ -85,15 +85,21 @@ def check_out_dir(out, corpus, overwrite: bool) -> Path:
         ``out`` inside the corpus (or the corpus inside ``out``), or an existing
         non-empty ``out`` without ``overwrite``, or ``out`` an existing file.
     """
+    from ..corpus.paths import holds_corpus, inside
+
     out, corpus = Path(out).resolve(), Path(corpus).resolve()
-    if _inside(out, corpus):
+    if _inside(out, corpus) or inside(out, corpus):  # also through another name (a mount)
         raise SynthesisInputError(f"--out {out} is inside the corpus {corpus}; expected a "
                                   "folder outside it (the corpus is never written by synthesis)")
-    if _inside(corpus, out):
+    if _inside(corpus, out) or inside(corpus, out):
         raise SynthesisInputError(f"--out {out} contains the corpus {corpus}; expected a "
                                   "folder that does not hold it")
     if out.exists() and not out.is_dir():
         raise SynthesisInputError(f"--out {out} is an existing file; expected a folder")
+    held = holds_corpus(out)
+    if held:
+        raise SynthesisInputError(f"--out {out}: {held}; expected a folder for synthesis "
+                                  "output (a corpus or its report is never overwritten)")
     if out.is_dir() and any(out.iterdir()) and not overwrite:
         raise SynthesisInputError(f"--out {out} exists and is not empty; pass --overwrite to "
                                   "replace it, or name a new folder")
@@ -207,6 +213,7 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
     CorpusError
         Unbuilt corpus or unknown version (from planning).
     """
+    from ..corpus.integrity import require_intact
     from ..corpus.versions import current_version
 
     render = render or RenderParams()
@@ -215,6 +222,7 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
     t0 = time.perf_counter()
     seconds = {}
     version = version or current_version(corpus)  # one version for everything below
+    require_intact(corpus, version)  # no black frames from missing chunks
     p = make_plan(corpus, target, method, seed=seed, exclude_sessions=exclude_sessions,
                   version=version)
     seconds["plan"] = time.perf_counter() - t0
