@@ -329,6 +329,14 @@ def info(
             a = version_attrs(corpus, name)
             typer.echo(f"  versions   {name}{' *' if name == cur else '  '} {a['mode']:11s} "
                        f"{a['n_frames']:7d} frames  {a['created']}")
+    from .corpus.integrity import check_present
+
+    rep = check_present(corpus, "all")
+    if not rep.ok:
+        for line in rep.problems[:20]:
+            typer.secho(f"damaged: {line}", fg=typer.colors.RED, err=True)
+        _fail(VSSError(f"{corpus}: {len(rep.problems)} chunk file(s) missing or of the wrong "
+                       f"size; 'vss verify --corpus {corpus}' lists them and says what to do"))
     if preview is not None:
         from .render.preview import contact_sheet
         contact_sheet(ds, preview)
