@@ -450,8 +450,14 @@ def part_damage(workdir: Path, res: dict):
             victim = chunks[-1]  # the largest chunk objects are texture chunks
         victim.unlink()
         try:
-            g = (zarr.open_group(str(path), mode="r") if kind == "ours"
-                 else IcechunkCorpus(path).reader())
+            if kind == "ours":
+                try:  # vss's own reader, where this vss has one
+                    from vss_core.corpus.integrity import open_verified
+                    g = open_verified(path)
+                except ImportError:
+                    g = zarr.open_group(str(path), mode="r")
+            else:
+                g = IcechunkCorpus(path).reader()
             tex = g["texture"][:]
             zero = int(np.sum(~tex.reshape(len(tex), -1).any(axis=1)))
             out[kind] = f"read succeeded; {zero} frame(s) all zero"

@@ -219,7 +219,30 @@ def _corrupt_other_fps(folder):
     return "bad", "fps 30 differs from the corpus's 25 fps"
 
 
+def _corrupt_nan_texture(folder):
+    tex = np.full((16, 14, 3), 0.5, dtype=np.float32)
+    tex[3, 4, 1] = np.nan
+    tex[7, 2, :] = np.inf
+    write_texture(folder / "texture" / "0008.exr", tex, half=True)
+    return "0008.exr", "2 texture pixel(s) are NaN or infinite"
+
+
+def _corrupt_texture_overflow(folder):
+    tex = np.full((16, 14, 3), 0.5, dtype=np.float32)
+    tex[0, :5, 0] = 70000.0  # FLOAT: finite, but above the largest float16 the corpus stores
+    write_texture(folder / "texture" / "0010.exr", tex, half=False)
+    return "0010.exr", "5 texture pixel(s) are NaN or infinite as stored (float16"
+
+
+def _corrupt_inf_depth(folder):
+    d = np.full((12, 10), 500.0, dtype=np.float32)
+    d[2, 2] = np.inf
+    write_depth(folder / "depth" / "0001.exr", d)
+    return "0001.exr", "1 depth pixel(s) are infinite"
+
+
 CORRUPTIONS = {f.__name__.removeprefix("_corrupt_"): f for f in [
+    _corrupt_nan_texture, _corrupt_texture_overflow, _corrupt_inf_depth,
     _corrupt_truncated, _corrupt_not_exr, _corrupt_missing_z, _corrupt_missing_rgb,
     _corrupt_wrong_size, _corrupt_gap, _corrupt_depth_without_texture, _corrupt_labels_too_long,
     _corrupt_labels_negative, _corrupt_labels_overlap, _corrupt_labels_unsorted,

@@ -71,6 +71,8 @@ def compact(tx: CorpusTransaction, names) -> int:
     for lo in range((first // chunk) * chunk, new_n, chunk):
         hi = min(lo + chunk, new_n)
         a, b = max(lo, first), hi
+        if a >= b:
+            continue
         idx = src[a:b]  # increasing, >= a: never a frame written already
         runs = np.flatnonzero(np.diff(idx) != 1) + 1
         parts_d, parts_t = [], []
@@ -93,7 +95,8 @@ def compact(tx: CorpusTransaction, names) -> int:
         records.append(s | {"frame_start": f0, "interval_start": i0})
         f0 += s["n_frames"]
         i0 += s.get("n_intervals", int(np.sum(iv["interval_session"][ikeep] == s["name"])))
-    tx.attrs = attrs | {"sessions": records, "n_frames": new_n, "n_intervals": int(ikeep.sum())}
+    tx.attrs = tx.attrs | {"sessions": records, "n_frames": new_n,
+                           "n_intervals": int(ikeep.sum())}
     return n - new_n
 
 

@@ -21,7 +21,7 @@ from ..capture.session import discover_sessions, open_session
 from ..compute import run_tasks
 from ..errors import CorpusError, CorpusLockedError, IngestError, VSSError, storage_error
 from ..progress import Progress
-from .store import CorpusTransaction, is_corpus, read_corpus_attrs
+from .store import CorpusTransaction, corpus_lock, is_corpus, read_corpus_attrs, recover
 
 __all__ = ["IngestReport", "ingest", "ingest_session"]
 
@@ -198,6 +198,9 @@ def ingest(captures, corpus, params=None, *,
         if entries:
             raise CorpusError(f"{corpus}: exists and is not a vss corpus (holds "
                               f"{entries[:5]}); expected a corpus or a new folder")
+    if (corpus / ".vss-journal").exists():  # a write died here: undo or finish it first
+        with corpus_lock(corpus):
+            recover(corpus)
     report = IngestReport()
     t0 = time.perf_counter()
     known = {}

@@ -41,6 +41,7 @@ from zarr.storage import LocalStore
 from ..errors import CorpusIntegrityError
 
 __all__ = ["MANIFEST_DIR", "STAGE_MANIFEST", "VerifyReport", "VerifiedStore", "check_present",
+           "verified_store",
            "frames_manifest", "open_verified", "prune_manifests", "require_intact",
            "stage_manifest", "verify", "write_frames_manifest", "write_stage_manifest"]
 
@@ -101,7 +102,8 @@ def _load(path: str) -> dict | None:
                                    "'vss verify' and re-ingest from the captures") from None
 
 
-def write_frames_manifest(corpus, group, first: dict, generation: int) -> None:
+def write_frames_manifest(corpus, group, first: dict, generation: int,
+                          moved_from: int | None = None) -> None:
     """Write the manifest of ``generation``: the previous one with every chunk a
     transaction may have rewritten (index ``>= first[array]``) listed afresh.
 
@@ -114,6 +116,9 @@ def write_frames_manifest(corpus, group, first: dict, generation: int) -> None:
         Per array, the first chunk index the transaction may have touched.
     generation : int
         The generation being committed.
+    moved_from : int, optional
+        First frame whose content moved (a removal): readers of an older generation
+        must not take those chunks for theirs.
     """
     from .store import _chunk_entries, no_consolidated_warning
 
@@ -134,8 +139,12 @@ def write_frames_manifest(corpus, group, first: dict, generation: int) -> None:
         for f in _chunk_entries(corpus / name / "c", lo):
             if not f.name.endswith(".partial"):
                 files[str(f.relative_to(corpus))] = _file_entry(f)
+    moves = list(prev.get("moves", []))
+    if moved_from is not None:
+        moves.append([generation, int(moved_from)])
     (corpus / MANIFEST_DIR).mkdir(exist_ok=True)
-    _atomic_json(_manifest_path(corpus, generation), {"arrays": arrays, "files": files})
+    _atomic_json(_manifest_path(corpus, generation),
+                 {"generation": generation, "arrays": arrays, "files": files, "moves": moves})
 
 
 def prune_manifests(corpus, committed: int) -> None:
@@ -229,12 +238,61 @@ class VerifiedStore(LocalStore):
     def __hash__(self):
         return hash((str(self.root), self.manifest_file))
 
+    def _journalled(self, key: str) -> str | None:
+        """While a transaction runs, the committed bytes of a chunk it may rewrite are
+        in its journal (a hard link): read those."""
+        if "/c/" not in f"/{key}":
+            return None
+        saved = Path(self.root) / ".vss-journal" / "files" / key
+        return str(saved) if saved.is_file() else None
+
     async def get(self, key, prototype=None, byte_range=None):
+        saved = self._journalled(key)
+        if saved is not None:
+            try:
+                return self._checked(key, await LocalStore(Path(saved).parent, read_only=True)
+                                     .get(Path(saved).name, prototype, byte_range), byte_range)
+            except CorpusIntegrityError:
+                pass  # the transaction finished meanwhile: the live file is the truth
         return self._checked(key, await super().get(key, prototype, byte_range), byte_range)
 
     def get_sync(self, key, *, prototype=None, byte_range=None):
+        saved = self._journalled(key)
+        if saved is not None:
+            try:
+                return self._checked(key, LocalStore(Path(saved).parent, read_only=True)
+                                     .get_sync(Path(saved).name, prototype=prototype,
+                                               byte_range=byte_range), byte_range)
+            except CorpusIntegrityError:
+                pass
         return self._checked(key, super().get_sync(key, prototype=prototype,
                                                    byte_range=byte_range), byte_range)
+
+    def _newer_agrees(self, key: str, manifest: dict, data: bytes | None) -> bool:
+        """Whether a generation committed after this store's manifest holds exactly
+        these bytes for ``key`` without having moved its frames (an append rewrote the
+        partial last chunk: the frames a reader of the older generation sees are the
+        same)."""
+        from .store import _root_attrs
+
+        attrs = _root_attrs(Path(self.root))
+        mine = manifest.get("generation")
+        if attrs is None or mine is None or int(attrs.get("generation", 0)) <= mine:
+            return False
+        newer = _load(str(_manifest_path(Path(self.root), int(attrs["generation"]))))
+        entry = None if newer is None else newer["files"].get(key)
+        if entry is None or data is None or len(data) != entry[0] or _crc(data) != entry[1]:
+            return False
+        array, _, rest = key.partition("/c/")
+        chunk = newer["arrays"].get(array, {}).get("chunk", 0)
+        hi = (int(rest.split("/")[0]) + 1) * chunk if chunk else float("inf")
+        moved = [f for g, f in newer.get("moves", []) if g > mine and f < hi]
+        if moved:
+            raise CorpusIntegrityError(
+                f"{Path(self.root) / key}: the corpus changed while it was being read "
+                f"(sessions were removed or replaced from frame {min(moved)} on, generation "
+                f"{mine} -> {attrs['generation']}); run the command again")
+        return True
 
     def _checked(self, key: str, buf, byte_range):
         """``buf`` if the manifest agrees with it; else a clear error."""
@@ -246,25 +304,38 @@ class VerifiedStore(LocalStore):
             return buf  # never written (all fill value), or no manifest
         where = f"{Path(self.root) / key}"
         what = _describe(Path(self.root), key, manifest, self.sessions)
+        if byte_range is None and buf is not None:
+            data = buf.to_bytes()
+            if len(data) == entry[0] and (not self.checksum or _crc(data) == entry[1]):
+                return buf
+            if self._newer_agrees(key, manifest, data):
+                return buf
         if buf is None:
             raise CorpusIntegrityError(
                 f"{where}: chunk file is missing ({what}); the corpus is damaged - run "
                 f"'vss verify --corpus {self._corpus_hint()}' to list every damaged chunk")
         if byte_range is not None:
             return buf
-        data = buf.to_bytes()
-        if len(data) != entry[0] or (self.checksum and _crc(data) != entry[1]):
-            got = f"{len(data)} bytes" if len(data) != entry[0] else "another checksum"
-            raise CorpusIntegrityError(
-                f"{where}: chunk file is damaged ({what}): {got}, expected {entry[0]} bytes "
-                f"with CRC-32C {entry[1]}; run 'vss verify --corpus {self._corpus_hint()}'")
-        return buf
+        got = f"{len(data)} bytes" if len(data) != entry[0] else "another checksum"
+        raise CorpusIntegrityError(
+            f"{where}: chunk file is damaged ({what}): {got}, expected {entry[0]} bytes "
+            f"with CRC-32C {entry[1]}; run 'vss verify --corpus {self._corpus_hint()}'")
 
     def _corpus_hint(self) -> str:
         root = Path(self.root)
         return str(root.parent.parent if root.parent.name == "versions"
                    else next((p for p in [root, *root.parents]
                               if (p / MANIFEST_DIR).is_dir()), root))
+
+
+def verified_store(corpus, attrs: dict | None = None) -> VerifiedStore | None:
+    """A :class:`VerifiedStore` on a corpus's committed generation (None: no manifest)."""
+    from .store import read_corpus_attrs
+
+    corpus = Path(corpus)
+    attrs = attrs if attrs is not None else read_corpus_attrs(corpus)
+    mfile = _manifest_path(corpus, int(attrs.get("generation", 0)))
+    return VerifiedStore(corpus, str(mfile), attrs["sessions"]) if mfile.is_file() else None
 
 
 def open_verified(corpus, *, stage=None, mode: str = "r"):

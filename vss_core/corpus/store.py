@@ -161,7 +161,8 @@ def open_corpus(path):
         ``depth (frame, y, x) float32``, ``texture (frame, ty, tx, channel)``,
         coordinates ``session``, ``time``, ``source_frame``, ``phone`` along
         ``frame``, and the interval table along ``interval``.  Only committed frames
-        are shown, even while a write is in progress.
+        are shown, even while a write is in progress; a chunk that is missing or
+        damaged raises :class:`~vss_core.errors.CorpusIntegrityError` when read.
 
     Raises
     ------
@@ -171,9 +172,11 @@ def open_corpus(path):
     """
     import xarray as xr
 
+    from .integrity import verified_store
+
     attrs = read_corpus_attrs(path)
-    with no_consolidated_warning():
-        ds = xr.open_zarr(str(path), consolidated=True)
+    with no_consolidated_warning():  # chunks read through the checksum manifest
+        ds = xr.open_zarr(verified_store(path, attrs) or str(path), consolidated=True)
     n, m = attrs["n_frames"], attrs["n_intervals"]
     if ds.sizes.get("frame", 0) < n or ds.sizes.get("interval", 0) < m:
         raise CorpusError(f"{path}: metadata shows fewer frames ({ds.sizes.get('frame', 0)}) "
@@ -342,6 +345,7 @@ class CorpusTransaction:
         self.created = False
         self.attrs: dict = {}
         self._first: dict = {}
+        self._n_before = 0
 
     # -- locking and journal ------------------------------------------------
     def _lock(self):
@@ -493,6 +497,9 @@ class CorpusTransaction:
                         "it); run this again when that has finished") from None
             os.replace(path, self._journal / "retired" / v)
             out.append(v)
+        if out:  # ids are never reused: the next build numbers after these
+            last = max([int(v[1:]) for v in out] + [int(self.attrs.get("last_version_id", 0))])
+            self.attrs = self.attrs | {"last_version_id": last}
         return out
 
     def _after_commit(self):
@@ -532,6 +539,7 @@ class CorpusTransaction:
                 self.created = True
             else:
                 raise CorpusError(f"{self.path}: not a vss corpus")
+            self._n_before = int(self.attrs.get("n_frames", 0))
             self._begin_journal()
             if self.created:
                 c = self._create
@@ -601,7 +609,10 @@ class CorpusTransaction:
 
         gen = int(self.attrs.get("generation", 0)) + 1
         self.attrs = self.attrs | {"vss_format": CORPUS_FORMAT, "generation": gen}
-        write_frames_manifest(self.path, self.group, self._first, gen)
+        before = self._n_before
+        moved = (self._rewrite_from if self._rewrite_from is not None
+                 and self._rewrite_from < before else None)
+        write_frames_manifest(self.path, self.group, self._first, gen, moved_from=moved)
         write_root(self.path, self.attrs)  # the commit point
         prune_manifests(self.path, gen)
         self._after_commit()

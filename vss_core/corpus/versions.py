@@ -296,7 +296,8 @@ def _write_pointer(corpus: Path, version: str) -> None:
 def next_id(corpus: Path) -> str:
     """The id the next published version gets (one more than any present)."""
     ids = _ids(corpus)
-    return f"v{(int(ids[-1][1:]) if ids else 0) + 1:04d}"
+    retired = int(read_corpus_attrs(corpus).get("last_version_id", 0))  # ``vss remove``
+    return f"v{max(int(ids[-1][1:]) if ids else 0, retired) + 1:04d}"
 
 
 def publish(corpus: Path, attrs: dict, version: str) -> str:
