@@ -152,3 +152,91 @@ def staged_inbox(root: Path, seed: int):
     for name in ("rig-s000", "rig-s001"):
         shutil.copytree(staged / name, inbox / name)
     return staged, inbox
+
+
+class LoopbackCluster:
+    """A real ``dask scheduler`` and ``dask worker`` processes on loopback, the workers
+    started in their own working directory (never the test's), as a cluster of other
+    machines would be.  Use as a context manager; ``address`` is the scheduler's.
+
+    Parameters
+    ----------
+    workdir : Path
+        Parent of the workers' working directories (created).
+    n_workers : int
+    wrap : list of str, optional
+        A command prefix for the worker processes (e.g. ``unshare -m ...`` to give a
+        worker its own view of the file system).
+    env : dict, optional
+        Extra environment of every process (e.g. ``PYTHONPATH`` for task modules).
+    """
+
+    def __init__(self, workdir: Path, n_workers: int = 2, *, wrap=None, env=None):
+        import os
+        import sys
+
+        self.workdir = Path(workdir)
+        self.n_workers = n_workers
+        self.wrap = list(wrap or [])
+        self.env = os.environ | (env or {})
+        self.bin = Path(sys.executable).parent
+        self.procs = []
+        self.address = None
+
+    def __enter__(self):
+        import socket
+        import subprocess
+
+        from vss_core.cluster import connect
+
+        with socket.socket() as sock:
+            sock.bind(("127.0.0.1", 0))
+            port = sock.getsockname()[1]
+        self.address = f"tcp://127.0.0.1:{port}"
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        self.procs.append(subprocess.Popen(
+            [str(self.bin / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port),
+             "--no-dashboard"], env=self.env, cwd=self.workdir,
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        for i in range(self.n_workers):
+            cwd = self.workdir / f"worker-{i}"
+            cwd.mkdir(parents=True, exist_ok=True)
+            self.procs.append(subprocess.Popen(
+                [*self.wrap, str(self.bin / "dask"), "worker", self.address, "--nthreads", "1",
+                 "--nworkers", "1", "--host", "127.0.0.1", "--no-dashboard",
+                 "--local-directory", str(cwd)], env=self.env, cwd=cwd,
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        try:
+            with connect(self.address, timeout=60, min_workers=self.n_workers):
+                pass
+        except BaseException:
+            self.__exit__(None, None, None)
+            raise
+        return self
+
+    def __exit__(self, *exc):
+        import subprocess
+
+        for p in self.procs[::-1]:
+            p.terminate()
+        for p in self.procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        self.procs = []
+        return False
+
+
+def can_unshare_mounts() -> bool:
+    """Whether this machine lets a process take a private mount namespace (root with
+    CAP_SYS_ADMIN): the fault tests mount a tiny tmpfs, a read-only bind or an alias."""
+    import shutil
+    import subprocess
+
+    if shutil.which("unshare") is None:
+        return False
+    res = subprocess.run(["unshare", "-m", "--propagation", "private", "sh", "-c",
+                          "mount -t tmpfs none /mnt"], capture_output=True)
+    return res.returncode == 0

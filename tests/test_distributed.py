@@ -4,11 +4,7 @@
 
 from __future__ import annotations
 
-import os
 import shutil
-import socket
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -27,39 +23,17 @@ PARAMS = BuildParams(wavelet=WaveletParams(texture_levels=None), pca=PCAParams(n
                      transitions=TransitionParams(block=32))
 
 
-def _free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
-def cluster():
-    """Address of a scheduler with two single-threaded worker processes."""
-    bin_ = Path(sys.executable).parent
-    port = _free_port()
-    address = f"tcp://127.0.0.1:{port}"
-    env = os.environ | {"PYTHONPATH": str(Path(__file__).parent)}  # tasks defined here
-    procs = [subprocess.Popen([str(bin_ / "dask"), "scheduler", "--host", "127.0.0.1",
-                               "--port", str(port), "--no-dashboard"], env=env,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
-    for _ in range(2):
-        procs.append(subprocess.Popen(
-            [str(bin_ / "dask"), "worker", address, "--nthreads", "1", "--nworkers", "1",
-             "--host", "127.0.0.1", "--no-dashboard"], env=env,
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-    try:
-        with connect(address, timeout=60, min_workers=2) as client:
+def cluster(tmp_path_factory):
+    """Address of a scheduler with two single-threaded worker processes, each started in
+    a working directory of its own (not the test's)."""
+    from conftest import LoopbackCluster
+
+    env = {"PYTHONPATH": str(Path(__file__).parent)}  # tasks defined here
+    with LoopbackCluster(tmp_path_factory.mktemp("cluster"), 2, env=env) as c:
+        with connect(c.address, timeout=60, min_workers=2) as client:
             assert len(client.scheduler_info()["workers"]) == 2
-        yield address
-    finally:
-        for p in procs[::-1]:
-            p.terminate()
-        for p in procs:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
+        yield c.address
 
 
 def _pid(_):
@@ -158,3 +132,59 @@ def test_unreachable_scheduler_is_a_clear_error(tmp_path):
     with pytest.raises(ClusterError, match="cannot reach the dask scheduler at 'tcp://127.0.0.1:9'"):
         with connect("tcp://127.0.0.1:9", timeout=2):
             pass
+
+
+def test_relative_corpus_paths_land_in_the_corpus_not_the_workers_directory(
+        tmp_path, cluster, monkeypatch):
+    """`vss ingest CAPS --corpus c3.zarr --scheduler ...` from some directory, with the
+    workers started elsewhere: every chunk goes into ./c3.zarr, none into a worker's
+    directory, and the corpus reads back equal to a local ingest."""
+    from typer.testing import CliRunner
+
+    from vss_core.cli import app
+    from vss_core.corpus.ingest import ingest
+    from vss_core.corpus.integrity import verify
+    from vss_core.corpus.store import open_corpus
+    from vss_core.rig.capture import write_capture_set
+    from vss_core.rig.params import RigParams
+
+    caps = tmp_path / "caps"
+    write_capture_set(caps, n_sessions=1, sentences_per_session=1, seed=4,
+                      params=RigParams(depth_shape=(40, 40), texture_shape=(64, 64)))
+    ingest(caps, tmp_path / "local.zarr", num_workers=2)
+    here = tmp_path / "here"
+    here.mkdir()
+    monkeypatch.chdir(here)
+    res = CliRunner().invoke(app, ["ingest", "../caps", "--corpus", "c3.zarr",
+                                   "--scheduler", cluster])
+    assert res.exit_code == 0, res.output
+    got, want = open_corpus(here / "c3.zarr"), open_corpus(tmp_path / "local.zarr")
+    np.testing.assert_array_equal(got.texture.values, want.texture.values)
+    np.testing.assert_array_equal(got.depth.values, want.depth.values)
+    assert verify(here / "c3.zarr").ok
+    res = CliRunner().invoke(app, ["build", "--corpus", "c3.zarr", "--components", "5",
+                                   "--scheduler", cluster])
+    assert res.exit_code == 0, res.output
+
+
+def test_a_worker_that_does_not_see_the_corpus_is_refused_before_any_task(tmp_path):
+    """One worker with its own view of the file system (a private tmpfs over the corpus's
+    folder): connect() names it, before anything is written."""
+    from conftest import LoopbackCluster, can_unshare_mounts
+
+    if not can_unshare_mounts():
+        pytest.skip("needs a private mount namespace (unshare -m as root)")
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    corpus = shared / "c.zarr"
+    wrap = ["unshare", "-m", "--propagation", "private", "sh", "-c",
+            f'mount -t tmpfs none "{shared}" && exec "$0" "$@"']
+    with LoopbackCluster(tmp_path / "blind", 1, wrap=wrap) as c:
+        with pytest.raises(ClusterError, match=rf"(?s)1 of 1 dask worker\(s\) do not see the "
+                           rf"corpus folder {shared}.*working directory .*worker-0"):
+            with connect(c.address, timeout=30, corpus=corpus):
+                pass
+    assert not corpus.exists()
+    with pytest.raises(ClusterError, match="is relative"):
+        from vss_core.cluster import check_workers_see
+        check_workers_see(None, Path("c.zarr"))
