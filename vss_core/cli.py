@@ -54,7 +54,8 @@ def _command(name: str | None = None):
             except VSSError as err:
                 _fail(err)
             except OSError as err:
-                _fail(storage_error(err, f"running 'vss {name or fn.__name__}'"))
+                _fail(storage_error(err, f"running 'vss {name or fn.__name__}'",
+                                    kwargs.get("corpus") or kwargs.get("out")))
         return app.command(name, help=_paragraphs(fn.__doc__))(run)
     return register
 

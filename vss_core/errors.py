@@ -148,14 +148,14 @@ _ADVICE = {
 }
 
 
-def storage_error(err: OSError, doing: str = "") -> StorageError:
+def storage_error(err: OSError, doing: str = "", path=None) -> StorageError:
     """A :class:`StorageError` for an ``OSError`` met while ``doing`` something: the
     file, what happened and what to do.  Whatever vss had committed is unchanged (an
     interrupted ingest is rolled back, an interrupted build resumed, by the next run)."""
     import errno as _errno
 
     name = _errno.errorcode.get(err.errno or 0, "")
-    where = err.filename or "(file not reported)"
+    where = err.filename or (f"{path} (a file below it)" if path else "(file not reported)")
     what = err.strerror or str(err)
     advice = _ADVICE.get(name, "fix the cause and run the command again")
     out = StorageError(f"{where}: {what}{f' while {doing}' if doing else ''} ({name or 'I/O'}); "

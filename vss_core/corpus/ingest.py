@@ -265,7 +265,7 @@ def ingest(captures, corpus, params=None, *,
             log.info("rejected: %s", err)
             report.failed[name] = err
         except OSError as err:  # the file system, not the session: stop here
-            report.failed[name] = storage_error(err, f"ingesting session {name!r}")
+            report.failed[name] = storage_error(err, f"ingesting session {name!r}", corpus)
             report.stopped = report.failed[name]
             break
     report.seconds = time.perf_counter() - t0

@@ -454,7 +454,10 @@ class CorpusTransaction:
         # the saved root is the state before; re-consolidate what is on disk now
         attrs = _root_attrs(self.path)
         if attrs is not None:
-            write_root(self.path, attrs)
+            try:
+                write_root(self.path, attrs)
+            except OSError:
+                pass  # the restored root is the state before, complete in itself
         shutil.rmtree(j)
 
     def _committed(self, record: dict) -> bool:
@@ -555,7 +558,16 @@ class CorpusTransaction:
     def __exit__(self, exc_type, exc, tb):
         try:
             if exc_type is None:
-                self._commit()
+                try:
+                    self._commit()
+                except BaseException:
+                    # a commit that failed before its commit point (a full disk while
+                    # writing the root) is undone like any other failure
+                    record = json.loads((self._journal / "journal.json").read_text())
+                    if not self._committed(record):
+                        self._rollback(record)
+                        raise
+                    self._after_commit()
                 self._finish_journal()
             else:
                 self._rollback()
