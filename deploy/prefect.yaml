@@ -26,6 +26,11 @@ deployments:
       scheduler: "{{ $VSS_SCHEDULER }}"
     work_pool:
       name: "{{ $VSS_POOL }}"
+    # one build at a time: a run that starts while another builds is cancelled (the
+    # running build publishes; the next scheduled check picks up what arrived since)
+    concurrency_limit:
+      limit: 1
+      collision_strategy: CANCEL_NEW
     schedules:
       - interval: 600  # seconds; deploy/serve applies VSS_CHECK_INTERVAL
         active: true

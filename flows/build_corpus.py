@@ -23,7 +23,7 @@ from vss_core.progress import ProgressReporter
 __all__ = ["build_corpus"]
 
 
-@task(retries=2, retry_delay_seconds=5)
+@task(retries=2, retry_delay_seconds=5, retry_condition_fn=retry_transient)
 def discover(captures: str) -> list[str]:
     """Session folders in the inbox (``vss_core.capture.session.discover_sessions``)."""
     from vss_core.capture.session import discover_sessions
@@ -134,6 +134,7 @@ def build_corpus(captures: str, corpus: str, full: bool = False, scheduler: str 
     from vss_core.params import BuildParams, IncrementalParams, PCAParams
 
     log = get_run_logger()
+    captures, corpus = str(Path(captures).absolute()), str(Path(corpus).absolute())
     params = BuildParams(pca=PCAParams(n_components=n_components, depth_weight=depth_weight,
                                        texture_weight=texture_weight),
                          incremental=IncrementalParams(drift_threshold=drift_threshold)).to_dict()
@@ -144,7 +145,7 @@ def build_corpus(captures: str, corpus: str, full: bool = False, scheduler: str 
         log.info("nothing new: the inbox %s is empty and there is no corpus yet", captures)
         return {"corpus": corpus, "version": None, "mode": "unchanged", "added": [],
                 "failed": {}}
-    with connect(scheduler) as client:
+    with connect(scheduler, corpus=corpus) as client:
         log.info("dask runs on the %s", describe(client))
         ingested = ingest_new(captures, corpus)
         for name, err in ingested["failed"].items():

@@ -64,11 +64,14 @@ def synthesize(corpus: str, out: str, phones: str | None = None, text: str | Non
     seed : int
     overwrite : bool
     """
+    from vss_core.corpus.versions import lease_version
+
     log = get_run_logger()
-    version, target, _ = prepare(corpus, version, phones, text, phone_set, audio)
-    log.info("reading corpus %s version %s; target %s (%d phones)", corpus, version,
-             target.source, len(target))
-    res = write_synthesis(corpus, target, out, audio, method, version, seed, overwrite)
+    with lease_version(corpus, version) as version:  # no cleanup removes it meanwhile
+        version, target, _ = prepare(corpus, version, phones, text, phone_set, audio)
+        log.info("reading corpus %s version %s; target %s (%d phones)", corpus, version,
+                 target.source, len(target))
+        res = write_synthesis(corpus, target, out, audio, method, version, seed, overwrite)
     for pos, want, used in res["substitutions"]:
         log.warning("target phone %s /%s/ not in the corpus: used /%s/", pos, want, used)
     key = "synthesis-" + "".join(c if c.isalnum() else "-" for c in Path(out).name).lower()

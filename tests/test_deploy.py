@@ -106,3 +106,28 @@ def test_killed_worker_leaves_the_version_serving_and_the_next_run_resumes(serve
     assert current_version(corpus) == "v0002"
     # the finished stage was kept, not redone
     assert version_attrs(corpus)["stages"]["similarity"] == "resumed"
+
+
+def test_overlapping_build_runs_are_cancelled_not_interleaved(served):
+    """The build deployment runs one at a time: a second run started while the first
+    builds is cancelled (collision strategy CANCEL_NEW); the first publishes."""
+    root, staged, inbox, env = served
+    corpus = root / "corpus.zarr"
+    before = current_version(corpus)
+    if before is None:
+        pytest.skip("needs the corpus of the previous tests")
+    res = _sh("prefect deployment inspect build-corpus/default", env)
+    assert "'limit': 1" in res.stdout and "CANCEL_NEW" in res.stdout, res.stdout
+    # other parameters: a real build (nothing new with the same ones would be "unchanged")
+    first = _sh("prefect deployment run build-corpus/default --param n_components=4", env)
+    assert first.returncode == 0, first.stdout + first.stderr
+    deadline = time.monotonic() + 120
+    while not (corpus / ".vss-build").exists():  # the first run is building
+        assert time.monotonic() < deadline, "the first run never started building"
+        time.sleep(0.05)
+    second = _sh("prefect deployment run build-corpus/default --watch --watch-timeout 300", env)
+    assert "Cancelled" in second.stdout, second.stdout + second.stderr
+    deadline = time.monotonic() + 600
+    while current_version(corpus) == before:
+        assert time.monotonic() < deadline, "the first run never published"
+        time.sleep(0.5)

@@ -86,11 +86,17 @@ def test_build_corpus_flow_first_build_nothing_new_then_incremental(harness, inb
     assert current_version(corpus) == "v0002"
 
 
-def test_build_corpus_flow_refuses_a_missing_inbox(harness, tmp_path):
+def test_build_corpus_flow_refuses_a_missing_inbox(harness, tmp_path, monkeypatch):
+    import vss_core.capture.session as session_mod
     from flows.build_corpus import build_corpus
 
+    calls = []
+    real = session_mod.discover_sessions
+    monkeypatch.setattr(session_mod, "discover_sessions",
+                        lambda p: calls.append(p) or real(p))
     with pytest.raises(CaptureFormatError, match="nowhere: captures folder does not exist"):
         build_corpus(str(tmp_path / "nowhere"), str(tmp_path / "c.zarr"))
+    assert len(calls) == 1  # a missing inbox is not retried: it will still be missing
     assert not (tmp_path / "c.zarr").exists()
     # an empty inbox and no corpus yet: nothing to do, said so, no failure
     (tmp_path / "empty").mkdir()
