@@ -268,6 +268,16 @@ def part_throughput(workdir: Path, res: dict, n_sessions: int, n_frames: int):
                      else IcechunkCorpus(path).reader())
             assert _read_all(group) == total
             t_read = time.perf_counter() - t0
+            t_verified = None
+            if kind == "ours":
+                try:  # vss's own reads: every chunk checked against the checksum manifest
+                    from vss_core.corpus.integrity import open_verified
+                except ImportError:
+                    pass
+                else:
+                    t0 = time.perf_counter()
+                    assert _read_all(open_verified(path)) == total
+                    t_verified = time.perf_counter() - t0
             t0 = time.perf_counter()
             if kind == "ours":
                 ds = xr.open_zarr(str(path))
@@ -278,6 +288,8 @@ def part_throughput(workdir: Path, res: dict, n_sessions: int, n_frames: int):
             t_xr = time.perf_counter() - t0
             row[kind] = {"ingest_fps": total / t_ingest, "read_fps": total / t_read,
                          "xarray_read_fps": total / t_xr, "bytes": size, "files": files}
+            if t_verified:
+                row[kind]["verified_read_fps"] = total / t_verified
             print(f"  run {run} {kind:9s} ingest {total / t_ingest:7.1f} frames/s  read "
                   f"{total / t_read:7.1f} frames/s  xarray read {total / t_xr:7.1f} frames/s  "
                   f"{size / 1e6:.1f} MB in {files} files", flush=True)
@@ -287,8 +299,8 @@ def part_throughput(workdir: Path, res: dict, n_sessions: int, n_frames: int):
     b = IcechunkCorpus(workdir / "tp-icechunk").reader()
     out["equal"] = bool(np.array_equal(a["texture"][:], b["texture"][:])
                         and np.array_equal(a["depth"][:], b["depth"][:], equal_nan=True))
-    best = {k: {m: float(np.median([r[k][m] for r in out["runs"]])) for m in out["runs"][0][k]}
-            for k in ("ours", "icechunk")}
+    best = {k: {m: float(np.median([r[k][m] for r in out["runs"] if m in r[k]]))
+                for m in out["runs"][0][k]} for k in ("ours", "icechunk")}
     out["median"] = best
     out["ratio_icechunk_over_ours"] = {m: best["icechunk"][m] / best["ours"][m]
                                        for m in ("ingest_fps", "read_fps", "xarray_read_fps")}
