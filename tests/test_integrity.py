@@ -171,12 +171,8 @@ def _kill_at(script: Path, caps: Path, corpus: Path, k: int) -> subprocess.Compl
                           capture_output=True, text=True, timeout=120)
 
 
-def test_readers_see_the_committed_state_at_every_kill_point_of_an_ingest(built, tmp_path):
-    """SIGKILL at every file rename of an ingest appending a session to a built corpus:
-    after each, vss's reader, plain xarray on the root and on the served version's
-    groups all open and show the old or the new corpus, never an error; the next
-    ingest ends equal to a clean one."""
-    caps, clean = built
+def _two_sessions_built(caps: Path, tmp_path: Path) -> tuple[Path, Path]:
+    """The kill script, and a corpus of the first two sessions of ``caps``, built."""
     script = tmp_path / "killer.py"
     script.write_text(_KILLER)
     base = tmp_path / "base"
@@ -186,6 +182,16 @@ def test_readers_see_the_committed_state_at_every_kill_point_of_an_ingest(built,
         shutil.copytree(caps / name, one / name)
     ingest(one, base, num_workers=1)
     build(base, PARAMS, num_workers=1)
+    return script, base
+
+
+def test_readers_see_the_committed_state_at_every_kill_point_of_an_ingest(built, tmp_path):
+    """SIGKILL at every file rename of an ingest appending a session to a built corpus:
+    after each, vss's reader, plain xarray on the root and on the served version's
+    groups all open and show the old or the new corpus, never an error; the next
+    ingest ends equal to a clean one."""
+    caps, clean = built
+    script, base = _two_sessions_built(caps, tmp_path)
     copy = tmp_path / "copy"
     shutil.copytree(base, copy)
     res = _kill_at(script, caps, copy, 10**9)  # no kill: count the renames
@@ -224,15 +230,7 @@ def test_a_build_after_a_killed_ingest_keeps_its_version_in_the_root_metadata(bu
     """A killed ingest, then a build, then the next ingest: the served version stays
     reachable through plain xarray (the build recovered the journal first)."""
     caps, _ = built
-    script = tmp_path / "killer.py"
-    script.write_text(_KILLER)
-    base = tmp_path / "base"
-    one = tmp_path / "caps1"
-    one.mkdir()
-    for name in sorted(os.listdir(caps))[:2]:
-        shutil.copytree(caps / name, one / name)
-    ingest(one, base, num_workers=1)
-    build(base, PARAMS, num_workers=1)
+    script, base = _two_sessions_built(caps, tmp_path)
     res = _kill_at(script, caps, base, 4)  # inside the third session's transaction
     assert res.returncode == -signal.SIGKILL
     assert (base / ".vss-journal").exists()
