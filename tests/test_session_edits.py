@@ -192,3 +192,28 @@ def test_workers_are_absolute_paths_on_every_entry(three, tmp_path, monkeypatch)
     monkeypatch.chdir(tmp_path)
     rep = ingest(os.path.relpath(root), os.path.relpath(corpus), PARAMS)
     assert rep.skipped == ["a", "b", "c"]
+
+
+def test_sessions_already_ingested_are_recognised_without_reading_an_exr_header(
+        three, monkeypatch):
+    """The scheduled inbox check re-runs ingest every 10 minutes: sessions already in the
+    corpus are compared by file names, sizes and label bytes only."""
+    import vss_core.capture.session as session_mod
+
+    root, corpus, _ = three
+    calls = []
+    real = session_mod.exr_size
+    monkeypatch.setattr(session_mod, "exr_size",
+                        lambda *a, **k: calls.append(a) or real(*a, **k))
+    rep = ingest(root, corpus, PARAMS)
+    assert rep.skipped == ["a", "b", "c"] and calls == []
+    make_session(root, "d", n_frames=5, seed=9)
+    rep = ingest(root, corpus, PARAMS)
+    assert rep.added == ["d"] and len(calls) == 10  # only the new session's 5 + 5 files
+
+
+def test_evaluate_out_inside_the_corpus_is_refused(three):
+    root, corpus, _ = three
+    res = runner.invoke(app, ["evaluate", "--corpus", str(corpus), "--out",
+                              str(corpus / "versions")])
+    assert res.exit_code == 1 and "is inside the corpus" in res.output

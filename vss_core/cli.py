@@ -415,11 +415,15 @@ def evaluate(
     Each of K captured sentences is synthesised from the rest of the corpus with its own
     phone timings and compared frame by frame with the capture (similarity-space error,
     mouth texture RMSE, depth RMSE, joins per second, mean join cost)."""
+    from .corpus.paths import inside
     from .corpus.versions import lease_version
     from .evaluation.evaluate import evaluate as run_evaluate
     from .evaluation.evaluate import markdown
 
     corpus = _abs(corpus)
+    if out is not None and inside(out, corpus):
+        _fail(VSSError(f"--out {out} is inside the corpus {corpus} (perhaps through another "
+                       "name for it); expected a folder outside it"))
     try:
         with lease_version(corpus, version) as version:
             res = run_evaluate(corpus, k=k, out=out, version=version, min_pause_s=min_pause,
