@@ -240,10 +240,26 @@ def _frames_fingerprint(meta: dict, files) -> str:
     return h.hexdigest()[:32]
 
 
-def _labels_fingerprint(meta: dict, labels: Path) -> str:
+def _labels_fingerprint(meta: dict, labels: Path, extra=()) -> str:
+    """Digest of what a session's labels are made from: the label file, or (labels made
+    by forced alignment) the transcript plus the audio's name and size (``extra``)."""
     h = hashlib.sha256(f"{labels.name};phone_set={meta.get('phone_set', 'arpabet')};".encode())
     h.update(labels.read_bytes())
+    for p in extra:
+        h.update(f"{p.name}:{p.stat().st_size};".encode())
     return h.hexdigest()[:32]
+
+
+def _label_sources(path: Path) -> tuple[Path, tuple] | None:
+    """The label file of a session, or ``transcript.txt`` and ``(audio.wav,)`` for a
+    session to be labelled by alignment; None if neither (or both label files)."""
+    present = [path / f for f in LABEL_FILES if (path / f).is_file()]
+    if len(present) == 1:
+        return present[0], ()
+    wav, transcript = path / "audio.wav", path / "transcript.txt"
+    if not present and wav.is_file() and transcript.is_file():
+        return transcript, (wav,)
+    return None
 
 
 def session_fingerprints(path) -> tuple[str, str] | None:
@@ -258,16 +274,27 @@ def session_fingerprints(path) -> tuple[str, str] | None:
         for kind in ("depth", "texture"):
             found = _frame_files(path / kind, path.name, kind)
             files += [found[n] for n in sorted(found)]
-        labels = [path / f for f in LABEL_FILES if (path / f).is_file()]
-        if len(labels) != 1:
+        sources = _label_sources(path)
+        if sources is None:
             return None
-        return _frames_fingerprint(meta, files), _labels_fingerprint(meta, labels[0])
+        return _frames_fingerprint(meta, files), _labels_fingerprint(meta, *sources)
     except (CaptureFormatError, OSError):
         return None
 
 
-def read_session_labels(path, n_frames: int, fps: float) -> tuple[PhoneIntervals, dict]:
+def read_session_labels(path, n_frames: int, fps: float, *,
+                        labeller=None) -> tuple[PhoneIntervals, dict]:
     """Read and check a session's labels against frames already ingested.
+
+    Parameters
+    ----------
+    path : path-like
+    n_frames : int
+    fps : float
+    labeller : callable, optional
+        For a session labelled by alignment (``audio.wav`` + ``transcript.txt``, no
+        label file): ``labeller(audio, transcript, duration=, session=)`` returning
+        ``(intervals, labels_source)``.
 
     Returns
     -------
@@ -283,15 +310,20 @@ def read_session_labels(path, n_frames: int, fps: float) -> tuple[PhoneIntervals
     path = Path(path)
     name = path.name
     meta = _read_meta(path, name)
-    present = [path / f for f in LABEL_FILES if (path / f).is_file()]
-    if len(present) != 1:
-        raise LabelError(f"{path}: expected exactly one of {list(LABEL_FILES)}, found "
-                         f"{[p.name for p in present]}", session=name, path=str(path))
+    sources = _label_sources(path)
+    if sources is None or (sources[1] and labeller is None):
+        raise LabelError(f"{path}: expected exactly one of {list(LABEL_FILES)} (or audio.wav "
+                         "and transcript.txt to align)", session=name, path=str(path))
     phone_set = meta.get("phone_set", "arpabet")
-    intervals = read_labels(present[0], phone_set, session=name)
+    labels, extra = sources
+    record = {}
+    if extra:
+        intervals, record = labeller(extra[0], labels, duration=n_frames / fps, session=name)
+    else:
+        intervals = read_labels(labels, phone_set, session=name)
     intervals.check_within(n_frames, fps, session=name)
-    return intervals, {"labels": present[0].name, "phone_set": phone_set,
-                       "labels_fingerprint": _labels_fingerprint(meta, present[0])}
+    return intervals, record | {"labels": labels.name, "phone_set": phone_set,
+                                "labels_fingerprint": _labels_fingerprint(meta, *sources)}
 
 
 def open_session(path, *, depth_shape=None, texture_shape=None) -> CaptureSession:
@@ -349,7 +381,7 @@ def open_session(path, *, depth_shape=None, texture_shape=None) -> CaptureSessio
     intervals.check_within(n, fps, session=name)
 
     frames_fp = _frames_fingerprint(meta, depth_files + texture_files)
-    labels_fp = _labels_fingerprint(meta, labels_path)
+    labels_fp = _labels_fingerprint(meta, *_label_sources(path))
     return CaptureSession(
         name=name,
         path=path,
