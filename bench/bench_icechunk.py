@@ -238,7 +238,7 @@ def _read_xarray(ds) -> int:
     return n
 
 
-def part_throughput(workdir: Path, res: dict, n_sessions: int, n_frames: int):
+def part_throughput(workdir: Path, res: dict, n_sessions: int, n_frames: int, runs: int = 5):
     import icechunk
     import xarray as xr
 
@@ -246,7 +246,7 @@ def part_throughput(workdir: Path, res: dict, n_sessions: int, n_frames: int):
     sources = rig_sources(n_sessions, n_frames, small=False)
     total = sum(s.n_frames for s in sources)
     out = {"frames": total, "sessions": n_sessions, "chunk": CHUNK, "threads": 2, "runs": []}
-    for run in range(3):
+    for run in range(runs):
         row = {}
         for kind in (("ours", "icechunk") if run % 2 == 0 else ("icechunk", "ours")):
             path = workdir / f"tp-{kind}"
@@ -302,6 +302,9 @@ def part_throughput(workdir: Path, res: dict, n_sessions: int, n_frames: int):
     best = {k: {m: float(np.median([r[k][m] for r in out["runs"] if m in r[k]]))
                 for m in out["runs"][0][k]} for k in ("ours", "icechunk")}
     out["median"] = best
+    out["range"] = {k: {m: [min(r[k][m] for r in out["runs"] if m in r[k]),
+                            max(r[k][m] for r in out["runs"] if m in r[k])]
+                        for m in out["runs"][0][k]} for k in ("ours", "icechunk")}
     out["ratio_icechunk_over_ours"] = {m: best["icechunk"][m] / best["ours"][m]
                                        for m in ("ingest_fps", "read_fps", "xarray_read_fps")}
     res["throughput"] = out
@@ -516,6 +519,7 @@ def main():
     ap.add_argument("--workdir", type=Path, default=Path("/tmp/vss-bench/icechunk"))
     ap.add_argument("--sessions", type=int, default=2)
     ap.add_argument("--frames", type=int, default=160, help="frames per session")
+    ap.add_argument("--runs", type=int, default=5, help="throughput runs (median reported)")
     ap.add_argument("--label", default="current", help="key of this run in the results "
                     "(e.g. 'before' for a run with PYTHONPATH pointing at an older vss)")
     ap.add_argument("--child", nargs=2, metavar=("KIND", "PATH"), help=argparse.SUPPRESS)
@@ -535,7 +539,7 @@ def main():
     res["versions"] = {"icechunk": icechunk.__version__, "zarr": zarr.__version__}
     parts = args.parts.split(",")
     if "throughput" in parts:
-        part_throughput(args.workdir, res, args.sessions, args.frames)
+        part_throughput(args.workdir, res, args.sessions, args.frames, args.runs)
     if "kill" in parts:
         part_kill(args.workdir, res, min(args.frames, 40))
     if "damage" in parts:
