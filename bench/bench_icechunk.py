@@ -449,36 +449,51 @@ def part_kill(workdir: Path, res: dict, n_frames: int):
 
 # -- damage -------------------------------------------------------------------------
 
+def _damage(kind: str, victim: Path, how: str) -> None:
+    if how == "deleted":
+        victim.unlink()
+    elif how == "truncated":
+        victim.write_bytes(victim.read_bytes()[:-50])
+    else:  # one byte flipped, same size
+        data = bytearray(victim.read_bytes())
+        data[len(data) // 2] ^= 0xFF
+        victim.write_bytes(bytes(data))
+
+
 def part_damage(workdir: Path, res: dict):
+    """One texture chunk file deleted, truncated or with one byte flipped: what a read of
+    the whole texture array returns, with each store's own reader."""
     sources = rig_sources(1, 40, small=True)
     out = {}
-    for kind in ("ours", "icechunk"):
-        path = workdir / f"damage-{kind}"
-        shutil.rmtree(path, ignore_errors=True)
-        if kind == "ours":
-            ours_add_session(path, sources[0])
-            victim = sorted((path / "texture" / "c").iterdir())[1]
-            victim = next(p for p in victim.rglob("*") if p.is_file())
-        else:
-            IcechunkCorpus(path).add_session(sources[0])
-            chunks = sorted((path / "chunks").iterdir(), key=lambda p: p.stat().st_size)
-            victim = chunks[-1]  # the largest chunk objects are texture chunks
-        victim.unlink()
-        try:
+    for how in ("deleted", "truncated", "flipped"):
+        for kind in ("ours", "icechunk"):
+            path = workdir / f"damage-{kind}"
+            shutil.rmtree(path, ignore_errors=True)
             if kind == "ours":
-                try:  # vss's own reader, where this vss has one
-                    from vss_core.corpus.integrity import open_verified
-                    g = open_verified(path)
-                except ImportError:
-                    g = zarr.open_group(str(path), mode="r")
+                ours_add_session(path, sources[0])
+                victim = sorted((path / "texture" / "c").iterdir())[1]
+                victim = next(p for p in victim.rglob("*") if p.is_file())
             else:
-                g = IcechunkCorpus(path).reader()
-            tex = g["texture"][:]
-            zero = int(np.sum(~tex.reshape(len(tex), -1).any(axis=1)))
-            out[kind] = f"read succeeded; {zero} frame(s) all zero"
-        except Exception as err:
-            out[kind] = f"read failed: {type(err).__name__}: {str(err)[:200]}"
-        print(f"  {kind:9s} one texture chunk file deleted -> {out[kind]}", flush=True)
+                IcechunkCorpus(path).add_session(sources[0])
+                chunks = sorted((path / "chunks").iterdir(), key=lambda p: p.stat().st_size)
+                victim = chunks[-1]  # the largest chunk objects are texture chunks
+            _damage(kind, victim, how)
+            try:
+                if kind == "ours":
+                    try:  # vss's own reader, where this vss has one
+                        from vss_core.corpus.integrity import open_verified
+                        g = open_verified(path)
+                    except ImportError:
+                        g = zarr.open_group(str(path), mode="r")
+                else:
+                    g = IcechunkCorpus(path).reader()
+                tex = g["texture"][:]
+                wrong = int((tex != sources[0].texture).reshape(len(tex), -1).any(axis=1).sum())
+                got = f"read succeeded; {wrong} frame(s) differ from what was written"
+            except Exception as err:
+                got = f"read failed: {type(err).__name__}: {' '.join(str(err).split())[:200]}"
+            out[f"{how}/{kind}"] = got
+            print(f"  {kind:9s} one texture chunk {how} -> {got}", flush=True)
     res["damage"] = out
 
 

@@ -16,10 +16,13 @@ Root attributes: ``vss_format``, ``fps``, ``depth_shape``, ``texture_shape``,
 session: name, frame_start, n_frames, fingerprint, source, ...).
 
 Writes go through :class:`CorpusTransaction`: an exclusive lock plus an on-disk
-journal of every file the write can touch.  A transaction that fails, or a process
-that dies inside one, is rolled back byte for byte (by the failing process, or by the
-next writer that takes the lock).  The committed state is the root attributes; the
-metadata is re-consolidated after every commit.
+journal (hard links) of every file the write can replace.  A transaction that fails,
+or a process that dies inside one, is rolled back byte for byte (by the failing
+process, or by the next writer: every writer calls :func:`recover` first).  The
+committed state is the root ``zarr.json``: attributes and consolidated metadata, both
+replaced by one atomic rename (:func:`write_root`), so a reader never sees one without
+the other.  Each commit bumps ``generation`` and writes the checksum manifest of that
+generation just before (:mod:`vss_core.corpus.integrity`).
 """
 
 from __future__ import annotations

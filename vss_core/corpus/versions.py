@@ -13,8 +13,11 @@ A build fills ``.vss-build/next``, renames it to ``versions/<id>`` (ids ``v0001`
 ``v0002``, ... increase) and then replaces ``versions/CURRENT`` (written to a temporary
 file and ``os.replace``-d), so a reader sees the previous version or the new one, never
 a mix.  Readers resolve the pointer once (:func:`current_version`) and then read only
-that version's folder.  After publishing, all but the newest :data:`KEEP` versions
-are removed (the current one never).
+that version's folder; a pointer that is missing, unreadable or names no present
+version reads as the newest version, and the next build rewrites it.  After
+publishing, all but the newest :data:`KEEP` versions are removed -- never the current
+one, and never one a reader holds with :func:`lease_version` (a shared ``flock`` on
+its ``zarr.json``).
 
 A version's attributes record the corpus state it was built from -- ``n_frames``,
 ``n_intervals``, ``sessions``, ``fps``, ``depth_shape``, ``texture_shape`` (the same
