@@ -240,7 +240,7 @@ def test_a_build_after_a_killed_ingest_keeps_its_version_in_the_root_metadata(bu
     v = vs.current_version(base)
     assert v == rep.version
     sim = xr.open_zarr(base, group=f"versions/{v}/similarity")
-    assert sim.projections.shape[0] == read_corpus_attrs(base)["n_frames"]
+    assert sim.projections.values.shape[0] == vs.version_attrs(base, v)["n_frames"]
     meta = json.loads((base / "zarr.json").read_text())["consolidated_metadata"]["metadata"]
     assert f"versions/{v}/similarity/projections" in meta
 

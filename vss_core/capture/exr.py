@@ -134,7 +134,8 @@ def read_texture(path, shape=None, dtype=np.float16, *, session: str = "") -> np
     exr = _open(path, session)
     r, g, b = _channels(path, exr, ("R", "G", "B"), shape, session)
     out = np.empty(r.shape + (3,), dtype=dtype)
-    out[..., 0], out[..., 1], out[..., 2] = r, g, b
+    with np.errstate(over="ignore"):  # FLOAT above 65504 becomes inf in float16: the
+        out[..., 0], out[..., 1], out[..., 2] = r, g, b  # session reader refuses it
     return out
 
 
