@@ -109,8 +109,11 @@ def test_killed_worker_leaves_the_version_serving_and_the_next_run_resumes(serve
 
 
 def test_overlapping_build_runs_are_cancelled_not_interleaved(served):
-    """The build deployment runs one at a time: a second run started while the first
-    builds is cancelled (collision strategy CANCEL_NEW); the first publishes."""
+    """The build deployment runs one at a time: a second run started while the first is
+    running is cancelled (collision strategy CANCEL_NEW); the first publishes.  The first
+    is kept running by holding the corpus lock (its build task retries a held lock)."""
+    import re
+
     root, staged, inbox, env = served
     corpus = root / "corpus.zarr"
     before = current_version(corpus)
@@ -118,16 +121,20 @@ def test_overlapping_build_runs_are_cancelled_not_interleaved(served):
         pytest.skip("needs the corpus of the previous tests")
     res = _sh("prefect deployment inspect build-corpus/default", env)
     assert "'limit': 1" in res.stdout and "CANCEL_NEW" in res.stdout, res.stdout
-    # other parameters: a real build (nothing new with the same ones would be "unchanged")
-    first = _sh("prefect deployment run build-corpus/default --param n_components=4", env)
-    assert first.returncode == 0, first.stdout + first.stderr
-    deadline = time.monotonic() + 120
-    while not (corpus / ".vss-build").exists():  # the first run is building
-        assert time.monotonic() < deadline, "the first run never started building"
-        time.sleep(0.05)
-    second = _sh("prefect deployment run build-corpus/default --watch --watch-timeout 300", env)
-    assert "Cancelled" in second.stdout, second.stdout + second.stderr
+    with corpus_lock(corpus):
+        # other parameters: a real build (nothing new with the same ones is "unchanged")
+        first = _sh("prefect deployment run build-corpus/default --param n_components=4", env)
+        assert first.returncode == 0, first.stdout + first.stderr
+        run_id = re.search(r"UUID: ([0-9a-f-]{36})", first.stdout).group(1)
+        deadline = time.monotonic() + 180
+        while "RUNNING" not in _sh(f"prefect flow-run inspect {run_id}", env).stdout:
+            assert time.monotonic() < deadline, "the first run never started"
+            time.sleep(1)
+        second = _sh("prefect deployment run build-corpus/default --watch "
+                     "--watch-timeout 300", env)
+        assert "Cancelled" in second.stdout, second.stdout + second.stderr
+        assert current_version(corpus) == before  # nothing interleaved
     deadline = time.monotonic() + 600
-    while current_version(corpus) == before:
+    while current_version(corpus) == before:  # the lock is free: the first run publishes
         assert time.monotonic() < deadline, "the first run never published"
         time.sleep(0.5)
