@@ -86,10 +86,13 @@ def synthesize(corpus: str, out: str, phones: str | None = None, text: str | Non
     """
     import tempfile
 
+    from vss_core.corpus.versions import lease_version
     from vss_core.viewer.registry import default_registry, viewer_url
 
     log = get_run_logger()
-    with tempfile.TemporaryDirectory(prefix="vss-tts-") as tts_dir:
+    # the lease: no cleanup removes the version meanwhile
+    with lease_version(corpus, version) as version, \
+            tempfile.TemporaryDirectory(prefix="vss-tts-") as tts_dir:
         version, target, info, prov = prepare(corpus, version, phones, text, phone_set, audio,
                                               transcript, tts, dictionary, tts_dir)
         log.info("reading corpus %s version %s; target %s (%d phones), labels %s", corpus,

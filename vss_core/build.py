@@ -147,9 +147,20 @@ def _digest(obj) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:32]
 
 
+def _frames_key(s: dict) -> str:
+    # records from before the frames/labels split have only the combined fingerprint
+    return s.get("frames_fingerprint", s["fingerprint"])
+
+
+def _labels_key(s: dict) -> tuple:
+    return (s["name"], s.get("labels_fingerprint", s["fingerprint"]), s.get("interval_start"),
+            s.get("n_intervals"))
+
+
 def corpus_fingerprint(attrs: dict) -> str:
-    """Fingerprint of a corpus's frames: sessions, sizes and layout."""
-    return _digest({"sessions": [(s["name"], s["fingerprint"], s["n_frames"], s["frame_start"])
+    """Fingerprint of a corpus's frames: sessions, sizes and layout (not the labels: a
+    labels-only change keeps the pose, the metric and the transitions)."""
+    return _digest({"sessions": [(s["name"], _frames_key(s), s["n_frames"], s["frame_start"])
                                  for s in attrs["sessions"]],
                     "depth": attrs["depth_shape"], "texture": attrs["texture_shape"],
                     "ingest": attrs["ingest_params"]})
@@ -176,13 +187,14 @@ def stage_fingerprints(attrs: dict, params: BuildParams, metric: str | None = No
     pose = _digest({"corpus": corpus_fingerprint(attrs), "pose": p["pose"], "metric": metric})
     sim = _digest({"pose": pose, "wavelet": p["wavelet"], "pca": p["pca"], "metric": metric})
     tr = _digest({"similarity": sim, "transitions": p["transitions"]})
-    graph = _digest({"transitions": tr, "graph": p["graph"]})
+    graph = _digest({"transitions": tr, "graph": p["graph"],
+                     "labels": [_labels_key(s) for s in attrs["sessions"]]})
     return {"pose": pose, "similarity": sim, "transitions": tr, "graph": graph,
             "selection": _digest({"graph": graph, "selection": p["selection"]})}
 
 
 def _session_key(s: dict) -> tuple:
-    return (s["name"], s["fingerprint"], s["frame_start"], s["n_frames"])
+    return (s["name"], _frames_key(s), s["frame_start"], s["n_frames"])
 
 
 def _open(path: Path):
@@ -670,15 +682,20 @@ def build(corpus, params: BuildParams | None = None, *, force: bool = False,
         Another ingest or build holds the corpus.
     """
     t_start = time.perf_counter()
+    from .corpus.integrity import require_intact
+
     params = params or BuildParams()
-    corpus = Path(corpus)
+    corpus = Path(corpus).absolute()  # dask workers may run in another directory
     read_corpus_attrs(corpus)  # clear errors for a missing path or a non-corpus
     report = BuildReport(corpus=str(corpus))
     kw = {"progress": progress, "num_workers": num_workers}
     with corpus_lock(corpus):
+        vs.recover(corpus)  # a killed ingest or build: finish or undo it first
         attrs = read_corpus_attrs(corpus)  # under the lock: no ingest commits meanwhile
-        vs.recover(corpus)
         cur = vs.current_version(corpus)
+        # refuse missing or truncated chunks (of the frames; of the current version
+        # unless everything is recomputed)
+        require_intact(corpus, None if force else cur)
         cur_frames = vs.version_attrs(corpus, cur)["n_frames"] if cur else 0
         report.frames_added = attrs["n_frames"] - cur_frames
         t_plan = time.perf_counter()

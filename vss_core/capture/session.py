@@ -33,8 +33,9 @@ from .exr import exr_size, read_depth, read_texture
 from .labels import PhoneIntervals, read_labels
 from .phones import PHONE_SETS
 
-__all__ = ["CaptureSession", "open_session", "discover_sessions", "LABEL_FILES",
-           "DEFAULT_PIXEL_MM", "parse_pixel_mm", "TRANSCRIPT_FILE"]
+__all__ = ["CaptureSession", "open_session", "discover_sessions", "session_fingerprints",
+           "read_session_labels", "combined_fingerprint", "LABEL_FILES", "DEFAULT_PIXEL_MM",
+           "parse_pixel_mm", "TRANSCRIPT_FILE"]
 
 LABEL_FILES = ("phones.TextGrid", "phones.lab")
 TRANSCRIPT_FILE = "transcript.txt"
@@ -79,8 +80,13 @@ class CaptureSession:
     meta : dict
         The whole ``session.json``.
     fingerprint : str
-        Digest of the metadata, labels (or transcript and audio) and frame file names
-        and sizes.
+        Digest of the two below (changes when either does).
+    frames_fingerprint : str
+        Digest of ``fps``, ``pixel_mm`` and the frame file names and sizes (what the
+        frames are).
+    labels_fingerprint : str
+        Digest of ``phone_set`` and the label file's bytes, or of the transcript and the
+        audio's name and size (what the labels are made from).
     labels_source : dict
         ``{"labels_source": "file"}``, or ``{"labels_source": "aligned", "aligner": ...}``.
     """
@@ -101,6 +107,8 @@ class CaptureSession:
     pixel_mm_default: bool = True
     meta: dict = field(repr=False, default_factory=dict)
     fingerprint: str = ""
+    frames_fingerprint: str = ""
+    labels_fingerprint: str = ""
     labels_source: dict = field(default_factory=lambda: {"labels_source": "file"})
 
     @property
@@ -127,6 +135,8 @@ class CaptureSession:
             depth[i] = read_depth(self.depth_files[lo + i], self.depth_shape, session=self.name)
             texture[i] = read_texture(self.texture_files[lo + i], self.texture_shape,
                                       dtype=texture_dtype, session=self.name)
+            _check_finite(self.name, self.depth_files[lo + i], self.texture_files[lo + i],
+                          depth[i], texture[i])
         return depth, texture
 
     def record(self) -> dict:
@@ -143,7 +153,28 @@ class CaptureSession:
             "pixel_mm": list(self.pixel_mm),
             "pixel_mm_default": self.pixel_mm_default,
             "fingerprint": self.fingerprint,
+            "frames_fingerprint": self.frames_fingerprint,
+            "labels_fingerprint": self.labels_fingerprint,
         } | self.labels_source
+
+
+def _check_finite(name: str, depth_path: Path, texture_path: Path, depth: np.ndarray,
+                  texture: np.ndarray) -> None:
+    """Refuse texture that is not finite where the corpus stores it (NaN, inf, or FLOAT
+    above 65504, the largest float16) and infinite depth (NaN depth is a hole)."""
+    bad = ~np.isfinite(texture)
+    if bad.any():
+        k = int(bad.any(axis=-1).sum())
+        raise CaptureFormatError(
+            f"{texture_path}: {k} texture pixel(s) are NaN or infinite as stored "
+            f"({texture.dtype}; HALF/float16 holds at most 65504); expected finite linear RGB "
+            "- fix or drop this frame's texture and ingest again", session=name,
+            path=str(texture_path))
+    inf = np.isinf(depth)
+    if inf.any():
+        raise CaptureFormatError(
+            f"{depth_path}: {int(inf.sum())} depth pixel(s) are infinite; expected "
+            "millimetres, NaN where there is no surface", session=name, path=str(depth_path))
 
 
 def _err(session: str, msg: str, path=None) -> CaptureFormatError:
@@ -247,13 +278,104 @@ def _audio_info(path: Path, name: str) -> dict | None:
     return {"path": "audio.wav", "rate": rate, "duration": n / rate if rate else 0.0}
 
 
-def _fingerprint(path: Path, labels: Path, files, extra=()) -> str:
-    h = hashlib.sha256()
-    for p in (path / "session.json", labels, *extra):
-        h.update(p.read_bytes())
+def combined_fingerprint(frames_fp: str, labels_fp: str) -> str:
+    """The session record's ``fingerprint``: frames and labels together."""
+    return hashlib.sha256(f"{frames_fp}:{labels_fp}".encode()).hexdigest()[:32]
+
+
+def _frames_fingerprint(meta: dict, files) -> str:
+    # the pixel size is part of what the frames are: it sets the head poses fitted to them
+    pixel = meta.get("pixel_mm", "default")
+    h = hashlib.sha256(f"fps={float(meta['fps'])!r};pixel_mm={pixel!r};".encode())
     for p in files:
         h.update(f"{p.parent.name}/{p.name}:{p.stat().st_size};".encode())
     return h.hexdigest()[:32]
+
+
+def _labels_fingerprint(meta: dict, labels: Path, extra=()) -> str:
+    """Digest of what a session's labels are made from: the label file, or (labels made
+    by forced alignment) the transcript plus the audio's name and size (``extra``)."""
+    h = hashlib.sha256(f"{labels.name};phone_set={meta.get('phone_set', 'arpabet')};".encode())
+    h.update(labels.read_bytes())
+    for p in extra:
+        h.update(f"{p.name}:{p.stat().st_size};".encode())
+    return h.hexdigest()[:32]
+
+
+def _label_sources(path: Path) -> tuple[Path, tuple] | None:
+    """The label file of a session, or ``transcript.txt`` and ``(audio.wav,)`` for a
+    session to be labelled by alignment; None if neither (or both label files)."""
+    present = [path / f for f in LABEL_FILES if (path / f).is_file()]
+    if len(present) == 1:
+        return present[0], ()
+    wav, transcript = path / "audio.wav", path / "transcript.txt"
+    if not present and wav.is_file() and transcript.is_file():
+        return transcript, (wav,)
+    return None
+
+
+def session_fingerprints(path) -> tuple[str, str] | None:
+    """``(frames_fingerprint, labels_fingerprint)`` of a session folder from file names,
+    sizes and the label bytes only -- no EXR header is read, so checking thousands of
+    ingested sessions is cheap.  None when the folder is not a readable session
+    (:func:`open_session` says why)."""
+    path = Path(path)
+    try:
+        meta = _read_meta(path, path.name)
+        files = []
+        for kind in ("depth", "texture"):
+            found = _frame_files(path / kind, path.name, kind)
+            files += [found[n] for n in sorted(found)]
+        sources = _label_sources(path)
+        if sources is None:
+            return None
+        return _frames_fingerprint(meta, files), _labels_fingerprint(meta, *sources)
+    except (CaptureFormatError, OSError):
+        return None
+
+
+def read_session_labels(path, n_frames: int, fps: float, *,
+                        labeller=None) -> tuple[PhoneIntervals, dict]:
+    """Read and check a session's labels against frames already ingested.
+
+    Parameters
+    ----------
+    path : path-like
+    n_frames : int
+    fps : float
+    labeller : callable, optional
+        For a session labelled by alignment (``audio.wav`` + ``transcript.txt``, no
+        label file): ``labeller(audio, transcript, duration=, session=)`` returning
+        ``(intervals, labels_source)``.
+
+    Returns
+    -------
+    (PhoneIntervals, dict)
+        The intervals and ``{"labels", "phone_set", "labels_fingerprint"}`` for the
+        session record.
+
+    Raises
+    ------
+    CaptureFormatError, LabelError
+        As :func:`open_session`, naming the file.
+    """
+    path = Path(path)
+    name = path.name
+    meta = _read_meta(path, name)
+    sources = _label_sources(path)
+    if sources is None or (sources[1] and labeller is None):
+        raise LabelError(f"{path}: expected exactly one of {list(LABEL_FILES)} (or audio.wav "
+                         "and transcript.txt to align)", session=name, path=str(path))
+    phone_set = meta.get("phone_set", "arpabet")
+    labels, extra = sources
+    record = {}
+    if extra:
+        intervals, record = labeller(extra[0], labels, duration=n_frames / fps, session=name)
+    else:
+        intervals = read_labels(labels, phone_set, session=name)
+    intervals.check_within(n_frames, fps, session=name)
+    return intervals, record | {"labels": labels.name, "phone_set": phone_set,
+                                "labels_fingerprint": _labels_fingerprint(meta, *sources)}
 
 
 def open_session(path, *, depth_shape=None, texture_shape=None,
@@ -328,6 +450,8 @@ def open_session(path, *, depth_shape=None, texture_shape=None,
     if intervals is not None:
         intervals.check_within(n, fps, session=name)
 
+    frames_fp = _frames_fingerprint(meta, depth_files + texture_files)
+    labels_fp = _labels_fingerprint(meta, labels_path, extra)
     return CaptureSession(
         name=name,
         path=path,
@@ -344,7 +468,9 @@ def open_session(path, *, depth_shape=None, texture_shape=None,
         pixel_mm=parse_pixel_mm(meta["pixel_mm"]) if "pixel_mm" in meta else DEFAULT_PIXEL_MM,
         pixel_mm_default="pixel_mm" not in meta,
         meta=meta,
-        fingerprint=_fingerprint(path, labels_path, depth_files + texture_files, extra),
+        fingerprint=combined_fingerprint(frames_fp, labels_fp),
+        frames_fingerprint=frames_fp,
+        labels_fingerprint=labels_fp,
         labels_source=labels_source,
     )
 

@@ -210,7 +210,7 @@ def evaluate(corpus, *, k: int = 12, methods=METHODS, version: str | None = None
         ``k`` or ``random_seeds`` below 1, or an unknown method.
     """
     if isinstance(k, bool) or not isinstance(k, int) or k < 1:
-        raise ValueError(f"k is {k!r}; expected a number of sentences >= 1")
+        raise ValueError(f"k is {k!r}; expected the number of sentences to evaluate, >= 1")
     if isinstance(random_seeds, bool) or not isinstance(random_seeds, int) or random_seeds < 1:
         raise ValueError(f"random_seeds is {random_seeds!r}; expected an integer >= 1")
     bad = [m for m in methods if m not in METHODS]
