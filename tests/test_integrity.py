@@ -259,3 +259,26 @@ def test_a_version_being_read_is_not_collected(corpus):
                     transitions=TransitionParams(block=64, sigma_scale=0.45))
     build(corpus, p, num_workers=2)
     assert first not in vs.list_versions(corpus) and len(vs.list_versions(corpus)) == 2
+
+
+def test_a_corpus_from_before_manifests_is_refused_with_the_way_out_then_adopted(corpus):
+    """A corpus made by a vss that kept no manifests: refused (not taken for intact)
+    with the command that records them; after --adopt it verifies, and damage done
+    afterwards is found again."""
+    shutil.rmtree(corpus / ".vss-manifest")
+    for m in (corpus / "versions").rglob(".vss-manifest.json"):
+        m.unlink()
+    res = runner.invoke(app, ["info", "--corpus", str(corpus)])
+    assert res.exit_code == 1 and "--adopt" in res.output, res.output
+    res = runner.invoke(app, ["verify", "--corpus", str(corpus), "--adopt"])
+    assert res.exit_code == 0, res.output
+    assert "recorded checksums for: frames" in res.output and "all intact" in res.output
+    assert verify(corpus).ok
+    res = runner.invoke(app, ["verify", "--corpus", str(corpus), "--adopt"])
+    assert "nothing" in res.output and res.exit_code == 0
+    victim = _texture_chunk(corpus, 0)
+    data = bytearray(victim.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    victim.write_bytes(bytes(data))
+    rep = verify(corpus)
+    assert not rep.ok and any(str(victim) in line for line in rep.problems)

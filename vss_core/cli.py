@@ -196,15 +196,26 @@ def verify(
     corpus: Path = typer.Option(..., help="Corpus store."),
     version: str = typer.Option("all", help="Version to check: an id, 'all' or 'none'."),
     frames: bool = typer.Option(True, help="Check the frame arrays."),
+    adopt: bool = typer.Option(False, help="First record checksums for what has none (a "
+                               "corpus made by an older vss), trusting the files as they are."),
 ):
     """Check that every committed chunk file of the corpus exists, with the size and
     CRC-32C recorded when it was written (frames and versions).
 
     Exits 1 and lists every missing or damaged file (array, chunk, frames and session)
-    if any is."""
+    if any is.  --adopt first records manifests for a corpus made before vss kept them
+    (only on a corpus known to be good: it trusts the files as they are now)."""
+    from .corpus.integrity import adopt as run_adopt
     from .corpus.integrity import verify as run_verify
 
     t0 = time.perf_counter()
+    if adopt:
+        try:
+            done = run_adopt(_abs(corpus))
+        except VSSError as err:
+            _fail(err)
+        typer.echo("recorded checksums for: " + (", ".join(done) if done else "nothing (all "
+                                                  "had manifests)"))
     rep = run_verify(_abs(corpus), version, frames=frames)
     for line in rep.problems:
         typer.secho(f"damaged: {line}", fg=typer.colors.RED, err=True)

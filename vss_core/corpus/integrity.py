@@ -40,7 +40,8 @@ from zarr.storage import LocalStore
 
 from ..errors import CorpusIntegrityError
 
-__all__ = ["MANIFEST_DIR", "STAGE_MANIFEST", "VerifyReport", "VerifiedStore", "check_present",
+__all__ = ["MANIFEST_DIR", "STAGE_MANIFEST", "VerifyReport", "VerifiedStore", "adopt",
+           "check_present",
            "verified_store",
            "frames_manifest", "open_verified", "prune_manifests", "require_intact",
            "stage_manifest", "verify", "write_frames_manifest", "write_stage_manifest"]
@@ -443,7 +444,8 @@ def _run(corpus, version, full: bool, frames: bool = True) -> VerifyReport:
             report.problems.append(
                 f"{corpus}: no checksum manifest for generation {attrs.get('generation', 0)} "
                 f"(expected {_manifest_path(corpus, int(attrs.get('generation', 0)))}); the "
-                "corpus was made by an older vss or the manifest was lost - re-ingest it")
+                "corpus was made by an older vss or the manifest was lost; if its files are "
+                f"known good, record their checksums: vss verify --corpus {corpus} --adopt")
         else:
             _check(corpus, manifest, attrs["sessions"], full, report, "")
     if version == "none":
@@ -459,7 +461,8 @@ def _run(corpus, version, full: bool, frames: bool = True) -> VerifyReport:
             m = stage_manifest(stage)
             if m is None:
                 report.problems.append(f"{stage}: stage {stage.name!r} of version {v} has no "
-                                       f"checksum manifest ({STAGE_MANIFEST})")
+                                       f"checksum manifest ({STAGE_MANIFEST}); made by an "
+                                       "older vss? 'vss verify --adopt' records one")
                 report.damaged_versions.add(v)
             elif not _check(stage, m, None, full, report, f"version {v}: "):
                 report.damaged_versions.add(v)
@@ -492,6 +495,50 @@ def verify(corpus, version: str | None = "all", *, frames: bool = True) -> Verif
 def check_present(corpus, version: str | None = "all", *, frames: bool = True) -> VerifyReport:
     """The cheap check: every chunk file in the manifests exists with its size."""
     return _run(corpus, version, False, frames)
+
+
+def adopt(corpus) -> list[str]:
+    """Record checksum manifests for a corpus made before vss kept them.
+
+    Lists the frame arrays' chunk files for the committed generation and every stage of
+    every version that has no manifest, trusting the files as they are now (so run it
+    only on a corpus known to be good).  Manifests that exist are left alone.
+
+    Parameters
+    ----------
+    corpus : path-like
+
+    Returns
+    -------
+    list of str
+        What was recorded (``"frames"``, ``"v0001/graph"`` ...); empty when nothing
+        lacked a manifest.
+
+    Raises
+    ------
+    CorpusError, CorpusLockedError
+        Not a corpus; another process writes it.
+    """
+    from . import versions as vs
+    from .store import corpus_lock, read_corpus_attrs
+
+    corpus = Path(corpus)
+    done = []
+    with corpus_lock(corpus):
+        attrs = read_corpus_attrs(corpus)
+        gen = int(attrs.get("generation", 0))
+        if frames_manifest(corpus, gen) is None:
+            group = zarr.open_group(str(corpus), mode="r+")
+            write_frames_manifest(corpus, group, {}, gen)
+            done.append("frames")
+        for v in vs.list_versions(corpus):
+            vpath = vs.version_path(corpus, v)
+            for stage in sorted(p for p in vpath.iterdir()
+                                if p.is_dir() and not p.name.startswith(".")):
+                if stage_manifest(stage) is None:
+                    write_stage_manifest(stage)
+                    done.append(f"{v}/{stage.name}")
+    return done
 
 
 def require_intact(corpus, version: str | None, *, frames: bool = True) -> None:

@@ -283,8 +283,10 @@ def prepare_target(corpus, *, version: str | None = None, phones=None, text: str
     TTSError
         eSpeak NG missing or failing.
     CorpusError
-        Unbuilt corpus; CorpusVersionError for an unknown version.
+        Unbuilt corpus; CorpusVersionError for an unknown version;
+        CorpusIntegrityError for missing or damaged chunk files.
     """
+    from ..corpus.integrity import require_intact
     from ..corpus.versions import current_version, version_attrs
     from ..errors import CorpusError
 
@@ -307,6 +309,7 @@ def prepare_target(corpus, *, version: str | None = None, phones=None, text: str
     if version is None:
         raise CorpusError(f"{corpus}: corpus has no published version (unbuilt, or its build "
                           "never finished); run 'vss build' on it first")
+    require_intact(corpus, version)  # before any speech work: a damaged corpus is refused
     snap = version_attrs(corpus, version)
     lexicon = Lexicon.from_file(dictionary) if dictionary is not None else Lexicon()
     if phones is not None:
