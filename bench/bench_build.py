@@ -8,7 +8,15 @@ Parts (``--parts``, default all):
 * ``pca``      ours (streaming, hierarchical) vs scikit-learn's IncrementalPCA on the
                materialised frames x coefficients matrix, on a corpus small enough
                for the latter: time, peak RSS, explained variance;
-* ``transitions`` ours (blockwise, zarr) vs an in-memory numpy/cdist matrix.
+* ``transitions`` ours (blockwise, zarr) vs an in-memory numpy/cdist matrix;
+* ``peers``    on the built 2,000- and 18,000-frame corpora, the same stabilised and
+               weighted feature array (frames x 826,432 coefficients, each span made by
+               our feature code on demand) given to dask's out-of-core
+               ``da.linalg.svd_compressed`` (k = 10, the same oversampling, no power
+               iteration: the same subspace as our one covariance product), and, where
+               it fits in memory (2,000 frames: 6.6 GB), to scikit-learn's
+               ``PCA(svd_solver="randomized")``; time, peak RSS and explained variance
+               beside our PCA stage (the ``scale`` build's similarity stage).
 
 The median filter's side-by-side (vs scipy) is ``bench/bench_median.py``.
 Corpora are generated under ``--workdir`` (default /tmp/vss-bench), never in git.
@@ -219,9 +227,109 @@ def part_transitions(workdir: Path, res: dict, n: int = 6000):
     print(json.dumps(res["transitions"], indent=1), flush=True)
 
 
+def _feature_source(corpus: str):
+    """``(spans, n_coefficients, flat(span) -> (n, D) float32, total weighted variance)``:
+    the features of the current version exactly as its PCA saw them (stabilised, holes
+    filled, each modality scaled by its factor), one session span at a time."""
+    import zarr
+
+    from vss_core.corpus.store import read_corpus_attrs
+    from vss_core.corpus.versions import open_stage, version_attrs
+    from vss_core.params import BuildParams
+    from vss_core.similarity.features import session_spans, span_features
+    from vss_core.similarity.pose import track_stabiliser
+    from vss_core.similarity.store import read_pose
+
+    a = read_corpus_attrs(corpus)
+    snap = version_attrs(corpus)
+    params = BuildParams.from_dict(snap["params"])
+    sim = open_stage(corpus, "similarity")
+    fill = np.asarray(sim["depth_fill"][:], dtype=np.float32)
+    scale = dict(sim.attrs["modality_scale"])
+    ref, track = read_pose(open_stage(corpus, "pose"))
+    stab = track_stabiliser(ref, track, params.pose) if ref is not None else None
+    d = zarr.open_array(f"{corpus}/depth", mode="r")
+    t = zarr.open_array(f"{corpus}/texture", mode="r")
+    spans = session_spans(a["sessions"], 64)
+
+    def flat(sp):
+        f = span_features(d, t, fill, *sp, params.wavelet,
+                          None if stab is None else stab.subset(sp[0] - 1, sp[1] + 1))
+        cols = []
+        for name, v in f.items():
+            g, n, m = v.shape
+            w = np.float32(np.sqrt(scale["depth" if name.startswith("depth") else "texture"]))
+            cols.append(v.transpose(1, 0, 2).reshape(n, g * m) * w)
+        return np.concatenate(cols, axis=1)
+
+    n_coef = flat(spans[0]).shape[1]
+    total = float(params.pca.depth_weight + params.pca.texture_weight)
+    return spans, n_coef, flat, total
+
+
+def child_dask_svd(corpus: str) -> dict:
+    """dask's out-of-core randomized SVD of the centred feature array (2 threads)."""
+    import dask
+    import dask.array as da
+
+    spans, n_coef, flat, total = _feature_source(corpus)
+    t = time.perf_counter()
+    x = da.concatenate([da.from_delayed(dask.delayed(flat)(sp), shape=(sp[1] - sp[0], n_coef),
+                                        dtype=np.float32) for sp in spans])
+    xc = x - x.mean(axis=0)
+    _, s, _ = da.linalg.svd_compressed(xc, k=10, n_oversamples=10, n_power_iter=0, seed=0)
+    with dask.config.set(scheduler="threads", num_workers=2):
+        s = s.compute()
+    n = sum(sp[1] - sp[0] for sp in spans)
+    return {"seconds": time.perf_counter() - t,
+            "explained": float((s.astype(np.float64) ** 2).sum() / (n - 1) / total)}
+
+
+def child_sklearn_randomized(corpus: str) -> dict:
+    """scikit-learn's randomized PCA(10) on the feature array materialised in memory."""
+    from sklearn.decomposition import PCA
+
+    spans, n_coef, flat, total = _feature_source(corpus)
+    t = time.perf_counter()
+    n = sum(sp[1] - sp[0] for sp in spans)
+    x = np.empty((n, n_coef), dtype=np.float32)
+    lo = 0
+    for sp in spans:
+        x[lo:lo + sp[1] - sp[0]] = flat(sp)
+        lo += sp[1] - sp[0]
+    made = time.perf_counter() - t
+    pca = PCA(n_components=10, svd_solver="randomized", random_state=0).fit(x)
+    return {"seconds": time.perf_counter() - t, "features_s": made,
+            "explained": float(pca.explained_variance_.sum() / total)}
+
+
+def part_peers(workdir: Path, res: dict, sizes=(2000, 18000)):
+    out = {}
+    for n in sizes:
+        corpus = direct_corpus(workdir, n)
+        row = {"dask_svd_compressed": child("bench_build:child_dask_svd", corpus)}
+        need_gb = n * 826432 * 4 / 1e9
+        if need_gb < 12:  # the machine's 24 GiB, with room for scikit-learn's copies
+            row["sklearn_randomized_pca"] = child("bench_build:child_sklearn_randomized",
+                                                  corpus)
+        else:
+            row["sklearn_randomized_pca"] = {"skipped": f"needs the {need_gb:.0f} GB array "
+                                             "in memory"}
+        ours = res.get("scale", {}).get(str(n), {}).get("build", {})
+        if ours:
+            row["ours"] = {"seconds": ours["stages"].get("similarity"),
+                           "explained": ours["explained"],
+                           "peak_rss_mib": ours["peak_rss_mib"],
+                           "note": "the build's similarity stage (fill + 2 passes + global "
+                                   "PCA), whole build's peak RSS"}
+        out[str(n)] = row
+        print(n, json.dumps(row, indent=1), flush=True)
+    res["peers"] = out
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--parts", default="scale,pca,transitions")
+    ap.add_argument("--parts", default="scale,peers,pca,transitions")
     ap.add_argument("--workdir", type=Path, default=Path("/tmp/vss-bench"))
     ap.add_argument("--sizes", default="2000,18000")
     args = ap.parse_args()
@@ -233,6 +341,8 @@ def main():
             part_scale(args.workdir, res, tuple(int(s) for s in args.sizes.split(",")))
         elif part == "pca":
             part_pca(args.workdir, res)
+        elif part == "peers":
+            part_peers(args.workdir, res, tuple(int(s) for s in args.sizes.split(",")))
         else:
             part_transitions(args.workdir, res)
         RESULTS.parent.mkdir(parents=True, exist_ok=True)

@@ -1,13 +1,24 @@
-"""End-to-end synthesis of a ~5-second utterance against real time.
+"""Synthesis as users run it: cold ``vss synthesize --text`` processes, the plan alone,
+EXR compressions, and the in-process pipeline against a serial alternative.
 
-Ours: ``vss_core.synthesis.output.synthesize`` (selection, chunk-cached frame fetch, EXR writes
-on two threads overlapping the 3D render, streamed H.264 encode).  The obvious
-alternative, in the same run: the same plan and renderer but a plain serial loop
-that reads each frame through xarray (``ds.depth[f].values``), writes its EXR,
-renders it, and hands all frames to the encoder at the end.
+Parts (``--parts``, default all; default corpus: the 18,000-frame direct-mode corpus of
+``bench_build.py``, any built corpus works):
 
-Prints the figures and writes ``bench/results/synthesize.json``.  Default corpus: the
-18,000-frame direct-mode corpus of ``bench_build.py`` (built; any built corpus works).
+* ``cold``     whole processes, as a user (or a Prefect ``synthesize/on-demand`` run, a
+               fresh process each time) waits for them: ``vss synthesize --text`` of a
+               ~5-second sentence with every output, with ``--exr-compression none``,
+               with ``--no-preview --no-frames`` (speech + plan + manifest), and
+               ``--no-tts`` (dictionary timing); median of ``--repeat`` runs each;
+* ``plan``     in-process: the first plan of a fresh :class:`Planner` (graph read,
+               stored selection, context model) and repeated plans of the same
+               sentence (selection + timing);
+* ``exr``      one output frame written with every lossless compression, single
+               thread: ms per frame, MB per frame, and whether ``exrheader`` and
+               ``oiiotool`` read it;
+* ``pipeline`` in-process: :func:`vss_core.synthesis.output.synthesize` vs the obvious
+               serial loop (per-frame xarray reads, EXR, render, encode at the end).
+
+Prints the figures and writes ``bench/results/synthesize.json``.
 """
 
 from __future__ import annotations
@@ -15,6 +26,8 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -22,6 +35,95 @@ import numpy as np
 
 RESULTS = Path(__file__).parent / "results" / "synthesize.json"
 TEXT = "The quick brown fox jumps over the lazy dog, then sleeps in the warm sun."
+VSS = str(Path(sys.executable).parent / "vss")
+
+
+def _run(args: list[str]) -> float:
+    t0 = time.perf_counter()
+    res = subprocess.run([VSS, *args], capture_output=True, text=True)
+    dt = time.perf_counter() - t0
+    if res.returncode:
+        raise RuntimeError(f"vss {' '.join(args)} failed:\n{res.stdout[-2000:]}"
+                           f"{res.stderr[-2000:]}")
+    return dt
+
+
+def part_cold(corpus: Path, out: Path, repeat: int) -> dict:
+    variants = {"all outputs (default)": [],
+                "--exr-compression none": ["--exr-compression", "none"],
+                "--no-preview --no-frames": ["--no-preview", "--no-frames"],
+                "--no-tts (dictionary timing), all outputs": ["--no-tts"]}
+    _run(["synthesize", "--corpus", str(corpus), "--text", TEXT, "--out", str(out),
+          "--overwrite"])  # page cache and compiled-kernel cache warm, as on a used machine
+    info = json.loads((out / "synthesis.json").read_text())
+    res = {"text": TEXT, "output_frames": info["n_frames"],
+           "output_seconds": info["n_frames"] / info["fps"], "variants": {}}
+    for name, extra in variants.items():
+        runs = [_run(["synthesize", "--corpus", str(corpus), "--text", TEXT, "--out",
+                      str(out), "--overwrite", *extra]) for _ in range(repeat)]
+        res["variants"][name] = {"runs_s": runs, "median_s": float(np.median(runs)),
+                                 "x_real_time": res["output_seconds"] / float(np.median(runs))}
+        print(f"  cold {name}: {np.median(runs):.2f} s", flush=True)
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", "import vss_core.cli"], check=True)
+    res["python_and_cli_import_s"] = time.perf_counter() - t0
+    return res
+
+
+def part_plan(corpus: Path, repeat: int) -> dict:
+    from vss_core.corpus.versions import current_version, version_attrs
+    from vss_core.synthesis.planning import Planner
+    from vss_core.synthesis.targets import phone_durations, text_target
+
+    version = current_version(corpus)
+    snap = version_attrs(corpus, version)
+    target = text_target(TEXT, phone_durations(corpus, snap["n_intervals"]))
+    t0 = time.perf_counter()
+    planner = Planner(corpus, version)
+    load = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    p = planner.plan(target)
+    first = time.perf_counter() - t0
+    warm = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        planner.plan(target, warn=False)
+        warm.append(time.perf_counter() - t0)
+    return {"phones": len(target), "output_frames": len(p.source), "planner_load_s": load,
+            "first_plan_s": first, "warm_plan_ms_median": 1000 * float(np.median(warm)),
+            "warm_plan_ms_max": 1000 * float(np.max(warm)), "units": len(planner.units)}
+
+
+def part_exr(corpus: Path, tmp: Path) -> dict:
+    import zarr
+
+    from vss_core.capture.exr import FRAME_COMPRESSIONS, read_frame, write_frame
+
+    d = zarr.open_array(f"{corpus}/depth", mode="r")[:16]
+    t = zarr.open_array(f"{corpus}/texture", mode="r")[:16]
+    tmp.mkdir(parents=True, exist_ok=True)
+    out = {}
+    for name in FRAME_COMPRESSIONS:
+        times, sizes = [], []
+        for k in range(len(d)):
+            path = tmp / f"{name}-{k}.exr"
+            t0 = time.perf_counter()
+            write_frame(path, d[k], t[k], compression=name)
+            times.append(time.perf_counter() - t0)
+            sizes.append(path.stat().st_size)
+        dd, tt = read_frame(tmp / f"{name}-0.exr", np.float16)
+        readers = {tool: subprocess.run([tool, *args, str(tmp / f"{name}-0.exr")],
+                                        capture_output=True).returncode == 0
+                   for tool, args in (("exrheader", []), ("oiiotool", ["--info"]))
+                   if shutil.which(tool)}
+        out[name] = {"write_ms": 1000 * float(np.median(times)),
+                     "mb_per_frame": float(np.mean(sizes)) / 1e6,
+                     "exact": bool(np.array_equal(dd, d[0], equal_nan=True)
+                                   and np.array_equal(tt, t[0])), "readers": readers}
+        print(f"  exr {name}: {out[name]['write_ms']:.1f} ms, "
+              f"{out[name]['mb_per_frame']:.2f} MB", flush=True)
+    shutil.rmtree(tmp, ignore_errors=True)
+    return out
 
 
 def naive(corpus: Path, target, out: Path, version: str):
@@ -50,7 +152,29 @@ def naive(corpus: Path, target, out: Path, version: str):
             write_frame(out / "frames" / f"{k:04d}.exr", d, t)
             images.append(r.render(d, t, angles[k]))
     encode_mp4(images, out / "preview.mp4", p.fps)
-    return time.perf_counter() - t0, len(p.source) / p.fps
+    return time.perf_counter() - t0
+
+
+def part_pipeline(corpus: Path, out: Path, repeat: int) -> dict:
+    from vss_core.corpus.versions import current_version, version_attrs
+    from vss_core.synthesis.output import synthesize
+    from vss_core.synthesis.targets import phone_durations, text_target
+
+    version = current_version(corpus)
+    snap = version_attrs(corpus, version)
+    target = text_target(TEXT, phone_durations(corpus, snap["n_intervals"]))
+    ours, theirs = [], []
+    for _ in range(repeat):
+        shutil.rmtree(out, ignore_errors=True)
+        res = synthesize(corpus, target, out / "ours", version=version)
+        ours.append(res.seconds)
+        theirs.append(naive(corpus, target, out / "naive", version))
+    shutil.rmtree(out, ignore_errors=True)
+    tot = float(np.median([s["total"] for s in ours]))
+    return {"output_frames": res.n_frames, "output_seconds": res.duration,
+            "ours_s": tot, "ours_plan_s": float(np.median([s["plan"] for s in ours])),
+            "ours_frames_s": float(np.median([s["frames"] for s in ours])),
+            "naive_s": float(np.median(theirs)), "speedup_vs_naive": float(np.median(theirs)) / tot}
 
 
 def main():
@@ -58,37 +182,30 @@ def main():
     ap.add_argument("--corpus", type=Path, default=Path("/tmp/vss-bench/corpus-direct-18k"))
     ap.add_argument("--out", type=Path, default=Path("/tmp/vss-bench/synth"))
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--parts", default="cold,plan,exr,pipeline")
     args = ap.parse_args()
-    from vss_core.compute import peak_rss_mib
     from vss_core.corpus.versions import current_version, version_attrs
-    from vss_core.synthesis.output import synthesize
-    from vss_core.synthesis.targets import phone_durations, text_target
 
+    res = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+    if "variants" not in res.get("cold", {"variants": 0}):  # a file of the older layout
+        res = {}
     version = current_version(args.corpus)
-    snap = version_attrs(args.corpus, version)
-    target = text_target(TEXT, phone_durations(args.corpus, snap["n_intervals"]))
-    ours, theirs = [], []
-    for _ in range(args.repeat):
-        shutil.rmtree(args.out, ignore_errors=True)
-        res = synthesize(args.corpus, target, args.out / "ours", version=version)
-        ours.append(res.seconds)
-        dt, dur = naive(args.corpus, target, args.out / "naive", version)
-        theirs.append(dt)
-    tot = np.array([s["total"] for s in ours])
-    duration = res.duration
-    out = {"corpus": str(args.corpus), "version": version, "frames": int(snap["n_frames"]),
-           "text": TEXT, "output_frames": res.n_frames, "output_seconds": duration,
-           "ours_total_s": float(np.median(tot)), "ours_runs_s": tot.tolist(),
-           "ours_plan_s": float(np.median([s["plan"] for s in ours])),
-           "ours_frames_exr_render_encode_s": float(np.median([s["frames"] for s in ours])),
-           "real_time_factor": float(duration / np.median(tot)),
-           "naive_total_s": float(np.median(theirs)), "naive_runs_s": theirs,
-           "naive_real_time_factor": float(duration / np.median(theirs)),
-           "speedup_vs_naive": float(np.median(theirs) / np.median(tot)),
-           "peak_rss_mib": peak_rss_mib()}
-    print(json.dumps(out, indent=1))
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(out, indent=1) + "\n")
+    res |= {"corpus": str(args.corpus), "version": version,
+            "frames": int(version_attrs(args.corpus, version)["n_frames"])}
+    for part in args.parts.split(","):
+        print(f"== {part}", flush=True)
+        if part == "cold":
+            res["cold"] = part_cold(args.corpus, args.out / "cold", args.repeat)
+        elif part == "plan":
+            res["plan"] = part_plan(args.corpus, 10 * args.repeat)
+        elif part == "exr":
+            res["exr"] = part_exr(args.corpus, args.out / "exr")
+        else:
+            res["pipeline"] = part_pipeline(args.corpus, args.out / "pipeline", args.repeat)
+        print(json.dumps(res[part], indent=1), flush=True)
+        RESULTS.parent.mkdir(parents=True, exist_ok=True)
+        RESULTS.write_text(json.dumps(res, indent=1) + "\n")
+    print(f"results: {RESULTS}")
 
 
 if __name__ == "__main__":

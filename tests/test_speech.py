@@ -110,6 +110,23 @@ def test_resampling_keeps_a_tone(tmp_path):
     assert np.argmax(spec) * 16000 / len(y) == pytest.approx(440, abs=1.5)
 
 
+@pytest.mark.parametrize("rates", [(22050, 16000), (44100, 16000), (48000, 16000),
+                                   (8000, 16000), (11025, 16000), (16000, 48000)])
+@pytest.mark.parametrize("seconds", [0.0003, 0.1, 1.3, 21.0])
+def test_resampling_equals_scipy_resample_poly(rates, seconds):
+    """The numpy polyphase filter is scipy's (same taps, same alignment), at every
+    length: shorter than the filter, a sentence, and past the switch to scipy itself."""
+    from scipy.signal import resample_poly
+
+    rate, to = rates
+    x = np.random.default_rng(3).standard_normal(max(int(seconds * rate), 1))
+    g = np.gcd(rate, to)
+    want = resample_poly(x, to // g, rate // g)
+    got = resample(x, rate, to)
+    assert got.shape == want.shape and got.dtype == np.float32
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)
+
+
 @pytest.mark.parametrize("case", ["mp3", "text", "flac", "silent", "clipped", "missing",
                                   "truncated"])
 def test_bad_audio_is_refused_naming_the_file_and_what_is_accepted(tmp_path, case):

@@ -417,6 +417,8 @@ def synthesize(
                                   "reference (vss view shows it side by side)."),
     overwrite: bool = typer.Option(False, help="Replace an existing output folder."),
     frames: bool = typer.Option(True, help="Write frames/<n>.exr."),
+    exr_compression: str = typer.Option("zip", help="Lossless EXR compression of the frames: "
+                                        "zip (smallest), zips, piz, rle or none (fastest)."),
     preview: bool = typer.Option(True, help="Render preview.mp4 and contact_sheet.png."),
 ):
     """Synthesise a talking face from a built corpus, for a phone file, a recording or text.
@@ -472,7 +474,7 @@ def synthesize(
                                  overwrite=overwrite, frames=frames, preview=preview,
                                  progress=_progress(), target_info=prov,
                                  exclude_sessions=(leave_out,) if leave_out else (),
-                                 reference=leave_out)
+                                 reference=leave_out, exr_compression=exr_compression)
     except (VSSError, ValueError) as err:
         _fail(err)
     for pos, want, used in res.substitutions:

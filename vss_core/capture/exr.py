@@ -16,6 +16,7 @@ import OpenEXR
 from ..errors import CaptureFormatError
 
 __all__ = [
+    "FRAME_COMPRESSIONS",
     "read_depth",
     "read_texture",
     "write_depth",
@@ -174,7 +175,14 @@ def write_texture(path, texture: np.ndarray, *, half: bool = True) -> None:
     OpenEXR.File(_header(), chans, num_threads=1).write(str(path))
 
 
-def write_frame(path, depth: np.ndarray, texture: np.ndarray, *, half: bool = True) -> None:
+#: Lossless EXR compressions a synthesised frame may be written with (``--exr-compression``).
+FRAME_COMPRESSIONS = {"none": OpenEXR.NO_COMPRESSION, "rle": OpenEXR.RLE_COMPRESSION,
+                      "zips": OpenEXR.ZIPS_COMPRESSION, "zip": OpenEXR.ZIP_COMPRESSION,
+                      "piz": OpenEXR.PIZ_COMPRESSION}
+
+
+def write_frame(path, depth: np.ndarray, texture: np.ndarray, *, half: bool = True,
+                compression: str = "zip") -> None:
     """Write one synthesised frame as a two-part EXR: part ``depth`` (channel ``Z``,
     FLOAT) and part ``texture`` (channels ``R``, ``G``, ``B``).
 
@@ -191,14 +199,25 @@ def write_frame(path, depth: np.ndarray, texture: np.ndarray, *, half: bool = Tr
         Linear RGB.
     half : bool
         Texture as HALF (default) instead of FLOAT.
+    compression : str
+        One of :data:`FRAME_COMPRESSIONS` (all lossless).
+
+    Raises
+    ------
+    ValueError
+        An unknown compression.
     """
+    if compression not in FRAME_COMPRESSIONS:
+        raise ValueError(f"EXR compression is {compression!r}; expected one of "
+                         f"{sorted(FRAME_COMPRESSIONS)}")
+    head = {"compression": FRAME_COMPRESSIONS[compression], "type": OpenEXR.scanlineimage}
     th, tw = texture.shape[:2]
     display = (np.zeros(2, np.int32), np.array([tw - 1, th - 1], np.int32))
     dt = np.float16 if half else np.float32
     parts = [
-        OpenEXR.Part(_header() | {"name": "depth", "displayWindow": display},
+        OpenEXR.Part(head | {"name": "depth", "displayWindow": display},
                      {"Z": np.ascontiguousarray(depth, dtype=np.float32)}),
-        OpenEXR.Part(_header() | {"name": "texture", "displayWindow": display},
+        OpenEXR.Part(head | {"name": "texture", "displayWindow": display},
                      {c: np.ascontiguousarray(texture[..., i], dtype=dt)
                       for i, c in enumerate("RGB")}),
     ]

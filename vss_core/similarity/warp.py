@@ -351,6 +351,9 @@ class Stabiliser:
         d_out = np.array(depth, dtype=np.float32, copy=True)
         tex = np.asarray(texture).astype(np.float32)  # contiguous: the fast conversion
         planes = np.empty((tex.shape[3], n, tex.shape[1], tex.shape[2]), dtype=np.float32)
+        # the kernel writes a contiguous frame (into a strided view of `planes` it runs
+        # 2.6x slower), then one copy puts it in place
+        buf = np.empty((tex.shape[3], tex.shape[1], tex.shape[2]), dtype=np.float32)
         for i in range(n):
             k = f0 + i - self.offset
             if k < 0 or k >= len(self.moves) or not self.moves[k]:
@@ -359,7 +362,8 @@ class Stabiliser:
             a, b = self._ab[k]
             d_out[i], disp = warp_depth(depth[i], a, b, self.centre, self.pixel_mm,
                                         self.fallback)
-            _warp_texture_kernel(tex[i], disp, planes[:, i])
+            _warp_texture_kernel(tex[i], disp, buf)
+            planes[:, i] = buf
         return d_out, planes
 
     def frames(self, f0: int, depth: np.ndarray, texture: np.ndarray | None = None):

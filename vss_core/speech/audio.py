@@ -3,7 +3,7 @@
 :func:`read_audio` reads a WAV file (RIFF/RIFX/RF64; 8-bit unsigned, 16/24/32-bit
 integer or 32/64-bit float samples; any sample rate and channel count) into mono
 float samples; any other format is refused naming what it looks like and what is
-accepted.  :func:`resample` converts rates with :func:`scipy.signal.resample_poly`
+accepted.  :func:`resample` converts rates with a polyphase filter (that of :func:`scipy.signal.resample_poly`)
 (the aligner works at 16 kHz); :func:`check_speech` refuses silent and clipped audio
 before it reaches an aligner or recogniser.  Files are never modified: a synthesis
 keeps (and muxes) the original audio.
@@ -139,8 +139,25 @@ def read_audio(path) -> Audio:
                  clipped_fraction=clipped)
 
 
+_LONG_S = 20.0  # seconds of audio above which scipy.signal is worth importing
+
+
+def _lowpass(numtaps: int, cutoff: float) -> np.ndarray:
+    """Kaiser-windowed (beta 5) sinc low-pass of unit DC gain; ``cutoff`` relative to
+    Nyquist (the design of :func:`scipy.signal.firwin` with ``window=("kaiser", 5.0)``)."""
+    m = np.arange(numtaps) - 0.5 * (numtaps - 1)
+    h = cutoff * np.sinc(cutoff * m) * np.kaiser(numtaps, 5.0)
+    return h / h.sum()
+
+
 def resample(samples: np.ndarray, rate: int, to: int) -> np.ndarray:
-    """Resample by a rational factor (polyphase FIR, :func:`scipy.signal.resample_poly`).
+    """Resample by a rational factor ``up / down`` with a polyphase FIR.
+
+    The filter and the alignment are those of :func:`scipy.signal.resample_poly`
+    (Kaiser beta 5, ``10 * max(up, down)`` taps each side, zero-phase), computed here
+    with numpy so that synthesis from text does not pay for importing
+    ``scipy.signal`` (about a second of a cold start); audio longer than 20 s goes
+    through ``resample_poly`` itself (the same result within float rounding).
 
     Parameters
     ----------
@@ -150,15 +167,34 @@ def resample(samples: np.ndarray, rate: int, to: int) -> np.ndarray:
 
     Returns
     -------
-    (round(n * to / rate),) float32
+    (ceil(n * to / rate),) float32
     """
-    from scipy.signal import resample_poly
-
+    x = np.asarray(samples, dtype=np.float64)
     if rate == to:
-        return np.asarray(samples, dtype=np.float32)
+        return x.astype(np.float32)
     g = math.gcd(int(rate), int(to))
-    return resample_poly(np.asarray(samples, dtype=np.float64), to // g,
-                         rate // g).astype(np.float32)
+    up, down = int(to) // g, int(rate) // g
+    if len(x) > _LONG_S * rate:  # minutes of audio: scipy's compiled filter pays its import
+        from scipy.signal import resample_poly
+
+        return resample_poly(x, up, down).astype(np.float32)
+    half = 10 * max(up, down)
+    taps = -(-(2 * half + 1) // up)  # filter taps under one output sample
+    h = np.zeros(taps * up)
+    h[:2 * half + 1] = _lowpass(2 * half + 1, 1.0 / max(up, down)) * up
+    phases = h.reshape(taps, up).T[:, ::-1]  # (up, taps): phase p, newest input last
+    n_out = -(-len(x) * up // down)
+    # output n sits at filter index n * down + half of x[0]: input m0 = that // up is
+    # under tap (that % up); pad so every window of `taps` inputs ending at m0 exists
+    xp = np.concatenate([np.zeros(taps - 1), x, np.zeros(taps)])
+    windows = np.lib.stride_tricks.sliding_window_view(xp, taps)  # windows[m] ends at x[m]
+    out = np.empty(n_out)
+    step = 1 << 14
+    for lo in range(0, n_out, step):  # blocks of outputs: bounded memory
+        t = np.arange(lo, min(lo + step, n_out)) * down + half
+        m0 = np.minimum(t // up, len(x) + taps - 1)
+        out[lo:lo + len(t)] = np.einsum("nj,nj->n", windows[m0], phases[t % up])
+    return out.astype(np.float32)
 
 
 def to_pcm16(samples: np.ndarray) -> np.ndarray:

@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..capture.exr import write_frame
+from ..capture.exr import FRAME_COMPRESSIONS, write_frame
 from ..capture.labels import PhoneIntervals, write_textgrid
 from ..errors import SynthesisInputError
 from ..params import RenderParams
@@ -199,7 +199,8 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
                stabilise: bool = True, head_pose: str = "noise", exclude_sessions=(),
                progress: Callable[[Progress], None] | None = None,
                sheet_frames: int = 8, target_info: dict | None = None,
-               reference: str | None = None) -> SynthesisResult:
+               reference: str | None = None,
+               exr_compression: str = "zip") -> SynthesisResult:
     """Synthesise ``target`` from a built corpus and write the outputs to ``out``.
 
     Parameters
@@ -239,6 +240,10 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
         so viewers can show the capture beside it.
     progress : callable, optional
     sheet_frames : int
+    exr_compression : str
+        Lossless compression of the EXR frames, one of
+        :data:`vss_core.capture.exr.FRAME_COMPRESSIONS` (``"zip"``: the smallest files;
+        ``"none"``: the fastest to write, about 1.5x the size).
     target_info : dict, optional
         How the target was made (the provenance of
         :func:`vss_core.synthesis.targets.prepare_target`), stored in ``synthesis.json``.
@@ -261,6 +266,9 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
 
     if head_pose not in HEAD_POSES:
         raise SynthesisInputError(f"head pose is {head_pose!r}; expected one of {HEAD_POSES}")
+    if exr_compression not in FRAME_COMPRESSIONS:
+        raise SynthesisInputError(f"EXR compression is {exr_compression!r}; expected one of "
+                                  f"{sorted(FRAME_COMPRESSIONS)}")
     render = render or RenderParams()
     corpus = Path(corpus)
     out = check_out_dir(out, corpus, overwrite)
@@ -322,7 +330,8 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
                         queue.append(reader.submit(read_ahead, k + 4))
                     if frames:
                         pending.append(pool.submit(write_frame,
-                                                   stage / "frames" / f"{k:0{width}d}.exr", d, t))
+                                                   stage / "frames" / f"{k:0{width}d}.exr", d, t,
+                                                   compression=exr_compression))
                         while len(pending) > 8:
                             pending.pop(0).result()
                     if renderer is not None:
@@ -368,6 +377,7 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
                 fetch.track is not None else "none",
                 "head_motion": [[float(v) for v in r[:3]] for r in motion],
                 "head_translation_mm": [[float(v) for v in r[3:]] for r in motion],
+                "exr_compression": exr_compression if frames else None,
                 "render": render.to_dict(), "seconds": seconds, "target_info": target_info}
         if ref_info is not None:
             info["reference"] = ref_info

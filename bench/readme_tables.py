@@ -1,0 +1,362 @@
+"""The README's measured figures, generated from ``bench/results/*.json``.
+
+Every table of figures in ``README.md`` sits between ``<!-- bench:NAME -->`` and
+``<!-- /bench:NAME -->`` and is written by the function ``NAME`` below from the JSON
+that the benchmark wrote, so a figure cannot outlive the run that produced it::
+
+    python bench/readme_tables.py            # rewrite the tables in README.md
+    python bench/readme_tables.py --check    # exit 1 if README.md and the JSON disagree
+
+``tests/test_readme_tables.py`` runs the check in CI.  Each table says whether its
+figures are whole-process (a fresh ``vss`` process or child process, timed from
+outside) or in-process, and the command that reproduces it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "bench" / "results"
+README = ROOT / "README.md"
+_BLOCK = re.compile(r"(<!-- bench:(?P<name>[a-z_]+) -->\n)(?P<body>.*?)(<!-- /bench:(?P=name) -->)",
+                    re.S)
+
+
+def _load(name: str) -> dict:
+    return json.loads((RESULTS / f"{name}.json").read_text())
+
+
+def _n(x, digits: int = 1) -> str:
+    """A number with thousands separators and ``digits`` decimals."""
+    return f"{x:,.{digits}f}"
+
+
+def _x(x) -> str:
+    return f"{x:.2f}×"
+
+
+def _table(head: list[str], rows: list[list]) -> str:
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def _note(how: str, command: str) -> str:
+    return f"\n\n*{how}; reproduce with `{command}`.*\n"
+
+
+# -- the tables ---------------------------------------------------------------------
+
+def ingest() -> str:
+    d = _load("ingest")
+    dec, rss = d["decode"], d["rss"]
+    rows = [["`vss ingest`, default layout", f"**{_n(dec['ingest_fps'])} frames/s**",
+             f"{_n(dec['frames'], 0)} frames"],
+            ["bare OpenEXR decode loop, 1 thread", f"{_n(dec['bare_decode_serial_fps'])} "
+             "frames/s", f"ingest = {_x(dec['ingest_vs_serial_decode'])}"],
+            ["bare OpenEXR decode loop, 2 threads", f"{_n(dec['bare_decode_threaded_fps'])} "
+             "frames/s", f"ingest = **{_x(dec['ingest_vs_threaded_decode'])}**"],
+            ["corpus size vs EXR captures", f"{dec['corpus_bytes'] / 1e9:.2f} GB",
+             f"{dec['capture_bytes'] / 1e9:.2f} GB of EXR"]]
+    for key, label in (("default_malloc", "peak RSS"), ("malloc_arena_max_1",
+                                                         "peak RSS, `MALLOC_ARENA_MAX=1`")):
+        r = rss[key]
+        rows.append([f"{label}, {r['small']['frames']} vs {_n(r['large']['frames'], 0)} frames",
+                     f"{_n(r['small']['peak_rss_mib'], 0)} vs "
+                     f"{_n(r['large']['peak_rss_mib'], 0)} MiB",
+                     f"{_x(r['ratio_large_vs_small'])}"])
+    if "direct" in d:
+        r = d["direct"]
+        rows.append([f"direct mode: {_n(r['frames'], 0)}-frame corpus ({r['sessions']} "
+                     "sessions)", f"{_n(r['seconds'], 0)} s ({_n(r['frames_per_s'])} frames/s)",
+                     f"{r['gb_on_disk']:.1f} GB"])
+    out = _table(["figure", "value", "beside"], rows)
+    chunks = d.get("chunks", [])
+    if chunks:
+        out += "\n\n" + _table(
+            ["frames/chunk", "codec", "ingest frames/s", "read frames/s", "bytes/frame",
+             "files"],
+            [[c["frames_per_chunk"], c["codec"] + (f"-{c['clevel']}" if c["codec"] == "zstd"
+                                                   else ""),
+              _n(c["ingest_fps"]), _n(c["read_fps"], 0), _n(c["bytes_per_frame"], 0),
+              _n(c["files"], 0)] for c in chunks])
+    return out + _note("whole process (each ingest a fresh process; decode loops in-process)",
+                       "python bench/bench_ingest.py")
+
+
+def build() -> str:
+    d = _load("build")
+    rows = []
+    for n, r in sorted(((k, v) for k, v in d.get("scale", {}).items() if k.isdigit()),
+                       key=lambda kv: int(kv[0])):
+        b, st = r["build"], r["build"]["stages"]
+        rows.append([_n(int(n), 0)] + [f"{_n(st[s])} s" if s in st else "—"
+                                       for s in ("pose", "similarity", "transitions", "graph",
+                                                 "selection")]
+                    + [f"**{_n(b['total_s'])} s**", f"{_n(b['peak_rss_mib'], 0)} MiB",
+                       f"{100 * b['explained']:.1f} %"])
+    out = _table(["frames", "pose", "similarity", "transitions", "graph", "selection tuning",
+                  "whole build", "peak RSS", "explained (10 comp.)"], rows)
+    if "rss_ratio_18k_vs_2k" in d.get("scale", {}):
+        out += f"\n\nPeak RSS at 18,000 frames = **{_x(d['scale']['rss_ratio_18k_vs_2k'])}** " \
+               "the peak at 2,000."
+    return out + _note("whole process (`build(force=True)` in a fresh child process)",
+                       "python bench/bench_build.py --parts scale")
+
+
+def peers() -> str:
+    d = _load("build")
+    rows = []
+    for n, r in sorted(d.get("peers", {}).items(), key=lambda kv: int(kv[0])):
+        ours = r.get("ours")
+        for label, key in (("ours (hierarchical, streaming)", "ours"),
+                           ("dask `da.linalg.svd_compressed`", "dask_svd_compressed"),
+                           ("scikit-learn `PCA(svd_solver=\"randomized\")`",
+                            "sklearn_randomized_pca")):
+            v = r.get(key)
+            if not v:
+                continue
+            if "skipped" in v:
+                rows.append([_n(int(n), 0), label, "—", "—", "—", v["skipped"]])
+                continue
+            ratio = "" if key == "ours" or not ours else \
+                f"ours {_x(v['seconds'] / ours['seconds'])} faster"
+            rows.append([_n(int(n), 0), label, f"{_n(v['seconds'])} s",
+                         f"{_n(v['peak_rss_mib'], 0)} MiB", f"{100 * v['explained']:.2f} %",
+                         ratio])
+    return _table(["frames", "PCA", "time", "peak RSS", "explained", ""], rows) + _note(
+        "whole process (each in a fresh child process; ours = the build's similarity stage, "
+        "its RSS the whole build's)", "python bench/bench_build.py --parts scale,peers")
+
+
+def side_by_side() -> str:
+    d, m = _load("build"), _load("median")
+    rows = []
+    for s in m["shapes"]:
+        shape = "×".join(str(v) for v in s["shape"])
+        rows.append([f"3×3×3 median, ({shape}) float32, 1 thread",
+                     f"{s['median3_ns_per_element']:.1f} ns/element",
+                     f"`scipy.ndimage.median_filter`: {_n(s['scipy_ns_per_element'])} ns/element",
+                     f"**{s['speedup']:.0f}×** faster" + (", bit-identical"
+                                                          if s.get("bit_identical") else "")])
+    if "pca" in d:
+        p = d["pca"]
+        rows.append([f"PCA, {p['frames']} frames ({_n(p['coefficients'], 0)} coefficients)",
+                     f"{_n(p['ours']['seconds'])} s, {_n(p['ours']['peak_rss_mib'], 0)} MiB, "
+                     f"{100 * p['ours']['explained']:.1f} %",
+                     f"scikit-learn `IncrementalPCA(10)` (memory-mapped): "
+                     f"{_n(p['sklearn_incremental_pca']['seconds'])} s, "
+                     f"{_n(p['sklearn_incremental_pca']['peak_rss_mib'], 0)} MiB, "
+                     f"{100 * p['sklearn_incremental_pca']['explained']:.1f} %",
+                     f"**{_x(p['speedup'])}** faster, {_x(p['rss_ratio_theirs_vs_ours'])} "
+                     "less memory"])
+    if "transitions" in d:
+        t = d["transitions"]
+        rows.append([f"transition matrix, {_n(t['frames'], 0)} frames",
+                     f"{_n(t['ours']['seconds'])} s, {_n(t['ours']['peak_rss_mib'], 0)} MiB",
+                     f"in-memory numpy/cdist: {_n(t['numpy_in_memory']['seconds'])} s, "
+                     f"{_n(t['numpy_in_memory']['peak_rss_mib'], 0)} MiB",
+                     f"{_x(t['speedup'])} the speed, **{_x(t['rss_ratio_theirs_vs_ours'])} less "
+                     "memory**"])
+    return _table(["what", "ours", "alternative", "ratio"], rows) + _note(
+        "whole process (each side in a fresh child process)",
+        "python bench/bench_build.py --parts pca,transitions; python bench/bench_median.py")
+
+
+def graph() -> str:
+    d = _load("graph")
+    c = d["counts"]
+    rows = [["units", _n(c["units"], 0)], ["ordered unit pairs", _n(c["ordered_pairs"], 0)],
+            ["graph stage", f"**{_n(d['graph_stage_s'])} s**"]]
+    rows += [[f"edges {k.replace('_', ' ')}", _n(v, 0)] for k, v in c.items()
+             if k.startswith("after_") or k == "edges"]
+    for key, label in (("planner_load_s", "planner load (stored selection), once per process"),
+                       ("viterbi_context_100_phones_ms_median",
+                        "Viterbi with context costs, 100 phones (median)"),
+                       ("viterbi_context_100_phones_ms_max", "... worst of 20"),
+                       ("viterbi_100_phones_ms_median", "Viterbi without context, 100 phones"),
+                       ("greedy_100_phones_ms", "greedy tiles, 100 phones"),
+                       ("mean_candidates_per_phone", "candidates per phone")):
+        if key in d:
+            v = d[key]
+            rows.append([label, f"{_n(v)} s" if key.endswith("_s") else
+                         (f"{_n(v)} ms" if "ms" in key else _n(v))])
+    return _table(["figure", "value"], rows) + _note(
+        f"in-process, on the {_n(d['frames'], 0)}-frame corpus", "python bench/bench_graph.py")
+
+
+def incremental() -> str:
+    d = _load("incremental")
+    full, inc = d["full_build"], d["incremental_build"]
+    rows = [[f"full build, {_n(d['frames'], 0)} frames", f"{_n(full['seconds'])} s",
+             f"{_n(full['peak_rss_mib'], 0)} MiB"],
+            [f"+{_n(d['added'], 0)} frames, incremental", f"**{_n(inc['seconds'])} s** "
+             f"= **{100 * inc['seconds'] / full['seconds']:.1f} %** of the full build",
+             f"{_n(inc['peak_rss_mib'], 0)} MiB"]]
+    rows += [[f"... {k}", f"{_n(v)} s", ""] for k, v in inc["stage_seconds"].items()
+             if k != "total"]
+    if "unchanged_build" in d:
+        rows.append(["a build with nothing new", f"{d['unchanged_build']['seconds']:.2f} s", ""])
+    if "full_after" in d:
+        fa = d["full_after"]
+        rows.append([f"full rebuild at {_n(fa.get('frames', d['frames'] + d['added']), 0)} "
+                     "frames", f"{_n(fa['seconds'])} s", f"{_n(fa['peak_rss_mib'], 0)} MiB"])
+    rows.append(["drift of the kept metric", f"{inc['drift']:.3f}", ""])
+    return _table(["build", "time", "peak RSS"], rows) + _note(
+        "whole process (each build in a fresh child process)",
+        f"python bench/bench_incremental.py --frames {d['frames']} --add {d['added']} "
+        "--full-after")
+
+
+def synthesize() -> str:
+    d = _load("synthesize")
+    out = []
+    if "cold" in d:
+        c = d["cold"]
+        rows = [[f"`vss synthesize --text` {name}", f"**{_n(v['median_s'], 2)} s**",
+                 f"{_x(v['x_real_time'])} real time"] for name, v in c["variants"].items()]
+        rows.append(["python + `import vss_core.cli` alone", f"{_n(c['python_and_cli_import_s'], 2)} s",
+                     ""])
+        out.append(_table([f"cold process, {c['output_seconds']:.2f} s of output "
+                           f"({c['output_frames']} frames)", "median wall", ""], rows)
+                   + _note(f"whole process (fresh `vss` processes, median of "
+                           f"{len(next(iter(c['variants'].values()))['runs_s'])}), on the "
+                           f"{_n(d['frames'], 0)}-frame corpus",
+                           "python bench/bench_synthesize.py --parts cold"))
+    if "plan" in d:
+        p = d["plan"]
+        out.append(_table(["plan (selection + timing)", "time"], [
+            ["Planner load (graph, stored selection)", f"{_n(p['planner_load_s'], 2)} s"],
+            [f"first plan of {p['phones']} phones", f"{_n(1000 * p['first_plan_s'], 0)} ms"],
+            ["warm plan (median)", f"**{_n(p['warm_plan_ms_median'])} ms**"],
+            ["warm plan (worst)", f"{_n(p['warm_plan_ms_max'])} ms"]])
+            + _note(f"in-process, {_n(p['units'], 0)} units", "python bench/bench_synthesize.py "
+                    "--parts plan"))
+    if "exr" in d:
+        e = d["exr"]
+        base = e.get("zip", {}).get("write_ms")
+        rows = [[name, f"{_n(v['write_ms'])} ms", f"{v['mb_per_frame']:.2f} MB",
+                 "yes" if v["exact"] else "**no**",
+                 ", ".join(k for k, ok in v["readers"].items() if ok) or "—",
+                 _x(base / v["write_ms"]) if base else ""] for name, v in e.items()]
+        out.append(_table(["EXR compression", "write, 1 thread", "size/frame", "lossless",
+                           "read by", "speed vs zip"], rows)
+                   + _note("in-process, one 200×200 FLOAT depth + 512×512×3 HALF texture frame",
+                           "python bench/bench_synthesize.py --parts exr"))
+    if "pipeline" in d:
+        p = d["pipeline"]
+        out.append(_table(["in-process synthesis", "time"], [
+            ["ours (`synthesize`: chunk-cached read-ahead, EXR on 2 threads, streamed encode)",
+             f"**{_n(p['ours_s'], 2)} s** ({_x(p['output_seconds'] / p['ours_s'])} real time)"],
+            ["serial loop (xarray reads, EXR, render, encode at the end)",
+             f"{_n(p['naive_s'], 2)} s (ours **{_x(p['speedup_vs_naive'])}** faster)"]])
+            + _note(f"in-process, {p['output_frames']} frames", "python bench/bench_synthesize.py "
+                    "--parts pipeline"))
+    return "\n".join(out)
+
+
+def quality() -> str:
+    d = _load("quality")
+    rows = []
+    for key, r in sorted(d.items()):
+        if "loo" not in r:
+            continue
+        s, loo = r["loo"]["summary"], r["loo"]
+        for m in ("viterbi", "paper", "greedy", "random"):
+            if m in s:
+                v = s[m]
+                rows.append([f"{_n(r['frames'], 0)} frames, seed {r['seed']}", m,
+                             f"**{v['true_mouth_ratio']:.3f}**" if m == "viterbi" else
+                             f"{v['true_mouth_ratio']:.3f}",
+                             f"{v['mouth_texture_ratio']:.3f}",
+                             f"{v['head_jump_mm']:.3f} mm ({v['head_jump_px']:.2f} px)",
+                             f"{v['head_jump_captured_mm']:.2f} mm", f"{v['joins_per_s']:.1f}"])
+        rows.append(["", f"capture's own step (k = {loo['k']}, w = {loo['context_weight']})",
+                     "", "", f"{loo['capture_step_mm']:.3f} mm ({loo['capture_step_px']:.2f} px)",
+                     "", ""])
+    out = _table(["corpus", "method", "true mouth error / random", "mouth texture / random",
+                  "head jump at joins (stabilised)", "... as captured", "joins/s"], rows)
+    prow = []
+    for key, r in sorted(d.items()):
+        if "pose" in r:
+            p = r["pose"]
+            prow.append([f"{_n(r['frames'], 0)} frames, seed {r['seed']}",
+                         "{median:.3f} / {p95:.3f} / {max:.3f} mm".format(
+                             **p["translation_error_mm"]),
+                         "{median:.3f} / {p95:.3f} / {max:.3f}°".format(**p["rotation_error_deg"]),
+                         "{median:.2f} mm, {median_r:.2f}°".format(
+                             median=p["true_motion_mm"]["median"],
+                             median_r=p["true_rotation_deg"]["median"])])
+    out += "\n\n" + _table(["corpus", "pose error, translation (median / p95 / max)",
+                            "rotation", "true head motion (median)"], prow)
+    prev = []
+    for key, r in sorted(d.items()):
+        pv = r.get("preview")
+        if pv:
+            for name, v in pv.items():
+                if isinstance(v, dict):
+                    prev.append([f"seed {r['seed']}", name, v["joins"],
+                                 f"{v['jump_px_median']:.2f}", f"{v['jump_px_max']:.2f}"])
+            prev.append([f"seed {r['seed']}", "capture's own frame step", "",
+                         f"{pv['capture_step_px_median']:.2f}", ""])
+    if prev:
+        out += "\n\n" + _table(["corpus", "rendered preview (480×480)", "joins",
+                                "face centroid jump, median px", "max px"], prev)
+    return out + _note("in-process evaluation of whole-process builds (leave one sentence "
+                       "out, ground truth from the rig)",
+                       "python bench/bench_quality.py --frames 3000 --seed 7")
+
+
+TABLES = {f.__name__: f for f in (ingest, build, peers, side_by_side, graph, incremental,
+                                  synthesize, quality)}
+
+
+def render(text: str) -> tuple[str, list[str]]:
+    """README text with every ``bench:`` block regenerated; and the names of blocks
+    whose table is unknown or whose JSON is missing."""
+    problems = []
+
+    def one(m):
+        name = m.group("name")
+        if name not in TABLES:
+            problems.append(f"{name}: no such table (known: {sorted(TABLES)})")
+            return m.group(0)
+        try:
+            body = TABLES[name]().strip() + "\n"
+        except FileNotFoundError as err:
+            problems.append(f"{name}: {err.filename} missing; run its benchmark")
+            return m.group(0)
+        return m.group(1) + body + m.group(4)
+
+    return _BLOCK.sub(one, text), problems
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--check", action="store_true", help="Only compare; exit 1 on a difference.")
+    args = ap.parse_args(argv)
+    text = README.read_text()
+    new, problems = render(text)
+    for p in problems:
+        print(f"error: {p}", file=sys.stderr)
+    if args.check:
+        if new != text:
+            names = [m.group("name") for m in _BLOCK.finditer(text)
+                     if m.group(0) not in new]
+            print(f"README.md disagrees with bench/results for: {', '.join(names)}; run "
+                  "'python bench/readme_tables.py'", file=sys.stderr)
+            return 1
+        return 1 if problems else 0
+    if new != text:
+        README.write_text(new)
+        print(f"README.md: tables rewritten from {RESULTS}")
+    return 1 if problems else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
