@@ -5,14 +5,32 @@ the transcript is normalised (:func:`vss_core.speech.text.normalise`), every wor
 pronunciations come from the :class:`~vss_core.speech.text.Lexicon` (CMUdict plus
 the user's dictionary), and pocketsphinx's English acoustic model (in its wheel)
 aligns them in two passes: a finite-state grammar of the words in order, each
-pronunciation an alternative and an optional silence at every word boundary, then
+pronunciation an alternative and an optional pause at every word boundary, then
 phone- and state-level Viterbi alignment of the result (``set_alignment``).  Audio of
 any rate and channel count is resampled to the model's 16 kHz here; the file itself is
 never touched.
 
+Front end and grammar (each measured on a development set of sentences separate from
+the benchmark's test set, ``bench/bench_speech.py``):
+
+* frames every 5 ms (:data:`FRAME_S`; the model's default is 10 ms, which quantises
+  every boundary to a 10 ms grid);
+* dither: -1, 0 or +1 added to every 16-bit sample (seeded afresh on every call, so
+  the result is a function of the audio alone), so that digital silence (exact zeros,
+  which no recording the model was trained on contains) looks like the quiet of a
+  real room;
+* a pause between words lasts at least :data:`MIN_PAUSE_S` (a chain of silence
+  models).  A shorter silence inside speech is not a pause: it is a stop's closure or
+  part of its neighbours, and belongs to the phones (the TIMIT convention the model
+  follows: a stop's interval holds its closure).
+
 A transcript that does not match the audio is refused rather than forced: the grammar
 must reach its end, and no more than 40 % of the audio's loud frames may be left to
-silence, nor more than half the phones squeezed to their 30 ms minimum.
+silence, nor more than half the phones squeezed to their shortest.
+
+The decoder (acoustic model, 0.1-0.2 s to load) is made once per thread and beam and
+reused: each call adds its pronunciations (named by their phones) and replaces the
+grammar.
 
 :func:`label_capture` is the labeller that ingest uses for a capture session with
 ``audio.wav`` and ``transcript.txt`` but no label file.
@@ -20,6 +38,8 @@ silence, nor more than half the phones squeezed to their 30 ms minimum.
 
 from __future__ import annotations
 
+import math
+import threading
 import time
 from dataclasses import dataclass
 from functools import lru_cache
@@ -35,22 +55,26 @@ from .intervals import cover
 from .text import Lexicon, normalise, words_of
 
 __all__ = ["Alignment", "align", "aligner_name", "label_capture", "decoder_pcm",
-           "loud_frames", "frame_time", "MODEL_RATE", "FRAME_S", "WINDOW_OFFSET_S"]
+           "loud_frames", "frame_time", "MODEL_RATE", "FRAME_S", "WINDOW_S",
+           "MIN_PAUSE_S", "DITHER_SEED"]
 
 MODEL_RATE = 16_000        # the en-us acoustic model's sample rate
-FRAME_S = 0.01             # pocketsphinx frames: 100 per second
-_MIN_PHONE_FRAMES = 3      # three emitting states, no skips
+FRAME_S = 0.005            # the aligner's frames: 200 per second
+WINDOW_S = 0.025625        # analysis window (the model's)
+MIN_PAUSE_S = 0.1          # the shortest pause between words
+DITHER_SEED = 1            # dither noise is seeded: the same audio aligns the same
+_HMM_STATES = 3            # emitting states of every phone and of silence, no skips
+_MIN_PHONE_S = 0.03        # the shortest a phone can be spoken in (for the length check)
 _PAD_S = 0.3               # silence added around the audio (speech may start at 0)
+_LOUD_HOP_S = 0.01         # frames of loud_frames
 _MAX_SPEECH_AS_SILENCE = 0.4
 _MAX_SQUEEZED = 0.5
 # Beams tried in turn: the narrowest that lets the words reach the end of the audio
 _BEAMS = ({"beam": 1e-80, "wbeam": 1e-60, "pbeam": 1e-80},
           {"beam": 1e-120, "wbeam": 1e-100, "pbeam": 1e-120},
           {"beam": 1e-160, "wbeam": 1e-140, "pbeam": 1e-160})
-# Frame k is the analysis window starting at k * 10 ms (25.625 ms long): the change
-# between frames k-1 and k lies between their window centres, (window - hop) / 2 =
-# 7.8 ms after k * 10 ms.
-WINDOW_OFFSET_S = (0.025625 - FRAME_S) / 2
+_SEARCH = "vss_align"
+_local = threading.local()
 
 
 @dataclass(frozen=True)
@@ -83,8 +107,18 @@ def aligner_name() -> str:
     return f"pocketsphinx {version('pocketsphinx')} (en-us)"
 
 
-def decoder_pcm(audio: Audio) -> tuple[bytes, int]:
+def decoder_pcm(audio: Audio, frame_s: float = FRAME_S, *,
+                dither: bool = False) -> tuple[bytes, int]:
     """The audio as the decoder takes it: 16 kHz int16 bytes with silence around.
+
+    Parameters
+    ----------
+    audio : Audio
+    frame_s : float
+        The decoder's frame step (s).
+    dither : bool
+        Add -1, 0 or +1 (uniformly, seeded with :data:`DITHER_SEED` on every call) to
+        every int16 sample, padding included: no sample stays exactly zero for long.
 
     Returns
     -------
@@ -94,7 +128,11 @@ def decoder_pcm(audio: Audio) -> tuple[bytes, int]:
     """
     x = resample(audio.samples, audio.rate, MODEL_RATE)
     pad = np.zeros(int(_PAD_S * MODEL_RATE), dtype=np.float32)
-    return to_pcm16(np.concatenate([pad, x, pad])).tobytes(), int(round(_PAD_S / FRAME_S))
+    pcm = to_pcm16(np.concatenate([pad, x, pad]))
+    if dither:
+        noise = np.random.default_rng(DITHER_SEED).integers(-1, 2, len(pcm))
+        pcm = np.clip(pcm.astype(np.int32) + noise, -32768, 32767).astype(np.int16)
+    return pcm.tobytes(), int(round(_PAD_S / frame_s))
 
 
 def loud_frames(audio: Audio) -> np.ndarray:
@@ -103,8 +141,9 @@ def loud_frames(audio: Audio) -> np.ndarray:
     Returns
     -------
     (n_frames,) bool
+        Frame k covers ``[k * 0.01, (k + 1) * 0.01)`` s.
     """
-    hop = max(1, int(round(audio.rate * FRAME_S)))
+    hop = max(1, int(round(audio.rate * _LOUD_HOP_S)))
     n = len(audio.samples) // hop
     if n == 0:
         return np.zeros(0, bool)
@@ -113,19 +152,49 @@ def loud_frames(audio: Audio) -> np.ndarray:
     return energy > energy.max() - 35.0
 
 
-def _grammar_decoder(names: dict, n_words: int, beams: dict):
-    """A decoder whose search is the transcript's grammar (words in order, each of its
-    pronunciations an alternative, optional silence at every word boundary)."""
-    from pocketsphinx import Decoder
+def _decoder(level: int):
+    """This thread's decoder for beam setting ``level`` (made on first use)."""
+    cache = getattr(_local, "decoders", None)
+    if cache is None:
+        cache = _local.decoders = {}
+    if level not in cache:
+        from pocketsphinx import Decoder
 
-    dec = Decoder(loglevel="FATAL", lm=None, fsgusefiller=False, bestpath=False, **beams)
-    for n, (name, (_, pron)) in enumerate(names.items()):
-        dec.add_word(name, " ".join(pron), n == len(names) - 1)  # the last one updates
-    transitions = [(i, i + 1, 1.0, name) for name, (i, _) in names.items()]
-    transitions += [(i, i, 0.5, "<sil>") for i in range(n_words + 1)]
-    dec.add_fsg("vss_align", dec.create_fsg("vss_align", 0, n_words, transitions))
-    dec.activate_search("vss_align")
-    return dec
+        cache[level] = Decoder(loglevel="FATAL", lm=None, fsgusefiller=False,
+                               bestpath=False, frate=int(round(1 / FRAME_S)),
+                               **_BEAMS[level])
+    return cache[level]
+
+
+def _pron_name(pron) -> str:
+    """The decoder's word for a pronunciation: its phones (``vss:HH_AH_L_OW``)."""
+    return "vss:" + "_".join(pron)
+
+
+def _grammar(dec, prons: list) -> None:
+    """Make the transcript's grammar the decoder's search: the words in order (each
+    pronunciation an alternative), optional leading and trailing silence, and between
+    words an optional pause of at least :data:`MIN_PAUSE_S` (a chain of silences)."""
+    new = [name for name in dict.fromkeys(_pron_name(p) for alts in prons for p in alts)
+           if dec.lookup_word(name) is None]
+    for k, name in enumerate(new):
+        dec.add_word(name, name[4:].replace("_", " "), k == len(new) - 1)  # last updates
+    n = len(prons)
+    transitions = [(i, i + 1, 1.0, _pron_name(p)) for i, alts in enumerate(prons)
+                   for p in alts]
+    chain = max(1, math.ceil(MIN_PAUSE_S / (_HMM_STATES * FRAME_S) - 1e-9))
+    extra = n + 1
+    for i in range(n + 1):
+        if i in (0, n) or chain == 1:
+            transitions.append((i, i, 0.5, "<sil>"))
+            continue
+        prev = i
+        for _ in range(chain - 1):
+            transitions.append((prev, extra, 0.5 if prev == i else 1.0, "<sil>"))
+            prev, extra = extra, extra + 1
+        transitions.append((prev, i, 1.0, "<sil>"))
+    dec.add_fsg(_SEARCH, dec.create_fsg(_SEARCH, 0, n, transitions))
+    dec.activate_search(_SEARCH)
 
 
 def _decode(dec, pcm: bytes) -> None:
@@ -171,24 +240,24 @@ def align(audio, transcript: str, *, lexicon: Lexicon | None = None,
     lexicon.require(words, source)
     prons = [[[p.rstrip("012") for p in pron] for pron in lexicon.pronunciations(w)]
              for w in words]
-    least = sum(min(len(p) for p in alts) for alts in prons) * _MIN_PHONE_FRAMES * FRAME_S
+    prons = [list(dict.fromkeys(tuple(p) for p in alts)) for alts in prons]
+    least = sum(min(len(p) for p in alts) for alts in prons) * _MIN_PHONE_S
     if audio.duration < least:
         raise AudioError(
             f"{audio.path}: the audio lasts {audio.duration:.2f} s, shorter than the "
             f"transcript ({len(words)} words) could be spoken in (at least {least:.2f} s); "
             "expected the recording of that transcript")
 
-    names = {f"w{i}_{k}": (i, pron) for i, alts in enumerate(prons)
-             for k, pron in enumerate(alts)}
-    pcm, pad = decoder_pcm(audio)
+    pcm, pad = decoder_pcm(audio, dither=True)
     mismatch = (f"{source}: the transcript does not match the audio {audio.path}: it could "
                 "not be aligned ({why}); check the transcript, or give --audio alone (no "
                 "transcript) to recognise the phones instead")
     t0 = time.perf_counter()
     why = ""
-    for beams in _BEAMS:
-        dec = _grammar_decoder(names, len(words), beams)
+    for level in range(len(_BEAMS)):
+        dec = _decoder(level)
         try:
+            _grammar(dec, prons)
             _decode(dec, pcm)
             if dec.seg() is None or dec.hyp() is None:
                 why = "the words never reach the end of the audio"
@@ -198,24 +267,27 @@ def align(audio, transcript: str, *, lexicon: Lexicon | None = None,
             break
         except RuntimeError as err:
             why = f"pocketsphinx: {err}"
+            _local.decoders.pop(level, None)  # its state is unknown: the next call makes anew
     else:
         raise AlignmentError(mismatch.format(why=why))
     seconds = time.perf_counter() - t0
     al = dec.get_alignment()
     phones = [(p.name, p.start - pad, p.duration) for p in al.phones()]
-    word_rows = [(w.start - pad, w.duration, names[w.name][0]) for w in al.words()
-                 if w.name in names]
-    if [i for _, _, i in word_rows] != list(range(len(words))):
+    word_rows = [(w.start - pad, w.duration, w.name) for w in al.words() if w.name != "<sil>"]
+    if len(word_rows) != len(words) or any(
+            name not in {_pron_name(p) for p in alts}
+            for (_, _, name), alts in zip(word_rows, prons)):
         raise AlignmentError(mismatch.format(why="words are missing from the alignment"))
 
     loud = loud_frames(audio)
     silent = np.zeros(len(loud), bool)
     for name, start, dur in phones:
         if name == "SIL":
-            silent[max(start, 0):max(start + dur, 0)] = True
+            lo, hi = (int(round(frame_time(f) / _LOUD_HOP_S)) for f in (start, start + dur))
+            silent[max(lo, 0):max(hi, 0)] = True
     left = float(silent[loud].mean()) if loud.any() else 0.0
     speech = [d for n, _, d in phones if n != "SIL"]
-    squeezed = float(np.mean(np.array(speech) <= _MIN_PHONE_FRAMES)) if speech else 1.0
+    squeezed = float(np.mean(np.array(speech) <= _HMM_STATES)) if speech else 1.0
     if left > _MAX_SPEECH_AS_SILENCE:
         raise AlignmentError(mismatch.format(
             why=f"{100 * left:.0f} % of the speech is left unexplained"))
@@ -224,14 +296,19 @@ def align(audio, transcript: str, *, lexicon: Lexicon | None = None,
             why=f"{100 * squeezed:.0f} % of the phones are squeezed to their shortest"))
 
     target = _intervals(phones, audio.duration, f"{audio.path} aligned to {source}")
-    word_tuples = tuple((max(frame_time(s), 0.0), min(frame_time(s + d), audio.duration), words[i])
-                        for s, d, i in word_rows)
+    word_tuples = tuple((max(frame_time(s), 0.0), min(frame_time(s + d), audio.duration),
+                         w) for (s, d, _), w in zip(word_rows, words))
     return Alignment(phones=target, words=word_tuples, aligner=aligner_name(), seconds=seconds)
 
 
-def frame_time(frame) -> float:
-    """Seconds of a boundary before decoder frame ``frame`` (padding removed first)."""
-    return frame * FRAME_S + WINDOW_OFFSET_S
+def frame_time(frame, frame_s: float = FRAME_S) -> float:
+    """Seconds of the boundary before decoder frame ``frame`` (padding removed first).
+
+    Frame k is the analysis window starting at ``k * frame_s`` (:data:`WINDOW_S` long):
+    the change between frames k-1 and k lies between their window centres,
+    ``(WINDOW_S - frame_s) / 2`` after ``k * frame_s``.
+    """
+    return frame * frame_s + (WINDOW_S - frame_s) / 2
 
 
 def _intervals(phones, duration: float, source: str) -> PhoneIntervals:

@@ -23,6 +23,7 @@ __all__ = ["recognise", "recognised_phones", "recogniser_name"]
 # pocketsphinx's test settings for phone decoding (language weight, phone insertion
 # penalty, beams)
 _SETTINGS = {"lw": 2.0, "pip": 0.3, "beam": 1e-200, "pbeam": 1e-20}
+_FRAME_S = 0.01  # the model's own 100 frames per second (the phone language model's)
 
 
 def recogniser_name() -> str:
@@ -56,7 +57,7 @@ def recognise(audio) -> PhoneIntervals:
     check_speech(audio)
     dec = Decoder(loglevel="FATAL", allphone=get_model_path("en-us/en-us-phone.lm.bin"),
                   bestpath=False, **_SETTINGS)
-    pcm, pad = decoder_pcm(audio)
+    pcm, pad = decoder_pcm(audio, _FRAME_S)
     dec.start_utt()
     dec.process_raw(pcm, no_search=False, full_utt=True)
     dec.end_utt()
@@ -67,7 +68,8 @@ def recognise(audio) -> PhoneIntervals:
             sym = inv.to_internal(seg.word, "arpabet")
         except PhoneSymbolError:  # fillers: +NSN+, +SPN+, ... are not speech phones
             sym = SILENCE
-        rows.append((frame_time(seg.start_frame - pad), frame_time(seg.end_frame + 1 - pad),
+        rows.append((frame_time(seg.start_frame - pad, _FRAME_S),
+                     frame_time(seg.end_frame + 1 - pad, _FRAME_S),
                      sym, seg.word))
     return cover(rows, audio.duration, f"{audio.path} (phones recognised, no transcript)")
 
