@@ -25,8 +25,10 @@ the benchmark's test set, ``bench/bench_speech.py``):
   follows: a stop's interval holds its closure).
 
 A transcript that does not match the audio is refused rather than forced: the grammar
-must reach its end, and no more than 40 % of the audio's loud frames may be left to
-silence, nor more than half the phones squeezed to their shortest.
+must reach its end, no more than 40 % of the audio's loud frames may be left to
+silence, nor more than half the phones squeezed to their shortest, and no word may fit
+its sound far worse than the other words do (:mod:`vss_core.speech.verify`: each
+word's acoustic score against the best the model can do on the same frames).
 
 The decoder (acoustic model, 0.1-0.2 s to load) is made once per thread and beam and
 reused: each call adds its pronunciations (named by their phones) and replaces the
@@ -50,13 +52,15 @@ import numpy as np
 from ..capture.labels import PhoneIntervals
 from ..capture.phones import SILENCE, inventory
 from ..errors import AlignmentError, AudioError
+from ..params import Params, check_bounded
 from .audio import Audio, check_speech, read_audio, resample, to_pcm16
 from .intervals import cover
 from .text import Lexicon, normalise, words_of
+from .verify import word_deficits, word_fit
 
-__all__ = ["Alignment", "align", "aligner_name", "label_capture", "decoder_pcm",
-           "loud_frames", "frame_time", "MODEL_RATE", "FRAME_S", "WINDOW_S",
-           "MIN_PAUSE_S", "DITHER_SEED"]
+__all__ = ["Alignment", "AlignerParams", "FIRST_RELEASE", "align", "aligner_name",
+           "label_capture", "decoder_pcm", "loud_frames", "frame_time", "MODEL_RATE",
+           "FRAME_S", "WINDOW_S", "MIN_PAUSE_S", "DITHER_SEED"]
 
 MODEL_RATE = 16_000        # the en-us acoustic model's sample rate
 FRAME_S = 0.005            # the aligner's frames: 200 per second
@@ -78,6 +82,58 @@ _local = threading.local()
 
 
 @dataclass(frozen=True)
+class AlignerParams(Params):
+    """The aligner's front end and grammar (the defaults are the measured ones).
+
+    Attributes
+    ----------
+    frame_s : float
+        Decoder frame step, s (:data:`FRAME_S`); 0.0025..0.02.
+    min_pause_s : float
+        Shortest pause between words, s (:data:`MIN_PAUSE_S`); 0 lets a silence of any
+        length (one silence model, 3 frames) sit between any two words.
+    dither : bool
+        Add seeded +-1 LSB noise to the samples (:func:`decoder_pcm`).
+    verify : bool
+        Test every aligned word against its sound (:mod:`vss_core.speech.verify`) and
+        refuse the transcript when one fits far worse than the rest.
+    max_word_deficit : float
+        The refusal threshold: a word whose fit is more than this below the mean of the
+        other words' (pocketsphinx score units per frame).  On the development
+        sentences (``bench/bench_speech.py``), the worst word of a correct transcript
+        falls short by 22.1 on average (standard deviation 8.5, worst 43.8): 56 is that
+        mean plus 4 standard deviations.
+    """
+
+    frame_s: float = FRAME_S
+    min_pause_s: float = MIN_PAUSE_S
+    dither: bool = True
+    verify: bool = True
+    max_word_deficit: float = 56.0
+
+    def __post_init__(self):
+        vals = check_bounded("AlignerParams", {"frame_s": (0.0025, 0.02, True),
+                                               "min_pause_s": (0.0, 1.0, True),
+                                               "max_word_deficit": (0.0, 1e4, False)}, self)
+        for name, val in vals.items():
+            object.__setattr__(self, name, val)
+        for name in ("dither", "verify"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"AlignerParams.{name} is {getattr(self, name)!r}; "
+                                 "expected True or False")
+
+    @property
+    def frate(self) -> int:
+        """Frames per second."""
+        return int(round(1 / self.frame_s))
+
+
+FIRST_RELEASE = AlignerParams(frame_s=0.01, min_pause_s=0.0, dither=False, verify=False)
+"""The settings vss first aligned with (10 ms frames, no dither, free silences, no word
+test): the benchmark's side-by-side baseline."""
+
+
+@dataclass(frozen=True)
 class Alignment:
     """A transcript aligned to audio.
 
@@ -90,13 +146,18 @@ class Alignment:
     aligner : str
         :func:`aligner_name`.
     seconds : float
-        Wall time of the two decoding passes (decoder set-up excluded).
+        Wall time of the decoding passes, verification included (decoder set-up
+        excluded).
+    word_fit : tuple of float
+        Each word's acoustic fit (:func:`vss_core.speech.verify.word_fit`), in
+        transcript order; empty when ``AlignerParams.verify`` is off.
     """
 
     phones: PhoneIntervals
     words: tuple
     aligner: str
     seconds: float
+    word_fit: tuple = ()
 
 
 @lru_cache(maxsize=1)
@@ -152,18 +213,18 @@ def loud_frames(audio: Audio) -> np.ndarray:
     return energy > energy.max() - 35.0
 
 
-def _decoder(level: int):
-    """This thread's decoder for beam setting ``level`` (made on first use)."""
+def _decoder(frate: int, level: int):
+    """This thread's decoder for ``frate`` frames per second and beam setting ``level``
+    (made on first use)."""
     cache = getattr(_local, "decoders", None)
     if cache is None:
         cache = _local.decoders = {}
-    if level not in cache:
+    if (frate, level) not in cache:
         from pocketsphinx import Decoder
 
-        cache[level] = Decoder(loglevel="FATAL", lm=None, fsgusefiller=False,
-                               bestpath=False, frate=int(round(1 / FRAME_S)),
-                               **_BEAMS[level])
-    return cache[level]
+        cache[frate, level] = Decoder(loglevel="FATAL", lm=None, fsgusefiller=False,
+                                      bestpath=False, frate=frate, **_BEAMS[level])
+    return cache[frate, level]
 
 
 def _pron_name(pron) -> str:
@@ -171,10 +232,10 @@ def _pron_name(pron) -> str:
     return "vss:" + "_".join(pron)
 
 
-def _grammar(dec, prons: list) -> None:
+def _grammar(dec, prons: list, params: AlignerParams) -> None:
     """Make the transcript's grammar the decoder's search: the words in order (each
     pronunciation an alternative), optional leading and trailing silence, and between
-    words an optional pause of at least :data:`MIN_PAUSE_S` (a chain of silences)."""
+    words an optional pause of at least ``params.min_pause_s`` (a chain of silences)."""
     new = [name for name in dict.fromkeys(_pron_name(p) for alts in prons for p in alts)
            if dec.lookup_word(name) is None]
     for k, name in enumerate(new):
@@ -182,7 +243,7 @@ def _grammar(dec, prons: list) -> None:
     n = len(prons)
     transitions = [(i, i + 1, 1.0, _pron_name(p)) for i, alts in enumerate(prons)
                    for p in alts]
-    chain = max(1, math.ceil(MIN_PAUSE_S / (_HMM_STATES * FRAME_S) - 1e-9))
+    chain = max(1, math.ceil(params.min_pause_s / (_HMM_STATES * params.frame_s) - 1e-9))
     extra = n + 1
     for i in range(n + 1):
         if i in (0, n) or chain == 1:
@@ -204,7 +265,7 @@ def _decode(dec, pcm: bytes) -> None:
 
 
 def align(audio, transcript: str, *, lexicon: Lexicon | None = None,
-          source: str | None = None) -> Alignment:
+          source: str | None = None, params: AlignerParams | None = None) -> Alignment:
     """Align a transcript to audio.
 
     Parameters
@@ -218,6 +279,8 @@ def align(audio, transcript: str, *, lexicon: Lexicon | None = None,
         Pronunciations (default: CMUdict alone).
     source : str, optional
         Where the transcript came from, for messages (default ``--transcript``).
+    params : AlignerParams, optional
+        Front end and grammar (default: ``AlignerParams()``).
 
     Returns
     -------
@@ -235,6 +298,8 @@ def align(audio, transcript: str, *, lexicon: Lexicon | None = None,
     audio = audio if isinstance(audio, Audio) else read_audio(audio)
     source = source or "--transcript"
     lexicon = lexicon or Lexicon()
+    params = params or AlignerParams()
+    step = params.frame_s
     check_speech(audio)
     words = words_of(normalise(transcript, source=source))
     lexicon.require(words, source)
@@ -248,16 +313,16 @@ def align(audio, transcript: str, *, lexicon: Lexicon | None = None,
             f"transcript ({len(words)} words) could be spoken in (at least {least:.2f} s); "
             "expected the recording of that transcript")
 
-    pcm, pad = decoder_pcm(audio, dither=True)
+    pcm, pad = decoder_pcm(audio, step, dither=params.dither)
     mismatch = (f"{source}: the transcript does not match the audio {audio.path}: it could "
                 "not be aligned ({why}); check the transcript, or give --audio alone (no "
                 "transcript) to recognise the phones instead")
     t0 = time.perf_counter()
     why = ""
     for level in range(len(_BEAMS)):
-        dec = _decoder(level)
+        dec = _decoder(params.frate, level)
         try:
-            _grammar(dec, prons)
+            _grammar(dec, prons, params)
             _decode(dec, pcm)
             if dec.seg() is None or dec.hyp() is None:
                 why = "the words never reach the end of the audio"
@@ -267,10 +332,9 @@ def align(audio, transcript: str, *, lexicon: Lexicon | None = None,
             break
         except RuntimeError as err:
             why = f"pocketsphinx: {err}"
-            _local.decoders.pop(level, None)  # its state is unknown: the next call makes anew
+            _local.decoders.pop((params.frate, level), None)  # its state is unknown: the next call makes anew
     else:
         raise AlignmentError(mismatch.format(why=why))
-    seconds = time.perf_counter() - t0
     al = dec.get_alignment()
     phones = [(p.name, p.start - pad, p.duration) for p in al.phones()]
     word_rows = [(w.start - pad, w.duration, w.name) for w in al.words() if w.name != "<sil>"]
@@ -278,12 +342,30 @@ def align(audio, transcript: str, *, lexicon: Lexicon | None = None,
             name not in {_pron_name(p) for p in alts}
             for (_, _, name), alts in zip(word_rows, prons)):
         raise AlignmentError(mismatch.format(why="words are missing from the alignment"))
+    fit = ()
+    if params.verify:
+        try:
+            fit = tuple(float(f) for f in word_fit(
+                al, pcm, params.frate, {n: n[4:].replace("_", " ") for _, _, n in word_rows}))
+        except RuntimeError as err:
+            raise AlignmentError(mismatch.format(why=f"pocketsphinx: {err}")) from None
+        deficit = word_deficits(fit)
+        bad = [k for k in np.argsort(deficit) if deficit[k] < -params.max_word_deficit]
+        if bad:
+            one = len(bad) == 1
+            names = ", ".join(f"{words[k]!r} (by {-deficit[k]:.0f})" for k in bad)
+            raise AlignmentError(mismatch.format(
+                why=f"the word{'' if one else 's'} {names} fit{'s' if one else ''} "
+                    f"{'its' if one else 'their'} sound worse than the other words fit "
+                    f"theirs (at most {params.max_word_deficit:g} is accepted)"))
+    seconds = time.perf_counter() - t0
 
     loud = loud_frames(audio)
     silent = np.zeros(len(loud), bool)
     for name, start, dur in phones:
         if name == "SIL":
-            lo, hi = (int(round(frame_time(f) / _LOUD_HOP_S)) for f in (start, start + dur))
+            lo, hi = (int(round(frame_time(f, step) / _LOUD_HOP_S))
+                      for f in (start, start + dur))
             silent[max(lo, 0):max(hi, 0)] = True
     left = float(silent[loud].mean()) if loud.any() else 0.0
     speech = [d for n, _, d in phones if n != "SIL"]
@@ -295,10 +377,12 @@ def align(audio, transcript: str, *, lexicon: Lexicon | None = None,
         raise AlignmentError(mismatch.format(
             why=f"{100 * squeezed:.0f} % of the phones are squeezed to their shortest"))
 
-    target = _intervals(phones, audio.duration, f"{audio.path} aligned to {source}")
-    word_tuples = tuple((max(frame_time(s), 0.0), min(frame_time(s + d), audio.duration),
-                         w) for (s, d, _), w in zip(word_rows, words))
-    return Alignment(phones=target, words=word_tuples, aligner=aligner_name(), seconds=seconds)
+    target = _intervals(phones, step, audio.duration, f"{audio.path} aligned to {source}")
+    word_tuples = tuple((max(frame_time(s, step), 0.0),
+                         min(frame_time(s + d, step), audio.duration), w)
+                        for (s, d, _), w in zip(word_rows, words))
+    return Alignment(phones=target, words=word_tuples, aligner=aligner_name(), seconds=seconds,
+                     word_fit=fit)
 
 
 def frame_time(frame, frame_s: float = FRAME_S) -> float:
@@ -311,10 +395,10 @@ def frame_time(frame, frame_s: float = FRAME_S) -> float:
     return frame * frame_s + (WINDOW_S - frame_s) / 2
 
 
-def _intervals(phones, duration: float, source: str) -> PhoneIntervals:
+def _intervals(phones, step: float, duration: float, source: str) -> PhoneIntervals:
     """Decoder phones (name, start frame, frames) -> PhoneIntervals covering the audio."""
     inv = inventory()
-    rows = [(frame_time(start), frame_time(start + dur),
+    rows = [(frame_time(start, step), frame_time(start + dur, step),
              inv.to_internal(name, "arpabet", where=f"pocketsphinx phone {name!r}"), name)
             for name, start, dur in phones]
     return cover(rows, duration, source)

@@ -15,12 +15,12 @@ import numpy as np
 from ..capture.labels import PhoneIntervals
 from ..capture.phones import SILENCE
 
-__all__ = ["pair_phones", "phone_error_rate", "onset_errors"]
+__all__ = ["pair_phones", "phone_error_rate", "onset_errors", "paired_onsets"]
 
 
 def _speech(iv: PhoneIntervals):
     keep = [k for k, p in enumerate(iv.phone) if p != SILENCE]
-    return [iv.phone[k] for k in keep], iv.start[keep]
+    return [iv.phone[k] for k in keep], iv.start[keep], np.array(keep, dtype=np.int64)
 
 
 def pair_phones(ref, hyp) -> tuple[list[tuple[int, int]], int]:
@@ -60,10 +60,27 @@ def pair_phones(ref, hyp) -> tuple[list[tuple[int, int]], int]:
 
 def phone_error_rate(ref: PhoneIntervals, hyp: PhoneIntervals) -> float:
     """Edit distance between the speech phones over the number of reference phones."""
-    a, _ = _speech(ref)
-    b, _ = _speech(hyp)
+    a, _, _ = _speech(ref)
+    b, _, _ = _speech(hyp)
     _, dist = pair_phones(a, b)
     return dist / max(len(a), 1)
+
+
+def paired_onsets(ref: PhoneIntervals, hyp: PhoneIntervals) -> tuple[np.ndarray, np.ndarray]:
+    """The paired speech phones and their signed onset differences.
+
+    Returns
+    -------
+    ref_index : (n_pairs,) int64
+        Index into ``ref``'s intervals of each paired reference phone.
+    delta : (n_pairs,) float64
+        Hypothesis onset minus reference onset, s.
+    """
+    a, ta, ka = _speech(ref)
+    b, tb, _ = _speech(hyp)
+    pairs, _ = pair_phones(a, b)
+    return (np.array([ka[i] for i, _ in pairs], dtype=np.int64),
+            np.array([tb[j] - ta[i] for i, j in pairs], dtype=np.float64))
 
 
 def onset_errors(ref: PhoneIntervals, hyp: PhoneIntervals) -> np.ndarray:
@@ -73,7 +90,4 @@ def onset_errors(ref: PhoneIntervals, hyp: PhoneIntervals) -> np.ndarray:
     -------
     (n_pairs,) float64
     """
-    a, ta = _speech(ref)
-    b, tb = _speech(hyp)
-    pairs, _ = pair_phones(a, b)
-    return np.array([abs(ta[i] - tb[j]) for i, j in pairs], dtype=np.float64)
+    return np.abs(paired_onsets(ref, hyp)[1])

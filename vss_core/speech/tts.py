@@ -20,11 +20,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..capture.labels import PhoneIntervals
-from ..capture.phones import inventory
+from ..capture.phones import SILENCE, inventory
 from ..errors import TTSError
 from .intervals import cover
 
-__all__ = ["Speech", "speak", "engine_version", "spoken_phones", "ESPEAK_TO_ARPABET"]
+__all__ = ["Speech", "speak", "engine_version", "spoken_phones", "exact_onsets",
+           "ESPEAK_TO_ARPABET"]
 
 _LIB = "libespeak-ng.so.1"
 _EVENT_WORD, _EVENT_END, _EVENT_PHONEME = 1, 5, 7
@@ -197,6 +198,11 @@ def speak(text: str, *, voice: str = "en-us", words_per_minute: int = 175) -> Sp
 
 
 _STOPS = frozenset(["P", "B", "T", "D", "K", "G", "CH", "JH"])
+_VOWELS = frozenset(["AA", "AE", "AH", "AO", "AW", "AY", "EH", "ER", "EY", "IH", "IY", "OW",
+                     "OY", "UH", "UW"])
+# eSpeak NG's liquids and nasals (its phoneme types phLIQUID, phNASAL) in en-us
+_LIQUIDS = frozenset(["l", "l/", "l/2", "l-", "r", "r-", "w", "j"])
+_NASALS = frozenset(["m", "n", "N", "n-", "m-"])
 _CLOSURE_MIN_S = 0.01
 
 
@@ -209,6 +215,41 @@ def _closure_start(samples: np.ndarray, rate: int, t: float, floor: float) -> fl
     while j > lo and samples[j - 1] == 0:
         j -= 1
     return j / rate if (k - j) / rate >= _CLOSURE_MIN_S else t
+
+
+def _rows(speech: Speech, stop_onset: str) -> list[list]:
+    """[start, end, internal symbol, ARPAbet label, onset exact?] of every phone."""
+    if stop_onset not in ("closure", "burst"):
+        raise ValueError(f"stop_onset is {stop_onset!r}; expected 'closure' or 'burst'")
+    inv = inventory()
+    times = [t for t, _ in speech.phonemes] + [speech.duration]
+    rows: list[list] = []
+    prev = ""
+    for (t0, name), t1 in zip(speech.phonemes, times[1:]):
+        if t1 <= t0:
+            continue
+        name = name.lstrip("',")  # stress marks, if any
+        if name not in ESPEAK_TO_ARPABET:
+            raise TTSError(f"eSpeak NG phoneme {name!r} has no ARPAbet mapping; expected one "
+                           f"of {sorted(ESPEAK_TO_ARPABET)}")
+        if ESPEAK_TO_ARPABET[name] == "+" and rows:
+            rows[-1][1] = t1
+            continue
+        parts = ESPEAK_TO_ARPABET[name].replace("+", "").split() or [""]
+        if stop_onset == "closure" and parts[0] in _STOPS and rows:
+            t0 = _closure_start(speech.samples, speech.rate, t0, rows[-1][0] + 0.01)
+            rows[-1][1] = t0
+        prev_vowel = ESPEAK_TO_ARPABET.get(prev, "").split()[-1:] and \
+            ESPEAK_TO_ARPABET[prev].split()[-1] in _VOWELS
+        exact = not ((parts[0] in _VOWELS and (prev in _LIQUIDS or prev in _NASALS))
+                     or (name in _LIQUIDS and prev_vowel))
+        step = (t1 - t0) / len(parts)
+        for k, arpa in enumerate(parts):
+            sym = inv.to_internal(arpa, "arpabet", where=f"eSpeak NG phoneme {name!r}")
+            rows.append([t0 + k * step, t0 + (k + 1) * step, sym, arpa or "sil",
+                         exact and k == 0])
+        prev = name
+    return rows
 
 
 def spoken_phones(speech: Speech, *, stop_onset: str = "closure") -> PhoneIntervals:
@@ -234,27 +275,31 @@ def spoken_phones(speech: Speech, *, stop_onset: str = "closure") -> PhoneInterv
     TTSError
         A phoneme mnemonic missing from :data:`ESPEAK_TO_ARPABET`.
     """
-    if stop_onset not in ("closure", "burst"):
-        raise ValueError(f"stop_onset is {stop_onset!r}; expected 'closure' or 'burst'")
-    inv = inventory()
-    times = [t for t, _ in speech.phonemes] + [speech.duration]
-    rows = []
-    for (t0, name), t1 in zip(speech.phonemes, times[1:]):
-        if t1 <= t0:
-            continue
-        name = name.lstrip("',")  # stress marks, if any
-        if name not in ESPEAK_TO_ARPABET:
-            raise TTSError(f"eSpeak NG phoneme {name!r} has no ARPAbet mapping; expected one "
-                           f"of {sorted(ESPEAK_TO_ARPABET)}")
-        if ESPEAK_TO_ARPABET[name] == "+" and rows:
-            rows[-1][1] = t1
-            continue
-        parts = ESPEAK_TO_ARPABET[name].replace("+", "").split() or [""]
-        if stop_onset == "closure" and parts[0] in _STOPS and rows:
-            t0 = _closure_start(speech.samples, speech.rate, t0, rows[-1][0] + 0.01)
-            rows[-1][1] = t0
-        step = (t1 - t0) / len(parts)
-        for k, arpa in enumerate(parts):
-            sym = inv.to_internal(arpa, "arpabet", where=f"eSpeak NG phoneme {name!r}")
-            rows.append([t0 + k * step, t0 + (k + 1) * step, sym, arpa or "sil"])
-    return cover(rows, speech.duration, f"{speech.engine} ({speech.voice})")
+    return cover([r[:4] for r in _rows(speech, stop_onset)], speech.duration,
+                 f"{speech.engine} ({speech.voice})")
+
+
+def exact_onsets(speech: Speech, *, stop_onset: str = "closure") -> np.ndarray:
+    """Which phones of :func:`spoken_phones` start where eSpeak NG's synthesis changes
+    segment, so that the reported onset is the acoustic one.
+
+    Not exact: the second half of a phoneme split in two (an equal-halves guess); a
+    vowel after a liquid or nasal (eSpeak NG synthesises the start of such a vowel
+    before it reports the vowel); a liquid (l, r, w, j) after a vowel (eSpeak NG
+    synthesises its transition as the ending of that vowel).  Silences are False.
+
+    Parameters
+    ----------
+    speech : Speech
+    stop_onset : {"closure", "burst"}
+
+    Returns
+    -------
+    (n_intervals,) bool
+        Aligned with ``spoken_phones(speech, stop_onset=stop_onset)``.
+    """
+    rows = _rows(speech, stop_onset)
+    iv = cover([r[:4] for r in rows], speech.duration, "")
+    flag = {(round(r[0] * 1e9), r[2]): r[4] for r in rows}
+    return np.array([flag.get((round(t * 1e9), p), False) if p != SILENCE else False
+                     for t, p in zip(iv.start, iv.phone)], dtype=bool)
