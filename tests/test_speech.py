@@ -14,12 +14,13 @@ from scipy.io import wavfile
 
 from vss_core.capture.phones import SILENCE
 from vss_core.errors import AlignmentError, AudioError, PronunciationError, VSSError
-from vss_core.speech.align import align
+from vss_core.speech.align import FIRST_RELEASE, AlignerParams, align, decoder_pcm
 from vss_core.speech.audio import Audio, read_audio, resample, write_wav
-from vss_core.speech.compare import onset_errors, pair_phones, phone_error_rate
+from vss_core.speech.compare import onset_errors, pair_phones, paired_onsets, phone_error_rate
 from vss_core.speech.recognise import recognise, recognised_phones
 from vss_core.speech.text import Lexicon, normalise
-from vss_core.speech.tts import engine_version, speak, spoken_phones
+from vss_core.speech.tts import engine_version, exact_onsets, speak, spoken_phones
+from vss_core.speech.verify import word_deficits
 
 SENTENCES = ["The quick brown fox jumps over the lazy dog.",
              "Please call Stella and ask her to bring these things with her.",
@@ -178,6 +179,95 @@ def test_alignment_of_generated_speech_lands_near_the_known_timings(spoken):
     assert len(errs) > 90
     assert np.median(errs) <= 0.015
     assert np.mean(errs <= 0.05) >= 0.9
+
+
+def test_alignment_beats_the_first_release_settings_on_the_same_speech(spoken):
+    """5 ms frames, dither and 100 ms pauses against 10 ms frames, no dither and free
+    silences (measured at scale by bench/bench_speech.py): closer to the known onsets,
+    and >= 90 % within 20 ms of the onsets eSpeak NG synthesises exactly."""
+    now, first, exact = [], [], []
+    for text, wav, ref in spoken:
+        s = speak(text)
+        idx, d = paired_onsets(ref, align(wav, text).phones)
+        now.append(d)
+        exact.append(d[exact_onsets(s)[idx]])
+        first.append(paired_onsets(ref, align(wav, text, params=FIRST_RELEASE).phones)[1])
+    now, first, exact = (np.abs(np.concatenate(v)) for v in (now, first, exact))
+    assert np.mean(now <= 0.02) > np.mean(first <= 0.02) + 0.05
+    assert np.median(now) < np.median(first)
+    assert len(exact) > 80 and np.mean(exact <= 0.02) >= 0.9
+
+
+def test_alignment_is_a_function_of_the_audio_alone(spoken):
+    text, wav, _ = spoken[0]
+    one = align(wav, text)
+    align(spoken[1][1], spoken[1][0])  # the reused decoder has seen other audio since
+    two = align(wav, text)
+    assert one.phones.phone == two.phones.phone
+    np.testing.assert_array_equal(one.phones.start, two.phones.start)
+    assert one.word_fit == two.word_fit and len(one.word_fit) == len(one.words)
+    a = read_audio(wav)
+    pcm, pad = decoder_pcm(a, dither=True)
+    assert pcm == decoder_pcm(a, dither=True)[0]
+    x = np.frombuffer(pcm, np.int16)
+    assert pad == 60 and np.all(np.abs(x[:4800]) <= 1) and np.mean(x[:4800] == 0) < 0.5
+    assert np.array_equal(np.frombuffer(decoder_pcm(a)[0], np.int16)[:4800], np.zeros(4800))
+
+
+def test_aligner_params_are_validated():
+    assert AlignerParams().to_dict() == {"frame_s": 0.005, "min_pause_s": 0.1, "dither": True,
+                                         "verify": True, "max_word_deficit": 56.0}
+    assert FIRST_RELEASE.frate == 100 and not FIRST_RELEASE.verify
+    with pytest.raises(ValueError, match=r"AlignerParams.frame_s is 0.5; expected"):
+        AlignerParams(frame_s=0.5)
+    with pytest.raises(ValueError, match=r"AlignerParams.verify is 1; expected True or False"):
+        AlignerParams(verify=1)
+
+
+def test_a_wrong_word_is_refused_naming_it_and_the_right_ones_are_not(spoken):
+    text, wav, _ = spoken[0]
+    good = align(wav, text)
+    assert word_deficits(good.word_fit).min() > -AlignerParams().max_word_deficit
+    with pytest.raises(AlignmentError) as err:
+        align(wav, "The slow brown fox jumps over the lazy dog.", source="script.txt")
+    msg = str(err.value)
+    assert "the word 'slow' (by " in msg and "script.txt" in msg and str(wav) in msg
+    assert "--audio alone" in msg
+    # the first release accepted it
+    align(wav, "The slow brown fox jumps over the lazy dog.", params=FIRST_RELEASE)
+
+
+def test_word_deficit_is_each_word_against_the_mean_of_the_others():
+    fit = np.array([-20.0, -30.0, -100.0, -10.0])
+    np.testing.assert_allclose(word_deficits(fit), [fit[k] - np.delete(fit, k).mean()
+                                                    for k in range(4)])
+    assert word_deficits(np.array([-5.0])).tolist() == [0.0]
+
+
+def test_exact_onsets_leave_out_what_espeak_does_not_time_exactly():
+    s = speak("Yellow oil, all morning, many linen rooms.")
+    iv, ex = spoken_phones(s), exact_onsets(s)
+    assert len(ex) == len(iv.phone) and not any(ex[k] for k, p in enumerate(iv.phone)
+                                                if p == SILENCE)
+    prev = [SILENCE] + list(iv.phone[:-1])
+    vowels = {"e", "əʊ", "ɔɪ", "ɔː", "ɪ", "iː", "uː", "ʌ", "æ"}
+    for k, (p, q) in enumerate(zip(prev, iv.phone)):
+        if q in vowels and p in {"l", "r", "w", "j", "m", "n", "ŋ"}:
+            assert not ex[k], (k, p, q)  # a vowel after a liquid or nasal
+        if q in {"l", "r", "w", "j"} and p in vowels:
+            assert not ex[k], (k, p, q)  # a liquid after a vowel
+    assert ex[list(iv.phone).index("j")] and ex[list(iv.phone).index("m")]
+    # "morning": eSpeak's O@ is split into ɔː + r halves; the r half is a guess
+    k = [i for i, (p, q) in enumerate(zip(iv.phone, iv.phone[1:])) if (p, q) == ("ɔː", "r")]
+    assert k and not ex[k[0] + 1]
+
+
+def test_paired_onsets_are_the_signed_onset_errors_with_their_reference_index(spoken):
+    text, wav, ref = spoken[1]
+    hyp = align(wav, text).phones
+    idx, d = paired_onsets(ref, hyp)
+    np.testing.assert_allclose(np.abs(d), onset_errors(ref, hyp))
+    assert all(ref.phone[k] != SILENCE for k in idx) and np.all(np.diff(idx) > 0)
 
 
 def test_audio_at_another_rate_and_stereo_aligns_the_same(spoken, tmp_path):

@@ -26,7 +26,7 @@ the benchmark's test set, ``bench/bench_speech.py``):
 
 A transcript that does not match the audio is refused rather than forced: the grammar
 must reach its end, no more than 40 % of the audio's loud frames may be left to
-silence, nor more than half the phones squeezed to their shortest, and no word may fit
+silence, nor more than half the phones squeezed to 30 ms or less, and no word may fit
 its sound far worse than the other words do (:mod:`vss_core.speech.verify`: each
 word's acoustic score against the best the model can do on the same frames).
 
@@ -68,7 +68,7 @@ WINDOW_S = 0.025625        # analysis window (the model's)
 MIN_PAUSE_S = 0.1          # the shortest pause between words
 DITHER_SEED = 1            # dither noise is seeded: the same audio aligns the same
 _HMM_STATES = 3            # emitting states of every phone and of silence, no skips
-_MIN_PHONE_S = 0.03        # the shortest a phone can be spoken in (for the length check)
+_MIN_PHONE_S = 0.03        # the shortest a phone is spoken in (length and squeeze checks)
 _PAD_S = 0.3               # silence added around the audio (speech may start at 0)
 _LOUD_HOP_S = 0.01         # frames of loud_frames
 _MAX_SPEECH_AS_SILENCE = 0.4
@@ -101,8 +101,8 @@ class AlignerParams(Params):
         The refusal threshold: a word whose fit is more than this below the mean of the
         other words' (pocketsphinx score units per frame).  On the development
         sentences (``bench/bench_speech.py``), the worst word of a correct transcript
-        falls short by 22.1 on average (standard deviation 8.5, worst 43.8): 56 is that
-        mean plus 4 standard deviations.
+        falls short by 22.0 on average (standard deviation 8.4, worst 43.0): 56 is that
+        mean plus 4 standard deviations (55.5), rounded up.
     """
 
     frame_s: float = FRAME_S
@@ -259,6 +259,7 @@ def _grammar(dec, prons: list, params: AlignerParams) -> None:
 
 
 def _decode(dec, pcm: bytes) -> None:
+    dec.reinit_feat()  # a fresh front end every time: nothing carries over between calls
     dec.start_utt()
     dec.process_raw(pcm, no_search=False, full_utt=True)
     dec.end_utt()
@@ -357,7 +358,8 @@ def align(audio, transcript: str, *, lexicon: Lexicon | None = None,
             raise AlignmentError(mismatch.format(
                 why=f"the word{'' if one else 's'} {names} fit{'s' if one else ''} "
                     f"{'its' if one else 'their'} sound worse than the other words fit "
-                    f"theirs (at most {params.max_word_deficit:g} is accepted)"))
+                    f"theirs (at most {params.max_word_deficit:g} is accepted): the "
+                    "transcript is wrong there, or the aligner lost its place"))
     seconds = time.perf_counter() - t0
 
     loud = loud_frames(audio)
@@ -369,13 +371,14 @@ def align(audio, transcript: str, *, lexicon: Lexicon | None = None,
             silent[max(lo, 0):max(hi, 0)] = True
     left = float(silent[loud].mean()) if loud.any() else 0.0
     speech = [d for n, _, d in phones if n != "SIL"]
-    squeezed = float(np.mean(np.array(speech) <= _HMM_STATES)) if speech else 1.0
+    squeezed = (float(np.mean(np.array(speech) * step <= _MIN_PHONE_S + 1e-9))
+                if speech else 1.0)
     if left > _MAX_SPEECH_AS_SILENCE:
         raise AlignmentError(mismatch.format(
             why=f"{100 * left:.0f} % of the speech is left unexplained"))
     if squeezed > _MAX_SQUEEZED:
         raise AlignmentError(mismatch.format(
-            why=f"{100 * squeezed:.0f} % of the phones are squeezed to their shortest"))
+            why=f"{100 * squeezed:.0f} % of the phones are squeezed to 30 ms or less"))
 
     target = _intervals(phones, step, audio.duration, f"{audio.path} aligned to {source}")
     word_tuples = tuple((max(frame_time(s, step), 0.0),

@@ -77,6 +77,7 @@ def word_fit(alignment, pcm: bytes, frate: int, pronunciations: dict) -> np.ndar
     for k, w in enumerate(new):
         dec.add_word(w, pronunciations[w], k == len(new) - 1)
     try:
+        dec.reinit_feat()  # a fresh front end: the fit depends on this audio alone
         dec.set_alignment(alignment)
         dec.start_utt()
         dec.process_raw(pcm, no_search=False, full_utt=True)
