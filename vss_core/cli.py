@@ -634,6 +634,9 @@ def view(
     version: str = typer.Option(None, help="Corpus version for --corpus (default: the "
                                 "current one)."),
     port: int = typer.Option(0, help="Port on 127.0.0.1 (0: a free one)."),
+    dictionary: Path = typer.Option(None, help="With --corpus: your pronunciations for "
+                                    "'Say:', used before CMUdict ('WORD PH1 PH2 ...' per "
+                                    "line, ARPAbet)."),
     open_browser: bool = typer.Option(None, "--open/--no-open", help="Open a browser on the "
                                       "page (default: only where there is a display)."),
     verbose: bool = typer.Option(False, "--verbose", "-v", help="Log every request."),
@@ -643,7 +646,9 @@ def view(
     The page draws the textured 3D surface with WebGL (three.js, served by vss): free
     orbit, presets, play / loop / step / speed with the audio driving the frame shown, a
     timeline of target phones, unit boundaries and joins, head motion and display
-    toggles.  Frames stream on demand.  Runs until Ctrl-C."""
+    toggles.  Frames stream on demand.  With --corpus the page also speaks: text typed
+    after 'Say:' is spoken by eSpeak NG (or given dictionary durations), planned by the
+    version shown -- loaded once, at start -- and played at once.  Runs until Ctrl-C."""
     import os
 
     from .viewer import default_registry, make_app, serve
@@ -652,8 +657,14 @@ def view(
         _fail(ValueError("give a synthesis folder OUT, or --corpus DIR (not both)"), 2)
     if version is not None and corpus is None:
         _fail(ValueError("--version needs --corpus"), 2)
+    if dictionary is not None and corpus is None:
+        _fail(ValueError("--dictionary needs --corpus (it is for 'Say:')"), 2)
     try:
-        app_ = make_app(out, corpus=corpus, version=version)
+        if dictionary is not None:
+            from .speech.text import Lexicon
+
+            Lexicon.from_file(dictionary)  # a bad file fails now, not on the first 'Say:'
+        app_ = make_app(out, corpus=corpus, version=version, dictionary=dictionary)
     except VSSError as err:
         _fail(err)
     if open_browser is None:

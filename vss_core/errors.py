@@ -19,6 +19,7 @@ __all__ = [
     "RenderInputError",
     "RenderError",
     "SynthesisInputError",
+    "SynthesisBusyError",
     "VSSError",
     "CaptureFormatError",
     "LabelError",
@@ -122,6 +123,11 @@ class MedianInputError(VSSError, ValueError):
 class SynthesisInputError(VSSError, ValueError):
     """A synthesis request that cannot be served as given: a target, audio or output
     folder that is unreadable, inconsistent or in the way."""
+
+
+class SynthesisBusyError(VSSError, RuntimeError):
+    """A long-lived synthesizer is making another utterance (one at a time): send the
+    request again when that one is done."""
 
 
 class RenderError(VSSError, RuntimeError):

@@ -28,7 +28,8 @@ import numpy as np
 from ..capture.phones import SILENCE, inventory
 from .units import UnitTable
 
-__all__ = ["Candidates", "SelectionGraph", "candidates", "viterbi", "log_weights", "class_order",
+__all__ = ["Candidates", "SelectionGraph", "candidates", "candidate_index", "viterbi",
+           "log_weights", "class_order",
            "path_log_prob",
            "greedy_tiles", "random_units", "FLOOR"]
 
@@ -50,8 +51,34 @@ class Candidates:
     substitutions: list
 
 
+def candidate_index(units: UnitTable, allowed=None) -> tuple[dict, dict]:
+    """The allowed units by class and by viseme (what :func:`candidates` looks up).
+
+    Parameters
+    ----------
+    units : UnitTable
+    allowed : (U,) bool, optional
+        Default: all.
+
+    Returns
+    -------
+    by_class : dict of str to (k,) int64
+        Classes with at least one allowed unit.
+    by_viseme : dict of str to (k,) int64
+    """
+    inv = inventory()
+    ok = np.ones(len(units), dtype=bool) if allowed is None else np.asarray(allowed, dtype=bool)
+    by_class = {c: u[ok[u]] for c, u in units.classes().items()}
+    by_class = {c: u for c, u in by_class.items() if len(u)}
+    visemes = {p: inv.viseme(str(p)) for p in set(units.phone)}
+    by_viseme: dict[str, list[int]] = {}
+    for i in np.flatnonzero(ok):
+        by_viseme.setdefault(visemes[units.phone[i]], []).append(int(i))
+    return by_class, {v: np.asarray(u, dtype=np.int64) for v, u in by_viseme.items()}
+
+
 def candidates(target_phones, units: UnitTable, allowed=None, *,
-               warn: bool = True) -> Candidates:
+               warn: bool = True, index: tuple | None = None) -> Candidates:
     """Candidates for each target phone (internal symbols), with viseme fall-back.
 
     Parameters
@@ -63,6 +90,8 @@ def candidates(target_phones, units: UnitTable, allowed=None, *,
         falls back like a missing one.
     warn : bool
         Log a warning listing the substitutions (repeated searches pass False).
+    index : tuple, optional
+        ``candidate_index(units, allowed)``, made once by callers that search often.
 
     Returns
     -------
@@ -70,11 +99,7 @@ def candidates(target_phones, units: UnitTable, allowed=None, *,
     """
     inv = inventory()
     ok = np.ones(len(units), dtype=bool) if allowed is None else np.asarray(allowed, dtype=bool)
-    by_class = {c: u[ok[u]] for c, u in units.classes().items()}
-    by_class = {c: u for c, u in by_class.items() if len(u)}
-    by_viseme: dict[str, list[int]] = {}
-    for i in np.flatnonzero(ok):
-        by_viseme.setdefault(inv.viseme(str(units.phone[i])), []).append(int(i))
+    by_class, by_viseme = index if index is not None else candidate_index(units, ok)
     out, subs = [], []
     for t, phone in enumerate(target_phones):
         cls = inv.merge_class(phone)
@@ -83,7 +108,7 @@ def candidates(target_phones, units: UnitTable, allowed=None, *,
             continue
         vis = inv.viseme(phone)
         if vis in by_viseme:
-            pool = np.asarray(by_viseme[vis], dtype=np.int64)
+            pool = by_viseme[vis]
             used = "/".join(sorted({str(units.cls[i]) for i in pool}))
         else:
             pool = by_class.get(inv.merge_class(SILENCE), np.flatnonzero(ok))

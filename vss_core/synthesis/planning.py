@@ -26,8 +26,15 @@ from ..capture.labels import PhoneIntervals
 from ..corpus.versions import current_version, open_stage, version_attrs
 from ..errors import CorpusError, SynthesisInputError
 from ..graph.context import ContextModel
-from ..graph.selection import SelectionGraph, candidates, greedy_tiles, random_units
-from ..graph.store import read_selection, read_units
+from ..graph.selection import (
+    FLOOR,
+    SelectionGraph,
+    candidate_index,
+    candidates,
+    greedy_tiles,
+    random_units,
+)
+from ..graph.store import read_selection, read_stitch_offsets, read_units
 from .timing import frame_plan, unit_spans
 
 __all__ = ["Plan", "Planner", "plan", "write_manifest", "METHODS"]
@@ -81,6 +88,12 @@ class Planner:
     version : str, optional
         Corpus version to plan from (default: the current one, resolved once).  Frame
         numbers and sessions are those of that version's snapshot.
+    hold : bool
+        Load everything a plan reads now and keep it (a long-lived planner): the
+        selection graph, the context model and the stitch frames of every unit pair
+        (:class:`~vss_core.graph.store.StitchOffsets`, ``2 U^2`` bytes) -- a plan then
+        reads nothing from disk.  Default: load on first use, and read only the stitch
+        entries a plan needs (one plan per process).
 
     Attributes
     ----------
@@ -99,11 +112,13 @@ class Planner:
         ``version`` does not exist (the message lists the available ones).
     """
 
-    def __init__(self, corpus, version: str | None = None):
+    def __init__(self, corpus, version: str | None = None, *, hold: bool = False):
         version, attrs, g = _graph(Path(corpus), version)
         pose = open_stage(corpus, "pose", version) if "pose" in attrs.get("fingerprints", {}) \
             else None
         self._setup(corpus, version, attrs, g, open_stage(corpus, "similarity", version), pose)
+        if hold:
+            self.hold()
 
     @classmethod
     def from_groups(cls, corpus, attrs: dict, graph, similarity, pose=None,
@@ -143,6 +158,40 @@ class Planner:
             "context_weight", DEFAULT_CONTEXT_WEIGHT))
         self._selection = None
         self._context = None
+        self._stitches = None
+        self._index: dict = {}  # allowed-mask bytes -> candidate_index
+
+    def hold(self) -> None:
+        """Load what plans read and keep it: the selection graph, the context model and
+        the stitch frames of every pair (see the ``hold`` parameter)."""
+        self._selection_graph()
+        self._context_model()
+        if self._stitches is None:
+            self._stitches = read_stitch_offsets(self._g, self.units)
+
+    def _selection_graph(self) -> SelectionGraph:
+        if self._selection is None:
+            self._selection = read_selection(self._g) or SelectionGraph(self.prob, self.units)
+        return self._selection
+
+    def _context_model(self) -> ContextModel:
+        if self._context is None:
+            self._context = ContextModel.fit(self.units, self.y, self.usable)
+        return self._context
+
+    def _stitch(self, path) -> dict:
+        """``stitch_from`` / ``stitch_to`` of the consecutive units of a path:
+        {name: {(a, b): frame}} (only those entries are read)."""
+        pairs = (np.asarray(path[:-1], dtype=np.int64), np.asarray(path[1:], dtype=np.int64))
+        if len(path) < 2:
+            return {}
+        if self._stitches is not None:
+            vals = dict(zip(("stitch_from", "stitch_to"), self._stitches.lookup(*pairs)))
+        else:
+            vals = {name: self._g[name].get_coordinate_selection(pairs)
+                    for name in ("stitch_from", "stitch_to")}
+        return {name: {(int(a), int(b)): int(v) for a, b, v in zip(*pairs, v_)}
+                for name, v_ in vals.items()}
 
     @property
     def prob(self) -> np.ndarray:
@@ -150,6 +199,29 @@ class Planner:
         if self._prob is None:
             self._prob = self._g["prob"][:]
         return self._prob
+
+    def prob_at(self, a, b) -> np.ndarray:
+        """Edge weights ``P[a[i], b[i]]`` of the unit graph, read at those pairs only.
+
+        Parameters
+        ----------
+        a, b : (J,) int
+            Unit indices.
+
+        Returns
+        -------
+        (J,) float64
+        """
+        a, b = np.asarray(a, dtype=np.int64), np.asarray(b, dtype=np.int64)
+        if self._prob is not None:
+            return self._prob[a, b].astype(np.float64)
+        if self._stitches is not None:  # held: from the selection's log-weights (P to
+            sel = self._selection       # float32 rounding; 0 where it holds the floor)
+            lw = sel.logw[sel.inv[a], sel.inv[b]].astype(np.float64)
+            return np.where(lw > np.log(np.float32(FLOOR)) + 1e-3, np.exp(lw), 0.0)
+        if not len(a):
+            return np.zeros(0)
+        return np.asarray(self._g["prob"].get_coordinate_selection((a, b)), dtype=np.float64)
 
     def plan(self, target: PhoneIntervals, method: str = "viterbi", *, seed: int = 0,
              exclude_sessions=(), exclude_frames=(), context_weight: float | None = None,
@@ -189,39 +261,36 @@ class Planner:
         if not len(target):
             raise SynthesisInputError("empty target: no phones to synthesise")
         units, names, sess_of = self.units, self.names, self._sess_of
-        excluded = {names.index(s) for s in exclude_sessions if s in names}
-        allowed = np.array([int(s) not in excluded for s in units.session], dtype=bool)
-        allowed &= self.usable
+        excluded = [names.index(s) for s in exclude_sessions if s in names]
+        allowed = self.usable & ~np.isin(units.session, excluded)
         for lo, hi in exclude_frames:
             allowed &= (units.end < lo) | (units.start >= hi)
         if not allowed.any():
             raise CorpusError(f"{self.corpus}: no units left after excluding "
                               f"{sorted(exclude_sessions)} and frames {list(exclude_frames)}")
-        cands = candidates(list(target.phone), units, allowed, warn=warn)
+        key = allowed.tobytes()
+        if key not in self._index:
+            if len(self._index) >= 8:
+                self._index.clear()
+            self._index[key] = candidate_index(units, allowed)
+        cands = candidates(list(target.phone), units, allowed, warn=warn,
+                           index=self._index[key])
         pools = cands.units
         if method in ("viterbi", "paper"):
-            if self._selection is None:
-                self._selection = read_selection(self._g) or SelectionGraph(self.prob, units)
             costs = None
             w = self.context_weight if context_weight is None else float(context_weight)
             if method == "viterbi" and w > 0:
-                if self._context is None:
-                    self._context = ContextModel.fit(units, self.y, self.usable)
-                costs = self._context.costs(self._context.target_rows(target.phone), pools, w,
-                                            np.asarray(target.end) - np.asarray(target.start))
-            path, _ = self._selection.viterbi(pools, costs)
+                ctx = self._context_model()
+                costs = ctx.costs(ctx.target_rows(target.phone), pools, w,
+                                  np.asarray(target.end) - np.asarray(target.start))
+            path, _ = self._selection_graph().viterbi(pools, costs)
         elif method == "greedy":
             path = greedy_tiles(self.prob, pools, units)
         else:
             path = random_units(pools, seed)
         # only the stitches of consecutive units are needed: read those entries, not the
-        # (U, U) arrays
-        pairs = (np.asarray(path[:-1], dtype=np.int64), np.asarray(path[1:], dtype=np.int64))
-        stitch = {}
-        if len(path) > 1:
-            for name in ("stitch_from", "stitch_to"):
-                vals = self._g[name].get_coordinate_selection(pairs)
-                stitch[name] = {(int(a), int(b)): int(v) for a, b, v in zip(*pairs, vals)}
+        # (U, U) arrays (or take them from the held offsets)
+        stitch = self._stitch(path)
         spans = unit_spans(path, units, stitch.get("stitch_from", {}),
                            stitch.get("stitch_to", {}))
         fps = float(self.attrs["fps"])

@@ -6,10 +6,12 @@ WebGL (three.js, from the npm registry, served by vss itself): orbit, presets, p
 pause / loop / step / speed with the audio clock driving the frame shown, a timeline of
 target phones, unit boundaries and joins, head motion and display-mode toggles, and the
 captured sentence side by side for a leave-one-out resynthesis.  Frames stream on
-demand, one binary answer each (:mod:`.wire`); nothing is loaded whole.
+demand, one binary answer each (:mod:`.wire`); nothing is loaded whole.  A corpus
+view also speaks: "Say:" text is planned by the version shown, held warm in the
+server (:mod:`.say`), and played at once.
 
 Modules: :mod:`.synthesis` (a synthesis folder), :mod:`.corpus` (a corpus version),
-:mod:`.wire` (a frame's encoding), :mod:`.server` (HTTP), :mod:`.registry` (which
+:mod:`.wire` (a frame's encoding), :mod:`.say` ("Say:"), :mod:`.server` (HTTP), :mod:`.registry` (which
 viewers run, for the ``synthesize`` flow's links); ``static/`` holds the page.
 """
 
@@ -31,8 +33,11 @@ __all__ = ["CorpusSource", "FrameCache", "SynthesisSource", "ViewerApp", "Viewer
 
 
 def make_app(synthesis=None, *, corpus=None, version: str | None = None, three_dir=None,
-             cache_frames: int = 48) -> ViewerApp:
+             cache_frames: int = 48, dictionary=None) -> ViewerApp:
     """The viewer of a synthesis folder, or (``corpus=``) of a corpus version.
+
+    ``dictionary``: user pronunciations (``WORD PH1 PH2 ...``) for a corpus view's
+    "Say:", before CMUdict.
 
     Raises
     ------
@@ -47,12 +52,16 @@ def make_app(synthesis=None, *, corpus=None, version: str | None = None, three_d
         raise ValueError("make_app: give a synthesis folder or corpus=, not both or neither")
     opener = partial(SynthesisSource, synthesis) if corpus is None else \
         partial(CorpusSource, corpus, version)
-    return ViewerApp(opener, three_dir=three_dir, cache_frames=cache_frames)
+    return ViewerApp(opener, three_dir=three_dir, cache_frames=cache_frames,
+                     dictionary=dictionary)
 
 
 def serve(app: ViewerApp, *, host: str = "127.0.0.1", port: int = 0, registry=None,
           ready: Callable[[str], None] | None = None, verbose: bool = False) -> None:
     """Serve ``app`` until interrupted (Ctrl-C or SIGTERM), recorded in ``registry``.
+
+    A corpus view starts loading its "Say:" planner in the background at once, so the
+    first request does not wait for it; what it holds is released at the end.
 
     Parameters
     ----------
@@ -72,6 +81,8 @@ def serve(app: ViewerApp, *, host: str = "127.0.0.1", port: int = 0, registry=No
         The port is taken or not allowed.
     """
     server = ViewerServer(app, host, port, verbose=verbose)
+    if app.speaker is not None:
+        app.speaker.warm_up()
     record = register(registry, url=server.url, kind=app.kind, target=app.target,
                       token=app.token) if registry is not None else None
     previous = None

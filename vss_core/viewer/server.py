@@ -1,6 +1,6 @@
 """The viewer's HTTP server: the page, three.js, and a source's data, on 127.0.0.1.
 
-Routes (all ``GET``)::
+Routes (``GET`` unless marked)::
 
     /                           the page (static/index.html)
     /static/<file>              the page's own scripts and style
@@ -12,6 +12,25 @@ Routes (all ``GET``)::
                                 reference (a synthesis), corpus (a corpus)
     /api/audio/synthesis        the synthesis's audio (HTTP range requests, for seeking)
     /api/audio/session/<i>      a corpus session's audio
+    POST /api/say               a corpus view only: say text with the version shown
+                                (:mod:`.say`); answers the utterance's clip
+    /api/frame/say/<u>/<k>      frame k of utterance u (the stabilised corpus frame its
+                                plan shows there, the binary format of /api/frame)
+    /api/audio/say/<u>          utterance u's generated speech (range requests)
+
+``POST /api/say`` takes a JSON object ``{"text": "...", "tts": true, "method":
+"viterbi"}`` (``tts`` and ``method`` optional; at most
+:data:`~vss_core.synthesis.warm.MAX_TEXT_CHARS` characters of text, a body of at most
+:data:`~vss_core.viewer.say.MAX_BODY_BYTES`) and answers the clip of ``/api/clip``'s
+layout whose ``say`` member holds the utterance's id, units, corpus frames and the
+seconds its target (``target``: speech + alignment, or dictionary durations), its
+plan (``plan``: selection + timing) and the whole request (``request``) took.  The
+version's planner is loaded once (``vss view`` starts loading it at start; else the
+first request does) and nothing is written into the corpus.  One utterance is made at
+a time: a request while another runs is refused at once with 503 and ``{"error":
+..., "busy": true}`` (never queued).  Bad text (empty, too long, words no dictionary
+knows, unknown method, a malformed body) answers 400; a viewer of a synthesis folder
+or of a corpus never built answers 404.  The last four utterances stay playable.
 
 Errors answer JSON ``{"error": message}`` (404 for what is missing or malformed, 400 for
 a bad request), which the page shows as it is.  A synthesis folder is re-read when its
@@ -29,6 +48,7 @@ import os
 import re
 import secrets
 import threading
+import time
 from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import Future
@@ -36,9 +56,17 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from urllib.parse import parse_qs, urlsplit
 
-from ..errors import CorpusError, ViewerInputError, ViewerServerError
+from ..errors import (
+    CorpusError,
+    SynthesisBusyError,
+    TTSError,
+    ViewerInputError,
+    ViewerServerError,
+    VSSError,
+)
 from ..render.renderer import SRGB_GLSL
-from .wire import encode_frame
+from .say import MAX_BODY_BYTES, Speaker
+from .wire import encode_frame, frame_median
 
 __all__ = ["FrameCache", "ViewerApp", "ViewerServer", "STATIC_DIR", "default_three_dir"]
 
@@ -46,6 +74,8 @@ STATIC_DIR = Path(__file__).parent / "static"
 _THREE_PARTS = ("build", "examples/jsm")
 _FRAME = re.compile(r"^/api/frame/(main|reference|corpus)/(\d{1,9})$")
 _SESSION_AUDIO = re.compile(r"^/api/audio/session/(\d{1,6})$")
+_SAY_FRAME = re.compile(r"^/api/frame/say/(\d{1,9})/(\d{1,9})$")
+_SAY_AUDIO = re.compile(r"^/api/audio/say/(\d{1,9})$")
 _RANGE = re.compile(r"^bytes=(\d*)-(\d*)$")
 
 
@@ -115,6 +145,13 @@ class ViewerApp:
         three.js package folder (default :func:`default_three_dir`).
     cache_frames : int
         Encoded frames kept.
+    dictionary : path-like, optional
+        User pronunciations for "Say:" (a corpus view), before CMUdict.
+
+    Attributes
+    ----------
+    speaker : Speaker or None
+        "Say:" of a corpus version (None for a synthesis folder or an unbuilt corpus).
 
     Raises
     ------
@@ -124,7 +161,8 @@ class ViewerApp:
         From ``open_source``.
     """
 
-    def __init__(self, open_source: Callable, *, three_dir=None, cache_frames: int = 48):
+    def __init__(self, open_source: Callable, *, three_dir=None, cache_frames: int = 48,
+                 dictionary=None):
         self.three_dir = Path(three_dir) if three_dir else default_three_dir()
         if not (self.three_dir / "build" / "three.module.js").is_file():
             raise ViewerServerError(f"{self.three_dir}: three.js is not installed there "
@@ -140,7 +178,9 @@ class ViewerApp:
                           or getattr(self._source, "corpus", ""))
         self.cache = FrameCache(cache_frames)
         self.token = secrets.token_hex(8)
-
+        src = self._source
+        self.speaker = Speaker(src.corpus, src.version, dictionary=dictionary) \
+            if src.kind == "corpus" and src.version else None
 
     def source(self):
         """The current source, re-opened if its files changed (raises its errors)."""
@@ -162,17 +202,71 @@ class ViewerApp:
             raise ViewerInputError(f"frame track {track!r} does not exist for a {src.kind}; "
                                    f"expected one of {tracks}")
         read = src.read_reference if track == "reference" else src.read
-        (fy, fx), smooth = src.render.field_mm, src.render.normal_smooth_px
+        return self.cache.get((gen, track, n), lambda: _encode(read(n), src.render))
 
-        def encode(frame) -> bytes:
-            d, t = frame
-            H, W = d.shape
-            return encode_frame(d, t, (fy / H, fx / W), smooth)
+    # -- "Say:" -----------------------------------------------------------------------
+    def say_info(self) -> dict:
+        """``/api/info``'s ``say``: whether text can be said here, and its limits."""
+        if self.speaker is not None:
+            return self.speaker.describe()
+        why = ("a synthesis folder is shown; to say new text, view its corpus with "
+               "'vss view --corpus CORPUS'") if self.kind == "synthesis" else \
+            "the corpus was never built: run 'vss build' on it first"
+        return {"available": False, "why": why}
 
-        def make() -> bytes:
-            return encode(read(n))
+    def say(self, body: bytes) -> dict:
+        """Answer ``POST /api/say``: the utterance's clip, with the pivot of its first
+        frame with a surface (encoded now, so the page's first fetch is a cache hit)
+        and ``say.seconds.request`` (the whole request, in this process).
 
-        return self.cache.get((gen, track, n), make)
+        Raises
+        ------
+        ViewerInputError
+            No "Say:" here, or a malformed body.
+        SynthesisInputError, PronunciationError, AlignmentError, TTSError,
+        SynthesisBusyError
+            From :meth:`Speaker.say`.
+        """
+        t0 = time.perf_counter()
+        if self.speaker is None:
+            raise ViewerInputError(f"{self.target}: cannot say text here: "
+                                   f"{self.say_info()['why']}")
+        utt, clip = self.speaker.say(body)
+        pivot = 0.0
+        for k in range(min(utt.n_frames, 50)):
+            pivot = frame_median(self.say_frame(utt.id, k))
+            if pivot > 0:
+                break
+        clip["pivot_mm"] = pivot
+        clip["say"]["seconds"]["request"] = round(time.perf_counter() - t0, 6)
+        return clip
+
+    def say_frame(self, uid: int, k: int) -> bytes:
+        """Frame ``k`` of utterance ``uid``, encoded (cached per corpus frame).
+
+        Raises
+        ------
+        ViewerInputError
+            No "Say:" here, no such utterance kept, or ``k`` out of range.
+        """
+        if self.speaker is None:
+            raise ViewerInputError(f"{self.target}: no utterances here: "
+                                   f"{self.say_info()['why']}")
+        f = self.speaker.corpus_frame(uid, k)
+        synth, render = self.speaker.synthesizer(), self._source.render
+        return self.cache.get(("played", f), lambda: _encode(synth.frame(f), render))
+
+    def close(self) -> None:
+        """Release what "Say:" holds: the version's lease and its temporary folder."""
+        if self.speaker is not None:
+            self.speaker.close()
+
+
+def _encode(frame, render) -> bytes:
+    """One frame ``(depth, texture)`` in the wire format, drawn with ``render``."""
+    d, t = frame
+    (fy, fx), (H, W) = render.field_mm, d.shape
+    return encode_frame(d, t, (fy / H, fx / W), render.normal_smooth_px)
 
 
 
@@ -269,6 +363,38 @@ class _Handler(BaseHTTPRequestHandler):
         except Exception as err:  # a bug: say what, keep serving
             self._error(500, f"{type(err).__name__}: {err}")
 
+    def do_POST(self):
+        path = urlsplit(self.path).path
+        try:
+            size = int(self.headers.get("Content-Length", ""))
+        except ValueError:
+            size = -1
+        if not 0 <= size <= MAX_BODY_BYTES:
+            self.close_connection = True  # the body (if any) is not read
+            return self._error(411 if size < 0 else 413,
+                               f"{path}: body of {self.headers.get('Content-Length')!r} "
+                               f"bytes; expected a Content-Length of at most {MAX_BODY_BYTES}")
+        body = self.rfile.read(size)
+        if path != "/api/say":
+            return self._error(404, f"{path}: not found (POST goes to /api/say)")
+        try:
+            clip = self.app.say(body)
+        except SynthesisBusyError as err:
+            return self._send(503, _json_bytes({"error": str(err), "busy": True}),
+                              "application/json", {"Retry-After": "1"})
+        except TTSError as err:
+            return self._error(500, str(err))
+        except (ViewerInputError, CorpusError) as err:
+            return self._error(404 if self.app.speaker is None or
+                               isinstance(err, CorpusError) else 400, str(err))
+        except VSSError as err:
+            return self._error(400 if isinstance(err, ValueError) else 500, str(err))
+        except (BrokenPipeError, ConnectionResetError):
+            return None
+        except Exception as err:  # a bug: say what, keep serving
+            return self._error(500, f"{type(err).__name__}: {err}")
+        return self._json(clip)
+
     def _route(self, path: str, query: dict):
         app = self.app
         if path in ("/", "/index.html"):
@@ -292,7 +418,7 @@ class _Handler(BaseHTTPRequestHandler):
                                "target": app.target, "token": app.token})
         if path == "/api/info":
             src, _ = app.source()
-            return self._json(src.describe())
+            return self._json(src.describe() | {"say": app.say_info()})
         if path == "/api/clip":
             src, _ = app.source()
             if src.kind == "synthesis":
@@ -313,6 +439,19 @@ class _Handler(BaseHTTPRequestHandler):
             if wav is None:
                 return self._error(404, f"{app.target}: no audio (no audio.wav, and "
                                         "synthesis.json names no audio file that exists)")
+            return self._ranged(wav, "audio/wav")
+        m = _SAY_FRAME.match(path)
+        if m:
+            body = app.say_frame(int(m.group(1)), int(m.group(2)))
+            return self._send(200, body, "application/octet-stream")
+        m = _SAY_AUDIO.match(path)
+        if m:
+            if app.speaker is None:
+                raise ViewerInputError(f"{path}: not found ({app.say_info()['why']})")
+            wav = app.speaker.audio_path(int(m.group(1)))
+            if wav is None:
+                return self._error(404, f"utterance {m.group(1)}: no audio (said with "
+                                        "dictionary durations, tts false)")
             return self._ranged(wav, "audio/wav")
         m = _SESSION_AUDIO.match(path)
         if m:
@@ -387,12 +526,13 @@ class ViewerServer:
         return self
 
     def shutdown(self) -> None:
-        """Stop serving and release the port (idempotent)."""
+        """Stop serving, release the port and what the app holds (idempotent)."""
         if self._thread is not None:
             self.httpd.shutdown()
             self._thread.join()
             self._thread = None
         self.httpd.server_close()
+        self.app.close()
 
     def __enter__(self):
         return self

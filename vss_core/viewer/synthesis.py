@@ -37,7 +37,7 @@ from ..params import RenderParams
 from ..render.headmotion import head_motion
 from ..synthesis.planning import MANIFEST_COLUMNS
 
-__all__ = ["SynthesisSource", "geometry"]
+__all__ = ["SynthesisSource", "geometry", "joins"]
 
 _FORMAT = ("expected a synthesis folder written by 'vss synthesize' (manifest.csv, "
            "synthesis.json, frames/<n>.exr)")
@@ -158,6 +158,46 @@ def _head_motion(info: dict, path: Path, n: int, fps: float, render: RenderParam
             raise _bad(path, f"seed is {seed!r}; expected an integer >= 0")
         return head_motion(n, fps, seed, render.head_motion_deg).round(6).tolist()
     return _per_frame(motion, path, "head_motion", n, "[yaw, pitch, roll] finite degrees")
+
+
+def joins(unit, jump, unit_session, prob_at) -> tuple[list, dict]:
+    """The joins of a synthesis and their cost ``-ln P``.
+
+    A join is a unit switch where the frame shown does not follow its predecessor
+    (``jump``) and the units are not the capture's own continuation (the next phone's
+    unit of the same session, as :mod:`vss_core.evaluation` counts them).
+
+    Parameters
+    ----------
+    unit : sequence of int, length N
+        Unit of each output frame (the manifest's ``unit``).
+    jump : sequence of int, length N
+        The manifest's ``jump`` (1: the frame does not follow its predecessor).
+    unit_session : (U,) int
+        Session index of every unit (``UnitTable.session``).
+    prob_at : callable
+        ``prob_at(a, b)`` with ``a, b`` ``(J,) int64`` unit indices gives the unit
+        graph's ``P`` at those pairs, ``(J,)`` float (read only there).
+
+    Returns
+    -------
+    joins : list of int
+        Output frames that start after a join.
+    costs : dict of int to float or None
+        ``-ln P`` of each join, rounded to 4 digits (None where ``P = 0``).
+    """
+    switches = [k for k in range(1, len(unit)) if unit[k] != unit[k - 1]]
+    a = np.array([unit[k - 1] for k in switches], dtype=np.int64)
+    b = np.array([unit[k] for k in switches], dtype=np.int64)
+    play_on = (unit_session[a] == unit_session[b]) & (b == a + 1)
+    keep = ~play_on & np.array([bool(jump[k]) for k in switches], dtype=bool)
+    found = [k for k, j in zip(switches, keep) if j]
+    p = np.asarray(prob_at(a[keep], b[keep]), dtype=np.float64) if keep.any() \
+        else np.zeros(0)
+    with np.errstate(divide="ignore"):
+        cost = -np.log(p)
+    return found, {k: (round(float(c), 4) + 0.0 if np.isfinite(c) else None)
+                   for k, c in zip(found, cost)}
 
 
 class SynthesisSource:
@@ -301,33 +341,21 @@ class SynthesisSource:
                 "corpus_frame": int(rec["frame_start"]) + first}, None
 
     def _join_costs(self):
-        """The joins -- unit switches where the frame shown does not follow its
-        predecessor (``jump``) and the units are not the capture's own continuation (the
-        next phone's unit of the same session, as :mod:`vss_core.evaluation` counts
-        them) -- and their cost ``-ln P`` (None where P = 0).  Without the corpus, every
-        unit switch whose frame jumps counts as a join, cost unknown."""
+        """The joins of the manifest and their costs (:func:`joins`); without the corpus,
+        every unit switch whose frame jumps counts as a join, cost unknown."""
         unit, jump = self.manifest["unit"], self.manifest["jump"]
-        switches = [k for k in range(1, self.n_frames) if unit[k] != unit[k - 1]]
         try:
             from ..corpus.versions import open_stage
             from ..graph.store import read_units
 
             corpus, attrs = self._version()
             g = open_stage(corpus, "graph", attrs["version"])
-            units = read_units(g)
-            a = np.array([unit[k - 1] for k in switches], dtype=np.int64)
-            b = np.array([unit[k] for k in switches], dtype=np.int64)
-            play_on = (units.session[a] == units.session[b]) & (b == a + 1)
-            keep = ~play_on & np.array([bool(jump[k]) for k in switches], dtype=bool)
-            joins = [k for k, j in zip(switches, keep) if j]
-            p = np.asarray(g["prob"].get_coordinate_selection((a[keep], b[keep])),
-                           dtype=np.float64) if keep.any() else np.zeros(0)
+            found = joins(unit, jump, read_units(g).session,
+                          lambda a, b: g["prob"].get_coordinate_selection((a, b)))
         except (CorpusError, OSError, KeyError, IndexError, ValueError) as err:
-            return [k for k in switches if jump[k]], {}, f"join costs unavailable: {err}"
-        with np.errstate(divide="ignore"):
-            cost = -np.log(p)
-        return joins, {k: (round(float(c), 4) + 0.0 if np.isfinite(c) else None)
-                       for k, c in zip(joins, cost)}, None
+            return [k for k in range(1, self.n_frames) if unit[k] != unit[k - 1] and jump[k]], \
+                {}, f"join costs unavailable: {err}"
+        return (*found, None)
 
     # -- the page's data --------------------------------------------------------------
     def audio_path(self) -> Path | None:

@@ -26,7 +26,8 @@ import numpy as np
 from ..errors import ViewerInputError
 from ..render.renderer import surface_arrays
 
-__all__ = ["MAGIC", "HEADER_BYTES", "encode_frame", "decode_frame", "srgb8", "frame_bytes"]
+__all__ = ["MAGIC", "HEADER_BYTES", "encode_frame", "decode_frame", "srgb8", "frame_bytes",
+           "frame_median"]
 
 MAGIC = b"VSF1"
 HEADER_BYTES = 16
@@ -76,6 +77,11 @@ def frame_bytes(depth_shape, texture_shape) -> int:
     H, W = depth_shape
     TH, TW = texture_shape[:2]
     return HEADER_BYTES + H * W * 8 + TH * TW * 4
+
+
+def frame_median(buf: bytes) -> float:
+    """The median depth (mm) in an encoded frame's header; 0 when it has no surface."""
+    return float(_HEADER.unpack_from(buf, 0)[5])
 
 
 def encode_frame(depth: np.ndarray, texture: np.ndarray, spacing, smooth_px: float) -> bytes:

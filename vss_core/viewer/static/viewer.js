@@ -4,6 +4,7 @@ import * as THREE from "three";
 import { OrbitControls } from "three/addons/controls/OrbitControls.js";
 import { Face, parseFrame } from "./face.js";
 import { FrameStore } from "./frames.js";
+import { bindSay } from "./say.js";
 import { Timeline } from "./timeline.js";
 
 THREE.ColorManagement.enabled = false;  // the shader writes sRGB itself, as the preview does
@@ -88,6 +89,9 @@ class Viewer {
     this.log = [];         // [frame, ms] of every frame drawn while playing
     this.firstFrameMs = null;
     this.pendingFirst = false;
+    this.clipFirstMs = null;   // when the current clip's first frame reached the screen
+    this.pendingClipFirst = false;
+    this.onClipFirstFrame = null;  // called once with clipFirstMs
     this.loopRange = null;
     this.timeline = new Timeline($("timeline"), $("tip"), {
       onSeek: (k) => this.seek(k), onLoop: (r) => { this.loopRange = r; },
@@ -141,6 +145,8 @@ class Viewer {
     this.loopRange = null;
     this.frame = 0;
     this.shown = this.shownRef = -1;
+    this.clipFirstMs = null;
+    this.pendingClipFirst = false;
     this.preset("front");
     const notes = clip.notes || [];
     $("notes").textContent = notes.join("; ");
@@ -229,6 +235,13 @@ class Viewer {
       this.pendingFirst = false;
       document.body.dataset.state = "ready";
     }
+    if (this.pendingClipFirst) {  // likewise, the current clip's first frame
+      this.clipFirstMs = now;
+      this.pendingClipFirst = false;
+      const done = this.onClipFirstFrame;
+      this.onClipFirstFrame = null;
+      if (done) done(now);
+    }
     if (!this.clip) return;
     if (this.playing) this.frame = this.clockFrame();
     const k = this.frame;
@@ -264,6 +277,7 @@ class Viewer {
       this.dirty = false;
       if (changed && this.playing) this.log.push([this.shown, now]);
       if (this.firstFrameMs === null && this.main.loaded) this.pendingFirst = true;
+      if (this.clipFirstMs === null && this.shown >= 0) this.pendingClipFirst = true;
       this.timeline.setFrame(this.shown);
       this.updateStatus();
     }
@@ -355,7 +369,7 @@ class Viewer {
   state() {
     return {
       frame: this.frame, shown: this.shown, shownRef: this.shownRef, playing: this.playing,
-      firstFrameMs: this.firstFrameMs, log: this.log.slice(),
+      firstFrameMs: this.firstFrameMs, clipFirstMs: this.clipFirstMs, log: this.log.slice(),
       fetched: this.store ? this.store.fetched : 0,
       audioTime: this.audio ? this.audio.currentTime : null,
       angles: this.main.angles, n: this.clip ? this.clip.n_frames : 0,
@@ -449,6 +463,7 @@ async function main() {
       performance.mark("vss:frame0");
     } else {
       browse(viewer, info);
+      bindSay(viewer, info);
       $("notes").textContent = (info.notes || []).join("; ");
       const s = info.sessions[0];
       if (s) await open(viewer, s.first, Math.min(s.first + s.n_frames, s.first + 250));
