@@ -55,6 +55,19 @@ def make_session(root: Path, name: str, n_frames: int = 10, fps: float = 25.0, *
     return folder, depth, texture
 
 
+def http_get(url, headers=None, timeout: float = 60):
+    """(status, headers, body) of a GET, errors included."""
+    import urllib.error
+    import urllib.request
+
+    req = urllib.request.Request(url, headers=headers or {})
+    try:
+        with urllib.request.urlopen(req, timeout=timeout) as r:
+            return r.status, dict(r.headers), r.read()
+    except urllib.error.HTTPError as err:
+        return err.code, dict(err.headers), err.read()
+
+
 def tree_digest(path: Path) -> dict[str, str]:
     """sha256 of every file under path (relative path -> digest)."""
     return {str(p.relative_to(path)): hashlib.sha256(p.read_bytes()).hexdigest()

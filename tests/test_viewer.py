@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import viewer_synthesis
+from conftest import http_get, viewer_synthesis
 from typer.testing import CliRunner
 
 from vss_core.capture.exr import read_frame, write_frame
@@ -56,12 +56,7 @@ def synth(tmp_path_factory):
 
 def get(url, headers=None):
     """(status, headers, body) of a GET, errors included."""
-    req = urllib.request.Request(url, headers=headers or {})
-    try:
-        with urllib.request.urlopen(req, timeout=30) as r:
-            return r.status, dict(r.headers), r.read()
-    except urllib.error.HTTPError as err:
-        return err.code, dict(err.headers), err.read()
+    return http_get(url, headers, timeout=30)
 
 
 def manifest(out: Path) -> list[dict]:

@@ -18,6 +18,7 @@ import wave
 
 import numpy as np
 import pytest
+from conftest import http_get as get
 from conftest import tree_digest, viewer_synthesis
 from PIL import Image
 from typer.testing import CliRunner
@@ -63,15 +64,6 @@ def post(url, obj=None, raw: bytes | None = None, headers=None):
             return r.status, dict(r.headers), json.loads(r.read())
     except urllib.error.HTTPError as err:
         return err.code, dict(err.headers), json.loads(err.read())
-
-
-def get(url, headers=None):
-    req = urllib.request.Request(url, headers=headers or {})
-    try:
-        with urllib.request.urlopen(req, timeout=60) as r:
-            return r.status, dict(r.headers), r.read()
-    except urllib.error.HTTPError as err:
-        return err.code, dict(err.headers), err.read()
 
 
 def expected_joins(rows, units, prob):
