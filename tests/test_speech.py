@@ -352,3 +352,23 @@ def test_phone_pairing_is_a_minimum_edit_distance_alignment(a, b):
     assert all(i1 < i2 and j1 < j2 for (i1, j1), (i2, j2) in itertools.pairwise(pairs))
     subs = sum(a[i] != b[j] for i, j in pairs)
     assert dist == subs + (len(a) - len(pairs)) + (len(b) - len(pairs))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.floats(-0.5, 3.0), st.floats(0.0, 0.6),
+                          st.sampled_from([SILENCE, "t", "æ"])), max_size=12),
+       st.floats(0.2, 2.5))
+def test_intervals_cover_exactly_the_audio_whatever_the_engine_rows(raw, duration):
+    # engines report rows that overlap, leave gaps, and run past the end of the audio
+    # (a decoder's trailing silence frames): the intervals still end at the audio's end
+    from vss_core.speech.intervals import cover
+
+    rows, t = [], 0.0
+    for start, length, sym in sorted(raw):
+        rows.append((start, start + length, sym, sym.upper()))
+    iv = cover(rows, duration, "engine")
+    assert iv.start[0] == 0.0 and iv.end[-1] == pytest.approx(duration, abs=1e-12)
+    assert np.all(iv.end > iv.start) and np.array_equal(iv.start[1:], iv.end[:-1])
+    assert iv.end.max() <= duration
+    silent = [p == SILENCE for p in iv.phone]
+    assert not any(a and b for a, b in zip(silent, silent[1:]))  # silences merged

@@ -44,11 +44,13 @@ def cover(rows, duration: float, source: str) -> PhoneIntervals:
 
     t = 0.0
     for s, e, sym, label in rows:
-        s, e = max(float(s), t), min(float(e), duration)
+        s, e = min(max(float(s), t), duration), min(float(e), duration)
         if s > t + 1e-9:
             add(t, s, SILENCE, "sil")
+        else:  # a gap under a nanosecond is rounding: the row starts where the last ended
+            s = t
         add(s, e, sym, label)
-        t = max(t, e)
+        t = out[-1][1] if out else 0.0  # a row too short to keep leaves no gap
     add(t, duration, SILENCE, "sil")
     return PhoneIntervals(start=np.array([r[0] for r in out], dtype=np.float64),
                           end=np.array([r[1] for r in out], dtype=np.float64),
