@@ -3,7 +3,8 @@ direct-mode corpus of bench_build.py, whose similarity and transitions stages ar
 reused if unchanged).
 
 Prints the graph stage's time next to the similarity build's (from
-bench/results/build.json), and Viterbi's time for a 100-phone target; writes
+bench/results/build.json), the planner's load, and Viterbi's time for a 100-phone
+target with and without the context target cost (in-process); writes
 bench/results/graph.json.
 """
 
@@ -72,6 +73,29 @@ def main():
         t0 = time.perf_counter()
         sg.viterbi(sub_cands)
         sub_times.append(time.perf_counter() - t0)
+    # what synthesis runs: the Planner (stored selection graph, context model) and the
+    # context target cost of every candidate in the same search
+    from vss_core.synthesis.planning import Planner
+
+    t0 = time.perf_counter()
+    planner = Planner(args.corpus, rep.version)
+    sel = planner._selection_graph()
+    load_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    ctx = planner._context_model()
+    ctx_fit_s = time.perf_counter() - t0
+    weight = planner.context_weight or 1.0
+    durations = np.full(len(target), 0.12)
+    rows = ctx.target_rows(target)
+    sel.viterbi(cands, ctx.costs(rows, cands, weight, durations))
+    ctx_times, cost_times = [], []
+    for _ in range(20):
+        t0 = time.perf_counter()
+        costs = ctx.costs(rows, cands, weight, durations)
+        t1 = time.perf_counter()
+        sel.viterbi(cands, costs)
+        ctx_times.append(time.perf_counter() - t0)
+        cost_times.append(t1 - t0)
     graph_s = float(g.attrs.get("build_seconds", rep.seconds["graph"]))
     build_json = Path(__file__).parent / "results" / "build.json"
     sim_s = None
@@ -86,6 +110,11 @@ def main():
            "viterbi_plain_order_100_phones_ms_median": 1000 * float(np.median(plain)),
            "viterbi_100_phones_ms_median": 1000 * float(np.median(times)),
            "viterbi_100_phones_ms_max": 1000 * float(np.max(times)),
+           "planner_load_s": load_s, "context_model_fit_s": ctx_fit_s,
+           "context_weight": weight,
+           "viterbi_context_100_phones_ms_median": 1000 * float(np.median(ctx_times)),
+           "viterbi_context_100_phones_ms_max": 1000 * float(np.max(ctx_times)),
+           "context_costs_100_phones_ms_median": 1000 * float(np.median(cost_times)),
            "greedy_100_phones_ms": 1000 * greedy_s,
            "viterbi_100_phones_1300_units_ms_median": 1000 * float(np.median(sub_times)),
            "mean_candidates_per_phone_1300_units": float(np.mean([len(c) for c in sub_cands])),

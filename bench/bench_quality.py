@@ -55,7 +55,9 @@ def child_build(corpus: str) -> dict:
             "explained": rep.figures["explained"]}
 
 
-def part_pose(corpus: Path) -> dict:
+def part_pose(corpus: Path, seed: int) -> dict:
+    """Pose error against the rig's true head poses (the face model of the corpus's
+    seed gives the true rotation centre)."""
     from vss_core.corpus.versions import open_stage, version_attrs
     from vss_core.evaluation.truth import load_ground_truth
     from vss_core.geometry import rotation_angles, rotation_matrix
@@ -66,7 +68,7 @@ def part_pose(corpus: Path) -> dict:
     snap = version_attrs(corpus)
     ref, track = read_pose(open_stage(corpus, "pose"))
     truth = load_ground_truth(corpus, snap)
-    c_true = FaceModel(RigParams(), 0).rotation_centre
+    c_true = FaceModel(RigParams(), seed).rotation_centre
     r_est, c_est = track.matrices(), ref.centre
     rel_r, rel_t = [], []
     for f in range(len(track)):
@@ -196,7 +198,7 @@ def main():
     for part in args.parts.split(","):
         print(f"== {part}", flush=True)
         if part == "pose":
-            entry["pose"] = part_pose(corpus)
+            entry["pose"] = part_pose(corpus, args.seed)
         elif part == "loo":
             entry["loo"] = part_loo(corpus, args.k)
         elif part == "preview":

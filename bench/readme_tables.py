@@ -307,13 +307,66 @@ def quality() -> str:
     if prev:
         out += "\n\n" + _table(["corpus", "rendered preview (480×480)", "joins",
                                 "face centroid jump, median px", "max px"], prev)
+    seeds = "; ".join(f"python bench/bench_quality.py --frames {r['frames']} --seed {r['seed']}"
+                      for _, r in sorted(d.items()))
     return out + _note("in-process evaluation of whole-process builds (leave one sentence "
-                       "out, ground truth from the rig)",
-                       "python bench/bench_quality.py --frames 3000 --seed 7")
+                       "out, ground truth from the rig)", seeds)
+
+
+def speech() -> str:
+    d = _load("speech")
+    a = d["accuracy"]
+    rows = []
+    for key, label in (("test_now", "aligned (now)"), ("test_first_release", "aligned (first release)")):
+        r = a[key]
+        for ref in ("exact", "closure", "burst"):
+            v = r[f"vs_{ref}"]
+            rows.append([label, f"`{ref}`", _n(v["boundaries"], 0), _n(v["median_ms"]),
+                         _n(v["p95_ms"]), f"**{100 * v['within_20ms']:.1f} %**" if
+                         (key, ref) == ("test_now", "exact") else f"{100 * v['within_20ms']:.1f} %"])
+    for key, label in (("dictionary_vs_closure", "dictionary durations (`--no-tts`)"),
+                       ("recognised_vs_closure", "recognised (no transcript)")):
+        v = a[key]
+        rows.append([label, "`closure`", _n(v["boundaries"], 0), _n(v["median_ms"]),
+                     _n(v["p95_ms"]), f"{100 * v['within_20ms']:.1f} %"])
+    now, first = a["test_now"], a["test_first_release"]
+    out = _table(["phone onsets (held-out test set)", "reference", "boundaries", "median ms",
+                  "95th pct ms", "within 20 ms"], rows)
+    m = d["mismatch"]
+    fig = [["sentences aligned (test set)", f"{now['aligned']} of {now['sentences']} "
+            f"({now['audio_s']:.0f} s of speech)", f"first release {first['aligned']} of "
+            f"{first['sentences']}"],
+           ["phone error rate, aligned / recognised vs reference",
+            f"{100 * a['per']['aligned_vs_reference']:.1f} % / "
+            f"{100 * a['per']['recognised_vs_reference']:.1f} %", ""],
+           ["wrong transcript accepted (substituted / missing / extra word)",
+            f"{100 * m['now']['false_accept']['substituted']:.0f} % / "
+            f"{100 * m['now']['false_accept']['missing']:.0f} % / "
+            f"{100 * m['now']['false_accept']['extra']:.0f} %",
+            f"first release {100 * m['first_release']['false_accept']['substituted']:.0f} % / "
+            f"{100 * m['first_release']['false_accept']['missing']:.0f} % / "
+            f"{100 * m['first_release']['false_accept']['extra']:.0f} %"],
+           ["right transcript refused", f"{100 * m['now']['false_reject']:.0f} %",
+            f"first release {100 * m['first_release']['false_reject']:.0f} %"],
+           ["alignment speed (in-process, after the first call)",
+            f"{now['speed']['align_call_x_real_time_wall_after_first']:.1f}× real time",
+            f"first release {first['speed']['align_call_x_real_time_wall_after_first']:.1f}×"],
+           ["recognition speed (in-process)", f"{a['recognise_x_real_time']:.1f}× real time", ""],
+           ["cold process: python + align one sentence",
+            f"{d['cold_align']['median_process_wall_s']:.2f} s for "
+            f"{d['cold_align']['audio_s']:.2f} s of speech "
+            f"({d['cold_align']['process_x_real_time']:.2f}× real time)", "whole process"]]
+    load = d.get("load_average_at_start")
+    out += "\n\n" + _table(["figure", "value", "beside"], fig)
+    if load:
+        out += (f"\n\nLoad average when the run started: {load[0]:.1f} (2 cores): speed "
+                "figures are from a shared, busy machine.")
+    return out + _note("in-process unless marked (alignment and recognition timed around the "
+                       "call)", "python bench/bench_speech.py")
 
 
 TABLES = {f.__name__: f for f in (ingest, build, peers, side_by_side, graph, incremental,
-                                  synthesize, quality)}
+                                  synthesize, quality, speech)}
 
 
 def render(text: str) -> tuple[str, list[str]]:

@@ -270,12 +270,16 @@ def test_say_with_speech_serves_the_speech_and_plans_its_alignment(server, synth
     assert clip["say"]["labels"] == "tts+aligned"
     _, mine, _, _ = prepare_target(corpus, version=version, text=SENTENCE, tts=True,
                                    tts_dir=tmp_path)
-    # the aligner's boundaries may move by a frame or two from one call to the next
-    # (pocketsphinx), so the plan is checked on the target the server planned, and that
-    # target against an alignment made here
+    # eSpeak NG carries state from one utterance to the next in a process, so the same
+    # text comes out a few samples different each time and its alignment moves by a
+    # frame or two (a short pause between words may come or go): the plan is checked
+    # exactly on the target the server planned, and that target against an alignment
+    # made here, phone for phone where speech is
     target = said_target(clip)
-    assert target.phone == mine.phone
-    assert np.abs(target.end - mine.end).max() <= 0.1
+    speech = [k for k, p in enumerate(target.phone) if p != "sil"]
+    mine_speech = [k for k, p in enumerate(mine.phone) if p != "sil"]
+    assert [target.phone[k] for k in speech] == [mine.phone[k] for k in mine_speech]
+    assert np.abs(target.end[speech] - mine.end[mine_speech]).max() <= 0.1
     check_clip_against_planner(clip, corpus, version, target)
     st, hdr, wav = get(server.url + f"api/{clip['audio']['url']}")
     assert st == 200 and hdr["Content-Type"] == "audio/wav"

@@ -172,6 +172,13 @@ def speak(text: str, *, voice: str = "en-us", words_per_minute: int = 175) -> Sp
     ------
     TTSError
         eSpeak NG missing, an unknown voice, or a synthesis error.
+
+    Notes
+    -----
+    eSpeak NG's synthesiser carries state from one utterance to the next within a
+    process (switching voices does not reset it), so the same text spoken twice in one
+    process differs by a few samples (the sequence of outputs is the same in every fresh
+    process); a fresh process always speaks the first of them.
     """
     if not 80 <= words_per_minute <= 450:
         raise TTSError(f"speaking rate {words_per_minute} words per minute; expected 80..450")

@@ -1,0 +1,47 @@
+"""The README's measured figures agree with bench/results (bench/readme_tables.py)."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _tables():
+    spec = importlib.util.spec_from_file_location("readme_tables",
+                                                  ROOT / "bench" / "readme_tables.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_readme_tables_are_the_ones_the_benchmark_json_gives(capsys):
+    rt = _tables()
+    text = (ROOT / "README.md").read_text()
+    names = [m.group("name") for m in rt._BLOCK.finditer(text)]
+    assert {"ingest", "build", "synthesize", "quality", "speech"} <= set(names), names
+    assert rt.main(["--check"]) == 0, capsys.readouterr().err
+
+
+def test_a_figure_edited_by_hand_is_caught_and_regenerated():
+    rt = _tables()
+    text = (ROOT / "README.md").read_text()
+    m = next(m for m in rt._BLOCK.finditer(text) if m.group("name") == "quality")
+    body = m.group("body")
+    digit = next(i for i, c in enumerate(body) if c.isdigit())
+    forged = body[:digit] + str((int(body[digit]) + 1) % 10) + body[digit + 1:]
+    tampered = text.replace(body, forged)
+    assert tampered != text
+    regenerated, problems = rt.render(tampered)
+    assert not problems and regenerated == text
+
+
+def test_an_unknown_table_or_missing_results_are_problems(tmp_path, monkeypatch):
+    rt = _tables()
+    monkeypatch.setattr(rt, "RESULTS", tmp_path)
+    text = "a\n<!-- bench:nosuch -->\nx\n<!-- /bench:nosuch -->\n<!-- bench:build -->\n<!-- /bench:build -->\n"
+    out, problems = rt.render(text)
+    assert out == text
+    assert any(p.startswith("nosuch: no such table") for p in problems)
+    assert any(p.startswith("build:") and "missing" in p for p in problems)
