@@ -263,7 +263,7 @@ def synthesize() -> str:
 def quality() -> str:
     d = _load("quality")
     rows = []
-    for key, r in sorted(d.items()):
+    for _, r in sorted(d.items()):
         if "loo" not in r:
             continue
         s, loo = r["loo"]["summary"], r["loo"]
@@ -282,7 +282,7 @@ def quality() -> str:
     out = _table(["corpus", "method", "true mouth error / random", "mouth texture / random",
                   "head jump at joins (stabilised)", "... as captured", "joins/s"], rows)
     prow = []
-    for key, r in sorted(d.items()):
+    for _, r in sorted(d.items()):
         if "pose" in r:
             p = r["pose"]
             prow.append([f"{_n(r['frames'], 0)} frames, seed {r['seed']}",
@@ -295,7 +295,7 @@ def quality() -> str:
     out += "\n\n" + _table(["corpus", "pose error, translation (median / p95 / max)",
                             "rotation", "true head motion (median)"], prow)
     prev = []
-    for key, r in sorted(d.items()):
+    for _, r in sorted(d.items()):
         pv = r.get("preview")
         if pv:
             for name, v in pv.items():

@@ -363,7 +363,7 @@ def test_intervals_cover_exactly_the_audio_whatever_the_engine_rows(raw, duratio
     # (a decoder's trailing silence frames): the intervals still end at the audio's end
     from vss_core.speech.intervals import cover
 
-    rows, t = [], 0.0
+    rows = []
     for start, length, sym in sorted(raw):
         rows.append((start, start + length, sym, sym.upper()))
     iv = cover(rows, duration, "engine")
