@@ -73,6 +73,98 @@ def _run_tasks_checks():
         run_tasks(_fails, [(i,) for i in range(4)], [1] * 4, stage="f")
 
 
+PICKLED = {"n": 0}
+
+
+class Counted:
+    """A large argument that counts how often the client pickles it."""
+
+    def __init__(self, n):
+        self.data = np.arange(n, dtype=np.float64)
+
+    def __getstate__(self):
+        PICKLED["n"] += 1
+        return {"data": self.data}
+
+    def __setstate__(self, state):
+        self.data = state["data"]
+
+
+try:
+    from dask.sizeof import sizeof as _sizeof
+
+    @_sizeof.register(Counted)
+    def _sizeof_counted(o):
+        return int(o.data.nbytes)
+except ImportError:  # pragma: no cover
+    pass
+
+
+def _dot(big, i):
+    return float(big.data[i])
+
+
+def _part(i):
+    return {"a": (np.full(3, float(i)), float(i * i)), "b": (np.eye(2) * i, 1.0)}
+
+
+def _sum_parts(a, b):
+    return {k: tuple(x + y for x, y in zip(a[k], b[k])) for k in a}
+
+
+def _part_fails(i):
+    if i == 5:
+        raise ValueError("part 5 failed")
+    return _part(i)
+
+
+def test_a_shared_argument_travels_to_the_workers_once_not_with_every_task(cluster):
+    from vss_core.compute import SHARE_BYTES
+
+    big = Counted(SHARE_BYTES // 8 + 1000)  # just over the sharing size
+    with connect(cluster):
+        PICKLED["n"] = 0
+        got = run_tasks(_dot, [(big, i) for i in range(12)], [1] * 12, stage="dot")
+        shared = PICKLED["n"]
+        small = Counted(16)
+        PICKLED["n"] = 0
+        run_tasks(_dot, [(small, i) for i in range(12)], [1] * 12, stage="dot")
+        per_task = PICKLED["n"]
+    assert got == [float(i) for i in range(12)]
+    assert 1 <= shared <= 2  # once (or once per worker), not 12 times
+    assert per_task >= 12  # a small argument still travels with each task
+
+
+def test_tree_reduction_on_the_workers_equals_the_local_sum(cluster):
+    want = {"a": (np.full(3, 45.0), 285.0), "b": (np.eye(2) * 45, 10.0)}
+    for where in ("local", "cluster"):
+        calls = []
+
+        def combine(i, r, calls=calls):
+            calls.append((i, r))
+
+        if where == "cluster":
+            with connect(cluster):
+                run_tasks(_part, [(i,) for i in range(10)], [1] * 10, stage="part",
+                          combine=combine, tree=_sum_parts)
+            assert len(calls) == 1  # only the total came back
+            total = calls[0][1]
+        else:
+            run_tasks(_part, [(i,) for i in range(10)], [1] * 10, stage="part",
+                      combine=combine, tree=_sum_parts)
+            assert len(calls) == 10
+            total = {"a": [np.zeros(3), 0.0], "b": [np.zeros((2, 2)), 0.0]}
+            for _, r in calls:
+                for k in r:
+                    total[k] = [x + y for x, y in zip(total[k], r[k])]
+        for k in want:
+            np.testing.assert_array_equal(total[k][0], want[k][0])
+            assert total[k][1] == want[k][1]
+    with connect(cluster), pytest.raises(ValueError, match="part 5 failed"):
+        run_tasks(_part_fails, [(i,) for i in range(8)], [1] * 8, stage="part",
+                  combine=lambda i, r: None, tree=_sum_parts)
+
+
 def test_build_on_cluster_equals_local(tmp_path, lowrank_corpus, cluster):
     local, remote = tmp_path / "local", tmp_path / "remote"
     shutil.copytree(lowrank_corpus[0], local)

@@ -57,9 +57,54 @@ class _Failed:
         self.exc = exc
 
 
+def _tree_step(tree, a, b):
+    """One step of a reduction on the workers; a failure wins."""
+    if isinstance(a, _Failed):
+        return a
+    if isinstance(b, _Failed):
+        return b
+    try:
+        with threadpool_limits(limits=1, user_api="blas"):
+            return tree(a, b)
+    except Exception as exc:
+        return _Failed(exc)
+
+
+class _Shared:
+    """One argument shared by many tasks, sent to every worker once (``scatter``) and
+    unwrapped by the task: the cluster path's way of not shipping a PCA basis with
+    every task."""
+
+    def __init__(self, value):
+        self.value = value
+
+
+SHARE_BYTES = 1 << 20
+"""An argument object this large (``dask.sizeof``) that several tasks share is
+scattered to the workers once instead of travelling with every task."""
+
+
+def _share(client, args: Sequence[tuple]) -> list[tuple]:
+    """``args`` with every large object that more than one task shares replaced by the
+    future of one broadcast copy of it."""
+    from dask.sizeof import sizeof
+
+    seen: dict[int, list] = {}
+    for a in args:
+        for v in a:
+            if not isinstance(v, (int, float, str, bool, type(None))):
+                seen.setdefault(id(v), [v, 0])[1] += 1
+    futures = {}
+    for key, (v, count) in seen.items():
+        if count > 1 and sizeof(v) >= SHARE_BYTES:
+            futures[key] = client.scatter(_Shared(v), broadcast=True, hash=False)
+    return [tuple(futures.get(id(v), v) for v in a) for a in args]
+
+
 def _guarded(func, stop, *args):
     if stop is not None and stop.is_set():
         return None
+    args = tuple(v.value if isinstance(v, _Shared) else v for v in args)
     try:
         with threadpool_limits(limits=1, user_api="blas"):  # dask supplies the parallelism
             return func(*args)
@@ -72,7 +117,8 @@ def _guarded(func, stop, *args):
 def run_tasks(func: Callable, args: Sequence[tuple], weights: Sequence[int], *, stage: str,
               progress: Callable[[Progress], None] | None = None,
               num_workers: int | None = None,
-              combine: Callable[[int, object], None] | None = None) -> list:
+              combine: Callable[[int, object], None] | None = None,
+              tree: Callable[[object, object], object] | None = None) -> list:
     """Run ``func(*a)`` for every ``a`` in ``args`` in parallel with dask, reporting progress.
 
     No task is still running when this returns or raises: after a failure the
@@ -99,6 +145,14 @@ def run_tasks(func: Callable, args: Sequence[tuple], weights: Sequence[int], *, 
         result is then dropped (use it to reduce large partial sums without
         holding all of them).  Locally the tasks then run in waves of twice the
         worker count, so at most that many results exist at once.
+    tree : callable, optional
+        With ``combine``: ``tree(a, b)`` sums two results (associatively).  On a
+        cluster the results are then summed pairwise on the workers as they arrive (a
+        tree reduction) and only the total comes back, passed once as
+        ``combine(0, total)``; locally ``combine`` sees every result as without it.
+
+    Large arguments that several tasks share (the same object, at least
+    :data:`SHARE_BYTES`) are sent to a cluster's workers once, not with every task.
 
     Returns
     -------
@@ -118,32 +172,67 @@ def run_tasks(func: Callable, args: Sequence[tuple], weights: Sequence[int], *, 
     name = f"{stage.replace(' ', '-')}-{uuid.uuid4().hex[:8]}"
     if client is not None:
         from distributed import as_completed, wait
+        if tree is not None and combine is None:
+            raise ValueError("run_tasks: tree needs combine (it receives the total)")
+        shipped = _share(client, args)
         futures = [client.submit(_guarded, func, None, *a, key=f"{name}-{i}", pure=False)
-                   for i, a in enumerate(args)]
+                   for i, a in enumerate(shipped)]
         index = {f.key: i for i, f in enumerate(futures)}
         done = 0
         results = [None] * len(futures)
         failed = None
+        live = list(futures)  # what to cancel and wait for on an interrupt
         try:
-            for fut in as_completed(futures):
-                i = index[fut.key]
-                r = fut.result()
-                if isinstance(r, _Failed):
-                    failed = failed or r
-                elif combine is not None:
-                    if failed is None:
-                        combine(i, r)
-                else:
-                    results[i] = r
-                fut.release()
-                done += weights[i]
-                if progress:
-                    progress(Progress(stage, done, total, time.perf_counter() - t0))
+            if tree is not None:
+                # leaves and partial sums both arrive here; two finished ones become a
+                # sum on the workers, so only the total ever comes back
+                ac, ready, steps = as_completed(futures), [], 0
+                for fut in ac:
+                    if fut.key in index:
+                        done += weights[index[fut.key]]
+                        if progress:
+                            progress(Progress(stage, done, total, time.perf_counter() - t0))
+                    ready.append(fut)
+                    if len(ready) == 2:
+                        a, b = ready
+                        ready = []
+                        steps += 1
+                        s = client.submit(_tree_step, tree, a, b, key=f"{name}-sum-{steps}",
+                                          pure=False)
+                        live.append(s)
+                        ac.add(s)
+                        a.release()
+                        b.release()
+                if ready:
+                    r = ready[0].result()
+                    ready[0].release()
+                    if isinstance(r, _Failed):
+                        failed = r
+                    else:
+                        combine(0, r)
+            else:
+                for fut in as_completed(futures):
+                    i = index[fut.key]
+                    r = fut.result()
+                    if isinstance(r, _Failed):
+                        failed = failed or r
+                    elif combine is not None:
+                        if failed is None:
+                            combine(i, r)
+                    else:
+                        results[i] = r
+                    fut.release()
+                    done += weights[i]
+                    if progress:
+                        progress(Progress(stage, done, total, time.perf_counter() - t0))
         except BaseException:
             # stop what has not started and wait for what runs, so that nothing of this
             # stage writes after the caller starts undoing it
-            client.cancel(futures)
-            wait(futures)
+            client.cancel(live)
+            try:
+                wait(live)
+            except Exception:  # cancelled futures report themselves so; the cause is ours
+                pass
             raise
         if failed is not None:
             raise failed.exc

@@ -252,11 +252,11 @@ def fit_hierarchical_pca(corpus, wparams: WaveletParams | None = None,
     n_pass = 2 + params.power_iterations
     common = (depth_arr, texture_arr, fill)
 
-    def run(kind, mats, label, combine):
+    def run(kind, mats, label, combine, tree=None):
         run_tasks(_pass_task, [(kind, *common, sp, wparams, mats, None, sub(sp[0], sp[1]),
                                 fit_mask[sp[0]:sp[1]]) for sp in spans],
                   weights, stage=label, progress=progress, num_workers=num_workers,
-                  combine=combine)
+                  combine=combine, tree=tree)
 
     means = total_var = None
     for it in range(1 + params.power_iterations):
@@ -270,7 +270,7 @@ def fit_hierarchical_pca(corpus, wparams: WaveletParams | None = None,
                 acc[name][1] += s2
                 acc[name][2] += a
 
-        run("gram", basis, f"pca {it + 1}/{n_pass}", add)
+        run("gram", basis, f"pca {it + 1}/{n_pass}", add, tree=_sum_gram)
         means = {k: v[0] / n for k, v in acc.items()}
         total_var = {k: max(float(v[1] - n * (means[k] @ means[k])) / (n - 1), 0.0)
                      for k, v in acc.items()}
@@ -304,6 +304,12 @@ def fit_hierarchical_pca(corpus, wparams: WaveletParams | None = None,
                                 total_variance=total_var[b.name],
                                 projections=proj.astype(np.float32)))
     return select_basis(results, params, fill, fit_mask)
+
+
+def _sum_gram(a: dict, b: dict) -> dict:
+    """The sum of two gram tasks' results (per block: sum, sum of squares, ``X^T X V``),
+    for the tree reduction on a cluster's workers."""
+    return {k: tuple(x + y for x, y in zip(a[k], b[k])) for k in a}
 
 
 def select_basis(blocks: list, params: PCAParams, depth_fill=None,
