@@ -85,17 +85,16 @@ def child_features(corpus: str) -> dict:
 
 
 def part_scale(workdir: Path, res: dict, sizes=(2000, 18000)):
-    out = {}
+    out = res.setdefault("scale", {})  # a size measured again replaces only its own row
     for n in sizes:
         corpus = direct_corpus(workdir, n)
         feats = child("bench_build:child_features", corpus)
         b = child("bench_build:child_build", corpus)
         out[str(n)] = {"build": b, "wavelets_median_pass": feats}
         print(n, json.dumps(out[str(n)], indent=1), flush=True)
-    if len(sizes) == 2:
-        a, b = (out[str(s)]["build"]["peak_rss_mib"] for s in sizes)
+    if "2000" in out and "18000" in out:
+        a, b = (out[s]["build"]["peak_rss_mib"] for s in ("2000", "18000"))
         out["rss_ratio_18k_vs_2k"] = round(b / a, 3)
-    res["scale"] = out
 
 
 def child_ipca(npy: str, batch: str) -> dict:
@@ -268,17 +267,25 @@ def _feature_source(corpus: str):
 
 
 def child_dask_svd(corpus: str) -> dict:
-    """dask's out-of-core randomized SVD of the centred feature array (2 threads)."""
+    """dask's out-of-core randomized SVD of the centred feature array (2 threads): three
+    passes over the features (mean, sketch, projection)."""
     import dask
     import dask.array as da
 
     spans, n_coef, flat, total = _feature_source(corpus)
     t = time.perf_counter()
-    x = da.concatenate([da.from_delayed(dask.delayed(flat)(sp), shape=(sp[1] - sp[0], n_coef),
-                                        dtype=np.float32) for sp in spans])
-    xc = x - x.mean(axis=0)
-    _, s, _ = da.linalg.svd_compressed(xc, k=10, n_oversamples=10, n_power_iter=0, seed=0)
+    def features():
+        return da.concatenate([da.from_delayed(dask.delayed(flat)(sp),
+                                               shape=(sp[1] - sp[0], n_coef), dtype=np.float32)
+                               for sp in spans])
+
     with dask.config.set(scheduler="threads", num_workers=2):
+        # out of core as dask documents it: the mean in a pass of its own, then the
+        # randomized SVD recomputing the input at each use (compute=True) instead of
+        # holding the whole feature array between its two passes
+        mean = features().mean(axis=0).compute()
+        _, s, _ = da.linalg.svd_compressed(features() - mean, k=10, n_oversamples=10,
+                                           n_power_iter=0, seed=0, compute=True)
         s = s.compute()
     n = sum(sp[1] - sp[0] for sp in spans)
     return {"seconds": time.perf_counter() - t,
@@ -304,7 +311,7 @@ def child_sklearn_randomized(corpus: str) -> dict:
 
 
 def part_peers(workdir: Path, res: dict, sizes=(2000, 18000)):
-    out = {}
+    out = res.setdefault("peers", {})
     for n in sizes:
         corpus = direct_corpus(workdir, n)
         row = {"dask_svd_compressed": child("bench_build:child_dask_svd", corpus)}
@@ -324,7 +331,7 @@ def part_peers(workdir: Path, res: dict, sizes=(2000, 18000)):
                                    "PCA), whole build's peak RSS"}
         out[str(n)] = row
         print(n, json.dumps(row, indent=1), flush=True)
-    res["peers"] = out
+        RESULTS.write_text(json.dumps(res, indent=2) + "\n")  # each size as it is done
 
 
 def main():

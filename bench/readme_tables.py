@@ -125,7 +125,9 @@ def peers() -> str:
                 rows.append([_n(int(n), 0), label, "—", "—", "—", v["skipped"]])
                 continue
             ratio = "" if key == "ours" or not ours else \
-                f"ours {_x(v['seconds'] / ours['seconds'])} faster"
+                (f"ours {_x(v['seconds'] / ours['seconds'])} faster" if
+                 v["seconds"] >= ours["seconds"] else
+                 f"ours takes {_x(ours['seconds'] / v['seconds'])} its time")
             rows.append([_n(int(n), 0), label, f"{_n(v['seconds'])} s",
                          f"{_n(v['peak_rss_mib'], 0)} MiB", f"{100 * v['explained']:.2f} %",
                          ratio])
@@ -365,8 +367,49 @@ def speech() -> str:
                        "call)", "python bench/bench_speech.py")
 
 
+def warm() -> str:
+    d = _load("warm")
+    out = []
+    for _, r in sorted(d.items()):
+        rows = []
+        w = r.get("warm")
+        if w:
+            rows.append(["`vss view --corpus` started: URL printed / Say ready (whole process)",
+                         f"{w['startup_url_s']:.1f} s / {w['startup_ready_s']:.1f} s",
+                         f"RSS {_n(w['server_rss_ready_mib'], 0)} MiB"])
+            for mode, label in (("tts", "speech (eSpeak NG + alignment)"),
+                                ("dictionary", "dictionary durations")):
+                m = w[mode]
+                rows.append([f"{label}: plan (selection + timing), in-process",
+                             f"**{1000 * m['plan_s']['median']:.1f} ms** median",
+                             f"max {1000 * m['plan_s']['max']:.1f} ms, n = {m['plan_s']['n']}, "
+                             f"{m['utterance_s']:.2f} s utterance"])
+                rows.append([f"{label}: text → target", f"{1000 * m['target_s']['median']:.0f} ms",
+                             ""])
+                rows.append([f"{label}: whole request (client)",
+                             f"{1000 * m['request_client_s']['median']:.0f} ms",
+                             f"first request {1000 * m['first']['client_s']:.0f} ms"])
+        f = r.get("first_frame")
+        if f:
+            rows.append(["first frame on screen after pressing Say (headless Chromium)",
+                         f"{f['first_frame_after_say_ms']['median']:.0f} ms median",
+                         f"max {f['first_frame_after_say_ms']['max']:.0f} ms, n = {f['trials']}"])
+        c = r.get("cold")
+        if c:
+            for mode, label in (("tts", ""), ("dictionary", " --no-tts")):
+                t = c[mode]["whole_process_s"]
+                ratio = c[mode].get("ratio_cold_vs_warm_request")
+                rows.append([f"cold `vss synthesize --text{label} --no-preview` (whole process)",
+                             f"{t['median']:.2f} s median of {t['n']}",
+                             f"{ratio:.1f}× the warm request" if ratio else ""])
+        out.append(f"On `{Path(r['corpus']).name}` ({_n(r['frames'], 0)} frames), "
+                   f"\"{r['text']}\":\n\n" + _table(["warm path", "time", "beside"], rows))
+    return "\n\n".join(out) + _note("whole process where marked, else in-process (the "
+                                     "server's own clock)", "python bench/bench_warm.py CORPUS")
+
+
 TABLES = {f.__name__: f for f in (ingest, build, peers, side_by_side, graph, incremental,
-                                  synthesize, quality, speech)}
+                                  synthesize, quality, speech, warm)}
 
 
 def render(text: str) -> tuple[str, list[str]]:

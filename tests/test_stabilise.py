@@ -187,3 +187,12 @@ def test_frames_without_a_pose_are_reported_and_never_played(tmp_path):
     touching = (u.start <= f0 + 42) & (u.end >= f0 + 40)
     assert touching.any() and not planner.usable[touching].any()
     assert planner.usable[~touching].all()
+
+
+def test_rotation_matrices_of_many_poses_equal_one_at_a_time():
+    from vss_core.geometry import rotation_matrices, rotation_matrix
+
+    angles = np.random.default_rng(4).uniform(-30, 30, size=(50, 3))
+    want = np.stack([rotation_matrix(a) for a in angles])
+    np.testing.assert_allclose(rotation_matrices(angles), want, rtol=0, atol=1e-15)
+    assert rotation_matrices(np.zeros((0, 3))).shape == (0, 3, 3)

@@ -333,3 +333,30 @@ def test_leave_out_resynthesis_records_its_reference(rig, tmp_path):
                  tmp_path / "bad", "--leave-out", "rig-s999", "--no-preview"])
     assert res.exit_code == 1 and "no such session" in res.output
     assert not (tmp_path / "bad").exists()
+
+
+def test_no_frames_and_no_preview_reads_no_frame_and_writes_no_frame_folder(rig, tmp_path,
+                                                                            monkeypatch):
+    from vss_core.synthesis import playback
+
+    caps, corpus = rig
+    sess = caps / "rig-s001"
+
+    def refuse(self, frame):
+        raise AssertionError(f"frame {frame} was read although nothing shows it")
+
+    monkeypatch.setattr(playback.PlaybackFrames, "__call__", refuse)
+    out = tmp_path / "plan-only"
+    res = synth(["--corpus", corpus, "--phones", sess / "phones.TextGrid", "--out", out,
+                 "--no-preview", "--no-frames"])
+    assert res.exit_code == 0, res.output
+    assert not (out / "frames").exists() and read_manifest(out)
+    listed = [line.split()[0] for line in res.output.split("outputs in", 1)[1].splitlines()[1:]
+              if line.strip()]
+    assert "manifest" in listed and "frames" not in listed, res.output
+    monkeypatch.undo()
+    res = synth(["--corpus", corpus, "--phones", sess / "phones.TextGrid", "--out",
+                 tmp_path / "frames", "--no-preview"])
+    assert res.exit_code == 0, res.output
+    assert len(list((tmp_path / "frames" / "frames").glob("*.exr"))) == len(
+        read_manifest(tmp_path / "frames"))

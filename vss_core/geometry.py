@@ -17,7 +17,8 @@ import math
 
 import numpy as np
 
-__all__ = ["pixel_centres", "rotation_matrix", "rotation_angles", "apply_pose", "field_mm"]
+__all__ = ["pixel_centres", "rotation_matrix", "rotation_matrices", "rotation_angles",
+           "apply_pose", "field_mm"]
 
 
 def field_mm(shape, pixel_mm) -> tuple[float, float]:
@@ -71,6 +72,29 @@ def rotation_matrix(angles) -> np.ndarray:
     r_yaw = np.array([[cy, 0.0, -sy], [0.0, 1.0, 0.0], [sy, 0.0, cy]])
     r_pitch = np.array([[1.0, 0.0, 0.0], [0.0, cp, -sp], [0.0, sp, cp]])
     r_roll = np.array([[cr, -sr, 0.0], [sr, cr, 0.0], [0.0, 0.0, 1.0]])
+    return r_roll @ r_pitch @ r_yaw
+
+
+def rotation_matrices(angles) -> np.ndarray:
+    """:func:`rotation_matrix` of many poses at once.
+
+    Parameters
+    ----------
+    angles : (F, 3) float
+        Yaw, pitch, roll in degrees, one row per pose.
+
+    Returns
+    -------
+    (F, 3, 3) float64
+    """
+    a = np.radians(np.asarray(angles, dtype=np.float64).reshape(-1, 3))
+    cy, sy = np.cos(a[:, 0]), np.sin(a[:, 0])
+    cp, sp = np.cos(a[:, 1]), np.sin(a[:, 1])
+    cr, sr = np.cos(a[:, 2]), np.sin(a[:, 2])
+    zero, one = np.zeros(len(a)), np.ones(len(a))
+    r_yaw = np.stack([cy, zero, -sy, zero, one, zero, sy, zero, cy], -1).reshape(-1, 3, 3)
+    r_pitch = np.stack([one, zero, zero, zero, cp, -sp, zero, sp, cp], -1).reshape(-1, 3, 3)
+    r_roll = np.stack([cr, -sr, zero, sr, cr, zero, zero, zero, one], -1).reshape(-1, 3, 3)
     return r_roll @ r_pitch @ r_yaw
 
 

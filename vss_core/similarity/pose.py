@@ -36,7 +36,12 @@ import numpy as np
 from scipy import ndimage
 
 from ..compute import run_tasks
-from ..geometry import field_mm, pixel_centres, rotation_angles, rotation_matrix
+from ..geometry import (
+    field_mm,
+    pixel_centres,
+    rotation_angles,
+    rotation_matrices,
+)
 from ..params import PoseParams
 from ..progress import Progress
 from .features import session_spans
@@ -142,8 +147,7 @@ class PoseTrack:
 
     def matrices(self) -> np.ndarray:
         """(F, 3, 3) float64 rotation matrices."""
-        return np.stack([rotation_matrix(a) for a in self.rotation]) if len(self) else \
-            np.zeros((0, 3, 3))
+        return rotation_matrices(self.rotation)
 
 
 # -- kernels -------------------------------------------------------------------------

@@ -293,7 +293,9 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
     _sweep(out)
     stage = out.parent / f".{out.name}.partial-{os.getpid()}"
     shutil.rmtree(stage, ignore_errors=True)
-    (stage / "frames").mkdir(parents=True)
+    stage.mkdir(parents=True)
+    if frames:
+        (stage / "frames").mkdir()
     files = {}
     try:
         t1 = time.perf_counter()
@@ -348,7 +350,9 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
 
             reader = ThreadPoolExecutor(1)
             try:
-                if renderer is not None:
+                if not frames and renderer is None:
+                    pass  # neither frames nor preview: no frame is read
+                elif renderer is not None:
                     files["preview"] = encode_mp4(frames_out(), stage / "preview.mp4", p.fps,
                                                   audio=audio, duration=n / p.fps,
                                                   size=(render.width, render.height))
@@ -389,7 +393,8 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
         shutil.rmtree(stage, ignore_errors=True)
         raise
     files = {k: out / Path(v).name for k, v in files.items()}
-    files["frames"] = out / "frames"
+    if frames:
+        files["frames"] = out / "frames"
     seconds["total"] = time.perf_counter() - t0
     return SynthesisResult(out=out, n_frames=n, duration=n / p.fps, files=files,
                            seconds=seconds, substitutions=p.substitutions, plan=p)
