@@ -56,7 +56,7 @@ def make_synthesis(work: Path) -> Path:
     ingest(caps, corpus)
     build(corpus)
     sess = caps / "rig-s001"
-    version, target, _ = prepare_target(corpus, phones=sess / "phones.TextGrid",
+    version, target, _, _ = prepare_target(corpus, phones=sess / "phones.TextGrid",
                                         audio=sess / "audio.wav")
     synthesize(corpus, target, out, audio=sess / "audio.wav", version=version,
                exclude_sessions=("rig-s001",), overwrite=True)
