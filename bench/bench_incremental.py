@@ -8,7 +8,8 @@ Steps (each build in a fresh process, timed there, with its peak RSS):
 1. the base corpus ``<workdir>/corpus-direct-18k`` (or ``-<frames>``) of
    ``bench_build.py``, generated if missing (~270 s at 18,000 frames);
 2. a clone of its frames in ``<workdir>/corpus-incr-<frames>`` (chunk files of depth
-   and texture hard-linked, everything else copied: the base corpus is never written);
+   and texture hard-linked, everything else copied, with the frames' checksum
+   manifests: the base corpus is never written);
 3. a full build of the clone (version v0001);
 4. ``--add`` frames appended as new rig sessions (``write_direct_corpus(append=True)``);
 5. the incremental build (v0002), and a build with nothing new (unchanged);
@@ -99,6 +100,8 @@ def clone_frames(base: Path, dst: Path) -> None:
                     os.link(src, dst / rel / f)
                 else:
                     shutil.copy2(src, dst / rel / f)
+    # the frames' checksum manifests (the built versions' stay behind with them)
+    shutil.copytree(base / ".vss-manifest", dst / ".vss-manifest")
     truth = base.parent / (base.name + ".ground_truth")
     if truth.is_dir():
         shutil.copytree(truth, dst.parent / (dst.name + ".ground_truth"), dirs_exist_ok=True)

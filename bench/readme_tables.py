@@ -175,7 +175,11 @@ def graph() -> str:
     c = d["counts"]
     rows = [["units", _n(c["units"], 0)], ["ordered unit pairs", _n(c["ordered_pairs"], 0)],
             ["graph stage", f"**{_n(d['graph_stage_s'])} s**"]]
-    rows += [[f"edges {k.replace('_', ' ')}", _n(v, 0)] for k, v in c.items()
+    names = {"edges": "edges with a stitch", "after_threshold": "... after the threshold",
+             "after_phonotactics": "... after phonotactics",
+             "after_self": "... after removing within-state edges",
+             "after_within_state": "... after removing within-state edges"}
+    rows += [[names.get(k, k.replace("_", " ")), _n(v, 0)] for k, v in c.items()
              if k.startswith("after_") or k == "edges"]
     for key, label in (("planner_load_s", "planner load (stored selection), once per process"),
                        ("viterbi_context_100_phones_ms_median",
@@ -408,8 +412,40 @@ def warm() -> str:
                                      "server's own clock)", "python bench/bench_warm.py CORPUS")
 
 
+def viewer() -> str:
+    d = _load("viewer")
+    rows = []
+    f = d.get("first_frame")
+    if f:
+        ms = f["first_frame_ms"]
+        rows.append(["first frame ≤ 1 s after the page opens",
+                     f"median **{_n(f['first_frame_ms_median'], 0)} ms**, {f['trials']} trials "
+                     f"{_n(min(ms), 0)}–{_n(max(ms), 0)} ms; a viewer fetching every frame "
+                     f"first: median {_n(f['load_all_first_ms_median'] / 1000)} s "
+                     f"({_x(f['ratio_load_all_vs_streamed'])} later)"])
+    for r in d.get("playback", []):
+        rows.append([f"playback at {r['fps']:g} fps, {r['canvas']} canvas, "
+                     f"{'frames preloaded' if r['preloaded'] else 'streamed'}",
+                     f"**{r['drawn_fps']:.1f} frames/s** drawn ({r['frames_drawn']} of "
+                     f"{r['n_frames']}, {r['frames_dropped']} dropped, at most "
+                     f"{r['longest_drop_run']} in a row); load average "
+                     f"{r['load_avg_1min_before']:.1f} → {r['load_avg_1min_after']:.1f}"])
+    m = d.get("memory")
+    if m:
+        rows.append(["server memory while scrubbing a full-size corpus",
+                     f"{_n(m['requests'], 0)} frames ({_n(m['random'], 0)} random over all "
+                     f"{_n(m['corpus_frames'], 0)}, then {_n(m['sequential'], 0)} in a row) at "
+                     f"{m['frames_per_s']:.1f} frames/s: RSS {_n(m['rss_first_mib'], 0)} MiB "
+                     f"after the first frame, max {_n(m['rss_max_first_half_mib'], 0)} MiB in "
+                     f"the first half, {_n(m['rss_max_second_half_mib'], 0)} MiB in the second, "
+                     f"against a {m['corpus_gb_on_disk']} GB corpus"])
+    return _table(["target", "measured"], rows) + _note(
+        "whole process (a cold `vss view` and a fresh headless Chromium each time)",
+        "python bench/bench_viewer.py")
+
+
 TABLES = {f.__name__: f for f in (ingest, build, peers, side_by_side, graph, incremental,
-                                  synthesize, quality, speech, warm)}
+                                  synthesize, quality, speech, warm, viewer)}
 
 
 def render(text: str) -> tuple[str, list[str]]:
