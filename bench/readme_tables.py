@@ -215,8 +215,8 @@ def incremental() -> str:
     rows.append(["drift of the kept metric", f"{inc['drift']:.3f}", ""])
     return _table(["build", "time", "peak RSS"], rows) + _note(
         "whole process (each build in a fresh child process)",
-        f"python bench/bench_incremental.py --frames {d['frames']} --add {d['added']} "
-        "--full-after")
+        f"python bench/bench_incremental.py --frames {d['frames']} --add {d['added']}"
+        + (" --full-after" if "full_after" in d else ""))
 
 
 def synthesize() -> str:
