@@ -61,8 +61,11 @@ def part_cold(corpus: Path, out: Path, repeat: int) -> dict:
     for name, extra in variants.items():
         runs = [_run(["synthesize", "--corpus", str(corpus), "--text", TEXT, "--out",
                       str(out), "--overwrite", *extra]) for _ in range(repeat)]
+        made = json.loads((out / "synthesis.json").read_text())
+        seconds = made["n_frames"] / made["fps"]  # dictionary timing gives another length
         res["variants"][name] = {"runs_s": runs, "median_s": float(np.median(runs)),
-                                 "x_real_time": res["output_seconds"] / float(np.median(runs))}
+                                 "output_seconds": seconds,
+                                 "x_real_time": seconds / float(np.median(runs))}
         print(f"  cold {name}: {np.median(runs):.2f} s", flush=True)
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-c", "import vss_core.cli"], check=True)

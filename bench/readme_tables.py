@@ -225,7 +225,9 @@ def synthesize() -> str:
     if "cold" in d:
         c = d["cold"]
         rows = [[f"`vss synthesize --text` {name}", f"**{_n(v['median_s'], 2)} s**",
-                 f"{_x(v['x_real_time'])} real time"] for name, v in c["variants"].items()]
+                 f"{_x(v['x_real_time'])} real time" if "output_seconds" in v or
+                 "--no-tts" not in name else "(a longer utterance: dictionary timing)"]
+                for name, v in c["variants"].items()]
         rows.append(["python + `import vss_core.cli` alone", f"{_n(c['python_and_cli_import_s'], 2)} s",
                      ""])
         out.append(_table([f"cold process, {c['output_seconds']:.2f} s of output "
@@ -239,8 +241,9 @@ def synthesize() -> str:
         out.append(_table(["plan (selection + timing)", "time"], [
             ["Planner load (graph, stored selection)", f"{_n(p['planner_load_s'], 2)} s"],
             [f"first plan of {p['phones']} phones", f"{_n(1000 * p['first_plan_s'], 0)} ms"],
-            ["warm plan (median)", f"**{_n(p['warm_plan_ms_median'])} ms**"],
-            ["warm plan (worst)", f"{_n(p['warm_plan_ms_max'])} ms"]])
+            ["the same Planner again (median; stitch frames read from the store per plan)",
+             f"**{_n(p['warm_plan_ms_median'])} ms**"],
+            ["... worst", f"{_n(p['warm_plan_ms_max'])} ms"]])
             + _note(f"in-process, {_n(p['units'], 0)} units", "python bench/bench_synthesize.py "
                     "--parts plan"))
     if "exr" in d:
