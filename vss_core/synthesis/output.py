@@ -350,13 +350,11 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
 
             reader = ThreadPoolExecutor(1)
             try:
-                if not frames and renderer is None:
-                    pass  # neither frames nor preview: no frame is read
-                elif renderer is not None:
+                if renderer is not None:
                     files["preview"] = encode_mp4(frames_out(), stage / "preview.mp4", p.fps,
                                                   audio=audio, duration=n / p.fps,
                                                   size=(render.width, render.height))
-                else:
+                elif frames:  # (neither frames nor preview: no frame is read)
                     for _ in frames_out():
                         pass
                 for fut in pending:
