@@ -196,3 +196,30 @@ def test_rotation_matrices_of_many_poses_equal_one_at_a_time():
     want = np.stack([rotation_matrix(a) for a in angles])
     np.testing.assert_allclose(rotation_matrices(angles), want, rtol=0, atol=1e-15)
     assert rotation_matrices(np.zeros((0, 3))).shape == (0, 3, 3)
+
+
+def test_stabiliser_maps_of_many_frames_equal_one_at_a_time():
+    """The Stabiliser builds every frame's map at once; each must equal the one-frame
+    functions (inverse_matrices, max_shift_mm), and ``moves`` the threshold on them."""
+    from vss_core.similarity.warp import Stabiliser, max_shift_mm
+
+    rng = np.random.default_rng(7)
+    n = 40
+    rot = np.stack([rotation_matrix(a) for a in rng.uniform(-3, 3, size=(n, 3))])
+    rot[:5] = np.eye(3)  # still frames
+    t = rng.normal(0, 0.5, size=(n, 3))
+    t[:5] = 0.0
+    centre = np.array([1.0, -2.0, 600.0])
+    box = np.array([[x, y, z] for x in (-60, 60) for y in (-80, 80) for z in (560, 640)],
+                   dtype=np.float64)
+    stab = Stabiliser(rot, t, centre, (1.0, 1.0), np.full((4, 4), 600, np.float32), box, 0.25)
+    assert len(stab) == n
+    for k in range(n):
+        a, b = inverse_matrices(rot[k], t[k])
+        np.testing.assert_allclose(stab._map(k)[0], a, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(stab._map(k)[1], b, rtol=0, atol=1e-12)
+        assert stab.moves[k] == (max_shift_mm(a, b, centre, box) >= 0.25)
+    assert not stab.moves[:5].any() and stab.moves[5:].any()
+    sub = stab.subset(10, 20)
+    assert len(sub) == 10 and (sub.moves == stab.moves[10:20]).all()
+    np.testing.assert_array_equal(sub._map(3)[0], stab._map(13)[0])

@@ -35,12 +35,17 @@ class FrameFetcher:
         """Depth ``(H, W) float32`` and texture ``(TH, TW, 3)`` of corpus frame ``f``."""
         c = int(f) // self.chunk
         if c not in self._cache:
-            lo = c * self.chunk
-            hi = min(lo + self.chunk, self.depth.shape[0])
-            self._cache[c] = (self.depth[lo:hi], self.texture[lo:hi])
+            self._cache[c] = self.read_chunk(c)
             while len(self._cache) > self._size:
                 self._cache.popitem(last=False)
         self._cache.move_to_end(c)
         d, t = self._cache[c]
         k = int(f) - c * self.chunk
         return d[k], t[k]
+
+    def read_chunk(self, c: int) -> tuple[np.ndarray, np.ndarray]:
+        """Depth ``(n, H, W) float32`` and texture ``(n, TH, TW, 3)`` of frame chunk ``c``
+        (frames ``c * chunk`` on), read now (not cached; safe from several threads)."""
+        lo = int(c) * self.chunk
+        hi = min(lo + self.chunk, self.depth.shape[0])
+        return self.depth[lo:hi], self.texture[lo:hi]

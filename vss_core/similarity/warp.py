@@ -121,8 +121,9 @@ def _warp_depth_kernel(depth, fallback, a, b, cen, py, px, out, disp):  # pragma
 
 
 @numba.njit(cache=True, nogil=True)
-def _warp_texture_kernel(tex, disp, out):  # pragma: no cover - compiled
-    """tex (TH, TW, C) float32 -> out (C, TH, TW) float32 (channel planes)."""
+def _warp_texture_kernel(tex, disp, out, pixels):  # pragma: no cover - compiled
+    """tex (TH, TW, C) float32 -> out (C, TH, TW) float32 (channel planes), or with
+    ``pixels`` out (TH, TW, C) float32 (as ``tex``)."""
     th, tw, ch = tex.shape
     h, w = disp.shape[1], disp.shape[2]
     sy = h / th
@@ -175,7 +176,10 @@ def _warp_texture_kernel(tex, disp, out):  # pragma: no cover - compiled
                 p11 = tex[a1, b1, q]
                 top = p00 + (p01 - p00) * gj
                 bot = p10 + (p11 - p10) * gj
-                out[q, i, j] = top + (bot - top) * gi
+                if pixels:
+                    out[i, j, q] = top + (bot - top) * gi
+                else:
+                    out[q, i, j] = top + (bot - top) * gi
 
 
 @numba.njit(cache=True, nogil=True)
@@ -258,11 +262,11 @@ def warp_texture(texture: np.ndarray, disp: np.ndarray, out: np.ndarray | None =
     """
     t = np.ascontiguousarray(texture, dtype=np.float32)  # numba has no float16
     if out is not None:
-        _warp_texture_kernel(t, disp, out)
+        _warp_texture_kernel(t, disp, out, False)
         return out
-    planes = np.empty((t.shape[2], t.shape[0], t.shape[1]), dtype=np.float32)
-    _warp_texture_kernel(t, disp, planes)
-    return np.ascontiguousarray(np.moveaxis(planes, 0, -1))
+    pixels = np.empty_like(t)
+    _warp_texture_kernel(t, disp, pixels, True)
+    return pixels
 
 
 def max_shift_mm(a: np.ndarray, b: np.ndarray, centre, box: np.ndarray) -> float:
@@ -303,13 +307,22 @@ class Stabiliser:
         self.pixel_mm = (float(pixel_mm[0]), float(pixel_mm[1]))
         self.fallback = np.ascontiguousarray(fallback, dtype=np.float32)
         self.offset = int(offset)
-        self._ab = [inverse_matrices(r, t) for r, t in zip(rotation, translation)]
+        # every frame's map at once, (F, 3, 3) and (F, 3): the per-frame form of
+        # inverse_matrices / max_shift_mm, without a Python loop over the corpus
+        rot = np.asarray(rotation, dtype=np.float64).reshape(-1, 3, 3)
+        self._a = np.ascontiguousarray(np.swapaxes(rot, 1, 2))
+        self._b = -np.einsum("fij,fj->fi", self._a,
+                             np.asarray(translation, dtype=np.float64).reshape(-1, 3))
         self._box, self._min_shift = np.asarray(box, dtype=np.float64), float(min_shift_mm)
-        self.moves = np.array([max_shift_mm(a, b, self.centre, self._box) >= min_shift_mm
-                               for a, b in self._ab], dtype=bool)
+        rel = self._box - self.centre  # (8, 3)
+        moved = np.einsum("pj,fij->fpi", rel, self._a) + self._b[:, None, :]
+        self.moves = np.abs(moved - rel).max(axis=(1, 2), initial=0.0) >= self._min_shift
 
     def __len__(self) -> int:
-        return len(self._ab)
+        return len(self._a)
+
+    def _map(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        return self._a[k], self._b[k]
 
     def subset(self, lo: int, hi: int) -> Stabiliser:
         """The same stabiliser for corpus frames ``lo:hi`` only (small to ship to a task)."""
@@ -317,7 +330,8 @@ class Stabiliser:
         out = object.__new__(Stabiliser)
         out.centre, out.pixel_mm, out.fallback = self.centre, self.pixel_mm, self.fallback
         out.offset, out._box, out._min_shift = lo, self._box, self._min_shift
-        out._ab = self._ab[lo - self.offset:hi - self.offset]
+        out._a = self._a[lo - self.offset:hi - self.offset]
+        out._b = self._b[lo - self.offset:hi - self.offset]
         out.moves = self.moves[lo - self.offset:hi - self.offset]
         return out
 
@@ -328,7 +342,7 @@ class Stabiliser:
         k = f - self.offset
         if not self.moves[k]:
             return depth, texture
-        a, b = self._ab[k]
+        a, b = self._map(k)
         d, disp = warp_depth(depth, a, b, self.centre, self.pixel_mm, self.fallback)
         return d, (None if texture is None else warp_texture(texture, disp))
 
@@ -359,10 +373,10 @@ class Stabiliser:
             if k < 0 or k >= len(self.moves) or not self.moves[k]:
                 _planes_kernel(tex[i], planes[:, i])
                 continue
-            a, b = self._ab[k]
+            a, b = self._map(k)
             d_out[i], disp = warp_depth(depth[i], a, b, self.centre, self.pixel_mm,
                                         self.fallback)
-            _warp_texture_kernel(tex[i], disp, buf)
+            _warp_texture_kernel(tex[i], disp, buf, False)
             planes[:, i] = buf
         return d_out, planes
 

@@ -314,22 +314,14 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
         renderer = FaceRenderer(fetch.depth.shape[1:], fetch.texture.shape[1:3], render) \
             if preview else None
         pivot = None  # one rotation centre for the whole clip (from the first frame)
-        with ThreadPoolExecutor(2) as pool:
+        with ThreadPoolExecutor(2, thread_name_prefix="vss-exr") as pool:
             pending = []
-            # frames are read and stabilised ahead, in order, by one thread (the fetcher
-            # keeps a chunk cache: one reader), while this one renders and ffmpeg encodes
-            queue = []
 
-            def read_ahead(k):
-                return fetch(int(p.source[k]))
-
+            # frames are read and stabilised ahead, in order, by two threads
+            # (PlaybackFrames.stream), while this one renders and ffmpeg encodes
             def frames_out():
-                for k in range(min(4, n)):
-                    queue.append(reader.submit(read_ahead, k))
-                for k in range(n):
-                    d, t = queue.pop(0).result()
-                    if k + 4 < n:
-                        queue.append(reader.submit(read_ahead, k + 4))
+                nonlocal pivot
+                for k, (d, t) in enumerate(fetch.stream(p.source)):
                     if frames:
                         pending.append(pool.submit(write_frame,
                                                    stage / "frames" / f"{k:0{width}d}.exr", d, t,
@@ -337,7 +329,6 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
                         while len(pending) > 8:
                             pending.pop(0).result()
                     if renderer is not None:
-                        nonlocal pivot
                         if pivot is None and np.isfinite(d).any():  # first frame with a surface
                             pivot = float(np.nanmedian(d))
                         img = renderer.render(d, t, motion[k, :3], pivot_depth_mm=pivot,
@@ -348,7 +339,6 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
                     if progress is not None:
                         progress(Progress("synthesize", k + 1, n, time.perf_counter() - t1))
 
-            reader = ThreadPoolExecutor(1)
             try:
                 if renderer is not None:
                     files["preview"] = encode_mp4(frames_out(), stage / "preview.mp4", p.fps,
@@ -360,9 +350,6 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
                 for fut in pending:
                     fut.result()
             finally:
-                for fut in queue:
-                    fut.cancel()
-                reader.shutdown(wait=True)
                 if renderer is not None:
                     renderer.close()
         seconds["frames"] = time.perf_counter() - t1

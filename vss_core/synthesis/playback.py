@@ -11,6 +11,10 @@ head jumping.  The synthesis then applies a head motion of its own (the renderer
 
 from __future__ import annotations
 
+import threading
+from collections import deque
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -73,6 +77,72 @@ class PlaybackFrames:
         played (float32 texture when stabilised, the stored dtype otherwise)."""
         d, t = self.fetch(int(f))
         return self.stabilise(int(f), d, t)
+
+    def stream(self, sources, *, workers: int = 2, ahead: int = 8,
+               horizon: int = 24) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        """The frames ``sources`` as played, in order, read and stabilised ahead by
+        ``workers`` threads.
+
+        Each zarr chunk is read once while frames within ``horizon`` output frames need
+        it (and again only if it is needed after a longer gap), so memory is bounded by
+        the chunks of ``horizon + ahead`` output frames, whatever the corpus size.
+
+        Parameters
+        ----------
+        sources : sequence of int
+            Corpus frame per output frame.
+        workers : int
+            Threads reading and stabilising (the kernels release the GIL).
+        ahead : int
+            Output frames being prepared beyond the one consumed.
+        horizon : int
+            Output frames a read chunk is kept for when nothing sooner needs it.
+
+        Yields
+        ------
+        depth : (H, W) float32
+        texture : (TH, TW, 3) float32 when stabilised, else the stored dtype
+        """
+        src = [int(f) for f in sources]
+        n, size = len(src), self.fetch.chunk
+        nxt, seen = [n] * n, {}
+        for k in range(n - 1, -1, -1):  # the next output frame from the same chunk
+            c = src[k] // size
+            nxt[k] = seen.get(c, n)
+            seen[c] = k
+        guard = threading.Lock()
+        held: dict = {}  # chunk -> [lock, arrays or None]
+
+        def chunk(c: int):
+            with guard:
+                entry = held.setdefault(c, [threading.Lock(), None])
+            with entry[0]:
+                if entry[1] is None:
+                    entry[1] = self.fetch.read_chunk(c)
+                return entry[1]
+
+        def one(k: int):
+            d, t = chunk(src[k] // size)
+            i = src[k] - (src[k] // size) * size
+            return self.stabilise(src[k], d[i], t[i])
+
+        pool = ThreadPoolExecutor(max(1, int(workers)), thread_name_prefix="vss-frames")
+        queue: deque = deque()
+        try:
+            for k in range(min(ahead, n)):
+                queue.append(pool.submit(one, k))
+            for k in range(n):
+                frame = queue.popleft().result()
+                if k + ahead < n:
+                    queue.append(pool.submit(one, k + ahead))
+                if nxt[k] - k > horizon:  # nothing soon needs this chunk: let it go
+                    with guard:
+                        held.pop(src[k] // size, None)
+                yield frame
+        finally:
+            for fut in queue:
+                fut.cancel()
+            pool.shutdown(wait=True)
 
     def stabilise(self, f: int, depth: np.ndarray, texture: np.ndarray):
         """Corpus frame ``f``'s ``depth`` and ``texture`` (read elsewhere) as played."""
