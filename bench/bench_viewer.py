@@ -125,13 +125,18 @@ def first_frame(synthesis: Path, trials: int) -> dict:
             "ratio_load_all_vs_streamed": statistics.median(alls) / med}
 
 
-def playback(synthesis: Path, size: str, preload: bool = False) -> dict:
-    """Play the whole synthesis; with ``preload`` every frame is fetched into the page
-    first (the server out of the loop: what the browser alone can draw)."""
+def playback(synthesis: Path, size: str, preload: bool = False, quality: str = "full",
+             plays: int = 1) -> list[dict]:
+    """Play the whole synthesis ``plays`` times in one page; with ``preload`` every frame
+    is fetched into the page first (the server out of the loop: what the browser alone
+    can draw); ``quality`` is the page's playback resolution ("full", or "auto": lowered
+    while playing when frames are dropped, the scale learned kept for the next play)."""
     from vss_core.viewer.headless import browser_page, errors
 
+    out = []
     with Viewer(synthesis) as v, browser_page(1000, 760) as (page, msgs):
         ready(page, v.url + f"?size={size}")
+        page.select_option("#quality", quality)
         n = page.evaluate("window.vss.clip.n_frames")
         fps = page.evaluate("window.vss.clip.fps")
         if preload:
@@ -139,15 +144,26 @@ def playback(synthesis: Path, size: str, preload: bool = False) -> dict:
                 v.store.size = n + 1;
                 for (let k = 0; k < n; k += 8) await Promise.all(
                   [...Array(Math.min(8, n - k)).keys()].map((j) => v.store.load(k + j))); }""")
-        page.wait_for_timeout(500)
-        load0 = os.getloadavg()[0]
-        page.click("#play")
-        page.wait_for_function("window.vss.state().playing", timeout=10_000)
-        page.wait_for_function("!window.vss.state().playing", timeout=int(1000 * (n / fps + 30)),
-                               polling=250)
-        st = page.evaluate("window.vss.state()")
-        if errors(msgs):
-            raise RuntimeError(f"console errors: {errors(msgs)}")
+        for play in range(plays):
+            page.wait_for_timeout(500)
+            load0 = os.getloadavg()[0]
+            page.click("#play")
+            page.wait_for_function("window.vss.state().playing", timeout=10_000)
+            page.wait_for_function("!window.vss.state().playing",
+                                   timeout=int(1000 * (n / fps + 30)), polling=250)
+            st = page.evaluate("window.vss.state()")
+            if errors(msgs):
+                raise RuntimeError(f"console errors: {errors(msgs)}")
+            r = _played(st, n, fps)
+            r.update(canvas=size, preloaded=preload, quality=quality, play=play + 1,
+                     scale_at_end=st["playScale"] if quality == "auto" else 1.0,
+                     load_avg_1min_before=load0, load_avg_1min_after=os.getloadavg()[0])
+            out.append(r)
+    return out
+
+
+def _played(st: dict, n: int, fps: float) -> dict:
+    """Frames drawn and dropped in one play, from the page's log."""
     log = [(k, t) for k, t in st["log"] if k >= 0]
     drawn = sorted({k for k, _ in log})
     dropped = [k for k in range(drawn[0], n) if k not in set(drawn)]
@@ -156,10 +172,9 @@ def playback(synthesis: Path, size: str, preload: bool = False) -> dict:
         run = run + 1 if k in set(dropped) else 0
         runs.append(run)
     span_s = (log[-1][1] - log[0][1]) / 1000
-    return {"canvas": size, "preloaded": preload, "n_frames": n, "fps": fps, "frames_drawn": len(drawn),
+    return {"n_frames": n, "fps": fps, "frames_drawn": len(drawn),
             "frames_dropped": len(dropped), "longest_drop_run": max(runs),
-            "drawn_fps": (len(drawn) - 1) / span_s, "audio_end_s": st["audioTime"],
-            "load_avg_1min_before": load0, "load_avg_1min_after": os.getloadavg()[0]}
+            "drawn_fps": (len(drawn) - 1) / span_s, "audio_end_s": st["audioTime"]}
 
 
 def memory(corpus: Path, random_frames: int, sequential: int) -> dict:
@@ -219,16 +234,22 @@ def main(argv=None):
               f"({r['ratio_load_all_vs_streamed']:.1f}x later)")
     if "playback" in parts:
         res["playback"] = []
+        # full resolution streamed and preloaded (what the browser alone can draw), and
+        # the page's default, auto resolution, streamed: played twice in one page (the
+        # second play starts at the scale the first one learned)
+        runs = [(False, "full", 1), (True, "full", 1), (False, "auto", 2)]
         for canvas in a.canvas.split(","):
-            for preload in (False, True):
-                r = playback(syn, canvas, preload)
-                res["playback"].append(r)
-                print(f"playback of {r['n_frames']} frames at {r['fps']:g} fps, {canvas} canvas"
-                      f"{', frames preloaded' if preload else ', streamed'}: "
-                      f"{r['frames_drawn']} drawn, {r['frames_dropped']} dropped (longest run "
-                      f"{r['longest_drop_run']}), {r['drawn_fps']:.2f} frames/s drawn; load "
-                      f"average {r['load_avg_1min_before']:.1f} -> "
-                      f"{r['load_avg_1min_after']:.1f}")
+            for preload, quality, plays in runs:
+                for r in playback(syn, canvas, preload, quality, plays):
+                    res["playback"].append(r)
+                    print(f"playback of {r['n_frames']} frames at {r['fps']:g} fps, {canvas} "
+                          f"canvas, {quality} resolution"
+                          f"{', frames preloaded' if preload else ', streamed'}, play "
+                          f"{r['play']}: {r['frames_drawn']} drawn, {r['frames_dropped']} "
+                          f"dropped (longest run {r['longest_drop_run']}), "
+                          f"{r['drawn_fps']:.2f} frames/s drawn, drawn at "
+                          f"{r['scale_at_end']:g}x resolution at the end; load average "
+                          f"{r['load_avg_1min_before']:.1f} -> {r['load_avg_1min_after']:.1f}")
     if "memory" in parts:
         if not (a.corpus / "zarr.json").exists():
             print(f"memory: {a.corpus} does not exist; make it with 'vss synth-captures "

@@ -427,11 +427,16 @@ def viewer() -> str:
                      f"first: median {_n(f['load_all_first_ms_median'] / 1000)} s "
                      f"({_x(f['ratio_load_all_vs_streamed'])} later)"])
     for r in d.get("playback", []):
+        quality = r.get("quality", "full")
+        scale = (f", drawn at {r['scale_at_end']:g}× resolution by the end"
+                 if quality == "auto" else "")
         rows.append([f"playback at {r['fps']:g} fps, {r['canvas']} canvas, "
-                     f"{'frames preloaded' if r['preloaded'] else 'streamed'}",
+                     f"{'frames preloaded' if r['preloaded'] else 'streamed'}, "
+                     f"{quality} resolution" + (f", play {r['play']}" if quality == "auto"
+                                                else ""),
                      f"**{r['drawn_fps']:.1f} frames/s** drawn ({r['frames_drawn']} of "
                      f"{r['n_frames']}, {r['frames_dropped']} dropped, at most "
-                     f"{r['longest_drop_run']} in a row); load average "
+                     f"{r['longest_drop_run']} in a row{scale}); load average "
                      f"{r['load_avg_1min_before']:.1f} → {r['load_avg_1min_after']:.1f}"])
     m = d.get("memory")
     if m:

@@ -316,3 +316,54 @@ def test_recorded_head_translation_moves_the_face_as_the_preview_does(page, synt
     assert rx - sx == pytest.approx(30 * px_per_mm, rel=0.15)
     assert sy - ry == pytest.approx(20 * px_per_mm, rel=0.15)
     assert errors(messages) == []
+
+
+def _buffer_width(page) -> int:
+    return page.evaluate("document.getElementById('view').width")
+
+
+def test_auto_resolution_lowers_the_drawing_buffer_only_while_playing(page, server):
+    """Playback resolution "auto": the first play starts at the largest scale whose timed
+    full-resolution draw fits half a frame's time; a scale learned (here: set, as a slow
+    machine would have learned it) applies while playing only, and "full" never scales."""
+    page, messages = page
+    ready(page, server.url + SIZE)
+    dpr = page.evaluate("window.devicePixelRatio || 1")
+    full = round(480 * dpr)
+    assert _buffer_width(page) == full
+    fps = page.evaluate("window.vss.clip.fps")
+    # 1. calibration at the first play
+    page.click("#play")
+    page.wait_for_function("window.vss.state().playing && window.vss.state().drawMs !== null",
+                           timeout=20_000)
+    st = state(page)
+    scales, budget = [1, 0.75, 0.5], 0.5 * 1000 / fps
+    fits = [s for s in scales if st["drawMs"] * s * s <= budget]
+    start = fits[0] if fits else scales[-1]
+    assert st["drawMs"] > 0 and st["playScale"] <= start
+    assert st["scale"] == st["playScale"]
+    assert _buffer_width(page) == round(480 * dpr * st["scale"])
+    page.click("#play")
+    page.wait_for_function("!window.vss.state().playing")
+    settle(page)
+    assert _buffer_width(page) == full and state(page)["scale"] == 1
+    # 2. a learned half scale: half the pixels' width while playing, full when paused
+    page.evaluate("window.vss.scaleStep = 2")
+    page.click("#play")
+    page.wait_for_function("window.vss.state().playing")
+    settle(page)
+    assert _buffer_width(page) == round(480 * dpr * 0.5)
+    assert face_mask(shot(page)).mean() > 0.05  # the face, upscaled, fills the canvas
+    page.click("#play")
+    page.wait_for_function("!window.vss.state().playing")
+    settle(page)
+    assert _buffer_width(page) == full
+    # 3. "full": never scaled
+    page.select_option("#quality", "full")
+    page.click("#play")
+    page.wait_for_function("window.vss.state().playing")
+    settle(page)
+    assert _buffer_width(page) == full and state(page)["scale"] == 1
+    page.click("#play")
+    page.wait_for_function("!window.vss.state().playing")
+    assert errors(messages) == []

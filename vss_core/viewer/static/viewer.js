@@ -10,6 +10,17 @@ import { Timeline } from "./timeline.js";
 THREE.ColorManagement.enabled = false;  // the shader writes sRGB itself, as the preview does
 
 const READ_AHEAD = 10;  // frames requested ahead of the one shown (scaled by the speed)
+// Playback resolution ("auto"): while playing, the canvas is drawn at a scale of its full
+// resolution (SCALES).  The first play starts at the largest scale whose draw, timed at
+// full resolution just before (cost taken as proportional to the pixels), fits in BUDGET
+// of a frame's time -- the rest is for fetching and uploading frames on the same
+// machine; during playback the scale is lowered a step when frames are still dropped
+// (DROPS of the last WINDOW frames the clock advanced through), and the scale learned
+// is kept for the next play.  Paused, scrubbed or stepped, frames are drawn at full
+// resolution.
+const SCALES = [1, 0.75, 0.5];
+const BUDGET = 0.5;
+const WINDOW = 12, DROPS = 2;
 const $ = (id) => document.getElementById(id);
 
 async function getJSON(url) {
@@ -93,6 +104,10 @@ class Viewer {
     this.pendingClipFirst = false;
     this.onClipFirstFrame = null;  // called once with clipFirstMs
     this.loopRange = null;
+    this.scaleStep = 0;     // index into SCALES while playing ("auto" resolution)
+    this.scaleNow = 1;      // the scale the canvas is drawn at now
+    this.drawMs = null;     // one draw at full resolution (timed before the first play)
+    this.advances = [];     // per clock advance while playing: frames skipped (0: none)
     this.timeline = new Timeline($("timeline"), $("tip"), {
       onSeek: (k) => this.seek(k), onLoop: (r) => { this.loopRange = r; },
     });
@@ -108,10 +123,56 @@ class Viewer {
       const [fw, fh] = fixed.split("x");
       Object.assign(this.canvas.style, { width: `${fw}px`, height: `${fh}px`, flex: "none" });
     }
+    this.applyScale(true);
+  }
+
+  /** The resolution scale wanted now: full unless playing with "auto" resolution. */
+  wantedScale() {
+    return this.playing && $("quality").value === "auto" ? SCALES[this.scaleStep] : 1;
+  }
+
+  /** Size the drawing buffer for the wanted scale (CSS size unchanged). */
+  applyScale(force = false) {
+    const s = this.wantedScale();
+    if (!force && s === this.scaleNow) return;
     const w = this.canvas.clientWidth, h = this.canvas.clientHeight;
-    this.renderer.setPixelRatio(window.devicePixelRatio || 1);
+    this.renderer.setPixelRatio((window.devicePixelRatio || 1) * s);
     this.renderer.setSize(w, h, false);
+    this.scaleNow = s;
     this.dirty = true;
+  }
+
+  /** Time one draw at full resolution (median of 3, each waited for with a 1-pixel
+   *  read) and start playback at the largest scale that fits the budget. */
+  calibrate(fps) {
+    const gl = this.renderer.getContext(), px = new Uint8Array(4);
+    const times = [];
+    for (let i = 0; i < 3; i++) {
+      const t0 = performance.now();
+      this.draw();
+      gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, px);
+      times.push(performance.now() - t0);
+    }
+    times.sort((a, b) => a - b);
+    this.drawMs = times[1];
+    const budget = (BUDGET * 1000) / fps;
+    let step = 0;
+    while (step < SCALES.length - 1 && this.drawMs * SCALES[step] ** 2 > budget) step += 1;
+    this.scaleStep = Math.max(this.scaleStep, step);
+  }
+
+  /** While playing: record how far the shown frame moved; lower the scale a step when
+   *  frames are being dropped. */
+  governor(from, to) {
+    if (from < 0 || to <= from) return;
+    this.advances.push(to - from - 1);
+    if (this.advances.length > WINDOW) this.advances.shift();
+    const dropped = this.advances.reduce((n, d) => n + d, 0);
+    if ($("quality").value === "auto" && dropped >= DROPS && this.scaleStep < SCALES.length - 1) {
+      this.scaleStep += 1;
+      this.advances = [];
+      this.applyScale();
+    }
   }
 
   get side() { return $("side").checked && !!(this.clip && this.clip.reference); }
@@ -166,11 +227,16 @@ class Viewer {
     const ahead = [];
     for (let j = k; j < Math.min(k + 6, this.clip.n_frames); j++) ahead.push(this.store.load(j));
     await Promise.allSettled(ahead);
+    if ($("quality").value === "auto" && this.drawMs === null && this.main.loaded) {
+      this.calibrate(this.clip.fps * Number($("speed").value));
+    }
     this.frame = k;
     this.log = [];
+    this.advances = [];
     $("play").innerHTML = "&#10074;&#10074;";
     document.body.dataset.state = "playing";
     await this.clock.play(k / this.clip.fps);
+    this.applyScale();
   }
 
   pause() {
@@ -183,6 +249,7 @@ class Viewer {
     }
     $("play").innerHTML = "&#9654;";
     if (document.body.dataset.state === "playing") document.body.dataset.state = "ready";
+    this.applyScale();  // full resolution again
   }
 
   range() {
@@ -252,6 +319,7 @@ class Viewer {
     const show = this.store.has(k) ? k
       : (this.playing && this.shown < k ? this.store.latest(this.shown, k) : -1);
     if (show >= 0 && show !== this.shown) {
+      if (this.playing) this.governor(this.shown, show);
       this.main.upload(this.store.get(show));
       this.shown = show;
       changed = true;
@@ -346,6 +414,11 @@ class Viewer {
     $("speed").addEventListener("change", (e) => {
       if (this.clock) this.clock.setSpeed(Number(e.target.value));
     });
+    $("quality").addEventListener("change", () => {
+      this.scaleStep = 0;
+      this.drawMs = null;
+      this.applyScale();
+    });
     $("mode").addEventListener("change", (e) => {
       this.main.setMode(e.target.value);
       this.ref.setMode(e.target.value);
@@ -374,6 +447,8 @@ class Viewer {
       audioTime: this.audio ? this.audio.currentTime : null,
       angles: this.main.angles, n: this.clip ? this.clip.n_frames : 0,
       side: this.side, camera: this.camera.position.toArray(),
+      scale: this.scaleNow, playScale: SCALES[this.scaleStep], drawMs: this.drawMs,
+      quality: $("quality").value,
     };
   }
 }
