@@ -93,3 +93,46 @@ def test_phonotactics_from_cmudict():
     assert ("sil", "ŋ") in pairs  # silence next to anything
     assert ("ŋ", "h") in pairs  # across words: "sing here"
     assert ("h", "ŋ") not in pairs  # h never precedes ng in English
+
+
+def test_the_graph_holds_stitches_as_byte_offsets_equal_to_brute_force():
+    """The built graph keeps every pair's stitch frames as offsets into the units, a byte
+    each (6 bytes a pair with the weight, in the graph and in what a task sends back),
+    and they are the brute-force best stitch frames (playing on: the next frame)."""
+    from vss_core.graph.edges import _rows_task
+
+    u = units()
+    n = len(u)
+    p = np.random.default_rng(2).random((50, 50)).astype(np.float32)
+    params = GraphParams(min_prob=0.0, block_units=4, continuation_frames=2)
+    g = build_graph(p, u, params, num_workers=2)
+    assert g.stitches.from_off.dtype == np.int8 and g.stitches.to_off.dtype == np.int8
+    assert g.stitches.nbytes == 2 * n * n
+    for i in range(n):
+        for j in range(n):
+            if u.session[i] == u.session[j] and j == i + 1:
+                assert g.stitch_to[i, j] == g.stitch_from[i, j] + 1  # playing on
+                continue
+            _, arg = brute(p, u, i, j, 2)
+            if arg is not None:
+                assert (g.stitch_from[i, j], g.stitch_to[i, j]) == arg
+            assert (g.stitches.lookup([i], [j])[0][0], g.stitches.lookup([i], [j])[1][0]) \
+                == (g.stitch_from[i, j], g.stitch_to[i, j])
+    us, (prob, a, b) = _rows_task(p, u, [0, 1, 2], 2)
+    assert prob.nbytes + a.nbytes + b.nbytes == 6 * 3 * n
+
+
+def test_stitch_offsets_widen_where_a_unit_is_too_long_for_a_byte():
+    from vss_core.graph.edges import Stitches
+
+    centre, start = np.array([10, 400, 900]), np.array([0, 300, 700])
+    s = Stitches(centre, start)
+    s.set_pair(0, 1, 12, 305)
+    assert s.from_off.dtype == np.int8
+    s.set_pair(1, 2, 400 + 300, 700 + 199)  # 300 frames into unit 1's offset
+    assert s.from_off.dtype == np.int16 and s.to_off.dtype == np.int16
+    fa, fb = s.frames()
+    assert (fa[0, 1], fb[0, 1]) == (12, 305) and (fa[1, 2], fb[1, 2]) == (700, 899)
+    bigger = s.extended(np.array([10, 400, 900, 2000]), np.array([0, 300, 700, 1900]))
+    assert bigger.from_off.shape == (4, 4) and bigger.from_off.dtype == np.int16
+    assert tuple(x[0] for x in bigger.lookup([1], [2])) == (700, 899)

@@ -40,27 +40,142 @@ from ..params import GraphParams
 from ..progress import Progress
 from .units import UnitTable
 
-__all__ = ["UnitGraph", "build_graph", "extend_graph", "phonotactic_pairs", "best_stitches"]
+__all__ = ["UnitGraph", "Stitches", "build_graph", "extend_graph", "phonotactic_pairs",
+           "best_stitches"]
 
 
 @dataclass
 class UnitGraph:
     """Edges between units.
 
+    The pruned graph keeps almost every pair (95 % of the 39 million ordered pairs of an
+    18,000-frame corpus), so it is held dense, but compactly: the stitch frames as
+    offsets into their units (:class:`Stitches`, a byte per pair and end where they fit)
+    beside the float32 weights -- 6 bytes per pair instead of 20, on the client and in
+    every task result that travels from a worker.
+
     Attributes
     ----------
     prob : (U, U) float32
         Edge weight (best-stitch probability); 0 where pruned or impossible.
-    stitch_from, stitch_to : (U, U) int64
-        The stitch frames (corpus indices) of every pair, pruned or not.
+    stitches : Stitches
+        The stitch frames of every pair, pruned or not.
     counts : dict of str to int
         Edges before and after each pruning step.
     """
 
     prob: np.ndarray
-    stitch_from: np.ndarray
-    stitch_to: np.ndarray
+    stitches: Stitches
     counts: dict
+
+    @property
+    def stitch_from(self) -> np.ndarray:
+        """(U, U) int64: the corpus frame each pair's stitch leaves its first unit at
+        (made now, 8 bytes per pair: for small graphs and tests)."""
+        return self.stitches.frames()[0]
+
+    @property
+    def stitch_to(self) -> np.ndarray:
+        """(U, U) int64: the corpus frame each pair's stitch enters its second unit at."""
+        return self.stitches.frames()[1]
+
+
+def _narrowest(lo: int, hi: int, current) -> np.dtype:
+    """The narrowest signed integer type holding ``lo .. hi``, at least ``current``."""
+    for dt in (np.int8, np.int16, np.int32, np.int64):
+        if np.iinfo(dt).min <= lo and hi <= np.iinfo(dt).max and \
+                np.dtype(dt).itemsize >= np.dtype(current).itemsize:
+            return np.dtype(dt)
+    return np.dtype(np.int64)
+
+
+class Stitches:
+    """Every pair's stitch frames held compactly: offsets into the units.
+
+    A stitch from unit ``a`` to unit ``b`` leaves ``a`` at frame
+    ``centre[a] + from_off[a, b]`` (in its offset, ``centre[a] .. end[a]``) and enters
+    ``b`` at ``start[b] + to_off[a, b]`` (in its onset, ``start[b] .. centre[b]``).
+    Units run phone centre to phone centre, a few frames to a few tens, so a signed
+    byte holds a distance; the arrays widen (int16, int32) only where one does not fit,
+    so the frames are always exact.
+
+    Parameters
+    ----------
+    centre, start : (U,) int
+        The units' centre and first frames.
+    from_off, to_off : (U, U) signed integer, optional
+        Default: zeros (int8), filled with :meth:`put`.
+
+    Attributes
+    ----------
+    from_off, to_off : (U, U) int8 (int16 or int32 where needed)
+    """
+
+    def __init__(self, centre, start, from_off=None, to_off=None):
+        self.centre = np.asarray(centre, dtype=np.int64)
+        self.start = np.asarray(start, dtype=np.int64)
+        n = len(self.centre)
+        self.from_off = np.zeros((n, n), np.int8) if from_off is None else from_off
+        self.to_off = np.zeros((n, n), np.int8) if to_off is None else to_off
+
+    def __len__(self) -> int:
+        return len(self.centre)
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.from_off.nbytes + self.to_off.nbytes)
+
+    def offsets(self, rows, cols, a: np.ndarray, b: np.ndarray) -> tuple:
+        """Stitch frames ``a``, ``b`` of the pairs ``rows`` x ``cols`` -> their offsets
+        (the narrowest signed type that holds them)."""
+        da = np.asarray(a, np.int64) - self.centre[np.asarray(rows, np.int64)][:, None]
+        db = np.asarray(b, np.int64) - self.start[np.asarray(cols, np.int64)][None, :]
+        out = []
+        for d in (da, db):
+            dt = _narrowest(int(d.min()), int(d.max()), np.int8) if d.size else np.int8
+            out.append(d.astype(dt))
+        return tuple(out)
+
+    def put(self, rows, cols, from_off: np.ndarray, to_off: np.ndarray) -> None:
+        """Set the offsets of the pairs ``rows`` x ``cols`` (index arrays or slices),
+        widening the arrays first when the values need it."""
+        for name, v in (("from_off", from_off), ("to_off", to_off)):
+            cur = getattr(self, name)
+            if v.size:
+                wide = _narrowest(int(v.min()), int(v.max()), cur.dtype)
+                if wide != cur.dtype:
+                    cur = cur.astype(wide)
+                    setattr(self, name, cur)
+            if isinstance(rows, slice) or isinstance(cols, slice):
+                cur[rows, cols] = v
+            else:
+                cur[np.ix_(np.asarray(rows, np.int64), np.asarray(cols, np.int64))] = v
+
+    def set_pair(self, a: int, b: int, frame_from: int, frame_to: int) -> None:
+        """Set one pair's stitch frames."""
+        self.put([a], [b], np.array([[frame_from - self.centre[a]]]),
+                 np.array([[frame_to - self.start[b]]]))
+
+    def lookup(self, a, b) -> tuple[np.ndarray, np.ndarray]:
+        """``(stitch_from[a, b], stitch_to[a, b])`` as int64 corpus frames."""
+        a, b = np.asarray(a, dtype=np.int64), np.asarray(b, dtype=np.int64)
+        return (self.centre[a] + self.from_off[a, b].astype(np.int64),
+                self.start[b] + self.to_off[a, b].astype(np.int64))
+
+    def frames(self, rows: slice = slice(None)) -> tuple[np.ndarray, np.ndarray]:
+        """Rows ``rows`` of ``(stitch_from, stitch_to)`` as (R, U) int64 corpus frames."""
+        r = np.arange(len(self))[rows]
+        return (self.centre[r, None] + self.from_off[rows].astype(np.int64),
+                self.start[None, :] + self.to_off[rows].astype(np.int64))
+
+    def extended(self, centre, start) -> Stitches:
+        """The same offsets in a table of more units (appended after these), the new
+        pairs zero."""
+        n0, out = len(self), Stitches(centre, start)
+        out.from_off, out.to_off = (np.zeros((len(out), len(out)), a.dtype)
+                                    for a in (self.from_off, self.to_off))
+        out.from_off[:n0, :n0], out.to_off[:n0, :n0] = self.from_off, self.to_off
+        return out
 
 
 @lru_cache(maxsize=1)
@@ -161,25 +276,31 @@ def best_stitches(p_rows: np.ndarray, row0: int, units: UnitTable, rows_units,
 
 
 def _rows_task(p_arr, units: UnitTable, us: list[int], gap: int, cols=None):
+    """Best stitches from the units ``us`` to every unit (or to ``cols``): ``(us,
+    (prob, from_off, to_off))``, the stitch frames as offsets (what travels back from a
+    worker: 6 bytes per pair where they fit in a byte)."""
     lo = int(units.centre[us].min())
     hi = int(units.end[us].max()) + 1
+    offs = Stitches(units.centre, units.start)
     if cols is None:
-        return us, best_stitches(np.asarray(p_arr[lo:hi]), lo, units, us,
-                                 continuation_frames=gap)
+        prob, a, b = best_stitches(np.asarray(p_arr[lo:hi]), lo, units, us,
+                                   continuation_frames=gap)
+        return us, (prob, *offs.offsets(us, np.arange(len(units)), a, b))
     c0 = int(units.start[cols].min())
     c1 = int(units.centre[cols].max()) + 1
-    return us, best_stitches(np.asarray(p_arr[lo:hi, c0:c1]), lo, units, us, cols, c0,
-                             continuation_frames=gap)
+    prob, a, b = best_stitches(np.asarray(p_arr[lo:hi, c0:c1]), lo, units, us, cols, c0,
+                               continuation_frames=gap)
+    return us, (prob, *offs.offsets(us, cols, a, b))
 
 
-def _play_on(units: UnitTable, prob, sa, sb, pairs):
+def _play_on(units: UnitTable, prob, stitches: Stitches, pairs):
     """Join consecutive units of one session (``pairs``: their first indices) by playing on."""
     for i in pairs:
         j = i + 1
         m = max(int(units.centre[i]), (int(units.centre[i]) + int(units.centre[j]) - 1) // 2)
         prob[i, j] = 1.0
         # the next captured frame (if both centres share a frame it lies in j's offset)
-        sa[i, j], sb[i, j] = m, min(m + 1, int(units.end[j]))
+        stitches.set_pair(i, j, m, min(m + 1, int(units.end[j])))
 
 
 def _prune(prob: np.ndarray, cls_rows, cls_cols, playon: np.ndarray,
@@ -229,14 +350,14 @@ def build_graph(p_arr, units: UnitTable, params: GraphParams | None = None, *,
     params = params or GraphParams()
     n = len(units)
     prob = np.zeros((n, n), dtype=np.float32)
-    sa = np.zeros((n, n), dtype=np.int64)
-    sb = np.zeros((n, n), dtype=np.int64)
+    stitches = Stitches(units.centre, units.start)
     blocks = [list(range(i, min(i + params.block_units, n)))
               for i in range(0, n, params.block_units)]
 
     def put(_, r):
         us, (p, a, b) = r
-        prob[us], sa[us], sb[us] = p, a, b
+        prob[us] = p
+        stitches.put(slice(us[0], us[-1] + 1), slice(None), a, b)
 
     gap = params.continuation_frames
     run_tasks(_rows_task, [(p_arr, units, us, gap) for us in blocks],
@@ -244,12 +365,12 @@ def build_graph(p_arr, units: UnitTable, params: GraphParams | None = None, *,
               num_workers=num_workers, combine=put)
     # playing on: consecutive units of one session
     nxt = np.flatnonzero(units.session[:-1] == units.session[1:])
-    _play_on(units, prob, sa, sb, nxt)
+    _play_on(units, prob, stitches, nxt)
     playon = np.zeros((n, n), dtype=bool)
     playon[nxt, nxt + 1] = True
     idx = np.arange(n)
     pruned, counts = _prune(prob, units.cls, units.cls, playon, params, (idx, idx))
-    return UnitGraph(prob=pruned, stitch_from=sa, stitch_to=sb,
+    return UnitGraph(prob=pruned, stitches=stitches,
                      counts={"units": n, "ordered_pairs": n * n} | counts)
 
 
@@ -296,10 +417,8 @@ def extend_graph(p_arr, units: UnitTable, old: UnitGraph, params: GraphParams | 
     params = params or GraphParams()
     n, n0 = len(units), len(old.prob)
     prob = np.zeros((n, n), dtype=np.float32)
-    sa = np.zeros((n, n), dtype=np.int64)
-    sb = np.zeros((n, n), dtype=np.int64)
     prob[:n0, :n0] = old.prob
-    sa[:n0, :n0], sb[:n0, :n0] = old.stitch_from, old.stitch_to
+    stitches = old.stitches.extended(units.centre, units.start)
     new = np.arange(n0, n)
     gap = params.continuation_frames
     jobs = [(p_arr, units, us, gap) for us in _groups_by_span(units, new, params.block_units,
@@ -310,15 +429,18 @@ def extend_graph(p_arr, units: UnitTable, old: UnitGraph, params: GraphParams | 
 
     def put(_, r):
         us, (p, a, b) = r
+        rows = slice(us[0], us[-1] + 1)  # (a task's units are consecutive)
         if us[0] >= n0:
-            prob[us], sa[us], sb[us] = p, a, b
+            prob[rows] = p
+            stitches.put(rows, slice(None), a, b)
         else:
-            prob[us, n0:], sa[us, n0:], sb[us, n0:] = p, a, b
+            prob[rows, n0:] = p
+            stitches.put(rows, slice(n0, None), a, b)
 
     run_tasks(_rows_task, jobs, [len(j[2]) for j in jobs], stage="graph", progress=progress,
               num_workers=num_workers, combine=put)
     nxt = np.flatnonzero(units.session[n0:-1] == units.session[n0 + 1:]) + n0
-    _play_on(units, prob, sa, sb, nxt)
+    _play_on(units, prob, stitches, nxt)
     playon = np.zeros((n - n0, n), dtype=bool)
     playon[nxt - n0, nxt + 1] = True
     counts = {k: v for k, v in old.counts.items() if k not in ("units", "ordered_pairs")}
@@ -331,4 +453,4 @@ def extend_graph(p_arr, units: UnitTable, old: UnitGraph, params: GraphParams | 
     prob[n0:], prob[:n0, n0:] = rows, cols
     for k in c_rows:
         counts[k] = counts.get(k, 0) + c_rows[k] + c_cols[k]
-    return UnitGraph(prob=prob, stitch_from=sa, stitch_to=sb, counts=counts)
+    return UnitGraph(prob=prob, stitches=stitches, counts=counts)

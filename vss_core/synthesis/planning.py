@@ -91,7 +91,7 @@ class Planner:
     hold : bool
         Load everything a plan reads now and keep it (a long-lived planner): the
         selection graph, the context model and the stitch frames of every unit pair
-        (:class:`~vss_core.graph.store.StitchOffsets`, ``2 U^2`` bytes) -- a plan then
+        (:class:`~vss_core.graph.edges.Stitches`, ``2 U^2`` bytes) -- a plan then
         reads nothing from disk.  Default: load on first use, and read only the stitch
         entries a plan needs (one plan per process).
 
