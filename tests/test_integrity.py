@@ -22,7 +22,7 @@ from vss_core.build import build
 from vss_core.cli import app
 from vss_core.corpus import versions as vs
 from vss_core.corpus.ingest import ingest
-from vss_core.corpus.integrity import check_present, open_verified, verify
+from vss_core.corpus.integrity import check_present, open_verified, require_intact, verify
 from vss_core.corpus.store import open_corpus, read_corpus_attrs
 from vss_core.errors import CorpusIntegrityError
 from vss_core.params import BuildParams, PCAParams, TransitionParams, WaveletParams
@@ -215,6 +215,9 @@ def test_readers_see_the_committed_state_at_every_kill_point_of_an_ingest(built,
             assert plain.sizes["frame"] >= n
             sim = xr.open_zarr(corpus, group=f"versions/{v}/similarity")
             assert sim.projections.values.shape[0] == read_corpus_attrs(base)["n_frames"]
+            # the cheap check of info / synthesize / build sees the committed files too
+            # (a chunk the killed write rewrote is checked in its journal, as read)
+            require_intact(corpus, v)
         except Exception as err:  # collected, then reported together
             failures.append(f"kill at rename {k}: {type(err).__name__}: {err}")
         ingest(caps, corpus, num_workers=1)

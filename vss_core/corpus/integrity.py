@@ -48,6 +48,7 @@ __all__ = ["MANIFEST_DIR", "STAGE_MANIFEST", "VerifyReport", "VerifiedStore", "a
 
 MANIFEST_DIR = ".vss-manifest"
 STAGE_MANIFEST = ".vss-manifest.json"
+_JOURNAL_FILES = Path(".vss-journal") / "files"  # a write's saved committed files
 
 
 def _crc(data: bytes) -> str:
@@ -244,7 +245,7 @@ class VerifiedStore(LocalStore):
         in its journal (a hard link): read those."""
         if "/c/" not in f"/{key}":
             return None
-        saved = Path(self.root) / ".vss-journal" / "files" / key
+        saved = Path(self.root) / _JOURNAL_FILES / key
         return str(saved) if saved.is_file() else None
 
     async def get(self, key, prototype=None, byte_range=None):
@@ -402,22 +403,32 @@ class VerifyReport:
         return not self.problems
 
 
+def _problem(p: Path, size: int, crc: str, full: bool) -> str | None:
+    """What is wrong with chunk file ``p`` against its manifest entry (None: nothing)."""
+    try:
+        st = p.stat()
+    except FileNotFoundError:
+        return "missing"
+    if st.st_size != size:
+        return f"{st.st_size} bytes, expected {size}"
+    if full and _crc(p.read_bytes()) != crc:
+        return f"CRC-32C differs from {crc} recorded at commit"
+    return None
+
+
 def _check(root: Path, manifest: dict, sessions, full: bool, report: VerifyReport,
-           label: str) -> bool:
+           label: str, journal: Path | None = None) -> bool:
+    """Check the files of ``manifest`` under ``root``.  ``journal``: the folder of a
+    transaction's saved files (``.vss-journal/files``): a file a running or killed write
+    has rewritten is checked there, as the readers read it (the committed bytes, kept
+    by hard link until the transaction commits or is rolled back)."""
     ok = True
     for rel, (size, crc) in manifest["files"].items():
         p = root / rel
         report.checked += 1
-        try:
-            st = p.stat()
-        except FileNotFoundError:
-            problem = "missing"
-        else:
-            problem = None
-            if st.st_size != size:
-                problem = f"{st.st_size} bytes, expected {size}"
-            elif full and _crc(p.read_bytes()) != crc:
-                problem = f"CRC-32C differs from {crc} recorded at commit"
+        problem = _problem(p, size, crc, full)
+        if problem and journal is not None and (journal / rel).is_file():
+            problem = _problem(journal / rel, size, crc, full)
         if problem:
             ok = False
             what = _describe(root, rel, manifest, sessions)
@@ -447,7 +458,8 @@ def _run(corpus, version, full: bool, frames: bool = True) -> VerifyReport:
                 "corpus was made by an older vss or the manifest was lost; if its files are "
                 f"known good, record their checksums: vss verify --corpus {corpus} --adopt")
         else:
-            _check(corpus, manifest, attrs["sessions"], full, report, "")
+            _check(corpus, manifest, attrs["sessions"], full, report, "",
+                   journal=corpus / _JOURNAL_FILES)
     if version == "none":
         return report
     ids = vs.list_versions(corpus) if version == "all" else [version]
