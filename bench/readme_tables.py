@@ -260,7 +260,7 @@ def synthesize() -> str:
     if "pipeline" in d:
         p = d["pipeline"]
         out.append(_table(["in-process synthesis", "time"], [
-            ["ours (`synthesize`: chunk-cached read-ahead, EXR on 2 threads, streamed encode)",
+            ["ours (`synthesize`: frames read and stabilised ahead by 2 threads, EXR on 2 threads, streamed encode)",
              f"**{_n(p['ours_s'], 2)} s** ({_x(p['output_seconds'] / p['ours_s'])} real time)"],
             ["serial loop (xarray reads, EXR, render, encode at the end)",
              f"{_n(p['naive_s'], 2)} s (ours **{_x(p['speedup_vs_naive'])}** faster)"]])
@@ -452,8 +452,53 @@ def viewer() -> str:
         "python bench/bench_viewer.py")
 
 
+def faults() -> str:
+    d = _load("faults")
+    rows = []
+    b = d.get("build")
+    if b:
+        syn = [r for r in b["rows"] if "synthesize_exit" in r]
+        rows.append([f"`vss build --force` killed -9 at {b['points']} moments over a "
+                     f"{b['clean_rebuild_s']:.0f} s rebuild ({b['killed']} hit it running)",
+                     f"**{b['failed']} failed**: `vss info` exit 0 without a traceback "
+                     f"{sum(r['info_exit'] == 0 and r['info_clean'] for r in b['rows'])}/"
+                     f"{b['points']}; v0001 byte for byte as before "
+                     f"{sum(r['served_unchanged'] for r in b['rows'])}/{b['points']}; "
+                     f"synthesis from it {sum(r['synthesize_exit'] == 0 for r in syn)}/"
+                     f"{len(syn)}; next build equal to v0001 "
+                     f"{sum(r['resumed_equal'] for r in b['rows'])}/{b['points']}"])
+    i = d.get("ingest")
+    if i:
+        committed = sum(r["after_kill"] == "three" for r in i["rows"])
+        rows.append([f"`vss ingest` of a third session killed -9 at {i['points']} moments "
+                     f"over a {i['clean_ingest_s']:.1f} s ingest ({i['killed']} hit it "
+                     "running)",
+                     f"**{i['failed']} failed**: `vss info` exit 0 "
+                     f"{sum(r['info_exit'] == 0 and r['info_clean'] for r in i['rows'])}/"
+                     f"{i['points']}; the corpus after the kill held exactly the two "
+                     f"committed sessions ({i['points'] - committed}) or all three "
+                     f"({committed}), never anything else; re-run equal to a clean ingest "
+                     f"{sum(r['rerun_equal'] for r in i['rows'])}/{i['points']}"])
+    c = d.get("concurrent")
+    if c:
+        for key, what in (("two_builds", "two `vss build --force` at once"),
+                          ("ingest_and_build", "`vss ingest` and `vss build` at once")):
+            r = c[key]
+            rows.append([what, f"exits {r['exits']}, no traceback; the other refused: "
+                               f"\"{'; '.join(x.split(': ', 1)[-1] for x in r['refusals'])}\"; "
+                               f"`vss verify` exit {r['verify_exit']}"])
+        s = c["synthesize_during_rebuild"]
+        rows.append(["`vss synthesize` three times while `vss build --force` runs",
+                     f"exits {[x['exit'] for x in s['runs']]} (build still running: "
+                     f"{[x['build_running'] for x in s['runs']]}), build exit "
+                     f"{s['build_exit']}"])
+    return _table(["experiment", "result"], rows) + _note(
+        "whole process (every step a separate `vss` process, killed with SIGKILL from "
+        "outside)", "python bench/bench_faults.py")
+
+
 TABLES = {f.__name__: f for f in (ingest, build, peers, side_by_side, graph, incremental,
-                                  synthesize, quality, speech, warm, viewer)}
+                                  synthesize, quality, speech, warm, viewer, faults)}
 
 
 def render(text: str) -> tuple[str, list[str]]:
