@@ -458,8 +458,8 @@ def faults() -> str:
     b = d.get("build")
     if b:
         syn = [r for r in b["rows"] if "synthesize_exit" in r]
-        rows.append([f"`vss build --force` killed -9 at {b['points']} moments over a "
-                     f"{b['clean_rebuild_s']:.0f} s rebuild ({b['killed']} hit it running)",
+        rows.append([f"`vss build --force` killed -9 at {b['points']} moments over a rebuild "
+                     f"of {b['clean_rebuild_s']:.0f} s ({b['killed']} hit it running)",
                      f"**{b['failed']} failed**: `vss info` exit 0 without a traceback "
                      f"{sum(r['info_exit'] == 0 and r['info_clean'] for r in b['rows'])}/"
                      f"{b['points']}; v0001 byte for byte as before "
@@ -469,24 +469,27 @@ def faults() -> str:
                      f"{sum(r['resumed_equal'] for r in b['rows'])}/{b['points']}"])
     i = d.get("ingest")
     if i:
-        committed = sum(r["after_kill"] == "three" for r in i["rows"])
+        seen = {k: sum(r["after_kill"] == k for r in i["rows"]) for k in ("two", "three",
+                                                                          "other")}
         rows.append([f"`vss ingest` of a third session killed -9 at {i['points']} moments "
-                     f"over a {i['clean_ingest_s']:.1f} s ingest ({i['killed']} hit it "
+                     f"over an ingest of {i['clean_ingest_s']:.1f} s ({i['killed']} hit it "
                      "running)",
                      f"**{i['failed']} failed**: `vss info` exit 0 "
                      f"{sum(r['info_exit'] == 0 and r['info_clean'] for r in i['rows'])}/"
-                     f"{i['points']}; the corpus after the kill held exactly the two "
-                     f"committed sessions ({i['points'] - committed}) or all three "
-                     f"({committed}), never anything else; re-run equal to a clean ingest "
+                     f"{i['points']}; a reader saw the two committed sessions "
+                     f"{seen['two']} times, all three {seen['three']} times, anything else "
+                     f"{seen['other']} times; re-run equal to a clean ingest "
                      f"{sum(r['rerun_equal'] for r in i['rows'])}/{i['points']}"])
     c = d.get("concurrent")
     if c:
         for key, what in (("two_builds", "two `vss build --force` at once"),
                           ("ingest_and_build", "`vss ingest` and `vss build` at once")):
             r = c[key]
-            rows.append([what, f"exits {r['exits']}, no traceback; the other refused: "
-                               f"\"{'; '.join(x.split(': ', 1)[-1] for x in r['refusals'])}\"; "
-                               f"`vss verify` exit {r['verify_exit']}"])
+            refused = "; ".join(x.split(": ", 1)[-1] for x in r["refusals"])
+            rows.append([what, f"exits {r['exits']}, no traceback"
+                               + (f"; the other refused: \"{refused}\"" if refused
+                                  else "; neither refused")
+                               + f"; `vss verify` exit {r['verify_exit']}"])
         s = c["synthesize_during_rebuild"]
         rows.append(["`vss synthesize` three times while `vss build --force` runs",
                      f"exits {[x['exit'] for x in s['runs']]} (build still running: "
