@@ -39,6 +39,7 @@ import zarr
 from zarr.storage import LocalStore
 
 from ..errors import CorpusIntegrityError
+from .store import JOURNAL_FILES
 
 __all__ = ["MANIFEST_DIR", "STAGE_MANIFEST", "VerifyReport", "VerifiedStore", "adopt",
            "check_present",
@@ -48,7 +49,6 @@ __all__ = ["MANIFEST_DIR", "STAGE_MANIFEST", "VerifyReport", "VerifiedStore", "a
 
 MANIFEST_DIR = ".vss-manifest"
 STAGE_MANIFEST = ".vss-manifest.json"
-_JOURNAL_FILES = Path(".vss-journal") / "files"  # a write's saved committed files
 
 
 def _crc(data: bytes) -> str:
@@ -245,7 +245,7 @@ class VerifiedStore(LocalStore):
         in its journal (a hard link): read those."""
         if "/c/" not in f"/{key}":
             return None
-        saved = Path(self.root) / _JOURNAL_FILES / key
+        saved = Path(self.root) / JOURNAL_FILES / key
         return str(saved) if saved.is_file() else None
 
     async def get(self, key, prototype=None, byte_range=None):
@@ -459,7 +459,7 @@ def _run(corpus, version, full: bool, frames: bool = True) -> VerifyReport:
                 f"known good, record their checksums: vss verify --corpus {corpus} --adopt")
         else:
             _check(corpus, manifest, attrs["sessions"], full, report, "",
-                   journal=corpus / _JOURNAL_FILES)
+                   journal=corpus / JOURNAL_FILES)
     if version == "none":
         return report
     ids = vs.list_versions(corpus) if version == "all" else [version]

@@ -64,6 +64,7 @@ INTERVAL_VARS = ("interval_session", "interval_start", "interval_end", "interval
                  "interval_label")
 _COORD_CHUNK = 4096
 _JOURNAL = ".vss-journal"
+JOURNAL_FILES = Path(_JOURNAL) / "files"  # a write's saved committed files, by path
 _FRAME_ARRAYS = ("depth", "texture")
 _LOCK = ".vss-lock"
 
@@ -394,7 +395,7 @@ class CorpusTransaction:
                 saved += _chunk_entries(self.path / name / "c", first[name])
             saved = [str(p.relative_to(self.path)) for p in saved]
             for rel in saved:
-                _save(self.path / rel, j / "files" / rel)
+                _save(self.path / rel, self.path / JOURNAL_FILES / rel)
         had_c = {name: (self.path / name / "c").is_dir() for name in lengths}
         self._first = first
         record = {"created": self.created, "lengths": lengths, "first": first, "saved": saved,
@@ -454,7 +455,7 @@ class CorpusTransaction:
         for rel in record["saved"]:
             dst = self.path / rel
             dst.parent.mkdir(parents=True, exist_ok=True)
-            os.replace(j / "files" / rel, dst)
+            os.replace(self.path / JOURNAL_FILES / rel, dst)
         for name, had in record.get("had_c", {}).items():
             cdir = self.path / name / "c"
             if not had and cdir.is_dir():

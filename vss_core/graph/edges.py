@@ -89,6 +89,19 @@ def _narrowest(lo: int, hi: int, current) -> np.dtype:
     return np.dtype(np.int64)
 
 
+def stitch_offsets(centre, start, rows, cols, a: np.ndarray, b: np.ndarray) -> tuple:
+    """Stitch frames ``a``, ``b`` ((R, C) int, corpus frames) of the pairs ``rows`` x
+    ``cols`` -> their offsets from ``centre[rows]`` and ``start[cols]``, each in the
+    narrowest signed type that holds it (int8 where it fits)."""
+    da = np.asarray(a, np.int64) - np.asarray(centre, np.int64)[np.asarray(rows, np.int64)][:, None]
+    db = np.asarray(b, np.int64) - np.asarray(start, np.int64)[np.asarray(cols, np.int64)][None, :]
+    out = []
+    for d in (da, db):
+        dt = _narrowest(int(d.min()), int(d.max()), np.int8) if d.size else np.int8
+        out.append(d.astype(dt))
+    return tuple(out)
+
+
 class Stitches:
     """Every pair's stitch frames held compactly: offsets into the units.
 
@@ -127,14 +140,8 @@ class Stitches:
 
     def offsets(self, rows, cols, a: np.ndarray, b: np.ndarray) -> tuple:
         """Stitch frames ``a``, ``b`` of the pairs ``rows`` x ``cols`` -> their offsets
-        (the narrowest signed type that holds them)."""
-        da = np.asarray(a, np.int64) - self.centre[np.asarray(rows, np.int64)][:, None]
-        db = np.asarray(b, np.int64) - self.start[np.asarray(cols, np.int64)][None, :]
-        out = []
-        for d in (da, db):
-            dt = _narrowest(int(d.min()), int(d.max()), np.int8) if d.size else np.int8
-            out.append(d.astype(dt))
-        return tuple(out)
+        (:func:`stitch_offsets` with these units)."""
+        return stitch_offsets(self.centre, self.start, rows, cols, a, b)
 
     def put(self, rows, cols, from_off: np.ndarray, to_off: np.ndarray) -> None:
         """Set the offsets of the pairs ``rows`` x ``cols`` (index arrays or slices),
@@ -281,16 +288,16 @@ def _rows_task(p_arr, units: UnitTable, us: list[int], gap: int, cols=None):
     worker: 6 bytes per pair where they fit in a byte)."""
     lo = int(units.centre[us].min())
     hi = int(units.end[us].max()) + 1
-    offs = Stitches(units.centre, units.start)
     if cols is None:
         prob, a, b = best_stitches(np.asarray(p_arr[lo:hi]), lo, units, us,
                                    continuation_frames=gap)
-        return us, (prob, *offs.offsets(us, np.arange(len(units)), a, b))
-    c0 = int(units.start[cols].min())
-    c1 = int(units.centre[cols].max()) + 1
-    prob, a, b = best_stitches(np.asarray(p_arr[lo:hi, c0:c1]), lo, units, us, cols, c0,
-                               continuation_frames=gap)
-    return us, (prob, *offs.offsets(us, cols, a, b))
+        cols = np.arange(len(units))
+    else:
+        c0 = int(units.start[cols].min())
+        c1 = int(units.centre[cols].max()) + 1
+        prob, a, b = best_stitches(np.asarray(p_arr[lo:hi, c0:c1]), lo, units, us, cols, c0,
+                                   continuation_frames=gap)
+    return us, (prob, *stitch_offsets(units.centre, units.start, us, cols, a, b))
 
 
 def _play_on(units: UnitTable, prob, stitches: Stitches, pairs):
