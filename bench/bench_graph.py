@@ -3,7 +3,9 @@ direct-mode corpus of bench_build.py, whose similarity and transitions stages ar
 reused if unchanged).
 
 Prints the graph stage's time next to the similarity build's (from
-bench/results/build.json), the planner's load, and Viterbi's time for a 100-phone
+bench/results/build.json), the graph stage alone in a fresh process (time, peak RSS, the
+bytes the graph holds against the same graph with int64 stitch frames; ``--stage-only``
+runs just that), the planner's load, and Viterbi's time for a 100-phone
 target with and without the context target cost (in-process); writes
 bench/results/graph.json.
 """
@@ -20,10 +22,52 @@ import numpy as np
 RESULTS = Path(__file__).parent / "results" / "graph.json"
 
 
+def child_graph_stage(corpus: str) -> dict:
+    """The graph stage alone (``build_graph`` on the current version's P, its params),
+    in a fresh process (:func:`common.child` adds the peak RSS): seconds, and the bytes
+    the graph holds against the same graph with int64 stitch frames (what it held
+    before the stitches became byte offsets)."""
+    import zarr
+
+    from vss_core.corpus.versions import current_version, open_stage
+    from vss_core.graph.edges import build_graph
+    from vss_core.graph.store import read_units
+    from vss_core.params import GraphParams
+
+    v = current_version(corpus)
+    g = open_stage(corpus, "graph", v)
+    units = read_units(g)
+    params = GraphParams.from_dict(g.attrs["params"]["graph"]) \
+        if "graph" in g.attrs.get("params", {}) else GraphParams()
+    p_arr = zarr.open_array(str(Path(corpus) / "versions" / v / "transitions" / "P"), mode="r")
+    t0 = time.perf_counter()
+    gr = build_graph(p_arr, units, params)
+    n = len(units)
+    return {"units": n, "seconds": time.perf_counter() - t0,
+            "held_mb": (gr.prob.nbytes + gr.stitches.nbytes) / 1e6,
+            "stitch_dtypes": [str(gr.stitches.from_off.dtype), str(gr.stitches.to_off.dtype)],
+            "held_with_int64_stitches_mb": (gr.prob.nbytes + 2 * 8 * n * n) / 1e6}
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--corpus", type=Path, default=Path("/tmp/vss-bench/corpus-direct-18k"))
+    ap.add_argument("--stage-only", action="store_true",
+                    help="Only the graph stage in a fresh process (time, memory held, peak "
+                    "RSS), merged into the results.")
     args = ap.parse_args()
+    from common import child
+
+    stage = child("bench_graph:child_graph_stage", args.corpus.resolve())
+    print(f"graph stage alone, fresh process: {stage['seconds']:.1f} s, peak RSS "
+          f"{stage['peak_rss_mib']:.0f} MiB; the graph holds {stage['held_mb']:.0f} MB "
+          f"({stage['stitch_dtypes']} stitch offsets) against "
+          f"{stage['held_with_int64_stitches_mb']:.0f} MB with int64 stitch frames "
+          f"({stage['held_with_int64_stitches_mb'] / stage['held_mb']:.2f}x)", flush=True)
+    if args.stage_only:
+        out = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+        RESULTS.write_text(json.dumps(out | {"graph_stage_child": stage}, indent=2) + "\n")
+        return
     from vss_core.build import build
     from vss_core.corpus.versions import open_stage, version_attrs
     from vss_core.graph.selection import (
@@ -118,7 +162,8 @@ def main():
            "greedy_100_phones_ms": 1000 * greedy_s,
            "viterbi_100_phones_1300_units_ms_median": 1000 * float(np.median(sub_times)),
            "mean_candidates_per_phone_1300_units": float(np.mean([len(c) for c in sub_cands])),
-           "mean_candidates_per_phone": float(np.mean([len(c) for c in cands]))}
+           "mean_candidates_per_phone": float(np.mean([len(c) for c in cands])),
+           "graph_stage_child": stage}
     print(json.dumps(out, indent=1))
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(out, indent=2) + "\n")
