@@ -19,7 +19,10 @@ On small rig captures (3 sessions, 40x40 depth, 64x64 texture), from a corpus bu
 * ``concurrent`` two ``vss build --force`` at once; an ingest and a build at once;
                  ``vss synthesize`` three times while a rebuild runs: every process ends
                  with exit 0 or a one-line refusal (no traceback), and ``vss verify``
-                 passes afterwards.
+                 passes afterwards;
+* ``loaded``     three forced rebuilds at once beside two CPU-bound processes: each
+                 version's arrays equal to ``v0001``'s, bit for bit (load does not change
+                 what a build computes).
 
 Prints what each experiment saw and writes ``bench/results/faults.json``.
 
@@ -284,26 +287,54 @@ def part_concurrent(work: Path, paths: dict) -> dict:
     return res
 
 
+def part_loaded(work: Path, paths: dict, builds: int = 3, hogs: int = 2) -> dict:
+    """``builds`` forced rebuilds of copies of the built corpus at once, beside ``hogs``
+    CPU-bound processes: does load change what a build computes (each version's arrays
+    equal to v0001's, bit for bit)?"""
+    ref = digest(paths["built"] / "versions" / "v0001")
+    copies = []
+    for j in range(builds):
+        k = work / f"loaded-{j}"
+        shutil.rmtree(k, ignore_errors=True)
+        shutil.copytree(paths["built"], k, symlinks=True)
+        copies.append(k)
+    spin = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(hogs)]
+    try:
+        runs = _together(*[["build", "--corpus", k, "--force"] for k in copies])
+    finally:
+        for h in spin:
+            h.kill()
+            h.wait()
+    equal = [digest(k / "versions" / "v0002") == ref for k in copies]
+    res = {"builds": builds, "cpu_hogs": hogs, "exits": [r.returncode for r in runs],
+           "equal_to_v0001": equal}
+    print(f"  loaded: {res}", flush=True)
+    return res
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--parts", default="build,ingest,concurrent")
+    ap.add_argument("--parts", default="build,ingest,concurrent,loaded")
     ap.add_argument("--workdir", type=Path, default=Path("work/bench-faults"))
     ap.add_argument("--build-points", type=int, default=41)
     ap.add_argument("--ingest-points", type=int, default=19)
     a = ap.parse_args(argv)
+    parts = a.parts.split(",")
     a.workdir.mkdir(parents=True, exist_ok=True)
     paths = setup(a.workdir.resolve())
     res = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
-    if "build" in a.parts:
+    if "build" in parts:
         r = res["build"] = part_build(a.workdir.resolve(), paths, a.build_points)
         print(f"build: {r['killed']} of {r['points']} kill points hit a running build "
               f"(clean rebuild {r['clean_rebuild_s']:.1f} s); {r['failed']} failed")
-    if "ingest" in a.parts:
+    if "ingest" in parts:
         r = res["ingest"] = part_ingest(a.workdir.resolve(), paths, a.ingest_points)
         print(f"ingest: {r['killed']} of {r['points']} kill points hit a running ingest "
               f"(clean ingest {r['clean_ingest_s']:.1f} s); {r['failed']} failed")
-    if "concurrent" in a.parts:
+    if "concurrent" in parts:
         res["concurrent"] = part_concurrent(a.workdir.resolve(), paths)
+    if "loaded" in parts:
+        res["loaded"] = part_loaded(a.workdir.resolve(), paths)
     RESULTS.parent.mkdir(exist_ok=True)
     RESULTS.write_text(json.dumps(res, indent=1))
 

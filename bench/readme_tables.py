@@ -495,6 +495,12 @@ def faults() -> str:
                      f"exits {[x['exit'] for x in s['runs']]} (build still running: "
                      f"{[x['build_running'] for x in s['runs']]}), build exit "
                      f"{s['build_exit']}"])
+    lo = d.get("loaded")
+    if lo:
+        rows.append([f"{lo['builds']} `vss build --force` at once beside {lo['cpu_hogs']} "
+                     "CPU-bound processes (on copies)",
+                     f"exits {lo['exits']}; arrays equal to v0001 bit for bit "
+                     f"{sum(lo['equal_to_v0001'])}/{lo['builds']}"])
     return _table(["experiment", "result"], rows) + _note(
         "whole process (every step a separate `vss` process, killed with SIGKILL from "
         "outside)", "python bench/bench_faults.py")
