@@ -192,8 +192,17 @@ def graph() -> str:
             v = d[key]
             rows.append([label, f"{_n(v)} s" if key.endswith("_s") else
                          (f"{_n(v)} ms" if "ms" in key else _n(v))])
+    st = d.get("graph_stage_child")
+    if st:
+        rows.append(["graph stage alone, fresh process (`--stage-only`)",
+                     f"{_n(st['seconds'])} s, peak RSS {_n(st['peak_rss_mib'], 0)} MiB; the "
+                     f"graph holds **{_n(st['held_mb'], 0)} MB** (weights + byte stitch "
+                     f"offsets) against {_n(st['held_with_int64_stitches_mb'], 0)} MB with "
+                     f"int64 stitch frames "
+                     f"({_x(st['held_with_int64_stitches_mb'] / st['held_mb'])})"])
     return _table(["figure", "value"], rows) + _note(
-        f"in-process, on the {_n(d['frames'], 0)}-frame corpus", "python bench/bench_graph.py")
+        f"in-process unless marked, on the {_n(d['frames'], 0)}-frame corpus",
+        "python bench/bench_graph.py")
 
 
 def incremental() -> str:
