@@ -28,8 +28,10 @@ def graphs(draw):
     prob = rng.random((n_units, n_units)).astype(np.float32)
     prob[rng.random((n_units, n_units)) < 0.3] = 0.0  # pruned edges
     length = draw(st.integers(1, 5))
-    cands = [np.unique(rng.integers(0, n_units, size=draw(st.integers(1, 3))))
+    cands = [np.unique(rng.integers(0, n_units, size=draw(st.integers(1, 4))))
              for _ in range(length)]
+    if draw(st.booleans()):  # candidates in any order (not only sorted runs)
+        cands = [rng.permutation(c) for c in cands]
     return prob, cands
 
 

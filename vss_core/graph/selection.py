@@ -22,7 +22,6 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
 from ..capture.phones import SILENCE, inventory
@@ -131,40 +130,39 @@ def log_weights(prob: np.ndarray, floor: float = FLOOR) -> np.ndarray:
     return np.log(np.maximum(prob, np.float32(floor)), dtype=np.float32)
 
 
-@numba.njit(cache=True, nogil=True)
-def _viterbi_kernel(logw, flat, offsets, unary):  # pragma: no cover - compiled
+def _is_run(idx: np.ndarray) -> bool:
+    """Whether ``idx`` is ``a, a + 1, ..., b`` (a slice of the matrix)."""
+    return bool(idx[-1] - idx[0] == len(idx) - 1 and (np.diff(idx) == 1).all())
+
+
+def _viterbi_steps(logw, flat, offsets, unary):
+    """The dynamic programme over the concatenated candidates ``flat`` (runs
+    ``offsets[t]:offsets[t + 1]``): best path (corpus units) and its score.
+
+    One (k_{t-1}, k_t) block of ``logw`` per step, a slice when both candidate runs are
+    contiguous (whole classes of a :class:`SelectionGraph`), else a gather.  The first
+    best predecessor wins a tie (``argmax``), so the path is the same on every run.
+    """
     n = offsets.shape[0] - 1
-    score = np.zeros(offsets[1] - offsets[0])
-    for j in range(offsets[1] - offsets[0]):
-        score[j] = -unary[j]
-    back = np.zeros(flat.shape[0], dtype=np.int64)
+    score = -unary[offsets[0]:offsets[1]]
+    backs = []
     for t in range(1, n):
-        lo0, hi0 = offsets[t - 1], offsets[t]
-        lo1, hi1 = offsets[t], offsets[t + 1]
-        new = np.full(hi1 - lo1, -np.inf)
-        # previous unit outer, next unit inner: each row of logw is read left to
-        # right (candidates are sorted), which the memory prefetcher follows
-        for i in range(lo0, hi0):
-            row = logw[flat[i]]
-            s = score[i - lo0]
-            for j in range(lo1, hi1):
-                v = s + row[flat[j]]
-                if v > new[j - lo1]:
-                    new[j - lo1] = v
-                    back[j] = i - lo0
-        for j in range(lo1, hi1):
-            new[j - lo1] -= unary[j]
-        score = new
-    k = 0
-    for i in range(score.shape[0]):
-        if score[i] > score[k]:
-            k = i
-    best = score[k]
+        prev, cur = flat[offsets[t - 1]:offsets[t]], flat[offsets[t]:offsets[t + 1]]
+        if _is_run(prev) and _is_run(cur):
+            block = logw[prev[0]:prev[-1] + 1, cur[0]:cur[-1] + 1]
+        else:
+            block = logw[np.ix_(prev, cur)]
+        total = block + score[:, None]  # float64: previous score plus log weight
+        back = total.argmax(axis=0)
+        backs.append(back)
+        score = total[back, np.arange(len(cur))] - unary[offsets[t]:offsets[t + 1]]
+    k = int(score.argmax())
+    best = float(score[k])
     path = np.empty(n, dtype=np.int64)
     for t in range(n - 1, -1, -1):
         path[t] = flat[offsets[t] + k]
         if t > 0:
-            k = back[offsets[t] + k]
+            k = int(backs[t - 1][k])
     return path, best
 
 
@@ -203,7 +201,7 @@ def viterbi(prob: np.ndarray, cands: list, floor: float = FLOOR, *,
              np.concatenate([np.asarray(c, dtype=np.float64) for c in costs]))
     if len(unary) != len(flat):
         raise ValueError(f"viterbi: {len(unary)} target costs for {len(flat)} candidates")
-    path, best = _viterbi_kernel(logw, flat, offsets, unary)
+    path, best = _viterbi_steps(logw, flat, offsets, unary)
     return [int(u) for u in path], float(best)
 
 
