@@ -307,7 +307,7 @@ class VerifiedStore(LocalStore):
         where = f"{Path(self.root) / key}"
         what = _describe(Path(self.root), key, manifest, self.sessions)
         if byte_range is None and buf is not None:
-            data = buf.to_bytes()
+            data = buf.as_numpy_array()  # a view of the bytes read: checked without a copy
             if len(data) == entry[0] and (not self.checksum or _crc(data) == entry[1]):
                 return buf
             if self._newer_agrees(key, manifest, data):
