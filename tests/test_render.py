@@ -387,3 +387,40 @@ def test_encode_mp4_errors_leave_the_target_alone(tmp_path, wav):
         probe_mp4(tmp_path / "nothing.mp4")
     with pytest.raises(VideoError):
         probe_mp4(target)  # not a video
+
+
+def test_a_stabilising_surface_map_draws_the_rest_pose(renderer):
+    """A posed rig frame drawn with its stabilising map (the mesh moved, nothing
+    resampled) looks like the rest-pose frame, under a head motion too; unmapped, it
+    does not.  Composition is checked against moving the rest frame by both motions."""
+    from vss_core.similarity.warp import inverse_matrices
+
+    prm = RigParams(texture_shape=TEX, depth_noise_mm=0.0, spike_rate=0.0, texture_noise=0.0)
+    m = FaceModel(prm, 0)
+    mouth = (5.0, 50.0, 2.0, 0.0)
+    pose = np.array([4.0, -3.0, 2.0, 2.0, -1.5, 1.0])  # mm, then degrees
+    rest, t_rest = m.render(mouth, np.zeros(6), np.random.default_rng(0))
+    moved, t_moved = m.render(mouth, pose, np.random.default_rng(0))
+    a, b = inverse_matrices(rotation_matrix(pose[3:]), pose[:3])
+    smap = (a, b, m.rotation_centre)
+    pivot = float(np.nanmedian(rest))
+    for angles, shift in (((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), ((2.0, -1.0, 1.5), (1.0, 2.0, 0.0))):
+        want = renderer.render(rest, t_rest, angles, pivot_depth_mm=pivot,
+                               translation_mm=shift).astype(int)
+        got = renderer.render(moved, t_moved, angles, pivot_depth_mm=pivot,
+                              translation_mm=shift, surface_map=smap).astype(int)
+        raw = renderer.render(moved, t_moved, angles, pivot_depth_mm=pivot,
+                              translation_mm=shift).astype(int)
+        both = _face(want) & _face(got)
+        assert both.mean() > 0.25
+        assert (_face(want) ^ _face(got)).mean() < 0.01  # the same silhouette
+        assert np.median(np.abs(got - want)[both]) <= 2
+        assert np.mean(np.abs(got - want)) < 0.2 * np.mean(np.abs(raw - want))
+    # identity map: the same picture as no map
+    ident = (np.eye(3), np.zeros(3), m.rotation_centre)
+    np.testing.assert_array_equal(renderer.render(moved, t_moved, (1, 0, 0), surface_map=ident),
+                                  renderer.render(moved, t_moved, (1, 0, 0)))
+    for bad in ((np.eye(2), np.zeros(3), np.zeros(3)), (np.eye(3), [np.nan, 0, 0], np.zeros(3)),
+                "map"):
+        with pytest.raises(RenderInputError, match="surface_map"):
+            renderer.render(moved, t_moved, surface_map=bad)

@@ -279,6 +279,26 @@ def _shape2(name, v, min_size=2):
     return out
 
 
+def _compose(surface_map, rot: np.ndarray, shift: np.ndarray, pivot_depth_mm, depth,
+             params: RenderParams) -> tuple[np.ndarray, np.ndarray]:
+    """The (rotation, shift) about the renderer's pivot ``P`` that does ``surface_map``
+    and then the head motion ``R (Q - P) + P + s``: ``R A`` and ``R (A (P - c) + c + b -
+    P) + s``."""
+    try:
+        a, b, c = (np.asarray(v, dtype=np.float64) for v in surface_map)
+    except (TypeError, ValueError):
+        a = b = c = np.empty(0)
+    if a.shape != (3, 3) or b.shape != (3,) or c.shape != (3,) or not (
+            np.isfinite(a).all() and np.isfinite(b).all() and np.isfinite(c).all()):
+        raise RenderInputError(f"FaceRenderer.render: surface_map is {surface_map!r}; "
+                               "expected (A (3, 3), b (3,), c (3,)), all finite")
+    if pivot_depth_mm is None:
+        finite = depth[np.isfinite(depth)]
+        pivot_depth_mm = float(np.median(finite)) if finite.size else 0.0
+    pivot = np.array([0.0, 0.0, float(pivot_depth_mm) + params.head_radius_mm])
+    return rot @ a, rot @ (a @ (pivot - c) + c + b - pivot) + shift
+
+
 class FaceRenderer:
     """Renders textured depth maps of one size into frames of one size.
 
@@ -422,8 +442,8 @@ class FaceRenderer:
 
     # -- drawing -------------------------------------------------------------------
     def render(self, depth, texture, angles=(0.0, 0.0, 0.0), *,
-               pivot_depth_mm: float | None = None, translation_mm=(0.0, 0.0, 0.0)
-               ) -> np.ndarray:
+               pivot_depth_mm: float | None = None, translation_mm=(0.0, 0.0, 0.0),
+               surface_map=None) -> np.ndarray:
         """Render one frame.
 
         Parameters
@@ -440,6 +460,12 @@ class FaceRenderer:
             Pass one value for a whole clip to keep the centre still.
         translation_mm : (3,) float
             Head translation applied after the rotation (camera axes, mm).
+        surface_map : (A, b, c), optional
+            A rigid map ``Q = A (X - c) + c + b`` of the surface points (mm, camera
+            coordinates, ``A`` (3, 3) a rotation, ``b`` and ``c`` (3,)) applied before
+            the head motion: a head stabilisation
+            (:meth:`vss_core.similarity.warp.Stabiliser.surface_map`) drawn by moving
+            the mesh instead of resampling the maps.
 
         Returns
         -------
@@ -483,6 +509,9 @@ class FaceRenderer:
                 or not math.isfinite(pivot_depth_mm)):
             raise RenderInputError(f"FaceRenderer.render: pivot_depth_mm is "
                                    f"{pivot_depth_mm!r}; expected a finite number")
+        rot = rotation_matrix(ang)
+        if surface_map is not None:
+            rot, shift = _compose(surface_map, rot, shift, pivot_depth_mm, depth, p)
         z = depth.astype(_F32, copy=False)
         valid = np.isfinite(z)
         with self._ctx:  # current in this thread (and the previous context back after)
@@ -498,7 +527,7 @@ class FaceRenderer:
                 if n_index:
                     self._albedo(texture).use(0)
                     self._surface.use(1)
-                    self._prog["rot"].write(rotation_matrix(ang).T.astype(_F32).tobytes())
+                    self._prog["rot"].write(rot.T.astype(_F32).tobytes())
                     self._prog["pivot"].value = (0.0, 0.0, pivot + p.head_radius_mm)
                     self._prog["shift"].value = tuple(float(v) for v in shift)
                     ctx = self._ctx

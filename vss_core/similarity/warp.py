@@ -335,6 +335,17 @@ class Stabiliser:
         out.moves = self.moves[lo - self.offset:hi - self.offset]
         return out
 
+    def surface_map(self, f: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The rigid map that stabilises corpus frame ``f``'s surface points, ``Q = A (X -
+        c) + c + b``: ``(A (3, 3), b (3,), c (3,))`` float64, or None for a frame left as
+        captured.  Applied to the frame's mesh (a renderer), it shows what
+        :meth:`frame` resamples into the depth grid, without resampling."""
+        k = f - self.offset
+        if not self.moves[k]:
+            return None
+        a, b = self._map(k)
+        return a, b, self.centre
+
     def frame(self, f: int, depth: np.ndarray, texture: np.ndarray | None = None):
         """Stabilise corpus frame ``f``: ``(depth (H, W) float32, texture or None)``.
 

@@ -193,6 +193,15 @@ def _sheet(picks: dict, rows: list, fps: float, out: Path, tile: int = 320) -> P
     return out
 
 
+def _stable_depth(z: float, smap) -> float:
+    """Depth of the point ``(0, 0, z)`` of a frame once ``smap`` (``(A, b, c)`` or None)
+    has stabilised it."""
+    if smap is None:
+        return z
+    a, b, c = smap
+    return float((a @ (np.array([0.0, 0.0, z]) - c) + c + b)[2])
+
+
 def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str = "viterbi",
                version: str | None = None, render: RenderParams | None = None, seed: int = 0,
                overwrite: bool = False, frames: bool = True, preview: bool = True,
@@ -317,22 +326,29 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
         with ThreadPoolExecutor(2, thread_name_prefix="vss-exr") as pool:
             pending = []
 
-            # frames are read and stabilised ahead, in order, by two threads
-            # (PlaybackFrames.stream), while this one renders and ffmpeg encodes
+            def exr(path: Path, f: int, d, t):
+                d, t = fetch.stabilise(f, d, t)
+                return write_frame(path, d, t, compression=exr_compression)
+
+            # frames are read ahead, in order, by two threads (PlaybackFrames.stream);
+            # the EXR threads stabilise the maps they write, while this one renders
+            # (the stabilisation as a rigid map of the mesh: nothing resampled) and
+            # ffmpeg encodes
             def frames_out():
                 nonlocal pivot
-                for k, (d, t) in enumerate(fetch.stream(p.source)):
+                for k, (d, t) in enumerate(fetch.stream(p.source, stabilise=False)):
+                    f = int(p.source[k])
                     if frames:
-                        pending.append(pool.submit(write_frame,
-                                                   stage / "frames" / f"{k:0{width}d}.exr", d, t,
-                                                   compression=exr_compression))
+                        pending.append(pool.submit(exr, stage / "frames" / f"{k:0{width}d}.exr",
+                                                   f, d, t))
                         while len(pending) > 8:
                             pending.pop(0).result()
                     if renderer is not None:
+                        smap = fetch.surface_map(f)
                         if pivot is None and np.isfinite(d).any():  # first frame with a surface
-                            pivot = float(np.nanmedian(d))
+                            pivot = _stable_depth(float(np.nanmedian(d)), smap)
                         img = renderer.render(d, t, motion[k, :3], pivot_depth_mm=pivot,
-                                              translation_mm=motion[k, 3:])
+                                              translation_mm=motion[k, 3:], surface_map=smap)
                         if k in picks:
                             shown[k] = img
                         yield img

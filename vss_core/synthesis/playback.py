@@ -78,14 +78,17 @@ class PlaybackFrames:
         d, t = self.fetch(int(f))
         return self.stabilise(int(f), d, t)
 
-    def stream(self, sources, *, workers: int = 2, ahead: int = 8,
-               horizon: int = 24) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    def stream(self, sources, *, workers: int = 2, ahead: int = 8, horizon: int = 24,
+               stabilise: bool = True) -> Iterator[tuple[np.ndarray, np.ndarray]]:
         """The frames ``sources`` as played, in order, read and stabilised ahead by
-        ``workers`` threads.
+        ``workers`` threads (``stabilise=False``: as stored, for a consumer that
+        applies :meth:`surface_map` itself, such as the preview renderer).
 
         Each zarr chunk is read once while frames within ``horizon`` output frames need
-        it (and again only if it is needed after a longer gap), so memory is bounded by
-        the chunks of ``horizon + ahead`` output frames, whatever the corpus size.
+        it (and again only if it is needed after a longer gap), and of each only the
+        frames ``sources`` plays are decoded
+        (:meth:`~vss_core.corpus.frames.FrameFetcher.read_frames`), so memory is bounded
+        by the frames of ``horizon + ahead`` output frames, whatever the corpus size.
 
         Parameters
         ----------
@@ -103,6 +106,7 @@ class PlaybackFrames:
         depth : (H, W) float32
         texture : (TH, TW, 3) float32 when stabilised, else the stored dtype
         """
+        warp = self.stabilise if stabilise else (lambda f, d, t: (d, t))
         src = [int(f) for f in sources]
         n, size = len(src), self.fetch.chunk
         nxt, seen = [n] * n, {}
@@ -110,6 +114,10 @@ class PlaybackFrames:
             c = src[k] // size
             nxt[k] = seen.get(c, n)
             seen[c] = k
+        wanted: dict = {}  # chunk -> {offset in the chunk: row of what read_frames returns}
+        for f in src:
+            rows = wanted.setdefault(f // size, {})
+            rows.setdefault(f % size, len(rows))
         guard = threading.Lock()
         held: dict = {}  # chunk -> [lock, arrays or None]
 
@@ -118,13 +126,14 @@ class PlaybackFrames:
                 entry = held.setdefault(c, [threading.Lock(), None])
             with entry[0]:
                 if entry[1] is None:
-                    entry[1] = self.fetch.read_chunk(c)
+                    entry[1] = self.fetch.read_frames(c, list(wanted[c]))
                 return entry[1]
 
         def one(k: int):
-            d, t = chunk(src[k] // size)
-            i = src[k] - (src[k] // size) * size
-            return self.stabilise(src[k], d[i], t[i])
+            c = src[k] // size
+            d, t = chunk(c)
+            i = wanted[c][src[k] % size]
+            return warp(src[k], d[i], t[i])
 
         pool = ThreadPoolExecutor(max(1, int(workers)), thread_name_prefix="vss-frames")
         queue: deque = deque()
@@ -143,6 +152,12 @@ class PlaybackFrames:
             for fut in queue:
                 fut.cancel()
             pool.shutdown(wait=True)
+
+    def surface_map(self, f: int) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The rigid map ``(A, b, c)`` that stabilises corpus frame ``f``'s surface points
+        (:meth:`vss_core.similarity.warp.Stabiliser.surface_map`), or None when frames
+        play as captured or this one does not move."""
+        return None if self._stab is None else self._stab.surface_map(int(f))
 
     def stabilise(self, f: int, depth: np.ndarray, texture: np.ndarray):
         """Corpus frame ``f``'s ``depth`` and ``texture`` (read elsewhere) as played."""
