@@ -199,7 +199,7 @@ def check_audio(path, target: PhoneIntervals, fps: float) -> dict:
 
 def _speech_target(audio, transcript, lexicon, source, tts_dir, text):
     """Target and provenance from speech: align, recognise, or speak then align."""
-    from ..speech.align import align
+    from ..speech.align import AlignerParams, align
     from ..speech.audio import read_audio, write_wav
     from ..speech.recognise import recognise, recogniser_name
 
@@ -210,7 +210,10 @@ def _speech_target(audio, transcript, lexicon, source, tts_dir, text):
         lexicon.require(words_of(tokens), f"--text {text!r}")  # before speaking it
         speech = speak(" ".join(tokens))
         wav = write_wav(Path(tts_dir) / "tts.wav", speech.samples, speech.rate)
-        res = align(read_audio(wav), text, lexicon=lexicon, source=f"--text {text!r}")
+        # the speech was made from these very words: no per-word test of the transcript
+        # against its sound (AlignerParams.verify, for recordings someone transcribed)
+        res = align(read_audio(wav), text, lexicon=lexicon, source=f"--text {text!r}",
+                    params=AlignerParams(verify=False))
         return res.phones, {"labels": "tts+aligned", "aligner": res.aligner,
                             "tts": {"engine": speech.engine, "voice": speech.voice},
                             "audio": str(wav), "audio_generated": True}
