@@ -31,11 +31,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 
-import numba
 import numpy as np
 
 from ..capture.phones import SILENCE, inventory
-from ..compute import run_tasks
+from ..jit import njit
 from ..params import GraphParams
 from ..progress import Progress
 from .units import UnitTable
@@ -213,7 +212,7 @@ def phonotactic_pairs() -> frozenset:
     return frozenset(pairs)
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _stitch_kernel(block, rows, onset_lo, onset_hi, masked, col0, gap, prob, a_out, b_out,
                    r):  # pragma: no cover
     for j in range(onset_lo.shape[0]):
@@ -367,6 +366,7 @@ def build_graph(p_arr, units: UnitTable, params: GraphParams | None = None, *,
         stitches.put(slice(us[0], us[-1] + 1), slice(None), a, b)
 
     gap = params.continuation_frames
+    from ..compute import run_tasks  # dask: imported when a stage runs
     run_tasks(_rows_task, [(p_arr, units, us, gap) for us in blocks],
               [len(us) for us in blocks], stage="graph", progress=progress,
               num_workers=num_workers, combine=put)
@@ -444,6 +444,7 @@ def extend_graph(p_arr, units: UnitTable, old: UnitGraph, params: GraphParams | 
             prob[rows, n0:] = p
             stitches.put(rows, slice(n0, None), a, b)
 
+    from ..compute import run_tasks  # dask: imported when a stage runs
     run_tasks(_rows_task, jobs, [len(j[2]) for j in jobs], stage="graph", progress=progress,
               num_workers=num_workers, combine=put)
     nxt = np.flatnonzero(units.session[n0:-1] == units.session[n0 + 1:]) + n0

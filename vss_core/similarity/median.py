@@ -39,10 +39,10 @@ rejected: scipy's result there depends on its selection order.
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
 from ..errors import MedianInputError
+from ..jit import njit
 
 __all__ = ["MedianInputError", "median3", "median3_halo"]
 
@@ -147,7 +147,7 @@ def median3_halo(x: np.ndarray, first: bool, last: bool,
     return out
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _first_nonfinite_frame(x):
     """Index of the first frame of ``x`` holding NaN or ±inf, or -1."""
     T, H, W = x.shape
@@ -163,7 +163,7 @@ def _first_nonfinite_frame(x):
     return -1
 
 
-@numba.njit(cache=True, nogil=True, fastmath=False)
+@njit(cache=True, nogil=True, fastmath=False)
 def _median3_kernel(x, out, t0, t1):
     """out[t - t0] = 3×3×3 median at frame t of x, for t0 <= t < t1 (clamped borders).
 

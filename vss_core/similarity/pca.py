@@ -31,7 +31,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..compute import run_tasks
 from ..errors import CorpusError
 from ..params import PCAParams, WaveletParams
 from ..progress import Progress
@@ -223,6 +222,8 @@ def fit_hierarchical_pca(corpus, wparams: WaveletParams | None = None,
         which = "" if n == n_all else f" with a head pose (of {n_all})"
         raise CorpusError(f"{corpus}: {n} frames{which}; the PCA needs at least as many "
                           f"frames as components ({params.n_components}) and at least 2")
+    from ..compute import run_tasks  # dask: imported when a stage runs
+
     frames = open_verified(corpus)  # a missing or damaged chunk is an error, not zeros
     depth_arr, texture_arr = frames["depth"], frames["texture"]
     chunk = int(depth_arr.chunks[0])
@@ -445,6 +446,7 @@ def project_frames(corpus, basis: SimilarityBasis, sessions, wparams: WaveletPar
         Fraction of these frames' weighted variance about the basis's means that the
         basis leaves unexplained (compare ``basis.unexplained``).
     """
+    from ..compute import run_tasks  # dask: imported when a stage runs
     from ..corpus.integrity import open_verified
 
     wparams = wparams or WaveletParams()

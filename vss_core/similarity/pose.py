@@ -31,17 +31,16 @@ import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 from scipy import ndimage
 
-from ..compute import run_tasks
 from ..geometry import (
     field_mm,
     pixel_centres,
     rotation_angles,
     rotation_matrices,
 )
+from ..jit import njit
 from ..params import PoseParams
 from ..progress import Progress
 from .features import session_spans
@@ -152,7 +151,7 @@ class PoseTrack:
 
 # -- kernels -------------------------------------------------------------------------
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _rodrigues(w):  # pragma: no cover - compiled
     th = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
     out = np.eye(3)
@@ -173,7 +172,7 @@ def _rodrigues(w):  # pragma: no cover - compiled
     return out
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _bilinear3(ref, gx, gy, r, c):  # pragma: no cover - compiled
     """(z, dz/dx, dz/dy) of the reference at pixel coords; NaN if any corner is missing."""
     h, w = ref.shape
@@ -196,7 +195,7 @@ def _bilinear3(ref, gx, gy, r, c):  # pragma: no cover - compiled
     return z, x, y
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _fit(pts, ref, gx, gy, py, px, cen, a, b, iterations, tol):  # pragma: no cover
     """Gauss--Newton for the stabilising map of one frame; updates ``a``, ``b`` in place.
 
@@ -407,6 +406,7 @@ def estimate_poses(depth_arr, reference: PoseReference, sessions, params: PosePa
         lo, out = r
         rows[lo - f0:lo - f0 + len(out)] = out
 
+    from ..compute import run_tasks  # dask: imported when a stage runs
     run_tasks(_track_span, [(depth_arr, fitter, lo, hi) for lo, hi, _, _ in spans],
               [hi - lo for lo, hi, _, _ in spans], stage="head pose", progress=progress,
               num_workers=num_workers, combine=put)

@@ -21,15 +21,16 @@ threshold exactly as captured.
 
 from __future__ import annotations
 
-import numba
 import numpy as np
+
+from ..jit import njit
 
 __all__ = ["Stabiliser", "warp_depth", "warp_texture", "inverse_matrices", "max_shift_mm"]
 
 _ITERATIONS = 4  # fixed-point steps: on the fallback surface, then the frame's own
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _sample_nan(img, r, c):  # pragma: no cover - compiled
     """Bilinear sample of (H, W) float32 at pixel coordinates (r, c), NaN-aware: NaN
     outside the map or where less than half of the bilinear weight is on finite pixels."""
@@ -55,7 +56,7 @@ def _sample_nan(img, r, c):  # pragma: no cover - compiled
     return acc / wsum
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _sample(img, r, c):  # pragma: no cover - compiled
     """Bilinear sample of a finite (H, W) float32 image, coordinates clamped."""
     h, w = img.shape
@@ -72,7 +73,7 @@ def _sample(img, r, c):  # pragma: no cover - compiled
     return top + (bot - top) * fr
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _warp_depth_kernel(depth, fallback, a, b, cen, py, px, out, disp):  # pragma: no cover
     h, w = depth.shape
     a00, a01, a02 = a[0, 0], a[0, 1], a[0, 2]
@@ -120,7 +121,7 @@ def _warp_depth_kernel(depth, fallback, a, b, cen, py, px, out, disp):  # pragma
                 out[r, k] = np.nan
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _warp_texture_kernel(tex, disp, out, pixels):  # pragma: no cover - compiled
     """tex (TH, TW, C) float32 -> out (C, TH, TW) float32 (channel planes), or with
     ``pixels`` out (TH, TW, C) float32 (as ``tex``)."""
@@ -182,7 +183,7 @@ def _warp_texture_kernel(tex, disp, out, pixels):  # pragma: no cover - compiled
                     out[q, i, j] = top + (bot - top) * gi
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _planes_kernel(tex, out):  # pragma: no cover - compiled
     """tex (TH, TW, C) float32 -> out (C, TH, TW): the frame as captured, as planes."""
     th, tw, ch = tex.shape

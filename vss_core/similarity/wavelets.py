@@ -24,8 +24,9 @@ size.  Arrays keep any leading axes (frames, channels) untouched.
 
 from __future__ import annotations
 
-import numba
 import numpy as np
+
+from ..jit import njit
 
 __all__ = ["max_levels", "haar2d", "haar_step", "ihaar2d", "level_shapes"]
 
@@ -33,7 +34,7 @@ _S = np.float32(1.0 / np.sqrt(2.0))
 _HALF = np.float32(0.5)  # two orthonormal steps: (1 / sqrt 2) ** 2
 
 
-@numba.njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True)
 def _haar_planes(x, ll, det):  # pragma: no cover - compiled
     n_planes, rows, cols = x.shape
     for k in range(n_planes):
