@@ -424,3 +424,20 @@ def test_a_stabilising_surface_map_draws_the_rest_pose(renderer):
                 "map"):
         with pytest.raises(RenderInputError, match="surface_map"):
             renderer.render(moved, t_moved, surface_map=bad)
+
+
+def test_a_surface_prepared_in_another_thread_draws_the_same(renderer):
+    from concurrent.futures import ThreadPoolExecutor
+
+    prm = RigParams(texture_shape=TEX)
+    depth, tex = FaceModel(prm, 2).render([8, 40, 2, 0], [0.5, 0, 0, 1, 0, 0],
+                                          np.random.default_rng(1))
+    with ThreadPoolExecutor(1) as pool:
+        ready = pool.submit(renderer.prepare, depth).result()
+    np.testing.assert_array_equal(renderer.render(depth, tex, (1, 2, 0), prepared=ready),
+                                  renderer.render(depth, tex, (1, 2, 0)))
+    assert ready.quads.size > 0 and ready.surface.shape == DEPTH + (4,)
+    with pytest.raises(RenderInputError, match="FaceRenderer.prepare: depth is"):
+        renderer.prepare(depth[:10])
+    with pytest.raises(RenderInputError, match="prepared is str"):
+        renderer.render(depth, tex, prepared="surface")

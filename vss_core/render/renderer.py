@@ -37,6 +37,7 @@ every worker its own.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from numbers import Real
 
 import numpy as np
@@ -46,8 +47,8 @@ from ..errors import RenderError, RenderInputError
 from ..geometry import rotation_matrix
 from ..params import RenderParams
 
-__all__ = ["FaceRenderer", "RenderError", "RenderInputError", "SRGB_GLSL", "mesh_grid",
-           "surface_arrays", "surface_normals"]
+__all__ = ["FaceRenderer", "PreparedSurface", "RenderError", "RenderInputError", "SRGB_GLSL",
+           "mesh_grid", "surface_arrays", "surface_normals"]
 
 _MESA_HINT = ("an OpenGL 3.3 context through EGL is needed; on Debian/Ubuntu Mesa's EGL "
               "comes with: apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1")
@@ -299,6 +300,28 @@ def _compose(surface_map, rot: np.ndarray, shift: np.ndarray, pivot_depth_mm, de
     return rot @ a, rot @ (a @ (pivot - c) + c + b - pivot) + shift
 
 
+@dataclass(frozen=True)
+class PreparedSurface:
+    """One depth map made ready to draw (:meth:`FaceRenderer.prepare`).
+
+    Attributes
+    ----------
+    surface : (H, W, 4) float32
+        Normals and validity (:func:`surface_arrays`).
+    vertex_depth : (h, w) float32
+        Vertex depths, NaN where a vertex has none.
+    has : (h, w) bool
+        Vertices with depth.
+    quads : (6 k,) uint32
+        Vertex indices of the two triangles of every quad whose corners have depth.
+    """
+
+    surface: np.ndarray
+    vertex_depth: np.ndarray
+    has: np.ndarray
+    quads: np.ndarray
+
+
 class FaceRenderer:
     """Renders textured depth maps of one size into frames of one size.
 
@@ -427,23 +450,45 @@ class FaceRenderer:
         tex.write(texture)
         return tex
 
-    def _upload_surface(self, z: np.ndarray, pivot: float) -> int:
-        """Surface texture, vertex depths and quads of one frame; returns index count."""
+    def prepare(self, depth) -> PreparedSurface:
+        """What :meth:`render` draws of ``depth`` (the normals, vertex depths and quads),
+        made without the OpenGL context: call it from any thread, ahead of drawing.
+
+        Parameters
+        ----------
+        depth : (H, W) float32
+            As for :meth:`render`.
+
+        Returns
+        -------
+        PreparedSurface
+            Pass it to :meth:`render` with the same ``depth``.
+        """
+        z = np.asarray(depth)
+        if z.shape != self.depth_shape or z.dtype.kind != "f":
+            raise RenderInputError(f"FaceRenderer.prepare: depth is {z.shape} {z.dtype}; "
+                                   f"expected {self.depth_shape} float32")
         p = self.params
-        px, vz = surface_arrays(z, self._spacing, p.normal_smooth_px, p.mesh_step)
-        self._surface.write(px)
+        px, vz = surface_arrays(z.astype(_F32, copy=False), self._spacing, p.normal_smooth_px,
+                                p.mesh_step)
         has = np.isfinite(vz)
-        self._zbuf.write(np.where(has, vz, _F32(pivot)).astype(_F32))
         draw = (has[:-1, :-1] & has[1:, :-1] & has[:-1, 1:] & has[1:, 1:]).ravel()
-        quads = self._quads[draw]
-        if quads.size:
-            self._index.write(quads)
-        return int(quads.size)
+        return PreparedSurface(px, vz, has, self._quads[draw])
+
+    def _upload_surface(self, z: np.ndarray, pivot: float, ready: PreparedSurface | None
+                        ) -> int:
+        """Surface texture, vertex depths and quads of one frame; returns index count."""
+        ready = self.prepare(z) if ready is None else ready
+        self._surface.write(ready.surface)
+        self._zbuf.write(np.where(ready.has, ready.vertex_depth, _F32(pivot)).astype(_F32))
+        if ready.quads.size:
+            self._index.write(ready.quads)
+        return int(ready.quads.size)
 
     # -- drawing -------------------------------------------------------------------
     def render(self, depth, texture, angles=(0.0, 0.0, 0.0), *,
                pivot_depth_mm: float | None = None, translation_mm=(0.0, 0.0, 0.0),
-               surface_map=None) -> np.ndarray:
+               surface_map=None, prepared: PreparedSurface | None = None) -> np.ndarray:
         """Render one frame.
 
         Parameters
@@ -466,6 +511,8 @@ class FaceRenderer:
             the head motion: a head stabilisation
             (:meth:`vss_core.similarity.warp.Stabiliser.surface_map`) drawn by moving
             the mesh instead of resampling the maps.
+        prepared : PreparedSurface, optional
+            :meth:`prepare` of this ``depth``, made ahead (in another thread).
 
         Returns
         -------
@@ -509,6 +556,10 @@ class FaceRenderer:
                 or not math.isfinite(pivot_depth_mm)):
             raise RenderInputError(f"FaceRenderer.render: pivot_depth_mm is "
                                    f"{pivot_depth_mm!r}; expected a finite number")
+        if prepared is not None and (not isinstance(prepared, PreparedSurface)
+                                     or prepared.surface.shape[:2] != self.depth_shape):
+            raise RenderInputError(f"FaceRenderer.render: prepared is {type(prepared).__name__}; "
+                                   f"expected FaceRenderer.prepare of a {self.depth_shape} depth")
         rot = rotation_matrix(ang)
         if surface_map is not None:
             rot, shift = _compose(surface_map, rot, shift, pivot_depth_mm, depth, p)
@@ -523,7 +574,7 @@ class FaceRenderer:
             if valid.any():
                 pivot = float(np.median(z[valid])) if pivot_depth_mm is None \
                     else float(pivot_depth_mm)
-                n_index = self._upload_surface(z, pivot)
+                n_index = self._upload_surface(z, pivot, prepared)
                 if n_index:
                     self._albedo(texture).use(0)
                     self._surface.use(1)

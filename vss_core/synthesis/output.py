@@ -330,13 +330,15 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
                 d, t = fetch.stabilise(f, d, t)
                 return write_frame(path, d, t, compression=exr_compression)
 
-            # frames are read ahead, in order, by two threads (PlaybackFrames.stream);
-            # the EXR threads stabilise the maps they write, while this one renders
-            # (the stabilisation as a rigid map of the mesh: nothing resampled) and
-            # ffmpeg encodes
+            # frames are read (and their surfaces prepared for drawing) ahead, in order,
+            # by two threads (PlaybackFrames.stream); the EXR threads stabilise the maps
+            # they write, while this one draws (the stabilisation as a rigid map of the
+            # mesh: nothing resampled) and ffmpeg encodes
             def frames_out():
                 nonlocal pivot
-                for k, (d, t) in enumerate(fetch.stream(p.source, stabilise=False)):
+                ahead = fetch.stream(p.source, stabilise=False,
+                                     prepare=None if renderer is None else renderer.prepare)
+                for k, (d, t, *ready) in enumerate(ahead):
                     f = int(p.source[k])
                     if frames:
                         pending.append(pool.submit(exr, stage / "frames" / f"{k:0{width}d}.exr",
@@ -348,7 +350,8 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
                         if pivot is None and np.isfinite(d).any():  # first frame with a surface
                             pivot = _stable_depth(float(np.nanmedian(d)), smap)
                         img = renderer.render(d, t, motion[k, :3], pivot_depth_mm=pivot,
-                                              translation_mm=motion[k, 3:], surface_map=smap)
+                                              translation_mm=motion[k, 3:], surface_map=smap,
+                                              prepared=ready[0])
                         if k in picks:
                             shown[k] = img
                         yield img

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import threading
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -79,7 +79,7 @@ class PlaybackFrames:
         return self.stabilise(int(f), d, t)
 
     def stream(self, sources, *, workers: int = 2, ahead: int = 8, horizon: int = 24,
-               stabilise: bool = True) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+               stabilise: bool = True, prepare: Callable | None = None) -> Iterator[tuple]:
         """The frames ``sources`` as played, in order, read and stabilised ahead by
         ``workers`` threads (``stabilise=False``: as stored, for a consumer that
         applies :meth:`surface_map` itself, such as the preview renderer).
@@ -100,11 +100,18 @@ class PlaybackFrames:
             Output frames being prepared beyond the one consumed.
         horizon : int
             Output frames a read chunk is kept for when nothing sooner needs it.
+        stabilise : bool
+        prepare : callable, optional
+            Also applied to each depth map by the threads (such as
+            :meth:`vss_core.render.renderer.FaceRenderer.prepare`); its result is
+            yielded third.
 
         Yields
         ------
         depth : (H, W) float32
         texture : (TH, TW, 3) float32 when stabilised, else the stored dtype
+        prepared : object
+            ``prepare(depth)``, only when ``prepare`` is given.
         """
         warp = self.stabilise if stabilise else (lambda f, d, t: (d, t))
         src = [int(f) for f in sources]
@@ -133,7 +140,8 @@ class PlaybackFrames:
             c = src[k] // size
             d, t = chunk(c)
             i = wanted[c][src[k] % size]
-            return warp(src[k], d[i], t[i])
+            frame = warp(src[k], d[i], t[i])
+            return frame if prepare is None else (*frame, prepare(frame[0]))
 
         pool = ThreadPoolExecutor(max(1, int(workers)), thread_name_prefix="vss-frames")
         queue: deque = deque()
