@@ -441,3 +441,23 @@ def test_a_surface_prepared_in_another_thread_draws_the_same(renderer):
         renderer.prepare(depth[:10])
     with pytest.raises(RenderInputError, match="prepared is str"):
         renderer.render(depth, tex, prepared="surface")
+
+
+def test_the_renderer_filters_equal_scipy_ndimage():
+    """The renderer's own separable filters (it imports no scipy) against scipy.ndimage's
+    gaussian_filter and uniform_filter ("reflect" edges), on maps large and tiny."""
+    from scipy import ndimage
+
+    from vss_core.render.renderer import _box_weights, _correlate, _gaussian_weights
+
+    rng = np.random.default_rng(0)
+    for shape in ((200, 200), (7, 5), (3, 3), (1, 4)):
+        x = (rng.random(shape) * 600).astype(np.float32)
+        for sigma in (0.5, 1.0, 2.0):
+            got = _correlate(x, _gaussian_weights(sigma, 2.0))
+            np.testing.assert_array_equal(got, ndimage.gaussian_filter(x, sigma, truncate=2.0))
+        for size in (3, 7):
+            want = ndimage.uniform_filter(x, size)
+            assert got.dtype == want.dtype == np.float32
+            np.testing.assert_allclose(_correlate(x, _box_weights(size)), want, rtol=2e-7,
+                                       atol=0)

@@ -104,6 +104,34 @@ def test_wav_of_any_common_rate_channels_and_sample_type_is_read(tmp_path, rate,
     assert len(y) == 8000
 
 
+def test_plain_pcm_is_read_and_written_as_scipy_io_reads_and_writes_it(tmp_path):
+    """The standard-library WAV path (synthesis does not import scipy.io) against
+    scipy.io.wavfile: the same samples in, the same samples out; a file whose data is
+    shorter than its header says is left to scipy (the same result either way)."""
+    from vss_core.speech.audio import _read_plain_pcm
+
+    rng = np.random.default_rng(5)
+    for dtype, channels in ((np.int16, 1), (np.int16, 2), (np.uint8, 1), (np.int32, 3)):
+        info = np.iinfo(dtype)
+        data = rng.integers(info.min, info.max, (4001, channels), endpoint=True).astype(dtype)
+        path = tmp_path / f"{np.dtype(dtype).name}-{channels}.wav"
+        wavfile.write(path, 22050, data if channels > 1 else data[:, 0])
+        rate, got = _read_plain_pcm(path)
+        assert rate == 22050 and got.dtype == data.dtype
+        np.testing.assert_array_equal(got, data)
+    x = rng.integers(-32768, 32767, 3000, endpoint=True).astype(np.int16)
+    write_wav(tmp_path / "w.wav", x, 16000)
+    rate, back = wavfile.read(tmp_path / "w.wav")
+    assert rate == 16000 and back.dtype == np.int16
+    np.testing.assert_array_equal(back, x)
+    short = tmp_path / "short.wav"
+    short.write_bytes((tmp_path / "w.wav").read_bytes()[:-101])  # half a sample cut off
+    assert _read_plain_pcm(short) is None
+    wavfile.write(tmp_path / "f.wav", 8000, rng.random(100).astype(np.float32))
+    assert _read_plain_pcm(tmp_path / "f.wav") is None  # float samples: scipy reads them
+    assert read_audio(tmp_path / "f.wav").samples.dtype == np.float32
+
+
 def test_resampling_keeps_a_tone(tmp_path):
     t = np.arange(44100) / 44100
     y = resample(np.sin(2 * np.pi * 440 * t), 44100, 16000)

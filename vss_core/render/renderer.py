@@ -41,7 +41,6 @@ from dataclasses import dataclass
 from numbers import Real
 
 import numpy as np
-from scipy import ndimage
 
 from ..errors import RenderError, RenderInputError
 from ..geometry import rotation_matrix
@@ -136,6 +135,36 @@ def _gradient(z: np.ndarray, valid: np.ndarray, support: np.ndarray, axis: int,
     return total / np.maximum(count, _F32(1.0))
 
 
+def _correlate(x: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """``x`` (H, W) filtered by the separable kernel ``weights`` (odd length) along both
+    axes, edges mirrored (``d c b a | a b c d``, scipy.ndimage's ``"reflect"``); sums in
+    float64, each pass rounded to float32 as scipy.ndimage does (no scipy import: a
+    synthesis that only draws does not pay for it)."""
+    r = len(weights) // 2
+    out = np.asarray(x, dtype=_F32)
+    for axis in (0, 1):
+        n = out.shape[axis]
+        pad = [(0, 0), (0, 0)]
+        pad[axis] = (r, r)
+        xp = np.pad(out, pad, mode="symmetric").astype(np.float64)
+        acc = np.zeros(out.shape, np.float64)
+        for k, w in enumerate(weights):
+            acc += float(w) * (xp[k:k + n] if axis == 0 else xp[:, k:k + n])
+        out = acc.astype(_F32)
+    return out
+
+
+def _gaussian_weights(sigma: float, truncate: float) -> np.ndarray:
+    r = int(truncate * sigma + 0.5)
+    x = np.arange(-r, r + 1, dtype=np.float64)
+    w = np.exp(-0.5 * (x / sigma) ** 2)
+    return w / w.sum()
+
+
+def _box_weights(size: int) -> np.ndarray:
+    return np.full(size, 1.0 / size)
+
+
 def _smoothed(zf: np.ndarray, vf: np.ndarray, valid: np.ndarray, sigma: float):
     """NaN-aware smoothing: depth over the support, the support mask.
 
@@ -143,12 +172,8 @@ def _smoothed(zf: np.ndarray, vf: np.ndarray, valid: np.ndarray, sigma: float):
     With ``sigma == 0`` valid pixels keep their depth and invalid ones next to a valid
     one get the mean of their valid 3x3 neighbours.
     """
-    if sigma > 0:
-        num = ndimage.gaussian_filter(zf, sigma, truncate=2.0)
-        den = ndimage.gaussian_filter(vf, sigma, truncate=2.0)
-    else:
-        num = ndimage.uniform_filter(zf, 3)
-        den = ndimage.uniform_filter(vf, 3)
+    w = _gaussian_weights(sigma, 2.0) if sigma > 0 else _box_weights(3)
+    num, den = _correlate(zf, w), _correlate(vf, w)
     support = den > _F32(1e-3)
     zs = num / np.where(support, den, _F32(1.0))
     if sigma <= 0:
@@ -262,8 +287,8 @@ def surface_arrays(depth: np.ndarray, spacing, smooth_px: float, step: int):
     surface[..., 3] = vf
     rows, cols = np.ix_(*mesh_grid(z.shape, step))
     window = 2 * (step + 1) + 1
-    num = ndimage.uniform_filter(zf, window)[rows, cols]
-    den = ndimage.uniform_filter(vf, window)[rows, cols]
+    num = _correlate(zf, _box_weights(window))[rows, cols]
+    den = _correlate(vf, _box_weights(window))[rows, cols]
     has = den > _F32(0.5 / window**2)
     vz = np.where(support[rows, cols], zs[rows, cols], num / np.where(has, den, _F32(1.0)))
     return surface, np.where(has, vz, _F32(np.nan)).astype(_F32)

@@ -32,7 +32,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
 
 from ..geometry import (
     field_mm,
@@ -100,6 +99,8 @@ class PoseReference:
 
     def fallback(self) -> np.ndarray:
         """The reference surface with its holes filled by the nearest surface depth."""
+        from scipy import ndimage
+
         d = self.depth
         ok = np.isfinite(d)
         if not ok.any():
@@ -288,6 +289,8 @@ def _gradients(ref: np.ndarray, pixel_mm) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _smoothed(ref: np.ndarray, sigma: float) -> np.ndarray:
+    from scipy import ndimage
+
     ok = np.isfinite(ref)
     num = ndimage.gaussian_filter(np.where(ok, ref, 0.0), sigma)
     den = ndimage.gaussian_filter(ok.astype(np.float64), sigma)
@@ -443,6 +446,8 @@ def _sample_frames(sessions, k: int) -> np.ndarray:
 
 
 def _initial_rigid(depth: np.ndarray, finite_share: np.ndarray, pixel_mm) -> np.ndarray:
+    from scipy import ndimage
+
     ok = np.isfinite(depth) & (finite_share >= 0.8)
     gx, gy = _gradients(depth, pixel_mm)
     flat = np.nan_to_num(np.hypot(gx, gy), nan=np.inf) < _MAX_SLOPE
@@ -467,6 +472,8 @@ def fit_reference(depth_arr, sessions, pixel_mm, params: PoseParams, *,
     -------
     PoseReference
     """
+    from scipy import ndimage
+
     sample = _sample_frames(sessions, params.reference_frames)
     stack = np.stack([np.asarray(depth_arr[int(f)]) for f in sample]).astype(np.float32)
     share = np.isfinite(stack).mean(axis=0)
@@ -576,7 +583,7 @@ def track_stabiliser(reference: PoseReference, track: PoseTrack,
                      params: PoseParams) -> Stabiliser:
     """A :class:`~vss_core.similarity.warp.Stabiliser` for the frames of ``track``."""
     return Stabiliser(track.matrices(), track.translation, reference.centre,
-                      reference.pixel_mm, reference.fallback(), reference.box(),
+                      reference.pixel_mm, reference.fallback, reference.box(),
                       params.min_shift_px * min(reference.pixel_mm))
 
 

@@ -294,8 +294,10 @@ class Stabiliser:
         Per frame, ``t`` (mm).
     centre : (3,) float
     pixel_mm : (float, float)
-    fallback : (H, W) float32
-        The reference surface with its holes filled (see :func:`warp_depth`).
+    fallback : (H, W) float32, or a callable returning it
+        The reference surface with its holes filled (see :func:`warp_depth`); a
+        callable is called when a depth map is first warped (drawing frames with
+        :meth:`surface_map` never needs it).
     box : (8, 3) float
         Corners of the face's bounding box (mm): frames whose map moves no corner by
         ``min_shift_mm`` or more are returned as captured.
@@ -306,7 +308,8 @@ class Stabiliser:
                  min_shift_mm: float, *, offset: int = 0):
         self.centre = np.asarray(centre, dtype=np.float64)
         self.pixel_mm = (float(pixel_mm[0]), float(pixel_mm[1]))
-        self.fallback = np.ascontiguousarray(fallback, dtype=np.float32)
+        self._fallback = fallback if callable(fallback) else \
+            np.ascontiguousarray(fallback, dtype=np.float32)
         self.offset = int(offset)
         # every frame's map at once, (F, 3, 3) and (F, 3): the per-frame form of
         # inverse_matrices / max_shift_mm, without a Python loop over the corpus
@@ -319,6 +322,13 @@ class Stabiliser:
         moved = np.einsum("pj,fij->fpi", rel, self._a) + self._b[:, None, :]
         self.moves = np.abs(moved - rel).max(axis=(1, 2), initial=0.0) >= self._min_shift
 
+    @property
+    def fallback(self) -> np.ndarray:
+        """(H, W) float32: the reference surface with its holes filled."""
+        if callable(self._fallback):
+            self._fallback = np.ascontiguousarray(self._fallback(), dtype=np.float32)
+        return self._fallback
+
     def __len__(self) -> int:
         return len(self._a)
 
@@ -329,7 +339,7 @@ class Stabiliser:
         """The same stabiliser for corpus frames ``lo:hi`` only (small to ship to a task)."""
         lo, hi = max(lo, self.offset), min(hi, self.offset + len(self))
         out = object.__new__(Stabiliser)
-        out.centre, out.pixel_mm, out.fallback = self.centre, self.pixel_mm, self.fallback
+        out.centre, out.pixel_mm, out._fallback = self.centre, self.pixel_mm, self.fallback
         out.offset, out._box, out._min_shift = lo, self._box, self._min_shift
         out._a = self._a[lo - self.offset:hi - self.offset]
         out._b = self._b[lo - self.offset:hi - self.offset]

@@ -77,6 +77,26 @@ def _what_is(head: bytes) -> str | None:
     return None
 
 
+def _read_plain_pcm(path: Path) -> tuple[int, np.ndarray] | None:
+    """``(rate, (n, channels) samples)`` of a plain little-endian PCM WAV of 8-, 16- or
+    32-bit samples, read by the standard library (scipy.io costs a third of a second to
+    import); None for any other WAV, or one whose data is short of its header's count
+    (scipy.io reads those, and names what is wrong)."""
+    import wave
+
+    try:
+        with wave.open(str(path), "rb") as w:
+            ch, width, rate, n = (w.getnchannels(), w.getsampwidth(), w.getframerate(),
+                                  w.getnframes())
+            raw = w.readframes(n)
+    except (wave.Error, EOFError, OSError, struct.error):
+        return None
+    if ch < 1 or width not in (1, 2, 4) or len(raw) != n * ch * width:
+        return None
+    dtype = {1: np.uint8, 2: np.dtype("<i2"), 4: np.dtype("<i4")}[width]
+    return int(rate), np.frombuffer(raw, dtype).reshape(-1, ch)
+
+
 def read_audio(path) -> Audio:
     """Read a WAV file as mono float samples.
 
@@ -94,8 +114,6 @@ def read_audio(path) -> Audio:
         Missing file, another format (named, with the formats accepted), an unreadable
         or empty WAV file.
     """
-    from scipy.io import wavfile
-
     path = Path(path)
     if not path.is_file():
         raise AudioError(f"{path}: audio file not found; expected {ACCEPTED}")
@@ -109,13 +127,19 @@ def read_audio(path) -> Audio:
         found = f"is {kind} file" if kind else "is not a WAV file"
         raise AudioError(f"{path}: {found}; vss reads {ACCEPTED} (convert it first, e.g. "
                          f"'ffmpeg -i {path.name} out.wav')")
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", wavfile.WavFileWarning)
-            rate, data = wavfile.read(str(path))
-    except (ValueError, EOFError, OSError, struct.error) as err:
-        raise AudioError(f"{path}: not a readable PCM WAV file ({err}); expected "
-                         f"{ACCEPTED}") from None
+    plain = _read_plain_pcm(path)
+    if plain is not None:
+        rate, data = plain
+    else:
+        from scipy.io import wavfile
+
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", wavfile.WavFileWarning)
+                rate, data = wavfile.read(str(path))
+        except (ValueError, EOFError, OSError, struct.error) as err:
+            raise AudioError(f"{path}: not a readable PCM WAV file ({err}); expected "
+                             f"{ACCEPTED}") from None
     if data.ndim == 1:
         data = data[:, None]
     if rate <= 0 or data.shape[0] == 0:
@@ -241,10 +265,14 @@ def write_wav(path, samples: np.ndarray, rate: int) -> Path:
     -------
     Path
     """
-    from scipy.io import wavfile
+    import wave
 
     x = np.asarray(samples)
     if x.dtype != np.int16:
         x = to_pcm16(x)
-    wavfile.write(str(path), int(rate), x)
+    with wave.open(str(path), "wb") as w:
+        w.setnchannels(1)
+        w.setsampwidth(2)
+        w.setframerate(int(rate))
+        w.writeframes(np.ascontiguousarray(x, dtype="<i2").tobytes())
     return Path(path)
