@@ -6,9 +6,12 @@ Parts (``--parts``, default all; default corpus: the 18,000-frame direct-mode co
 
 * ``cold``     whole processes, as a user (or a Prefect ``synthesize/on-demand`` run, a
                fresh process each time) waits for them: ``vss synthesize --text`` of a
-               ~5-second sentence with every output, with ``--exr-compression none``,
-               with ``--no-preview --no-frames`` (speech + plan + manifest), and
-               ``--no-tts`` (dictionary timing); median of ``--repeat`` runs each;
+               ~5-second sentence with every output, with ``--no-frames`` (speech,
+               plan, preview with sound), with ``--no-preview --no-frames`` (speech,
+               plan, manifest), with ``--exr-compression none`` and ``--no-tts``
+               (dictionary timing); median of ``--repeat`` runs each; with
+               ``--baseline DIR`` the same runs of another checkout's code alternate
+               with ours (the machine's speed drifts: compare only side by side);
 * ``plan``     in-process: the first plan of a fresh :class:`Planner` (graph read,
                stored selection, context model) and repeated plans of the same
                sentence (selection + timing);
@@ -25,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -34,13 +38,21 @@ from pathlib import Path
 import numpy as np
 
 RESULTS = Path(__file__).parent / "results" / "synthesize.json"
-TEXT = "The quick brown fox jumps over the lazy dog, then sleeps in the warm sun."
+# the "5-second sentence" of the targets: 5.14 s spoken by eSpeak NG (and bench_speech's)
+TEXT = ("The quick brown fox jumps over the lazy dog, then sleeps in the warm sun until the "
+        "evening.")
 VSS = str(Path(sys.executable).parent / "vss")
 
 
-def _run(args: list[str]) -> float:
+def _run(args: list[str], checkout: Path | None = None) -> float:
+    """Wall seconds of one ``vss`` process (the code of ``checkout`` when given: another
+    vss checkout, run with this interpreter and its packages)."""
+    env, cmd = None, [VSS, *args]
+    if checkout is not None:
+        env = {**os.environ, "PYTHONPATH": str(checkout)}
+        cmd = [sys.executable, "-c", "from vss_core.cli import main; main()", *args]
     t0 = time.perf_counter()
-    res = subprocess.run([VSS, *args], capture_output=True, text=True)
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env)
     dt = time.perf_counter() - t0
     if res.returncode:
         raise RuntimeError(f"vss {' '.join(args)} failed:\n{res.stdout[-2000:]}"
@@ -48,25 +60,47 @@ def _run(args: list[str]) -> float:
     return dt
 
 
-def part_cold(corpus: Path, out: Path, repeat: int) -> dict:
-    variants = {"all outputs (default)": [],
-                "--exr-compression none": ["--exr-compression", "none"],
-                "--no-preview --no-frames": ["--no-preview", "--no-frames"],
-                "--no-tts (dictionary timing), all outputs": ["--no-tts"]}
-    _run(["synthesize", "--corpus", str(corpus), "--text", TEXT, "--out", str(out),
-          "--overwrite"])  # page cache and compiled-kernel cache warm, as on a used machine
+COLD_VARIANTS = {"all outputs (default)": [],
+                 "--no-frames (speech, plan, preview with sound)": ["--no-frames"],
+                 "--no-preview --no-frames (speech, plan, manifest)": ["--no-preview",
+                                                                        "--no-frames"],
+                 "--exr-compression none": ["--exr-compression", "none"],
+                 "--no-tts (dictionary timing), all outputs": ["--no-tts"]}
+
+
+def part_cold(corpus: Path, out: Path, repeat: int, baseline: Path | None = None) -> dict:
+    """Median wall time of each variant; with ``baseline`` (another checkout), the same
+    runs of that code alternate with ours, so both see the same machine."""
+    def argv(extra, dest):
+        return ["synthesize", "--corpus", str(corpus), "--text", TEXT, "--out", str(dest),
+                "--overwrite", *extra]
+
+    _run(argv([], out))  # page cache and compiled-kernel cache warm, as on a used machine
+    if baseline is not None:
+        _run(argv([], out.with_name(out.name + "-baseline")), baseline)
     info = json.loads((out / "synthesis.json").read_text())
     res = {"text": TEXT, "output_frames": info["n_frames"],
            "output_seconds": info["n_frames"] / info["fps"], "variants": {}}
-    for name, extra in variants.items():
-        runs = [_run(["synthesize", "--corpus", str(corpus), "--text", TEXT, "--out",
-                      str(out), "--overwrite", *extra]) for _ in range(repeat)]
+    if baseline is not None:
+        commit = subprocess.run(["git", "-C", str(baseline), "log", "-1", "--format=%h %s"],
+                                capture_output=True, text=True).stdout.strip()
+        res["baseline"] = {"checkout": str(baseline), "commit": commit}
+    for name, extra in COLD_VARIANTS.items():
+        runs, base = [], []
+        for _ in range(repeat):
+            runs.append(_run(argv(extra, out)))
+            if baseline is not None:
+                base.append(_run(argv(extra, out.with_name(out.name + "-baseline")), baseline))
         made = json.loads((out / "synthesis.json").read_text())
         seconds = made["n_frames"] / made["fps"]  # dictionary timing gives another length
-        res["variants"][name] = {"runs_s": runs, "median_s": float(np.median(runs)),
-                                 "output_seconds": seconds,
-                                 "x_real_time": seconds / float(np.median(runs))}
-        print(f"  cold {name}: {np.median(runs):.2f} s", flush=True)
+        v = {"runs_s": runs, "median_s": float(np.median(runs)), "output_seconds": seconds,
+             "x_real_time": seconds / float(np.median(runs))}
+        if base:
+            v |= {"baseline_runs_s": base, "baseline_median_s": float(np.median(base)),
+                  "speedup_vs_baseline": float(np.median(base) / np.median(runs))}
+        res["variants"][name] = v
+        print(f"  cold {name}: {v['median_s']:.2f} s"
+              + (f" (baseline {v['baseline_median_s']:.2f} s)" if base else ""), flush=True)
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-c", "import vss_core.cli"], check=True)
     res["python_and_cli_import_s"] = time.perf_counter() - t0
@@ -186,6 +220,9 @@ def main():
     ap.add_argument("--out", type=Path, default=Path("/tmp/vss-bench/synth"))
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--parts", default="cold,plan,exr,pipeline")
+    ap.add_argument("--baseline", type=Path, default=None,
+                    help="another vss checkout (e.g. 'git worktree add /tmp/base <commit>'): "
+                         "part cold runs its code alternately with ours")
     args = ap.parse_args()
     from vss_core.corpus.versions import current_version, version_attrs
 
@@ -198,7 +235,8 @@ def main():
     for part in args.parts.split(","):
         print(f"== {part}", flush=True)
         if part == "cold":
-            res["cold"] = part_cold(args.corpus, args.out / "cold", args.repeat)
+            res["cold"] = part_cold(args.corpus, args.out / "cold", args.repeat,
+                                    args.baseline)
         elif part == "plan":
             res["plan"] = part_plan(args.corpus, 10 * args.repeat)
         elif part == "exr":

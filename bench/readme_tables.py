@@ -233,18 +233,26 @@ def synthesize() -> str:
     out = []
     if "cold" in d:
         c = d["cold"]
+        base = c.get("baseline")
         rows = [[f"`vss synthesize --text` {name}", f"**{_n(v['median_s'], 2)} s**",
                  f"{_x(v['x_real_time'])} real time" if "output_seconds" in v or
                  "--no-tts" not in name else "(a longer utterance: dictionary timing)"]
+                + ([f"{_n(v['baseline_median_s'], 2)} s", f"{_x(v['speedup_vs_baseline'])}"]
+                   if base else [])
                 for name, v in c["variants"].items()]
         rows.append(["python + `import vss_core.cli` alone", f"{_n(c['python_and_cli_import_s'], 2)} s",
-                     ""])
-        out.append(_table([f"cold process, {c['output_seconds']:.2f} s of output "
-                           f"({c['output_frames']} frames)", "median wall", ""], rows)
+                     ""] + (["", ""] if base else []))
+        head = [f"cold process, {c['output_seconds']:.2f} s of output "
+                f"({c['output_frames']} frames)", "median wall", ""]
+        if base:
+            head += [f"previous code ({base['commit'].split()[0]}), same runs alternating",
+                     "speed-up"]
+        out.append(_table(head, rows)
                    + _note(f"whole process (fresh `vss` processes, median of "
                            f"{len(next(iter(c['variants'].values()))['runs_s'])}), on the "
                            f"{_n(d['frames'], 0)}-frame corpus",
-                           "python bench/bench_synthesize.py --parts cold"))
+                           "python bench/bench_synthesize.py --parts cold"
+                           + (" --baseline CHECKOUT" if base else "")))
     if "plan" in d:
         p = d["plan"]
         out.append(_table(["plan (selection + timing)", "time"], [
@@ -269,7 +277,7 @@ def synthesize() -> str:
     if "pipeline" in d:
         p = d["pipeline"]
         out.append(_table(["in-process synthesis", "time"], [
-            ["ours (`synthesize`: frames read and stabilised ahead by 2 threads, EXR on 2 threads, streamed encode)",
+            ["ours (`synthesize`: frames read ahead by 2 threads, decoding only the frames played; preview drawn with the stabilisation as a mesh transform; EXR stabilised and written on 2 threads; streamed encode)",
              f"**{_n(p['ours_s'], 2)} s** ({_x(p['output_seconds'] / p['ours_s'])} real time)"],
             ["serial loop (xarray reads, EXR, render, encode at the end)",
              f"{_n(p['naive_s'], 2)} s (ours **{_x(p['speedup_vs_naive'])}** faster)"]])
