@@ -47,12 +47,12 @@ VSS = str(Path(sys.executable).parent / "vss")
 def _run(args: list[str], checkout: Path | None = None) -> float:
     """Wall seconds of one ``vss`` process (the code of ``checkout`` when given: another
     vss checkout, run with this interpreter and its packages)."""
-    env, cmd = None, [VSS, *args]
-    if checkout is not None:
-        env = {**os.environ, "PYTHONPATH": str(checkout)}
-        cmd = [sys.executable, "-c", "from vss_core.cli import main; main()", *args]
+    env, cmd, cwd = None, [VSS, *args], None
+    if checkout is not None:  # -P and cwd: not this checkout's vss_core from the cwd
+        env, cwd = {**os.environ, "PYTHONPATH": str(checkout)}, str(checkout)
+        cmd = [sys.executable, "-P", "-c", "from vss_core.cli import main; main()", *args]
     t0 = time.perf_counter()
-    res = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd)
     dt = time.perf_counter() - t0
     if res.returncode:
         raise RuntimeError(f"vss {' '.join(args)} failed:\n{res.stdout[-2000:]}"
@@ -82,6 +82,11 @@ def part_cold(corpus: Path, out: Path, repeat: int, baseline: Path | None = None
     res = {"text": TEXT, "output_frames": info["n_frames"],
            "output_seconds": info["n_frames"] / info["fps"], "variants": {}}
     if baseline is not None:
+        where = subprocess.run([sys.executable, "-P", "-c", "import vss_core; print(vss_core.__file__)"],
+                               capture_output=True, text=True, cwd=str(baseline),
+                               env={**os.environ, "PYTHONPATH": str(baseline)}).stdout.strip()
+        if not Path(where).resolve().is_relative_to(Path(baseline).resolve()):
+            raise RuntimeError(f"--baseline {baseline}: its runs would import {where}")
         commit = subprocess.run(["git", "-C", str(baseline), "log", "-1", "--format=%h %s"],
                                 capture_output=True, text=True).stdout.strip()
         res["baseline"] = {"checkout": str(baseline), "commit": commit}

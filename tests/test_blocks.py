@@ -87,3 +87,18 @@ def test_read_frames_equals_zarr_on_a_corpus(tmp_path, codec):
         np.testing.assert_array_equal(t2, t[offsets])
     with pytest.raises(IndexError, match="chunk 2; it holds 8 frames"):
         f.read_frames(2, [8])
+
+
+def test_read_frames_checks_the_whole_chunk_it_maps(tmp_path):
+    """A byte flipped anywhere in a chunk file (its size unchanged) is damage, even in
+    frames not asked for: the mapped chunk is CRC-checked whole before any decoding."""
+    path = tmp_path / "c.zarr"
+    write_direct_corpus(path, 20, seed=4, params=RigParams(depth_shape=(50, 50),
+                                                          texture_shape=(64, 64)),
+                        sentences_per_session=2, num_workers=1)
+    chunk = path / "texture" / "c" / "0" / "0" / "0" / "0"
+    data = bytearray(chunk.read_bytes())
+    data[-5] ^= 0xFF  # in the last frame's blocks
+    chunk.write_bytes(bytes(data))
+    with pytest.raises(CorpusIntegrityError, match=r"texture/c/0/0/0/0: chunk file is damaged"):
+        FrameFetcher(path).read_frames(0, [0])

@@ -59,9 +59,9 @@ class FrameFetcher:
         """Depth ``(k, H, W) float32`` and texture ``(k, TH, TW, 3)`` of the frames
         ``c * chunk + offsets`` of chunk ``c``, read now (safe from several threads).
 
-        A Blosc chunk is read whole and CRC-checked, but only the blocks that hold
-        these frames are decoded (:mod:`vss_core.corpus.blocks`); a chunk of another
-        codec is decoded whole.
+        A Blosc chunk is mapped into memory and CRC-checked whole, but only the blocks
+        that hold these frames are decoded (:mod:`vss_core.corpus.blocks`); a chunk of
+        another codec is decoded whole.
         """
         ks = [int(k) for k in offsets]
         lo = int(c) * self.chunk
@@ -78,7 +78,9 @@ class FrameFetcher:
         from zarr.core.buffer import default_buffer_prototype
 
         key = f"{arr.store_path.path}/{arr.metadata.encode_chunk_key((c,) + (0,) * (arr.ndim - 1))}"
-        buf = arr.store_path.store.get_sync(key, prototype=default_buffer_prototype())
+        store = arr.store_path.store
+        buf = store.get_mapped(key) if hasattr(store, "get_mapped") else \
+            store.get_sync(key, prototype=default_buffer_prototype())
         shape = tuple(arr.shape[1:])
         out = np.empty((len(ks), *shape), arr.dtype)
         if buf is None:  # never written (the integrity manifest says so): fill value
@@ -87,7 +89,7 @@ class FrameFetcher:
         raw = buf.as_numpy_array()
         step = int(np.prod(shape)) * arr.dtype.itemsize
         disk = arr.dtype.newbyteorder("<")
-        where = f"{arr.store_path.store.root}/{key}"
+        where = f"{store.root}/{key}"
         try:
             for i, k in enumerate(ks):
                 out[i] = decode_range(raw, k * step, (k + 1) * step, name=where
