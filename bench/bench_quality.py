@@ -13,7 +13,10 @@ jitter), built in a fresh process:
                joins against the capture's own frame-to-frame head motion;
 * ``preview``  the head jump a viewer sees in the 480x480 preview: the face's centroid
                in rendered frames at joins, against the capture's own frame-to-frame
-               motion rendered as captured; stabilised playback vs playback as captured.
+               motion rendered as captured; stabilised playback drawn as ``vss
+               synthesize`` draws it (each frame's mesh moved by its stabilising map),
+               from the resampled stabilised maps (what the EXR frames hold), and
+               playback as captured.
 
 Figures are printed and written to ``bench/results/quality.json``; corpora live under
 ``--workdir`` (default /tmp/vss-bench), never in git.
@@ -139,7 +142,8 @@ def part_preview(corpus: Path, k: int) -> dict:
     ivs = read_intervals(corpus, snap["n_intervals"])
     chosen = spread_pick(find_sentences(snap, ivs), k)
     render = RenderParams(field_mm=field_mm(snap["depth_shape"], snap.get("pixel_mm", (1, 1))))
-    plays = {"stabilised": PlaybackFrames(corpus, planner.version),
+    stab = PlaybackFrames(corpus, planner.version)
+    plays = {"stabilised": stab, "stabilised maps": stab,
              "as captured": PlaybackFrames(corpus, planner.version, stabilise=False)}
     out = {}
     with FaceRenderer(snap["depth_shape"], snap["texture_shape"], render) as r:
@@ -163,8 +167,7 @@ def part_preview(corpus: Path, k: int) -> dict:
                     p = planner.plan(sentence_target(s, ivs), method, seed=si,
                                      exclude_frames=[(s.frame0, s.frame0 + s.n_frames)],
                                      warn=False)
-                    imgs = [r.render(*play(int(f)), (0, 0, 0), pivot_depth_mm=pivot)
-                            for f in p.source]
+                    imgs = [_draw(r, play, int(f), pivot, mode) for f in p.source]
                     c = _centroids(imgs)
                     step = np.linalg.norm(np.diff(c, axis=0), axis=1)
                     at = [j - 1 for j in range(1, len(p.rows)) if p.rows[j]["jump"]]
@@ -175,6 +178,16 @@ def part_preview(corpus: Path, k: int) -> dict:
                     "jump_px_max": round(float(np.max(jumps)), 3)}
     print(json.dumps(out, indent=1), flush=True)
     return out
+
+
+def _draw(r, play, f: int, pivot: float, mode: str):
+    """Frame ``f`` drawn as ``vss synthesize`` draws its preview ("stabilised": the
+    frame as stored, moved by its stabilising map as a mesh), from the stabilised maps
+    the EXR frames hold ("stabilised maps": resampled), or as captured."""
+    if mode == "stabilised":
+        d, t = play.fetch(f)
+        return r.render(d, t, (0, 0, 0), pivot_depth_mm=pivot, surface_map=play.surface_map(f))
+    return r.render(*play(f), (0, 0, 0), pivot_depth_mm=pivot)
 
 
 def main():
