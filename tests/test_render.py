@@ -461,3 +461,4 @@ def test_the_renderer_filters_equal_scipy_ndimage():
             assert got.dtype == want.dtype == np.float32
             np.testing.assert_allclose(_correlate(x, _box_weights(size)), want, rtol=2e-7,
                                        atol=0)
+

@@ -135,3 +135,13 @@ def test_selection_graph_equals_plain_viterbi():
         path, score = sg.viterbi(cands, costs)
         ref_path, ref_score = viterbi(prob, cands, costs=costs)
         assert np.isclose(score, ref_score)
+
+
+def test_a_nan_target_cost_never_wins():
+    """A NaN cost loses every comparison, as it did in the compiled kernel."""
+    prob = np.full((4, 4), 0.5, np.float32)
+    path, score = viterbi(prob, [np.array([0, 1]), np.array([2, 3])],
+                          costs=[np.array([np.nan, 0.0]), np.array([0.0, 0.0])])
+    assert path == [1, 2] and np.isclose(score, np.log(np.float32(0.5)))
+    path, _ = viterbi(prob, [np.array([0, 1])], costs=[np.array([np.nan, 1.0])])
+    assert path == [1]

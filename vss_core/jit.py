@@ -48,10 +48,11 @@ def compiled(func: Callable):
     """The numba dispatcher of kernel ``func`` (compiling its module's kernels first)."""
     module = sys.modules[func.__module__]
     with _lock:
-        todo = _pending.pop(func.__module__, None)
+        todo = _pending.get(func.__module__)
         if todo:
-            import numba
+            import numba  # a failure here leaves the kernels pending: the next call retries
 
             for f, options in todo:
                 setattr(module, f.__name__, numba.njit(**options)(f))
+            del _pending[func.__module__]
     return getattr(module, func.__name__)

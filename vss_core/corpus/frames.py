@@ -33,8 +33,8 @@ class FrameFetcher:
         self.chunk = int(self.depth.chunks[0])
         self._cache: OrderedDict = OrderedDict()
         self._size = cache
-        self._partial = {name: _blosc_only(arr) for name, arr in
-                         (("depth", self.depth), ("texture", self.texture))}
+        self._partial = {name: _blosc_only(arr) and int(arr.chunks[0]) == self.chunk
+                         for name, arr in (("depth", self.depth), ("texture", self.texture))}
 
     def __call__(self, f: int) -> tuple[np.ndarray, np.ndarray]:
         """Depth ``(H, W) float32`` and texture ``(TH, TW, 3)`` of corpus frame ``f``."""
@@ -99,6 +99,9 @@ class FrameFetcher:
         except CorpusIntegrityError as err:
             raise CorpusIntegrityError(f"{err}; run 'vss verify' and re-ingest the sessions "
                                        "it names") from None
+        except ValueError as err:  # a chunk shorter than its frames (not in the manifest)
+            raise CorpusIntegrityError(f"{where}: {err}; expected {self.chunk} frames of "
+                                       f"{step} bytes; run 'vss verify'") from None
         return out
 
 

@@ -153,10 +153,11 @@ def _viterbi_steps(logw, flat, offsets, unary):
         else:
             block = logw[np.ix_(prev, cur)]
         total = block + score[:, None]  # float64: previous score plus log weight
+        total[np.isnan(total)] = -np.inf  # a NaN cost never wins (as `v > best` never is)
         back = total.argmax(axis=0)
         backs.append(back)
         score = total[back, np.arange(len(cur))] - unary[offsets[t]:offsets[t + 1]]
-    k = int(score.argmax())
+    k = int(np.where(np.isnan(score), -np.inf, score).argmax())
     best = float(score[k])
     path = np.empty(n, dtype=np.int64)
     for t in range(n - 1, -1, -1):

@@ -325,9 +325,11 @@ class Stabiliser:
     @property
     def fallback(self) -> np.ndarray:
         """(H, W) float32: the reference surface with its holes filled."""
-        if callable(self._fallback):
-            self._fallback = np.ascontiguousarray(self._fallback(), dtype=np.float32)
-        return self._fallback
+        fb = self._fallback  # one read: two threads may both make it, never half of it
+        if callable(fb):
+            fb = np.ascontiguousarray(fb(), dtype=np.float32)
+            self._fallback = fb
+        return fb
 
     def __len__(self) -> int:
         return len(self._a)

@@ -267,7 +267,9 @@ def write_wav(path, samples: np.ndarray, rate: int) -> Path:
     """
     import wave
 
-    x = np.asarray(samples)
+    x = np.atleast_1d(np.asarray(samples))
+    if x.ndim != 1:
+        raise ValueError(f"write_wav {path}: samples have shape {x.shape}; expected (n,) mono")
     if x.dtype != np.int16:
         x = to_pcm16(x)
     with wave.open(str(path), "wb") as w:
