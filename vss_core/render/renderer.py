@@ -305,11 +305,11 @@ def _shape2(name, v, min_size=2):
     return out
 
 
-def _compose(surface_map, rot: np.ndarray, shift: np.ndarray, pivot_depth_mm, depth,
-             params: RenderParams) -> tuple[np.ndarray, np.ndarray]:
-    """The (rotation, shift) about the renderer's pivot ``P`` that does ``surface_map``
-    and then the head motion ``R (Q - P) + P + s``: ``R A`` and ``R (A (P - c) + c + b -
-    P) + s``."""
+def _compose(surface_map, rot: np.ndarray, shift: np.ndarray, pivot: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """The (rotation, shift) about the renderer's pivot point ``P`` that does
+    ``surface_map`` and then the head motion ``R (Q - P) + P + s``: ``R A`` and
+    ``R (A (P - c) + c + b - P) + s``."""
     try:
         a, b, c = (np.asarray(v, dtype=np.float64) for v in surface_map)
     except (TypeError, ValueError):
@@ -318,10 +318,6 @@ def _compose(surface_map, rot: np.ndarray, shift: np.ndarray, pivot_depth_mm, de
             np.isfinite(a).all() and np.isfinite(b).all() and np.isfinite(c).all()):
         raise RenderInputError(f"FaceRenderer.render: surface_map is {surface_map!r}; "
                                "expected (A (3, 3), b (3,), c (3,)), all finite")
-    if pivot_depth_mm is None:
-        finite = depth[np.isfinite(depth)]
-        pivot_depth_mm = float(np.median(finite)) if finite.size else 0.0
-    pivot = np.array([0.0, 0.0, float(pivot_depth_mm) + params.head_radius_mm])
     return rot @ a, rot @ (a @ (pivot - c) + c + b - pivot) + shift
 
 
@@ -335,15 +331,12 @@ class PreparedSurface:
         Normals and validity (:func:`surface_arrays`).
     vertex_depth : (h, w) float32
         Vertex depths, NaN where a vertex has none.
-    has : (h, w) bool
-        Vertices with depth.
     quads : (6 k,) uint32
         Vertex indices of the two triangles of every quad whose corners have depth.
     """
 
     surface: np.ndarray
     vertex_depth: np.ndarray
-    has: np.ndarray
     quads: np.ndarray
 
 
@@ -498,14 +491,15 @@ class FaceRenderer:
                                 p.mesh_step)
         has = np.isfinite(vz)
         draw = (has[:-1, :-1] & has[1:, :-1] & has[:-1, 1:] & has[1:, 1:]).ravel()
-        return PreparedSurface(px, vz, has, self._quads[draw])
+        return PreparedSurface(px, vz, self._quads[draw])
 
     def _upload_surface(self, z: np.ndarray, pivot: float, ready: PreparedSurface | None
                         ) -> int:
         """Surface texture, vertex depths and quads of one frame; returns index count."""
         ready = self.prepare(z) if ready is None else ready
         self._surface.write(ready.surface)
-        self._zbuf.write(np.where(ready.has, ready.vertex_depth, _F32(pivot)).astype(_F32))
+        vz = ready.vertex_depth
+        self._zbuf.write(np.where(np.isfinite(vz), vz, _F32(pivot)).astype(_F32))
         if ready.quads.size:
             self._index.write(ready.quads)
         return int(ready.quads.size)
@@ -585,11 +579,14 @@ class FaceRenderer:
                                      or prepared.surface.shape[:2] != self.depth_shape):
             raise RenderInputError(f"FaceRenderer.render: prepared is {type(prepared).__name__}; "
                                    f"expected FaceRenderer.prepare of a {self.depth_shape} depth")
-        rot = rotation_matrix(ang)
-        if surface_map is not None:
-            rot, shift = _compose(surface_map, rot, shift, pivot_depth_mm, depth, p)
         z = depth.astype(_F32, copy=False)
         valid = np.isfinite(z)
+        pivot = float(pivot_depth_mm) if pivot_depth_mm is not None else \
+            float(np.median(z[valid])) if valid.any() else 0.0
+        rot = rotation_matrix(ang)
+        if surface_map is not None:
+            rot, shift = _compose(surface_map, rot, shift,
+                                  np.array([0.0, 0.0, pivot + p.head_radius_mm]))
         with self._ctx:  # current in this thread (and the previous context back after)
             mgl = self._moderngl
             fbo = self._fbo_ms or self._fbo
@@ -597,8 +594,6 @@ class FaceRenderer:
             g = p.background
             fbo.clear(g, g, g, 1.0, depth=1.0)
             if valid.any():
-                pivot = float(np.median(z[valid])) if pivot_depth_mm is None \
-                    else float(pivot_depth_mm)
                 n_index = self._upload_surface(z, pivot, prepared)
                 if n_index:
                     self._albedo(texture).use(0)

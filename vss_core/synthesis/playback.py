@@ -101,6 +101,7 @@ class PlaybackFrames:
         horizon : int
             Output frames a read chunk is kept for when nothing sooner needs it.
         stabilise : bool
+            Yield the frames stabilised (False: as stored).
         prepare : callable, optional
             Also applied to each depth map by the threads (such as
             :meth:`vss_core.render.renderer.FaceRenderer.prepare`); its result is
