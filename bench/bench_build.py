@@ -4,7 +4,9 @@ Parts (``--parts``, default all):
 
 * ``scale``    the whole build (``--force``) in a fresh process on a 2,000-frame and an
                18,000-frame corpus made by the rig's direct mode: wall time per stage,
-               peak RSS, and a wavelets + median pass on its own;
+               peak RSS, and a wavelets + median pass on its own; with ``--baseline
+               CHECKOUT`` the same build with another checkout's code, right after
+               ours, and whether the two gave the same projections bit for bit;
 * ``pca``      ours (streaming, hierarchical) vs scikit-learn's IncrementalPCA on the
                materialised frames x coefficients matrix, on a corpus small enough
                for the latter: time, peak RSS, explained variance;
@@ -32,7 +34,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from common import child
+from common import baseline_info, child
 
 RESULTS = Path(__file__).parent / "results" / "build.json"
 
@@ -51,12 +53,19 @@ def direct_corpus(workdir: Path, frames: int) -> Path:
 
 def child_build(corpus: str) -> dict:
     """A whole ``build(force=True)`` (run in a fresh process by :func:`common.child`)."""
+    import hashlib
+
+    import vss_core
     from vss_core.build import build
+    from vss_core.corpus.versions import open_stage
 
     t = time.perf_counter()
     rep = build(corpus, force=True)
-    return {"stages": rep.seconds, "total_s": time.perf_counter() - t,
-            "explained": rep.figures["explained"]}
+    dt = time.perf_counter() - t
+    y = open_stage(corpus, "similarity", rep.version)["projections"][:]
+    return {"stages": rep.seconds, "total_s": dt, "explained": rep.figures["explained"],
+            "projections_sha256": hashlib.sha256(np.ascontiguousarray(y).tobytes()).hexdigest(),
+            "code": str(Path(vss_core.__file__).parent.parent)}
 
 
 def child_features(corpus: str) -> dict:
@@ -84,13 +93,30 @@ def child_features(corpus: str) -> dict:
     return {"seconds": dt, "frames_per_s": a["n_frames"] / dt}
 
 
-def part_scale(workdir: Path, res: dict, sizes=(2000, 18000)):
+def part_scale(workdir: Path, res: dict, sizes=(2000, 18000), baseline: Path | None = None):
+    """With ``baseline`` (another checkout), each size's build is run with that code
+    too, right after ours (fresh processes both), and the two projections compared;
+    both codes first build a 200-frame corpus, so that neither build times numba
+    compiling its kernels."""
     out = res.setdefault("scale", {})  # a size measured again replaces only its own row
+    info = None if baseline is None else baseline_info(baseline)
+    if info is not None:  # numba caches each checkout's kernels: compile both first
+        warm = direct_corpus(workdir, 200)
+        for env in (None, {"PYTHONPATH": info["checkout"]}):
+            child("bench_build:child_build", warm, env=env)
     for n in sizes:
         corpus = direct_corpus(workdir, n)
         feats = child("bench_build:child_features", corpus)
         b = child("bench_build:child_build", corpus)
         out[str(n)] = {"build": b, "wavelets_median_pass": feats}
+        if info is not None:
+            base = child("bench_build:child_build", corpus, env={"PYTHONPATH": info["checkout"]})
+            if Path(base["code"]).resolve() != Path(info["checkout"]):
+                raise RuntimeError(f"the baseline build ran {base['code']}")
+            out[str(n)]["baseline"] = info | {"build": base}
+            out[str(n)]["speedup_vs_baseline"] = base["total_s"] / b["total_s"]
+            out[str(n)]["same_projections_as_baseline"] = (base["projections_sha256"]
+                                                           == b["projections_sha256"])
         print(n, json.dumps(out[str(n)], indent=1), flush=True)
     if "2000" in out and "18000" in out:
         a, b = (out[s]["build"]["peak_rss_mib"] for s in ("2000", "18000"))
@@ -339,13 +365,16 @@ def main():
     ap.add_argument("--parts", default="scale,peers,pca,transitions")
     ap.add_argument("--workdir", type=Path, default=Path("/tmp/vss-bench"))
     ap.add_argument("--sizes", default="2000,18000")
+    ap.add_argument("--baseline", type=Path, default=None,
+                    help="another checkout: its build runs beside ours (scale part)")
     args = ap.parse_args()
     args.workdir.mkdir(parents=True, exist_ok=True)
     res = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
     for part in args.parts.split(","):
         print(f"== {part}", flush=True)
         if part == "scale":
-            part_scale(args.workdir, res, tuple(int(s) for s in args.sizes.split(",")))
+            part_scale(args.workdir, res, tuple(int(s) for s in args.sizes.split(",")),
+                       args.baseline)
         elif part == "pca":
             part_pca(args.workdir, res)
         elif part == "peers":

@@ -36,6 +36,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from common import baseline_info
 
 RESULTS = Path(__file__).parent / "results" / "synthesize.json"
 # the "5-second sentence" of the targets: 5.14 s spoken by eSpeak NG (and bench_speech's)
@@ -82,14 +83,7 @@ def part_cold(corpus: Path, out: Path, repeat: int, baseline: Path | None = None
     res = {"text": TEXT, "output_frames": info["n_frames"],
            "output_seconds": info["n_frames"] / info["fps"], "variants": {}}
     if baseline is not None:
-        where = subprocess.run([sys.executable, "-P", "-c", "import vss_core; print(vss_core.__file__)"],
-                               capture_output=True, text=True, cwd=str(baseline),
-                               env={**os.environ, "PYTHONPATH": str(baseline)}).stdout.strip()
-        if not Path(where).resolve().is_relative_to(Path(baseline).resolve()):
-            raise RuntimeError(f"--baseline {baseline}: its runs would import {where}")
-        commit = subprocess.run(["git", "-C", str(baseline), "log", "-1", "--format=%h %s"],
-                                capture_output=True, text=True).stdout.strip()
-        res["baseline"] = {"checkout": str(baseline), "commit": commit}
+        res["baseline"] = baseline_info(baseline)
     for name, extra in COLD_VARIANTS.items():
         runs, base = [], []
         for _ in range(repeat):

@@ -16,7 +16,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-__all__ = ["child", "BENCH_DIR"]
+__all__ = ["child", "baseline_info", "BENCH_DIR"]
 
 BENCH_DIR = Path(__file__).resolve().parent
 _TAG = "RESULT "
@@ -52,6 +52,29 @@ def child(target: str, *args, env: dict | None = None) -> dict:
         raise RuntimeError(f"{target} failed:\n{res.stderr[-3000:]}")
     line = [ln for ln in res.stdout.splitlines() if ln.startswith(_TAG)][-1]
     return json.loads(line[len(_TAG):])
+
+
+def baseline_info(checkout: Path) -> dict:
+    """Where another checkout's code is, checked: ``{"checkout", "commit"}``.
+
+    A baseline runs with ``PYTHONPATH=checkout``; this makes sure such a process
+    imports that checkout's ``vss_core`` (not this one's, from an editable install or
+    the working directory) before anything is timed.
+
+    Raises
+    ------
+    RuntimeError
+        Its processes would import ``vss_core`` from somewhere else.
+    """
+    checkout = Path(checkout).resolve()
+    where = subprocess.run([sys.executable, "-P", "-c", "import vss_core; print(vss_core.__file__)"],
+                           capture_output=True, text=True, cwd=str(checkout),
+                           env={**os.environ, "PYTHONPATH": str(checkout)}).stdout.strip()
+    if not where or not Path(where).resolve().is_relative_to(checkout):
+        raise RuntimeError(f"baseline {checkout}: its runs would import {where or 'nothing'}")
+    commit = subprocess.run(["git", "-C", str(checkout), "log", "-1", "--format=%h %s"],
+                            capture_output=True, text=True).stdout.strip()
+    return {"checkout": str(checkout), "commit": commit}
 
 
 def _main(argv: list[str]) -> None:

@@ -223,3 +223,82 @@ def test_stabiliser_maps_of_many_frames_equal_one_at_a_time():
     sub = stab.subset(10, 20)
     assert len(sub) == 10 and (sub.moves == stab.moves[10:20]).all()
     np.testing.assert_array_equal(sub._map(3)[0], stab._map(13)[0])
+
+
+def _sample_nan_reference(img, r, c):
+    """The NaN-aware bilinear sample, written plainly (the kernel's documented rule)."""
+    h, w = img.shape
+    inside = -0.5 <= r <= h - 0.5 and -0.5 <= c <= w - 0.5
+    r, c = min(max(r, 0.0), h - 1.0), min(max(c, 0.0), w - 1.0)
+    r0, c0 = min(int(r), max(h - 2, 0)), min(int(c), max(w - 2, 0))
+    r1, c1 = min(r0 + 1, h - 1), min(c0 + 1, w - 1)
+    fr, fc = r - r0, c - c0
+    taps = [(img[r0, c0], (1 - fr) * (1 - fc)), (img[r0, c1], (1 - fr) * fc),
+            (img[r1, c0], fr * (1 - fc)), (img[r1, c1], fr * fc)]
+    good = [(float(v), wt) for v, wt in taps if np.isfinite(v)]
+    wsum = sum(wt for _, wt in good)
+    if wsum < 0.5 or not inside:
+        return np.nan
+    return sum(wt * v for v, wt in good) / wsum
+
+
+def test_nan_aware_sample_follows_its_rule():
+    from vss_core.similarity import warp
+
+    rng = np.random.default_rng(12)
+    img = rng.uniform(500, 700, (9, 11)).astype(np.float32)
+    img[rng.random(img.shape) < 0.3] = np.nan
+    warp.warp_depth(np.zeros((2, 2), np.float32), np.eye(3), np.zeros(3), np.zeros(3),
+                    (1.0, 1.0), np.zeros((2, 2), np.float32))  # compiles the module
+    for r, c in rng.uniform(-1.5, 11.5, (4000, 2)):
+        got, want = warp._sample_nan(img, r, c), _sample_nan_reference(img, r, c)
+        assert (np.isnan(got) and np.isnan(want)) or abs(got - want) <= 1e-9 * abs(want)
+
+
+def _posed_textures(n=3, seed=5):
+    """Half-float rig textures with their depth maps and stabilising maps."""
+    p = RigParams(depth_shape=(60, 60), texture_shape=(96, 80), depth_noise_mm=0.0,
+                  spike_rate=0.0)
+    m = FaceModel(p, 0)
+    rng = np.random.default_rng(seed)
+    depth, tex, maps = [], [], []
+    for k in range(n):
+        pose = rng.uniform(-3, 3, 6)
+        d, t = m.render((5.0 + k, 50.0, 2.0, 0.0), pose, np.random.default_rng(k))
+        depth.append(d)
+        tex.append(t.astype(np.float16))
+        maps.append((rotation_matrix(pose[3:]), pose[:3]))
+    return m, np.stack(depth).astype(np.float32), np.stack(tex), maps
+
+
+def test_half_float_textures_warp_as_their_float32_values():
+    """float16 textures are read through a table of every bit pattern's value: the
+    result equals warping their float32 conversion, bit for bit, in both layouts."""
+    from vss_core.similarity.warp import Stabiliser, texture_planes
+
+    m, depth, tex, maps = _posed_textures()
+    fallback = np.where(np.isfinite(depth[0]), depth[0], np.nanmedian(depth[0]))
+    a, b = inverse_matrices(*maps[1])
+    _, disp = warp_depth(depth[1], a, b, m.rotation_centre, (2.0, 2.0), fallback)
+    half = warp_texture(tex[1], disp)
+    single = warp_texture(tex[1].astype(np.float32), disp)
+    assert half.dtype == np.float32 and half.shape == tex[1].shape
+    np.testing.assert_array_equal(half.view(np.uint32), single.view(np.uint32))
+    planes = np.empty((3, *tex.shape[1:3]), np.float32)
+    warp_texture(tex[1], disp, out=planes)
+    np.testing.assert_array_equal(planes, np.moveaxis(single, -1, 0))
+    np.testing.assert_array_equal(texture_planes(tex),
+                                  np.moveaxis(tex, -1, 0).astype(np.float32))
+    # a span (frame 0 still, 1 and 2 moved) equals its frames one at a time
+    rot = np.stack([np.eye(3)] + [r for r, _ in maps[1:]])
+    t = np.stack([np.zeros(3)] + [t for _, t in maps[1:]])
+    box = np.array([[x, y, z] for x in (-60, 60) for y in (-80, 80) for z in (560, 640)],
+                   dtype=np.float64)
+    stab = Stabiliser(rot, t, m.rotation_centre, (2.0, 2.0), fallback, box, 0.25)
+    assert stab.moves.tolist() == [False, True, True]
+    for texture in (tex, tex.astype(np.float32)):
+        d_span, p_span = stab.span(0, depth, texture)
+        for k in range(3):
+            d_k, t_k = stab.frame(k, depth[k], texture[k])
+            np.testing.assert_array_equal(d_span[k], d_k)
+            np.testing.assert_array_equal(p_span[:, k], np.moveaxis(t_k, -1, 0))

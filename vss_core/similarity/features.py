@@ -22,6 +22,7 @@ import numpy as np
 
 from ..params import WaveletParams
 from .median import median3_halo
+from .warp import texture_planes
 from .wavelets import haar_step, level_shapes, max_levels
 
 __all__ = ["Block", "block_layout", "depth_fill_partial", "depth_offset", "finish_depth_fill",
@@ -205,7 +206,7 @@ def span_features(depth_arr, texture_arr, fill: np.ndarray, lo: int, hi: int,
     if stab is not None:
         d, t = stab.span(r0, d, tex)  # t: (3, T, TH, TW) planes
     else:
-        t = np.moveaxis(tex, -1, 0).astype(np.float32, order="C")
+        t = texture_planes(tex)  # (3, T, TH, TW) float32
     del tex
     d = np.where(np.isfinite(d), d, fill[None]).astype(np.float32)
     d -= np.float32(depth_offset(fill))

@@ -21,11 +21,14 @@ threshold exactly as captured.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from ..jit import njit
 
-__all__ = ["Stabiliser", "warp_depth", "warp_texture", "inverse_matrices", "max_shift_mm"]
+__all__ = ["Stabiliser", "warp_depth", "warp_texture", "texture_planes", "inverse_matrices",
+           "max_shift_mm"]
 
 _ITERATIONS = 4  # fixed-point steps: on the fallback surface, then the frame's own
 
@@ -46,11 +49,27 @@ def _sample_nan(img, r, c):  # pragma: no cover - compiled
     fc = c - c0
     acc = 0.0
     wsum = 0.0
-    for v, wt in ((img[r0, c0], (1.0 - fr) * (1.0 - fc)), (img[r0, c1], (1.0 - fr) * fc),
-                  (img[r1, c0], fr * (1.0 - fc)), (img[r1, c1], fr * fc)):
-        ok = v == v
-        acc += wt * v if ok else 0.0
-        wsum += wt if ok else 0.0
+    # the four taps written out: a loop over a tuple of them runs 1.7x slower
+    v = img[r0, c0]
+    wt = (1.0 - fr) * (1.0 - fc)
+    if v == v:
+        acc += wt * v
+        wsum += wt
+    v = img[r0, c1]
+    wt = (1.0 - fr) * fc
+    if v == v:
+        acc += wt * v
+        wsum += wt
+    v = img[r1, c0]
+    wt = fr * (1.0 - fc)
+    if v == v:
+        acc += wt * v
+        wsum += wt
+    v = img[r1, c1]
+    wt = fr * fc
+    if v == v:
+        acc += wt * v
+        wsum += wt
     if wsum < 0.5 or not inside:
         return np.nan
     return acc / wsum
@@ -122,9 +141,14 @@ def _warp_depth_kernel(depth, fallback, a, b, cen, py, px, out, disp):  # pragma
 
 
 @njit(cache=True, nogil=True)
-def _warp_texture_kernel(tex, disp, out, pixels):  # pragma: no cover - compiled
-    """tex (TH, TW, C) float32 -> out (C, TH, TW) float32 (channel planes), or with
-    ``pixels`` out (TH, TW, C) float32 (as ``tex``)."""
+def _warp_texture_kernel(tex, lut, disp, out, i_out):  # pragma: no cover - compiled
+    """Warp ``tex (TH, TW, C)`` into ``out[:, i_out] (C, TH, TW)`` float32.
+
+    ``tex`` is float32 with ``lut`` None, or a float16 texture's bits (uint16) with
+    ``lut`` the (65536,) float32 value of every bit pattern (:func:`_half_table`): the
+    exact conversion, done as each texel is read.  ``out`` is (C, N, TH, TW) -- any
+    strides, e.g. a pixel-major (TH, TW, C) array seen as ``transpose(2, 0, 1)[:, None]``.
+    """
     th, tw, ch = tex.shape
     h, w = disp.shape[1], disp.shape[2]
     sy = h / th
@@ -171,26 +195,70 @@ def _warp_texture_kernel(tex, disp, out, pixels):  # pragma: no cover - compiled
             gi = np.float32(ti - a0)
             gj = np.float32(tj - b0)
             for q in range(ch):
-                p00 = tex[a0, b0, q]
-                p01 = tex[a0, b1, q]
-                p10 = tex[a1, b0, q]
-                p11 = tex[a1, b1, q]
+                if lut is None:  # (numba compiles only the branch the types allow)
+                    p00 = tex[a0, b0, q]
+                    p01 = tex[a0, b1, q]
+                    p10 = tex[a1, b0, q]
+                    p11 = tex[a1, b1, q]
+                else:
+                    p00 = lut[tex[a0, b0, q]]
+                    p01 = lut[tex[a0, b1, q]]
+                    p10 = lut[tex[a1, b0, q]]
+                    p11 = lut[tex[a1, b1, q]]
                 top = p00 + (p01 - p00) * gj
                 bot = p10 + (p11 - p10) * gj
-                if pixels:
-                    out[i, j, q] = top + (bot - top) * gi
-                else:
-                    out[q, i, j] = top + (bot - top) * gi
+                out[q, i_out, i, j] = top + (bot - top) * gi
 
 
 @njit(cache=True, nogil=True)
-def _planes_kernel(tex, out):  # pragma: no cover - compiled
-    """tex (TH, TW, C) float32 -> out (C, TH, TW): the frame as captured, as planes."""
+def _planes_kernel(tex, lut, out, i_out):  # pragma: no cover - compiled
+    """``tex (TH, TW, C)`` as captured into ``out[:, i_out] (C, TH, TW)`` float32
+    (``tex`` and ``lut`` as for :func:`_warp_texture_kernel`)."""
     th, tw, ch = tex.shape
     for i in range(th):
         for j in range(tw):
             for q in range(ch):
-                out[q, i, j] = tex[i, j, q]
+                if lut is None:
+                    out[q, i_out, i, j] = tex[i, j, q]
+                else:
+                    out[q, i_out, i, j] = lut[tex[i, j, q]]
+
+
+@functools.cache
+def _half_table() -> np.ndarray:
+    """(65536,) float32: the value of every float16 bit pattern (exact)."""
+    return np.arange(65536, dtype=np.uint16).view(np.float16).astype(np.float32)
+
+
+def _texels(texture: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(tex, lut)`` for the texture kernels: a float16 texture as its uint16 bits and
+    :func:`_half_table` (numba has no float16, and numpy's float16 conversion costs
+    more than the warp), anything else as float32 and None."""
+    t = np.asarray(texture)
+    if t.dtype == np.float16:
+        return np.ascontiguousarray(t).view(np.uint16), _half_table()
+    return np.ascontiguousarray(t, dtype=np.float32), None
+
+
+def texture_planes(texture: np.ndarray) -> np.ndarray:
+    """Textures as channel planes, as captured.
+
+    Parameters
+    ----------
+    texture : (n, TH, TW, C) float16 or float32
+
+    Returns
+    -------
+    (C, n, TH, TW) float32
+        Equal to ``np.moveaxis(texture, -1, 0).astype(np.float32)``, in a third of the
+        time for float16.
+    """
+    tex, lut = _texels(texture)
+    n, th, tw, ch = tex.shape
+    out = np.empty((ch, n, th, tw), dtype=np.float32)
+    for i in range(n):
+        _planes_kernel(tex[i], lut, out, i)
+    return out
 
 
 def inverse_matrices(rot: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -261,12 +329,12 @@ def warp_texture(texture: np.ndarray, disp: np.ndarray, out: np.ndarray | None =
     -------
     (TH, TW, 3) float32, or ``out``
     """
-    t = np.ascontiguousarray(texture, dtype=np.float32)  # numba has no float16
+    tex, lut = _texels(texture)
     if out is not None:
-        _warp_texture_kernel(t, disp, out, False)
+        _warp_texture_kernel(tex, lut, disp, out[:, None], 0)
         return out
-    pixels = np.empty_like(t)
-    _warp_texture_kernel(t, disp, pixels, True)
+    pixels = np.empty(tex.shape, dtype=np.float32)
+    _warp_texture_kernel(tex, lut, disp, pixels.transpose(2, 0, 1)[:, None], 0)
     return pixels
 
 
@@ -387,21 +455,17 @@ class Stabiliser:
         """
         n = len(depth)
         d_out = np.array(depth, dtype=np.float32, copy=True)
-        tex = np.asarray(texture).astype(np.float32)  # contiguous: the fast conversion
+        tex, lut = _texels(texture)
         planes = np.empty((tex.shape[3], n, tex.shape[1], tex.shape[2]), dtype=np.float32)
-        # the kernel writes a contiguous frame (into a strided view of `planes` it runs
-        # 2.6x slower), then one copy puts it in place
-        buf = np.empty((tex.shape[3], tex.shape[1], tex.shape[2]), dtype=np.float32)
         for i in range(n):
             k = f0 + i - self.offset
             if k < 0 or k >= len(self.moves) or not self.moves[k]:
-                _planes_kernel(tex[i], planes[:, i])
+                _planes_kernel(tex[i], lut, planes, i)
                 continue
             a, b = self._map(k)
             d_out[i], disp = warp_depth(depth[i], a, b, self.centre, self.pixel_mm,
                                         self.fallback)
-            _warp_texture_kernel(tex[i], disp, buf, False)
-            planes[:, i] = buf
+            _warp_texture_kernel(tex[i], lut, disp, planes, i)
         return d_out, planes
 
     def frames(self, f0: int, depth: np.ndarray, texture: np.ndarray | None = None):
