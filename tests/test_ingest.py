@@ -450,3 +450,24 @@ def test_pixel_pitch_mismatch_and_malformed(session_factory, tmp_path):
     assert "pixel_mm [0.5, 0.6] differs from the corpus's [0.5, 0.5]" in str(fails["s2"])
     assert isinstance(fails["s3"], CaptureFormatError) and "pixel_mm is 'wide'" in str(fails["s3"])
     assert tree_digest(corpus) == before
+
+
+def test_half_float_finite_check_agrees_with_numpy_on_every_bit_pattern():
+    """The ingest's float16 finite test reads the bits; against np.isfinite on all 65,536
+    half-float patterns, one at a time and in frames with a single bad value."""
+    from vss_core.capture.session import _all_finite
+
+    every = np.arange(65536, dtype=np.uint16).view(np.float16)
+    with np.errstate(invalid="ignore"):
+        want = np.isfinite(every)
+    got = np.array([_all_finite(every[i:i + 1]) for i in range(65536)])
+    np.testing.assert_array_equal(got, want)
+    assert not want.all() and want.sum() == 65536 - 2 * 1024  # NaNs and ±inf: 2048
+    frame = np.full((8, 6, 3), 0.25, np.float16)
+    assert _all_finite(frame) and _all_finite(frame[:, ::2]) and _all_finite(frame[:0])
+    for bad in (np.nan, np.inf, -np.inf):
+        f = frame.copy()
+        f[5, 1, 2] = bad
+        assert not _all_finite(f) and not _all_finite(f[:, ::-1])
+    assert _all_finite(np.float16([65504.0, -65504.0, 6e-8]))
+    assert not _all_finite(np.float32([1.0, np.inf])) and _all_finite(np.float32([1.0, 2.0]))
