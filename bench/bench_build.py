@@ -34,7 +34,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from common import baseline_info, child
+from common import baseline_info, checkout_commit, child
 
 RESULTS = Path(__file__).parent / "results" / "build.json"
 
@@ -65,7 +65,8 @@ def child_build(corpus: str) -> dict:
     y = open_stage(corpus, "similarity", rep.version)["projections"][:]
     return {"stages": rep.seconds, "total_s": dt, "explained": rep.figures["explained"],
             "projections_sha256": hashlib.sha256(np.ascontiguousarray(y).tobytes()).hexdigest(),
-            "code": str(Path(vss_core.__file__).parent.parent)}
+            "code": str(Path(vss_core.__file__).parent.parent),
+            "commit": checkout_commit(Path(vss_core.__file__).parent.parent)}
 
 
 def child_features(corpus: str) -> dict:

@@ -16,7 +16,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-__all__ = ["child", "baseline_info", "BENCH_DIR"]
+__all__ = ["child", "baseline_info", "checkout_commit", "BENCH_DIR"]
 
 BENCH_DIR = Path(__file__).resolve().parent
 _TAG = "RESULT "
@@ -72,9 +72,27 @@ def baseline_info(checkout: Path) -> dict:
                            env={**os.environ, "PYTHONPATH": str(checkout)}).stdout.strip()
     if not where or not Path(where).resolve().is_relative_to(checkout):
         raise RuntimeError(f"baseline {checkout}: its runs would import {where or 'nothing'}")
-    commit = subprocess.run(["git", "-C", str(checkout), "log", "-1", "--format=%h %s"],
-                            capture_output=True, text=True).stdout.strip()
-    return {"checkout": str(checkout), "commit": commit}
+    return {"checkout": str(checkout), "commit": checkout_commit(checkout)}
+
+
+def checkout_commit(checkout: Path) -> str:
+    """``"<short hash> <subject>"`` of a checkout's HEAD, with ``" (+ uncommitted
+    changes)"`` when its tracked files differ from it.
+
+    Raises
+    ------
+    RuntimeError
+        ``checkout`` is not a git checkout (git failed).
+    """
+    def git(*args):
+        r = subprocess.run(["git", "-C", str(checkout), *args], capture_output=True, text=True)
+        if r.returncode:
+            raise RuntimeError(f"{checkout}: git {' '.join(args)} failed: {r.stderr.strip()}")
+        return r.stdout.strip()
+
+    head = git("log", "-1", "--format=%h %s")
+    dirty = git("status", "--porcelain", "--untracked-files=no")
+    return head + (" (+ uncommitted changes)" if dirty else "")
 
 
 def _main(argv: list[str]) -> None:

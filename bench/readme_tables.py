@@ -108,19 +108,24 @@ def build() -> str:
     base = [(k, v) for k, v in sorted(((k, v) for k, v in d.get("scale", {}).items()
                                        if k.isdigit()), key=lambda kv: int(kv[0]))
             if "baseline" in v]
-    if base:
-        commit = base[0][1]["baseline"]["commit"].split()[0]
-        out += "\n\n" + _table(
-            ["frames", f"similarity, this code / previous ({commit})",
-             f"whole build, this code / previous ({commit})", "speed-up",
-             "projections"],
-            [[_n(int(n), 0),
-              f"{_n(r['build']['stages']['similarity'])} s / "
-              f"{_n(r['baseline']['build']['stages']['similarity'])} s",
-              f"{_n(r['build']['total_s'])} s / {_n(r['baseline']['build']['total_s'])} s",
-              f"{_x(r['speedup_vs_baseline'])}",
-              "bit for bit the same" if r["same_projections_as_baseline"] else "differ"]
-             for n, r in base])
+    if not base:
+        return out + _note("whole process (`build(force=True)` in a fresh child process)",
+                           "python bench/bench_build.py --parts scale")
+
+    def short(commit):
+        return (commit.split() or ["?"])[0]
+
+    out += "\n\n" + _table(
+        ["frames", "this code", "previous code", "similarity, this / previous",
+         "whole build, this / previous", "speed-up", "projections"],
+        [[_n(int(n), 0), short(r["build"].get("commit", "")) or "?",
+          short(r["baseline"]["commit"]),
+          f"{_n(r['build']['stages']['similarity'])} s / "
+          f"{_n(r['baseline']['build']['stages']['similarity'])} s",
+          f"{_n(r['build']['total_s'])} s / {_n(r['baseline']['build']['total_s'])} s",
+          f"{_x(r['speedup_vs_baseline'])}",
+          "bit for bit the same" if r["same_projections_as_baseline"] else "differ"]
+         for n, r in base])
     return out + _note("whole process (`build(force=True)` in a fresh child process; the "
                        "previous code's build right after this code's)",
                        "python bench/bench_build.py --parts scale --baseline CHECKOUT")

@@ -252,7 +252,7 @@ def test_nan_aware_sample_follows_its_rule():
                     (1.0, 1.0), np.zeros((2, 2), np.float32))  # compiles the module
     for r, c in rng.uniform(-1.5, 11.5, (4000, 2)):
         got, want = warp._sample_nan(img, r, c), _sample_nan_reference(img, r, c)
-        assert (np.isnan(got) and np.isnan(want)) or abs(got - want) <= 1e-9 * abs(want)
+        assert (np.isnan(got) and np.isnan(want)) or got == want  # same float64 steps
 
 
 def _posed_textures(n=3, seed=5):

@@ -15,8 +15,9 @@ CRC-32C, in a manifest:
 
 A manifest is ``{"arrays": {name: {"chunk": frames per chunk or 0}}, "files":
 {relative path: [size, crc32c hex]}}``.  A chunk absent from the manifest was never
-written (all fill value, which zarr does not store); a chunk in it that is missing,
-of another size or another checksum is damage.
+written (all fill value, which zarr does not store: stage arrays, and frame chunks of
+corpora ingested before ingest wrote every chunk); a chunk in it that is missing, of
+another size or another checksum is damage.
 
 * :func:`open_verified` opens a corpus (or one stage) through :class:`VerifiedStore`,
   which raises :class:`~vss_core.errors.CorpusIntegrityError` naming the array, the

@@ -226,8 +226,10 @@ def _planes_kernel(tex, lut, out, i_out):  # pragma: no cover - compiled
 
 @functools.cache
 def _half_table() -> np.ndarray:
-    """(65536,) float32: the value of every float16 bit pattern (exact)."""
-    return np.arange(65536, dtype=np.uint16).view(np.float16).astype(np.float32)
+    """(65536,) float32, read-only: the value of every float16 bit pattern (exact)."""
+    table = np.arange(65536, dtype=np.uint16).view(np.float16).astype(np.float32)
+    table.setflags(write=False)  # shared by every warp: nobody may change it
+    return table
 
 
 def _texels(texture: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
@@ -250,8 +252,8 @@ def texture_planes(texture: np.ndarray) -> np.ndarray:
     Returns
     -------
     (C, n, TH, TW) float32
-        Equal to ``np.moveaxis(texture, -1, 0).astype(np.float32)``, in a third of the
-        time for float16.
+        Equal to ``np.moveaxis(texture, -1, 0).astype(np.float32)``, in 0.35-0.6x its
+        time for float16 (measured on 512x512 frames).
     """
     tex, lut = _texels(texture)
     n, th, tw, ch = tex.shape
