@@ -85,8 +85,9 @@ def ingest() -> str:
                                                    else ""),
               _n(c["ingest_fps"]), _n(c["read_fps"], 0), _n(c["bytes_per_frame"], 0),
               _n(c["files"], 0)] for c in chunks])
-    return out + _note("whole process (each ingest a fresh process; decode loops in-process)",
-                       "python bench/bench_ingest.py")
+    return out + _note("in-process (`ingest()` timed by its own clock, beside the decode loops, "
+                       "in the benchmark's process), except peak RSS (each ingest a fresh "
+                       "process)", "python bench/bench_ingest.py")
 
 
 def build() -> str:

@@ -33,7 +33,7 @@ __all__ = ["Stabiliser", "warp_depth", "warp_texture", "texture_planes", "invers
 _ITERATIONS = 4  # fixed-point steps: on the fallback surface, then the frame's own
 
 
-@njit(cache=True, nogil=True, inline="always")  # 1.15x faster depth warp
+@njit(cache=True, nogil=True, inline="always")  # the depth warp 1.15x faster
 def _sample_nan(img, r, c):  # pragma: no cover - compiled
     """Bilinear sample of (H, W) float32 at pixel coordinates (r, c), NaN-aware: NaN
     outside the map or where less than half of the bilinear weight is on finite pixels."""
@@ -49,33 +49,17 @@ def _sample_nan(img, r, c):  # pragma: no cover - compiled
     fc = c - c0
     acc = 0.0
     wsum = 0.0
-    # the four taps written out: a loop over a tuple of them runs 1.7x slower
-    v = img[r0, c0]
-    wt = (1.0 - fr) * (1.0 - fc)
-    if v == v:
-        acc += wt * v
-        wsum += wt
-    v = img[r0, c1]
-    wt = (1.0 - fr) * fc
-    if v == v:
-        acc += wt * v
-        wsum += wt
-    v = img[r1, c0]
-    wt = fr * (1.0 - fc)
-    if v == v:
-        acc += wt * v
-        wsum += wt
-    v = img[r1, c1]
-    wt = fr * fc
-    if v == v:
-        acc += wt * v
-        wsum += wt
+    for v, wt in ((img[r0, c0], (1.0 - fr) * (1.0 - fc)), (img[r0, c1], (1.0 - fr) * fc),
+                  (img[r1, c0], fr * (1.0 - fc)), (img[r1, c1], fr * fc)):
+        ok = v == v
+        acc += wt * v if ok else 0.0
+        wsum += wt if ok else 0.0
     if wsum < 0.5 or not inside:
         return np.nan
     return acc / wsum
 
 
-@njit(cache=True, nogil=True, inline="always")  # 1.15x faster depth warp
+@njit(cache=True, nogil=True, inline="always")  # the depth warp 1.15x faster
 def _sample(img, r, c):  # pragma: no cover - compiled
     """Bilinear sample of a finite (H, W) float32 image, coordinates clamped."""
     h, w = img.shape
