@@ -79,6 +79,19 @@ class _Shared:
         self.value = value
 
 
+class _Packed:
+    """A local task's arguments in one object that dask does not look into.
+
+    ``dask.delayed`` walks every list, tuple, dict and dataclass it is called with, for
+    dask collections inside; a capture session's 3,730 frame paths, walked for each of
+    its 117 ingest tasks, cost 2.3 s of graph building that competed with the tasks."""
+
+    __slots__ = ("args",)
+
+    def __init__(self, args: tuple):
+        self.args = args
+
+
 SHARE_BYTES = 1 << 20
 """An argument object this large (``dask.sizeof``) that several tasks share is
 scattered to the workers once instead of travelling with every task."""
@@ -104,6 +117,8 @@ def _share(client, args: Sequence[tuple]) -> list[tuple]:
 def _guarded(func, stop, *args):
     if stop is not None and stop.is_set():
         return None
+    if len(args) == 1 and isinstance(args[0], _Packed):
+        args = args[0].args
     args = tuple(v.value if isinstance(v, _Shared) else v for v in args)
     try:
         with threadpool_limits(limits=1, user_api="blas"):  # dask supplies the parallelism
@@ -255,7 +270,8 @@ def run_tasks(func: Callable, args: Sequence[tuple], weights: Sequence[int], *, 
 
     stop = threading.Event()
     task = dask.delayed(_guarded, pure=False)
-    tasks = [task(func, stop, *a, dask_key_name=f"{name}-{i}") for i, a in enumerate(args)]
+    tasks = [task(func, stop, _Packed(tuple(a)), dask_key_name=f"{name}-{i}")
+             for i, a in enumerate(args)]
     keys = {t.key: w for t, w in zip(tasks, weights)}
     state = {"done": 0}
 
