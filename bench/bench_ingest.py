@@ -4,7 +4,13 @@ Parts (``--parts``, default all but ``direct``):
 
 * ``decode``  ingest throughput vs a bare OpenEXR decode loop over the same files
               (serial, and with one thread per core), frames/s and their ratio;
-* ``rss``     peak RSS of ``vss ingest`` (fresh process) at 200 vs 2,000 frames;
+* ``cli``     whole ``vss ingest`` processes as a user runs them (cold start, progress,
+              commit; a fresh corpus each time) of the same 2,000-frame captures,
+              median of ``--repeat``; with ``--baseline DIR`` the same runs of another
+              checkout's code alternate with ours (compare only side by side);
+* ``rss``     peak RSS of an ingest (fresh process) at 200 vs 2,000 frames, as
+              ``vss ingest`` runs it (one malloc arena) and with glibc's default
+              arenas, and of ``--sessions`` 2,000-frame sessions in one ``vss ingest``;
 * ``chunks``  ingest and read throughput, store size and file count for several
               frames-per-chunk and codecs (the measurement behind the defaults);
 * ``direct``  the rig's direct mode writing an 18,000-frame corpus: time and size.
@@ -13,8 +19,9 @@ Captures and corpora are generated under ``--workdir`` (default /tmp/vss-bench),
 never in git.  Figures are printed and written to ``bench/results/ingest.json``
 (merged with figures of earlier runs of other parts).
 
-    python bench/bench_ingest.py                       # decode, rss, chunks
+    python bench/bench_ingest.py                       # cli, decode, rss, chunks
     python bench/bench_ingest.py --parts direct        # 18,000-frame direct corpus
+    python bench/bench_ingest.py --parts cli --baseline /tmp/base   # beside older code
 """
 
 from __future__ import annotations
@@ -27,8 +34,9 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import numpy as np
 import OpenEXR
-from common import child
+from common import baseline_info, child, run_vss
 
 from vss_core.compute import local_workers
 from vss_core.corpus.ingest import ingest
@@ -54,6 +62,19 @@ def captures(workdir: Path, n_frames: int) -> Path:
     print(f"  rendered {count_frames(out)} EXR frame pairs in {time.perf_counter() - t0:.1f} s",
           flush=True)
     done.touch()
+    return out
+
+
+def repeated(workdir: Path, copies: int) -> Path:
+    """``copies`` sessions, each the 2,000-frame capture's one session under another name
+    (symbolic links to its files: a long capture day without its disk)."""
+    src = next(p for p in captures(workdir, 2000).iterdir() if p.is_dir())
+    out = workdir / f"captures-2000x{copies}"
+    shutil.rmtree(out, ignore_errors=True)
+    for k in range(copies):
+        (out / f"{src.name}-copy{k}").mkdir(parents=True)
+        for f in src.iterdir():
+            (out / f"{src.name}-copy{k}" / f.name).symlink_to(f)
     return out
 
 
@@ -102,32 +123,66 @@ def part_decode(workdir: Path, res: dict):
     shutil.rmtree(corpus, ignore_errors=True)
 
 
-def child_ingest(root: str, corpus: str) -> dict:
-    """One whole ingest in a fresh process (run by :func:`common.child`)."""
-    from vss_core.corpus.ingest import ingest
+def part_cli(workdir: Path, res: dict, repeat: int = 3, baseline: Path | None = None):
+    root = captures(workdir, 2000)
+    n = count_frames(root)
+    ours, base = [], []
+    info = None if baseline is None else baseline_info(baseline)
+    for _ in range(repeat):
+        for runs, code in ((ours, None), (base, baseline)):
+            if runs is base and baseline is None:
+                continue
+            corpus = workdir / "corpus-cli"
+            shutil.rmtree(corpus, ignore_errors=True)
+            runs.append(round(run_vss(["ingest", str(root), "--corpus", str(corpus)], code), 2))
+            shutil.rmtree(corpus, ignore_errors=True)
+    med = float(np.median(ours))
+    res["cli"] = {"frames": n, "runs_s": ours, "median_s": med, "fps": round(n / med, 1)}
+    if base:
+        res["cli"] |= {"baseline": info, "baseline_runs_s": base,
+                       "baseline_median_s": float(np.median(base)),
+                       "speedup_vs_baseline": round(float(np.median(base)) / med, 3)}
+    else:
+        res["cli"].pop("baseline", None)
+    print(json.dumps(res["cli"], indent=2), flush=True)
 
+
+def child_ingest(root: str, corpus: str, arenas: str = "one") -> dict:
+    """One whole ingest in a fresh process (run by :func:`common.child`): ``arenas``
+    ``"one"`` as ``vss ingest`` runs it (:func:`vss_core.malloc.one_malloc_arena`
+    first), ``"default"`` with glibc's arena per thread (a library caller's process)."""
+    from vss_core.corpus.ingest import ingest
+    from vss_core.malloc import one_malloc_arena
+
+    if arenas == "one":
+        one_malloc_arena()
     t = time.perf_counter()
     r = ingest(root, corpus)
     return {"frames": r.frames_added, "seconds": round(time.perf_counter() - t, 2)}
 
 
-def ingest_rss(root: Path, corpus: Path, env: dict | None = None) -> dict:
+def ingest_rss(root: Path, corpus: Path, arenas: str) -> dict:
     shutil.rmtree(corpus, ignore_errors=True)
-    out = child("bench_ingest:child_ingest", root, corpus, env=env)
+    out = child("bench_ingest:child_ingest", root, corpus, arenas)
     shutil.rmtree(corpus, ignore_errors=True)
     return out | {"peak_rss_mib": round(out["peak_rss_mib"], 1)}
 
 
-def part_rss(workdir: Path, res: dict):
+def part_rss(workdir: Path, res: dict, sessions: int = 3):
     out = {}
     # glibc keeps per-thread malloc arenas at their high-water mark; with one arena the
     # peak shows what the data needs
-    for label, env in (("default_malloc", None), ("malloc_arena_max_1",
-                                                  {"MALLOC_ARENA_MAX": "1"})):
-        small = ingest_rss(captures(workdir, 200), workdir / "corpus-rss", env)
-        large = ingest_rss(captures(workdir, 2000), workdir / "corpus-rss", env)
+    for label, arenas in (("vss_ingest", "one"), ("default_malloc", "default")):
+        small = ingest_rss(captures(workdir, 200), workdir / "corpus-rss", arenas)
+        large = ingest_rss(captures(workdir, 2000), workdir / "corpus-rss", arenas)
         out[label] = {"small": small, "large": large, "ratio_large_vs_small":
                       round(large["peak_rss_mib"] / small["peak_rss_mib"], 3)}
+    # several sessions in one process: what an ingest of a whole capture day holds (an
+    # 18,000-frame EXR capture set and its corpus would need about 45 GB of disk)
+    many = ingest_rss(repeated(workdir, sessions), workdir / "corpus-rss", "one")
+    shutil.rmtree(workdir / f"captures-2000x{sessions}", ignore_errors=True)
+    out["vss_ingest"] |= {"sessions": sessions, "many": many, "ratio_many_vs_large": round(
+        many["peak_rss_mib"] / out["vss_ingest"]["large"]["peak_rss_mib"], 3)}
     res["rss"] = out
     print(json.dumps(res["rss"], indent=2), flush=True)
 
@@ -184,9 +239,13 @@ def part_direct(workdir: Path, res: dict, frames: int):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--parts", default="decode,rss,chunks")
+    ap.add_argument("--parts", default="cli,decode,rss,chunks")
     ap.add_argument("--workdir", type=Path, default=Path("/tmp/vss-bench"))
     ap.add_argument("--frames", type=int, default=18000, help="frames for the direct part")
+    ap.add_argument("--sessions", type=int, default=3,
+                    help="sessions of the rss part's many-session ingest")
+    ap.add_argument("--repeat", type=int, default=3, help="runs of each code in the cli part")
+    ap.add_argument("--baseline", type=Path, help="another vss checkout, for the cli part")
     args = ap.parse_args()
     args.workdir.mkdir(parents=True, exist_ok=True)
     res = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
@@ -195,8 +254,12 @@ def main():
         print(f"== {part}", flush=True)
         if part == "direct":
             part_direct(args.workdir, res, args.frames)
+        elif part == "cli":
+            part_cli(args.workdir, res, args.repeat, args.baseline)
+        elif part == "rss":
+            part_rss(args.workdir, res, args.sessions)
         else:
-            {"decode": part_decode, "rss": part_rss, "chunks": part_chunks}[part](args.workdir, res)
+            {"decode": part_decode, "chunks": part_chunks}[part](args.workdir, res)
         RESULTS.parent.mkdir(parents=True, exist_ok=True)
         RESULTS.write_text(json.dumps(res, indent=2) + "\n")
     print(f"results: {RESULTS}")

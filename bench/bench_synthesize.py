@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -36,29 +35,12 @@ import time
 from pathlib import Path
 
 import numpy as np
-from common import baseline_info
+from common import baseline_info, run_vss
 
 RESULTS = Path(__file__).parent / "results" / "synthesize.json"
 # the "5-second sentence" of the targets: 5.14 s spoken by eSpeak NG (and bench_speech's)
 TEXT = ("The quick brown fox jumps over the lazy dog, then sleeps in the warm sun until the "
         "evening.")
-VSS = str(Path(sys.executable).parent / "vss")
-
-
-def _run(args: list[str], checkout: Path | None = None) -> float:
-    """Wall seconds of one ``vss`` process (the code of ``checkout`` when given: another
-    vss checkout, run with this interpreter and its packages)."""
-    env, cmd, cwd = None, [VSS, *args], None
-    if checkout is not None:  # -P and cwd: not this checkout's vss_core from the cwd
-        env, cwd = {**os.environ, "PYTHONPATH": str(checkout)}, str(checkout)
-        cmd = [sys.executable, "-P", "-c", "from vss_core.cli import main; main()", *args]
-    t0 = time.perf_counter()
-    res = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd)
-    dt = time.perf_counter() - t0
-    if res.returncode:
-        raise RuntimeError(f"vss {' '.join(args)} failed:\n{res.stdout[-2000:]}"
-                           f"{res.stderr[-2000:]}")
-    return dt
 
 
 COLD_VARIANTS = {"all outputs (default)": [],
@@ -76,9 +58,9 @@ def part_cold(corpus: Path, out: Path, repeat: int, baseline: Path | None = None
         return ["synthesize", "--corpus", str(corpus), "--text", TEXT, "--out", str(dest),
                 "--overwrite", *extra]
 
-    _run(argv([], out))  # page cache and compiled-kernel cache warm, as on a used machine
+    run_vss(argv([], out))  # page cache and compiled-kernel cache warm, as on a used machine
     if baseline is not None:
-        _run(argv([], out.with_name(out.name + "-baseline")), baseline)
+        run_vss(argv([], out.with_name(out.name + "-baseline")), baseline)
     info = json.loads((out / "synthesis.json").read_text())
     res = {"text": TEXT, "output_frames": info["n_frames"],
            "output_seconds": info["n_frames"] / info["fps"], "variants": {}}
@@ -87,9 +69,9 @@ def part_cold(corpus: Path, out: Path, repeat: int, baseline: Path | None = None
     for name, extra in COLD_VARIANTS.items():
         runs, base = [], []
         for _ in range(repeat):
-            runs.append(_run(argv(extra, out)))
+            runs.append(run_vss(argv(extra, out)))
             if baseline is not None:
-                base.append(_run(argv(extra, out.with_name(out.name + "-baseline")), baseline))
+                base.append(run_vss(argv(extra, out.with_name(out.name + "-baseline")), baseline))
         made = json.loads((out / "synthesis.json").read_text())
         seconds = made["n_frames"] / made["fps"]  # dictionary timing gives another length
         v = {"runs_s": runs, "median_s": float(np.median(runs)), "output_seconds": seconds,

@@ -14,9 +14,10 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
-__all__ = ["child", "baseline_info", "checkout_commit", "BENCH_DIR"]
+__all__ = ["child", "baseline_info", "checkout_commit", "run_vss", "BENCH_DIR"]
 
 BENCH_DIR = Path(__file__).resolve().parent
 _TAG = "RESULT "
@@ -73,6 +74,30 @@ def baseline_info(checkout: Path) -> dict:
     if not where or not Path(where).resolve().is_relative_to(checkout):
         raise RuntimeError(f"baseline {checkout}: its runs would import {where or 'nothing'}")
     return {"checkout": str(checkout), "commit": checkout_commit(checkout)}
+
+
+def run_vss(args: list[str], checkout: Path | None = None) -> float:
+    """Wall seconds of one whole ``vss ARGS`` process, as a user runs it (the code of
+    ``checkout`` when given: another vss checkout, run with this interpreter and its
+    packages, with ``PYTHONPATH`` and cwd there and ``-P``, so that it cannot import
+    this checkout's ``vss_core``; check it with :func:`baseline_info` first).
+
+    Raises
+    ------
+    RuntimeError
+        The process failed (the end of its output is in the message).
+    """
+    env, cmd, cwd = None, [str(Path(sys.executable).parent / "vss"), *args], None
+    if checkout is not None:
+        env, cwd = {**os.environ, "PYTHONPATH": str(checkout)}, str(checkout)
+        cmd = [sys.executable, "-P", "-c", "from vss_core.cli import main; main()", *args]
+    t0 = time.perf_counter()
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd)
+    dt = time.perf_counter() - t0
+    if res.returncode:
+        raise RuntimeError(f"vss {' '.join(args)} failed:\n{res.stdout[-2000:]}"
+                           f"{res.stderr[-2000:]}")
+    return dt
 
 
 def checkout_commit(checkout: Path) -> str:

@@ -55,7 +55,16 @@ def _note(how: str, command: str) -> str:
 def ingest() -> str:
     d = _load("ingest")
     dec, rss = d["decode"], d["rss"]
-    rows = [["`vss ingest`, default layout", f"**{_n(dec['ingest_fps'])} frames/s**",
+    rows = []
+    if "cli" in d:
+        c = d["cli"]
+        beside = f"{_n(c['frames'], 0)} frames, median of {len(c['runs_s'])}"
+        if "baseline" in c:
+            beside += (f"; previous code ({c['baseline']['commit'].split()[0]}), alternating: "
+                       f"{_n(c['baseline_median_s'])} s, ours **{_x(c['speedup_vs_baseline'])}**")
+        rows.append(["`vss ingest` whole process (cold start, progress, commit)",
+                     f"**{_n(c['median_s'])} s** ({_n(c['fps'])} frames/s)", beside])
+    rows += [["`vss ingest`, default layout, in-process", f"**{_n(dec['ingest_fps'])} frames/s**",
              f"{_n(dec['frames'], 0)} frames"],
             ["bare OpenEXR decode loop, 1 thread", f"{_n(dec['bare_decode_serial_fps'])} "
              "frames/s", f"ingest = {_x(dec['ingest_vs_serial_decode'])}"],
@@ -63,13 +72,18 @@ def ingest() -> str:
              "frames/s", f"ingest = **{_x(dec['ingest_vs_threaded_decode'])}**"],
             ["corpus size vs EXR captures", f"{dec['corpus_bytes'] / 1e9:.2f} GB",
              f"{dec['capture_bytes'] / 1e9:.2f} GB of EXR"]]
-    for key, label in (("default_malloc", "peak RSS"), ("malloc_arena_max_1",
-                                                         "peak RSS, `MALLOC_ARENA_MAX=1`")):
+    for key, label in (("vss_ingest", "peak RSS, `vss ingest` (one malloc arena)"),
+                       ("default_malloc", "peak RSS, glibc's arena per thread")):
         r = rss[key]
         rows.append([f"{label}, {r['small']['frames']} vs {_n(r['large']['frames'], 0)} frames",
                      f"{_n(r['small']['peak_rss_mib'], 0)} vs "
                      f"{_n(r['large']['peak_rss_mib'], 0)} MiB",
                      f"{_x(r['ratio_large_vs_small'])}"])
+        if "many" in r:
+            rows.append([f"{label}, {r['sessions']} sessions of {_n(r['large']['frames'], 0)} "
+                         f"frames in one ingest ({_n(r['many']['frames'], 0)} frames)",
+                         f"{_n(r['many']['peak_rss_mib'], 0)} MiB",
+                         f"{_x(r['ratio_many_vs_large'])} the one-session peak"])
     if "direct" in d:
         r = d["direct"]
         rows.append([f"direct mode: {_n(r['frames'], 0)}-frame corpus ({r['sessions']} "
@@ -86,8 +100,10 @@ def ingest() -> str:
               _n(c["ingest_fps"]), _n(c["read_fps"], 0), _n(c["bytes_per_frame"], 0),
               _n(c["files"], 0)] for c in chunks])
     return out + _note("in-process (`ingest()` timed by its own clock, beside the decode loops, "
-                       "in the benchmark's process), except peak RSS (each ingest a fresh "
-                       "process)", "python bench/bench_ingest.py")
+                       "in the benchmark's process), except the whole `vss ingest` processes "
+                       "and peak RSS (each ingest a fresh process)",
+                       "python bench/bench_ingest.py --parts cli,decode,rss,chunks "
+                       "--baseline CHECKOUT")
 
 
 def build() -> str:

@@ -144,3 +144,27 @@ def test_run_tasks_waits_for_running_tasks_after_an_interrupt():
         returned.set()
     time.sleep(0.6)
     assert returned.is_set() and finished_after == []
+
+
+def test_vss_ingest_threads_share_one_malloc_arena(tmp_path):
+    import ctypes
+
+    if not hasattr(ctypes.CDLL(None), "malloc_stats"):
+        import pytest
+        pytest.skip("not glibc")
+    root = tmp_path / "caps"
+    root.mkdir()
+    make_session(root, "s1", n_frames=40)
+    # whole processes, as a user runs them; glibc's malloc_stats at exit lists the arenas
+    def arenas(code, *argv):
+        r = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr[-2000:]
+        return r.stderr.count("Arena ")
+
+    stats = "import atexit, ctypes, sys; atexit.register(ctypes.CDLL(None).malloc_stats); "
+    cli = stats + "from vss_core.cli import main; sys.argv = ['vss'] + sys.argv[1:]; main()"
+    assert arenas(cli, "ingest", str(root), "--corpus", str(tmp_path / "c"),
+                  "--workers", "2") == 1
+    # the same ingest called as a library leaves glibc's arena per thread
+    lib = stats + "from vss_core.corpus.ingest import ingest; ingest(sys.argv[1], sys.argv[2])"
+    assert arenas(lib, str(root), str(tmp_path / "d")) > 1

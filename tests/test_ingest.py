@@ -471,3 +471,39 @@ def test_half_float_finite_check_agrees_with_numpy_on_every_bit_pattern():
         assert not _all_finite(f) and not _all_finite(f[:, ::-1])
     assert _all_finite(np.float16([65504.0, -65504.0, 6e-8]))
     assert not _all_finite(np.float32([1.0, np.inf])) and _all_finite(np.float32([1.0, 2.0]))
+
+
+_ARENAS = """
+import ctypes, sys, threading
+from vss_core.malloc import one_malloc_arena
+took = one_malloc_arena() if sys.argv[1] == "one" else None
+gate = threading.Barrier(4)
+def work():
+    keep = [bytearray(64 * 1024) for _ in range(64)]  # malloc'd, below the mmap threshold
+    gate.wait()
+    del keep
+threads = [threading.Thread(target=work) for _ in range(3)]
+for t in threads:
+    t.start()
+gate.wait()
+for t in threads:
+    t.join()
+sys.stdout.write(f"took={took}\\n")
+sys.stdout.flush()
+ctypes.CDLL(None).malloc_stats()  # glibc: one "Arena N:" block per arena, on stderr
+"""
+
+
+@pytest.mark.skipif(not hasattr(__import__("ctypes").CDLL(None), "malloc_stats"),
+                    reason="not glibc")
+def test_one_malloc_arena_makes_the_threads_share_the_main_arena():
+    import subprocess
+    import sys
+
+    def arenas(mode):
+        r = subprocess.run([sys.executable, "-c", _ARENAS, mode], capture_output=True,
+                           text=True, check=True)
+        return r.stdout.strip(), r.stderr.count("Arena ")
+
+    assert arenas("default") == ("took=None", 4)  # the main thread's and one per thread
+    assert arenas("one") == ("took=True", 1)

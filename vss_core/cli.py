@@ -41,6 +41,11 @@ def _paragraphs(doc: str | None) -> str:
     return "\n\n".join(" ".join(line.strip() for line in p.splitlines()) for p in paras)
 
 
+_ONE_ARENA = {"ingest", "build", "synthesize"}
+"""Commands whose threads share one malloc arena (:func:`vss_core.malloc.one_malloc_arena`):
+measured as fast, with 10-40 % less peak memory."""
+
+
 def _command(name: str | None = None):
     """``app.command`` with the function's docstring as unwrapped help text, and no
     Python traceback for an operational fault: a file system that refuses (no space,
@@ -49,6 +54,10 @@ def _command(name: str | None = None):
     def register(fn):
         @functools.wraps(fn)
         def run(*args, **kwargs):
+            if (name or fn.__name__) in _ONE_ARENA:
+                from .malloc import one_malloc_arena
+
+                one_malloc_arena()  # before any thread starts
             try:
                 return fn(*args, **kwargs)
             except VSSError as err:
