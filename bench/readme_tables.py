@@ -60,7 +60,9 @@ def ingest() -> str:
         c = d["cli"]
         beside = f"{_n(c['frames'], 0)} frames, median of {len(c['runs_s'])}"
         if "baseline" in c:
-            beside += (f"; previous code ({c['baseline']['commit'].split()[0]}), alternating: "
+            code = c["baseline"]["commit"]
+            code = code.split()[0] + (" + uncommitted changes" if "uncommitted" in code else "")
+            beside += (f"; previous code ({code}), alternating: "
                        f"{_n(c['baseline_median_s'])} s, ours **{_x(c['speedup_vs_baseline'])}**")
         rows.append(["`vss ingest` whole process (cold start, progress, commit)",
                      f"**{_n(c['median_s'])} s** ({_n(c['fps'])} frames/s)", beside])
@@ -72,7 +74,7 @@ def ingest() -> str:
              "frames/s", f"ingest = **{_x(dec['ingest_vs_threaded_decode'])}**"],
             ["corpus size vs EXR captures", f"{dec['corpus_bytes'] / 1e9:.2f} GB",
              f"{dec['capture_bytes'] / 1e9:.2f} GB of EXR"]]
-    for key, label in (("vss_ingest", "peak RSS, `vss ingest` (one malloc arena)"),
+    for key, label in (("vss_ingest", "peak RSS, one malloc arena (as `vss ingest` runs)"),
                        ("default_malloc", "peak RSS, glibc's arena per thread")):
         r = rss[key]
         rows.append([f"{label}, {r['small']['frames']} vs {_n(r['large']['frames'], 0)} frames",
@@ -101,7 +103,8 @@ def ingest() -> str:
               _n(c["files"], 0)] for c in chunks])
     return out + _note("in-process (`ingest()` timed by its own clock, beside the decode loops, "
                        "in the benchmark's process), except the whole `vss ingest` processes "
-                       "and peak RSS (each ingest a fresh process)",
+                       "and peak RSS (each ingest a fresh process); the chunk table is from "
+                       "an earlier run of its part",
                        "python bench/bench_ingest.py --parts cli,decode,rss,chunks "
                        "--baseline CHECKOUT")
 

@@ -14,7 +14,7 @@ export PREFECT_SERVER_ANALYTICS_ENABLED=false
 export PREFECT_RESULTS_PERSIST_BY_DEFAULT=true
 export PREFECT_LOCAL_STORAGE_PATH="${PREFECT_LOCAL_STORAGE_PATH:-$PREFECT_HOME/storage}"
 # every thread of a flow run allocates from one malloc arena, as the vss CLI's ingest,
-# build and synthesize do (vss_core/malloc.py): the same speed, 10-40 % less memory
+# build and synthesize do (vss_core/malloc.py): about as fast, 9-37 % less memory
 export MALLOC_ARENA_MAX="${MALLOC_ARENA_MAX:-1}"
 export VSS_POOL="${VSS_POOL:-vss-process}"
 export VSS_CAPTURES="${VSS_CAPTURES:-$VSS_ROOT/work/inbox}"

@@ -306,3 +306,19 @@ def can_unshare_mounts() -> bool:
     res = subprocess.run(["unshare", "-m", "--propagation", "private", "sh", "-c",
                           "mount -t tmpfs none /mnt"], capture_output=True)
     return res.returncode == 0
+
+
+def glibc() -> bool:
+    """Whether this C library is glibc (it has ``malloc_stats``)."""
+    import ctypes
+    try:
+        return hasattr(ctypes.CDLL(None), "malloc_stats")
+    except (OSError, TypeError):  # pragma: no cover - Windows
+        return False
+
+
+def malloc_env() -> dict:
+    """This environment without malloc settings (``deploy/env.sh`` sets one)."""
+    import os
+    return {k: v for k, v in os.environ.items()
+            if not k.startswith("MALLOC_") and k != "GLIBC_TUNABLES"}

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from conftest import make_session, tree_digest
+from conftest import glibc, make_session, malloc_env, tree_digest
 from typer.testing import CliRunner
 
 from vss_core.cli import app
@@ -147,17 +147,16 @@ def test_run_tasks_waits_for_running_tasks_after_an_interrupt():
 
 
 def test_vss_ingest_threads_share_one_malloc_arena(tmp_path):
-    import ctypes
-
-    if not hasattr(ctypes.CDLL(None), "malloc_stats"):
-        import pytest
+    import pytest
+    if not glibc():
         pytest.skip("not glibc")
     root = tmp_path / "caps"
     root.mkdir()
     make_session(root, "s1", n_frames=40)
     # whole processes, as a user runs them; glibc's malloc_stats at exit lists the arenas
     def arenas(code, *argv):
-        r = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True)
+        r = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True,
+                           env=malloc_env())
         assert r.returncode == 0, r.stderr[-2000:]
         return r.stderr.count("Arena ")
 

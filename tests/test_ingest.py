@@ -8,7 +8,7 @@ import shutil
 import numpy as np
 import pytest
 import xarray as xr
-from conftest import default_timings, make_session, tree_digest
+from conftest import default_timings, glibc, make_session, malloc_env, tree_digest
 
 from vss_core.capture.exr import write_depth, write_texture
 from vss_core.capture.labels import write_textgrid
@@ -494,15 +494,14 @@ ctypes.CDLL(None).malloc_stats()  # glibc: one "Arena N:" block per arena, on st
 """
 
 
-@pytest.mark.skipif(not hasattr(__import__("ctypes").CDLL(None), "malloc_stats"),
-                    reason="not glibc")
+@pytest.mark.skipif(not glibc(), reason="not glibc")
 def test_one_malloc_arena_makes_the_threads_share_the_main_arena():
     import subprocess
     import sys
 
     def arenas(mode):
         r = subprocess.run([sys.executable, "-c", _ARENAS, mode], capture_output=True,
-                           text=True, check=True)
+                           text=True, check=True, env=malloc_env())
         return r.stdout.strip(), r.stderr.count("Arena ")
 
     assert arenas("default") == ("took=None", 4)  # the main thread's and one per thread

@@ -41,9 +41,9 @@ def _paragraphs(doc: str | None) -> str:
     return "\n\n".join(" ".join(line.strip() for line in p.splitlines()) for p in paras)
 
 
-_ONE_ARENA = {"ingest", "build", "synthesize"}
+_ONE_ARENA = {"ingest", "build", "synthesize", "demo"}
 """Commands whose threads share one malloc arena (:func:`vss_core.malloc.one_malloc_arena`):
-measured as fast, with 10-40 % less peak memory."""
+about as fast, with less peak memory (ingest 37 %, build 18 %, synthesis 9 %)."""
 
 
 def _command(name: str | None = None):

@@ -15,14 +15,15 @@ def one_malloc_arena() -> bool:
 
     glibc gives each thread an arena of its own, and each arena keeps its high-water
     mark: an ingest's decode threads and zarr's codec threads, each passing 25 MB
-    chunks through, held 370-480 MiB for 1,865 frames, more than for fewer frames.
-    With one arena the same ingest holds about 230 MiB and runs as fast
-    (``bench/bench_ingest.py --parts rss``); a 2,000-frame build peaked at 1.8 GiB
-    instead of 2.2 GiB in the same time, a cold synthesis at 450 MiB instead of 500.
-    Call it before starting threads: arenas already made stay.  It changes the whole
-    process, so the CLI calls it for its ingest, build and synthesize commands, and
-    ``deploy/env.sh`` sets ``MALLOC_ARENA_MAX=1`` for the flow runs; library functions
-    never do.
+    chunks through, peaked at 405-482 MiB for 1,865 frames, more than for fewer
+    frames.  With one arena the same ingest peaked at 265-300 MiB, flat with the
+    frames, in about the same time (12.30 against 12.17 s by the medians of three
+    alternating runs; ``bench/bench_ingest.py --parts rss`` measures the memory); a
+    2,000-frame build peaked at 1.8 GiB instead of 2.2 GiB in the same time, a cold
+    synthesis at 447-459 MiB instead of 489-512.  Call it before starting threads:
+    arenas already made stay.  It changes the whole process, so the CLI calls it for
+    the commands that ingest, build or synthesize, and ``deploy/env.sh`` sets
+    ``MALLOC_ARENA_MAX=1`` for the flow runs; library functions never do.
 
     Returns
     -------
@@ -33,7 +34,7 @@ def one_malloc_arena() -> bool:
 
     try:
         mallopt = ctypes.CDLL(None).mallopt
-    except (OSError, AttributeError):  # pragma: no cover - not glibc
-        return False
+    except (OSError, AttributeError, TypeError):  # pragma: no cover - not glibc
+        return False  # (no mallopt: macOS; CDLL(None) itself is a TypeError on Windows)
     m_arena_max = -8  # M_ARENA_MAX in glibc's malloc.h
     return bool(mallopt(ctypes.c_int(m_arena_max), ctypes.c_int(1)))
