@@ -52,20 +52,27 @@ def direct_corpus(workdir: Path, frames: int) -> Path:
 
 
 def child_build(corpus: str) -> dict:
-    """A whole ``build(force=True)`` (run in a fresh process by :func:`common.child`)."""
+    """A whole ``build(force=True)`` (run in a fresh process by :func:`common.child`),
+    with one malloc arena as ``vss build`` runs it (when this checkout has that)."""
     import hashlib
 
     import vss_core
     from vss_core.build import build
     from vss_core.corpus.versions import open_stage
+    try:
+        from vss_core.malloc import one_malloc_arena
+    except ImportError:  # a baseline checkout from before it
+        def one_malloc_arena():
+            return False
 
+    arena = one_malloc_arena()
     t = time.perf_counter()
     rep = build(corpus, force=True)
     dt = time.perf_counter() - t
     y = open_stage(corpus, "similarity", rep.version)["projections"][:]
     return {"stages": rep.seconds, "total_s": dt, "explained": rep.figures["explained"],
             "projections_sha256": hashlib.sha256(np.ascontiguousarray(y).tobytes()).hexdigest(),
-            "code": str(Path(vss_core.__file__).parent.parent),
+            "code": str(Path(vss_core.__file__).parent.parent), "one_malloc_arena": arena,
             "commit": checkout_commit(Path(vss_core.__file__).parent.parent)}
 
 
