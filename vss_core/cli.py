@@ -662,6 +662,9 @@ def view(
     open_browser: bool = typer.Option(None, "--open/--no-open", help="Open a browser on the "
                                       "page (default: only where there is a display)."),
     verbose: bool = typer.Option(False, "--verbose", "-v", help="Log every request."),
+    cache_mb: float = typer.Option(256, help="Memory for encoded frames, MiB (1.37 MB a "
+                                   "frame of the rig): a clip that fits replays without "
+                                   "decoding a frame."),
 ):
     """Serve a web viewer of a synthesis folder (or --corpus DIR) on 127.0.0.1 and print its URL.
 
@@ -681,12 +684,15 @@ def view(
         _fail(ValueError("--version needs --corpus"), 2)
     if dictionary is not None and corpus is None:
         _fail(ValueError("--dictionary needs --corpus (it is for 'Say:')"), 2)
+    if not cache_mb > 0:
+        _fail(ValueError(f"--cache-mb is {cache_mb}; expected a size in MiB > 0"), 2)
     try:
         if dictionary is not None:
             from .speech.text import Lexicon
 
             Lexicon.from_file(dictionary)  # a bad file fails now, not on the first 'Say:'
-        app_ = make_app(out, corpus=corpus, version=version, dictionary=dictionary)
+        app_ = make_app(out, corpus=corpus, version=version, dictionary=dictionary,
+                        cache_mb=cache_mb)
     except VSSError as err:
         _fail(err)
     if open_browser is None:

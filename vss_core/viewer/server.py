@@ -66,7 +66,7 @@ from ..errors import (
 )
 from ..render.renderer import SRGB_GLSL
 from .say import MAX_BODY_BYTES, Speaker
-from .wire import encode_frame, frame_median
+from .wire import encode_frame, frame_bytes, frame_median
 
 __all__ = ["FrameCache", "ViewerApp", "ViewerServer", "STATIC_DIR", "default_three_dir"]
 
@@ -82,6 +82,13 @@ _RANGE = re.compile(r"^bytes=(\d*)-(\d*)$")
 def default_three_dir() -> Path:
     """``node_modules/three`` of the vss checkout (where ``npm ci`` puts it)."""
     return Path(__file__).resolve().parents[2] / "node_modules" / "three"
+
+
+CACHE_MB = 256
+"""Default memory for a viewer's encoded frames, MiB: 196 frames of the rig (1.37 MB
+each), a 5-second synthesis with room to spare.  Streamed from a cache, a clip plays at
+25 frames/s on this 2-core machine; read and encoded as it plays, it drops frames
+(``bench/bench_viewer.py``)."""
 
 
 class FrameCache:
@@ -143,8 +150,11 @@ class ViewerApp:
         the CLI reports them) and again when the source's files change.
     three_dir : path-like, optional
         three.js package folder (default :func:`default_three_dir`).
-    cache_frames : int
-        Encoded frames kept.
+    cache_frames : int, optional
+        Encoded frames kept (default: as many as ``cache_mb`` holds).
+    cache_mb : float
+        Memory for encoded frames (:data:`CACHE_MB` by default): a clip that fits plays
+        again, looped or scrubbed, without reading or encoding a frame.
     dictionary : path-like, optional
         User pronunciations for "Say:" (a corpus view), before CMUdict.
 
@@ -161,8 +171,8 @@ class ViewerApp:
         From ``open_source``.
     """
 
-    def __init__(self, open_source: Callable, *, three_dir=None, cache_frames: int = 48,
-                 dictionary=None):
+    def __init__(self, open_source: Callable, *, three_dir=None, cache_frames: int | None = None,
+                 cache_mb: float | None = None, dictionary=None):
         self.three_dir = Path(three_dir) if three_dir else default_three_dir()
         if not (self.three_dir / "build" / "three.module.js").is_file():
             raise ViewerServerError(f"{self.three_dir}: three.js is not installed there "
@@ -176,6 +186,12 @@ class ViewerApp:
         self.kind = self._source.kind
         self.target = str(getattr(self._source, "folder", None)
                           or getattr(self._source, "corpus", ""))
+        if cache_frames is None:
+            mb = CACHE_MB if cache_mb is None else float(cache_mb)
+            if not mb > 0:
+                raise ViewerInputError(f"frame cache of {cache_mb!r} MB; expected a size > 0")
+            size = frame_bytes(self._source.depth_shape, self._source.texture_shape)
+            cache_frames = max(8, int(mb * 2**20 // size))
         self.cache = FrameCache(cache_frames)
         self.token = secrets.token_hex(8)
         src = self._source
