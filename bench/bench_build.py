@@ -53,19 +53,21 @@ def direct_corpus(workdir: Path, frames: int) -> Path:
 
 def child_build(corpus: str) -> dict:
     """A whole ``build(force=True)`` (run in a fresh process by :func:`common.child`),
-    with one malloc arena as ``vss build`` runs it (when this checkout has that)."""
+    with one malloc arena as ``vss build`` runs it (a baseline checkout too)."""
     import hashlib
 
+    try:
+        from vss_core.malloc import one_malloc_arena
+    except ImportError:  # a baseline checkout from before it: the same setting, here
+        def one_malloc_arena():
+            import ctypes
+            return bool(ctypes.CDLL(None).mallopt(ctypes.c_int(-8), ctypes.c_int(1)))
+
+    arena = one_malloc_arena()  # first, as vss build does
     import vss_core
     from vss_core.build import build
     from vss_core.corpus.versions import open_stage
-    try:
-        from vss_core.malloc import one_malloc_arena
-    except ImportError:  # a baseline checkout from before it
-        def one_malloc_arena():
-            return False
 
-    arena = one_malloc_arena()
     t = time.perf_counter()
     rep = build(corpus, force=True)
     dt = time.perf_counter() - t

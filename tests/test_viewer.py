@@ -423,15 +423,17 @@ def test_a_clip_that_fits_the_frame_budget_replays_from_memory(synth):
     assert app.cache.size == CACHE_MB * 2**20 // per  # the budget, in this rig's frames
     assert make_app(out, cache_mb=per * 10 / 2**20).cache.size == 10
     assert make_app(out, cache_mb=0.001).cache.size == 8  # never below 8 frames
-    with pytest.raises(ViewerInputError, match="expected a size > 0"):
-        make_app(out, cache_mb=0)
+    for bad in (0, -1, float("nan"), float("inf")):
+        with pytest.raises(ViewerInputError, match="expected a finite size > 0"):
+            make_app(out, cache_mb=bad)
     with ViewerServer(app).start() as srv:
         for _ in range(2):  # played, then played again (a loop)
             for k in range(src.n_frames):
                 assert get(srv.url + f"api/frame/main/{k}")[0] == 200
         assert app.cache.misses == src.n_frames  # each frame decoded and encoded once
-    res = runner.invoke(cli, ["view", str(out), "--cache-mb", "0"])
-    assert res.exit_code == 2 and "--cache-mb is 0.0; expected a size in MiB > 0" in res.output
+    for bad in ("0", "inf"):
+        res = runner.invoke(cli, ["view", str(out), "--cache-mb", bad])
+        assert res.exit_code == 2 and "expected a finite size in MiB > 0" in res.output
 
 
 # -- which viewers run -----------------------------------------------------------------------

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import math
 import sys
 import time
 from pathlib import Path
@@ -662,9 +663,10 @@ def view(
     open_browser: bool = typer.Option(None, "--open/--no-open", help="Open a browser on the "
                                       "page (default: only where there is a display)."),
     verbose: bool = typer.Option(False, "--verbose", "-v", help="Log every request."),
-    cache_mb: float = typer.Option(256, help="Memory for encoded frames, MiB (1.37 MB a "
-                                   "frame of the rig): a clip that fits replays without "
-                                   "decoding a frame."),
+    cache_mb: float = typer.Option(256, help="Memory for encoded frames, MiB (1.3 MiB a "
+                                   "frame of the rig; a side-by-side reference needs as many "
+                                   "again): a clip that fits replays without decoding a "
+                                   "frame."),
 ):
     """Serve a web viewer of a synthesis folder (or --corpus DIR) on 127.0.0.1 and print its URL.
 
@@ -684,8 +686,8 @@ def view(
         _fail(ValueError("--version needs --corpus"), 2)
     if dictionary is not None and corpus is None:
         _fail(ValueError("--dictionary needs --corpus (it is for 'Say:')"), 2)
-    if not cache_mb > 0:
-        _fail(ValueError(f"--cache-mb is {cache_mb}; expected a size in MiB > 0"), 2)
+    if not (math.isfinite(cache_mb) and cache_mb > 0):
+        _fail(ValueError(f"--cache-mb is {cache_mb}; expected a finite size in MiB > 0"), 2)
     try:
         if dictionary is not None:
             from .speech.text import Lexicon

@@ -43,6 +43,7 @@ requests overlap), so memory stays bounded whatever is scrubbed.
 from __future__ import annotations
 
 import json
+import math
 import mimetypes
 import os
 import re
@@ -86,9 +87,10 @@ def default_three_dir() -> Path:
 
 CACHE_MB = 256
 """Default memory for a viewer's encoded frames, MiB: 196 frames of the rig (1.37 MB
-each), a 5-second synthesis with room to spare.  Streamed from a cache, a clip plays at
-25 frames/s on this 2-core machine; read and encoded as it plays, it drops frames
-(``bench/bench_viewer.py``)."""
+each), a 5-second synthesis with room to spare -- but not beside its captured reference,
+which needs as many again (``--cache-mb``).  A clip replayed from the cache drew 24.6
+frames/s with none dropped at auto resolution on this 2-core machine; read and encoded
+as it plays, it dropped frames (``bench/bench_viewer.py``)."""
 
 
 class FrameCache:
@@ -188,8 +190,9 @@ class ViewerApp:
                           or getattr(self._source, "corpus", ""))
         if cache_frames is None:
             mb = CACHE_MB if cache_mb is None else float(cache_mb)
-            if not mb > 0:
-                raise ViewerInputError(f"frame cache of {cache_mb!r} MB; expected a size > 0")
+            if not (math.isfinite(mb) and mb > 0):
+                raise ViewerInputError(f"frame cache of {cache_mb!r} MiB; expected a finite "
+                                       "size > 0")
             size = frame_bytes(self._source.depth_shape, self._source.texture_shape)
             cache_frames = max(8, int(mb * 2**20 // size))
         self.cache = FrameCache(cache_frames)

@@ -20,7 +20,6 @@ half-float texture's bytes, decoded by a table on the half-float bit patterns.
 from __future__ import annotations
 
 import struct
-import sys
 
 import numpy as np
 
@@ -66,16 +65,11 @@ def srgb8(texture: np.ndarray) -> np.ndarray:
     if t.ndim != 3 or t.shape[2] != 3 or t.dtype.kind != "f":
         raise ViewerInputError(f"srgb8: texture is {t.shape} {t.dtype}; expected (TH, TW, 3) "
                                "float16 or float32")
-    return _rgba_words(t).astype("<u4", copy=False).view(np.uint8).reshape(t.shape[:2] + (4,))
-
-
-def _rgba_words(t: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """:func:`srgb8` as one native uint32 per pixel, (TH, TW), into ``out`` if given."""
     bits = np.asarray(t, dtype=np.float16).view(np.uint16)
-    out = np.take(_LUT32[0], bits[..., 0], out=out)
+    out = np.take(_LUT32[0], bits[..., 0])
     out |= np.take(_LUT32[1], bits[..., 1])
     out |= np.take(_LUT32[2], bits[..., 2])
-    return out
+    return out.astype("<u4", copy=False).view(np.uint8).reshape(t.shape[:2] + (4,))
 
 
 def frame_bytes(depth_shape, texture_shape) -> int:
@@ -132,13 +126,7 @@ def encode_frame(depth: np.ndarray, texture: np.ndarray, spacing, smooth_px: flo
     np.rint(surface, out=surface)
     out_s[...] = surface
     o += H * W * 4
-    t = np.asarray(texture)
-    if t.shape != (TH, TW, 3) or t.dtype.kind != "f":
-        srgb8(t)  # raises its error
-    if sys.byteorder == "little":  # the RGBA words written in place, no copy
-        _rgba_words(t, np.frombuffer(buf, np.uint32, TH * TW, o).reshape(TH, TW))
-    else:  # pragma: no cover - big-endian
-        np.frombuffer(buf, np.uint8, TH * TW * 4, o).reshape(TH, TW, 4)[...] = srgb8(t)
+    np.frombuffer(buf, np.uint8, TH * TW * 4, o).reshape(TH, TW, 4)[...] = srgb8(texture)
     return bytes(buf)
 
 
