@@ -88,9 +88,9 @@ def default_three_dir() -> Path:
 CACHE_MB = 256
 """Default memory for a viewer's encoded frames, MiB: 196 frames of the rig (1.37 MB
 each), a 5-second synthesis with room to spare -- but not beside its captured reference,
-which needs as many again (``--cache-mb``).  A clip replayed from the cache drew 24.6
-frames/s with none dropped at auto resolution on this 2-core machine; read and encoded
-as it plays, it dropped frames (``bench/bench_viewer.py``)."""
+which needs as many again (``--cache-mb``).  A clip replayed from the cache drew
+23.2-24.6 frames/s at auto resolution on this 2-core machine, dropping 0-11 of 194
+frames; read and encoded as it played, 20-24 frames/s (``bench/bench_viewer.py``)."""
 
 
 class FrameCache:
