@@ -126,24 +126,23 @@ def part_decode(workdir: Path, res: dict):
 def part_cli(workdir: Path, res: dict, repeat: int = 3, baseline: Path | None = None):
     root = captures(workdir, 2000)
     n = count_frames(root)
-    ours, base = [], []
+    codes = [None] if baseline is None else [None, baseline]
     info = None if baseline is None else baseline_info(baseline)
+    runs = {code: [] for code in codes}
+    corpus = workdir / "corpus-cli"
     for _ in range(repeat):
-        for runs, code in ((ours, None), (base, baseline)):
-            if runs is base and baseline is None:
-                continue
-            corpus = workdir / "corpus-cli"
+        for code in codes:  # alternating, each ingest into a fresh corpus
             shutil.rmtree(corpus, ignore_errors=True)
-            runs.append(round(run_vss(["ingest", str(root), "--corpus", str(corpus)], code), 2))
-            shutil.rmtree(corpus, ignore_errors=True)
-    med = float(np.median(ours))
-    res["cli"] = {"frames": n, "runs_s": ours, "median_s": med, "fps": round(n / med, 1)}
-    if base:
-        res["cli"] |= {"baseline": info, "baseline_runs_s": base,
-                       "baseline_median_s": float(np.median(base)),
-                       "speedup_vs_baseline": round(float(np.median(base)) / med, 3)}
-    else:
-        res["cli"].pop("baseline", None)
+            runs[code].append(round(run_vss(["ingest", str(root), "--corpus", str(corpus)],
+                                            code), 2))
+    shutil.rmtree(corpus, ignore_errors=True)
+    med = float(np.median(runs[None]))
+    res["cli"] = {"frames": n, "runs_s": runs[None], "median_s": med, "fps": round(n / med, 1)}
+    if baseline is not None:
+        base = float(np.median(runs[baseline]))
+        res["cli"] |= {"baseline": info, "baseline_runs_s": runs[baseline],
+                       "baseline_median_s": base,
+                       "speedup_vs_baseline": round(base / med, 3)}
     print(json.dumps(res["cli"], indent=2), flush=True)
 
 

@@ -36,8 +36,9 @@ Errors answer JSON ``{"error": message}`` (404 for what is missing or malformed,
 a bad request), which the page shows as it is.  A synthesis folder is re-read when its
 ``synthesis.json`` or ``manifest.csv`` is replaced (a re-synthesis with
 ``--overwrite``), so the page shows the new one on reload, or the error if the folder
-went bad.  Encoded frames are kept in a small LRU cache (one decode per frame even when
-requests overlap), so memory stays bounded whatever is scrubbed.
+went bad.  Encoded frames are kept in an LRU cache bounded by a memory budget
+(:data:`CACHE_MB`; one decode per frame even when requests overlap), so memory stays
+bounded whatever is scrubbed and a clip that fits replays from memory.
 """
 
 from __future__ import annotations
