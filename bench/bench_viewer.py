@@ -7,11 +7,14 @@ SwiftShader), on a full-size synthesis (200x200 depth mesh, 512x512 texture):
 * **first frame**: ms from the page's navigation start to the animation frame after
   the first surface was drawn (the page's own clock), over fresh browsers and servers;
   beside it, in the same page, the time to fetch every frame of the synthesis -- what
-  a viewer that loads a synthesis before showing it would make you wait;
+  a viewer that loads a synthesis before showing it would make you wait -- and to
+  fetch them again, from the server's cache;
 * **playback**: the whole synthesis played at 1x with its audio on a 480x480 canvas
-  (the preview's frame size) and a 240x240 one, streamed from the server and with every
-  frame fetched into the page first (what the browser alone can draw); frames drawn,
-  frames never drawn (dropped), the drawn frame rate against the capture's;
+  (the preview's frame size) and a 240x240 one, play pressed 0.5 s after the first
+  frame: with the page's default buffer (the clip loaded before the clock starts) and
+  with a 16 MiB one (streamed from the server as it plays); the wait from the press to
+  the clock's start, frames drawn, frames never drawn (dropped), the drawn frame rate
+  against the capture's;
 * **memory**: the server's RSS while a client scrubs a full-size corpus
   (``vss view --corpus``): random frames all over it, then a sequential run, sampled
   every 100 frames.
@@ -33,9 +36,12 @@ import time
 import urllib.request
 from pathlib import Path
 
+from common import baseline_info
+
 RESULTS = Path(__file__).parent / "results" / "viewer.json"
 VSS = str(Path(sys.executable).parent / "vss")
 CORPUS_18K = Path("/work/bench-data/corpus-18k")
+STREAMED_MB = 16  # the page buffer of the streamed rows: 12 frames of the rig
 
 
 def make_synthesis(work: Path) -> Path:
@@ -64,12 +70,17 @@ def make_synthesis(work: Path) -> Path:
 
 
 class Viewer:
-    """``vss view ARGS`` as a process; its URL once it serves."""
+    """``vss view ARGS`` as a process (the code of ``checkout`` when given, run as
+    :func:`common.run_vss` runs a baseline); its URL once it serves."""
 
-    def __init__(self, *args):
+    def __init__(self, *args, checkout: Path | None = None):
         self.t0 = time.perf_counter()
-        self.proc = subprocess.Popen([VSS, "view", *map(str, args), "--no-open"],
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        cmd, env, cwd = [VSS, "view", *map(str, args), "--no-open"], None, None
+        if checkout is not None:
+            cmd = [sys.executable, "-P", "-c", "from vss_core.cli import main; main()", *cmd[1:]]
+            env, cwd = {**os.environ, "PYTHONPATH": str(checkout)}, str(checkout)
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True, env=env, cwd=cwd)
         line = self.proc.stdout.readline()
         m = re.search(r"(http://127\.0\.0\.1:\d+/)", line)
         if not m:
@@ -104,58 +115,71 @@ def ready(page, url):
 def first_frame(synthesis: Path, trials: int) -> dict:
     from vss_core.viewer.headless import browser_page
 
-    firsts, startups, alls = [], [], []
+    firsts, startups, alls, cached = [], [], [], []
     for _ in range(trials):
         with Viewer(synthesis) as v, browser_page(960, 720) as (page, _msgs):
             startups.append(v.startup_s)
             ready(page, v.url)
             firsts.append(page.evaluate("window.vss.firstFrameMs"))
-            # the alternative: every frame fetched before anything is shown
-            alls.append(page.evaluate("""async () => {
-                const n = window.vss.clip.n_frames, t0 = performance.now();
-                for (let k = 0; k < n; k += 4) {
-                  await Promise.all([0, 1, 2, 3].filter((j) => k + j < n).map((j) =>
-                    fetch(`/api/frame/main/${k + j}`).then((r) => r.arrayBuffer())));
-                }
-                return performance.now() - t0; }"""))
+            n = page.evaluate("window.vss.clip.n_frames")
+            # the page's own buffering held (and what it has in flight let land), so that
+            # the timing below is of these fetches alone, the server's cache cold
+            page.evaluate("""async () => { const s = window.vss.store; s.maxInflight = 0;
+                await Promise.allSettled([...s.pending.values()]); }""")
+            # the alternative: every frame fetched before anything is shown (the server
+            # reading and packing them); then again, from the server's cache
+            for times in (alls, cached):
+                times.append(page.evaluate("""async () => {
+                    const n = window.vss.clip.n_frames, t0 = performance.now();
+                    for (let k = 0; k < n; k += 4) {
+                      await Promise.all([0, 1, 2, 3].filter((j) => k + j < n).map((j) =>
+                        fetch(`/api/frame/main/${k + j}`).then((r) => r.arrayBuffer())));
+                    }
+                    return performance.now() - t0; }"""))
     med = statistics.median(firsts)
     return {"trials": trials, "first_frame_ms": firsts, "first_frame_ms_median": med,
             "first_frame_ms_max": max(firsts), "cli_startup_s": startups,
             "load_all_first_ms": alls, "load_all_first_ms_median": statistics.median(alls),
-            "ratio_load_all_vs_streamed": statistics.median(alls) / med}
+            "ratio_load_all_vs_streamed": statistics.median(alls) / med,
+            "load_all_cached_ms": cached, "load_all_cached_ms_median": statistics.median(cached),
+            "n_frames": n}
 
 
-def playback(synthesis: Path, size: str, preload: bool = False, quality: str = "full",
-             plays: int = 1) -> list[dict]:
-    """Play the whole synthesis ``plays`` times in one page; with ``preload`` every frame
-    is fetched into the page first (the server out of the loop: what the browser alone
-    can draw); ``quality`` is the page's playback resolution ("full", or "auto": lowered
-    while playing when frames are dropped, the scale learned kept for the next play)."""
+def playback(synthesis: Path, size: str, buffer_mb: float | None = None,
+             quality: str = "full", plays: int = 1, checkout: Path | None = None) -> list[dict]:
+    """Play the whole synthesis ``plays`` times in one page, play pressed 0.5 s after the
+    first frame is on screen.  ``buffer_mb`` is the page's frame buffer (None: the
+    default, which holds the whole clip, so a play starts once every frame is loaded;
+    16 MiB: 12 frames, a play starts after them and streams the rest as it plays); ``quality`` is the page's playback resolution
+    ("full", or "auto": lowered while playing when frames are dropped, the scale
+    learned kept for the next play).  ``checkout``: the page and server of another vss
+    checkout instead (a baseline: its own default buffering)."""
     from vss_core.viewer.headless import browser_page, errors
 
     out = []
-    with Viewer(synthesis) as v, browser_page(1000, 760) as (page, msgs):
-        ready(page, v.url + f"?size={size}")
+    query = f"?size={size}" + (f"&buffer_mb={buffer_mb:g}" if buffer_mb else "")
+    with Viewer(synthesis, checkout=checkout) as v, \
+            browser_page(1000, 760) as (page, msgs):
+        ready(page, v.url + query)
         page.select_option("#quality", quality)
         n = page.evaluate("window.vss.clip.n_frames")
         fps = page.evaluate("window.vss.clip.fps")
-        if preload:
-            page.evaluate("""async () => { const v = window.vss, n = v.clip.n_frames;
-                v.store.size = n + 1;
-                for (let k = 0; k < n; k += 8) await Promise.all(
-                  [...Array(Math.min(8, n - k)).keys()].map((j) => v.store.load(k + j))); }""")
         for play in range(plays):
             page.wait_for_timeout(500)
             load0 = os.getloadavg()[0]
+            loaded0 = page.evaluate("window.vss.state().loaded ?? window.vss.store.done.size")
             page.click("#play")
-            page.wait_for_function("window.vss.state().playing", timeout=10_000)
+            page.wait_for_function("window.vss.state().playing", timeout=60_000, polling=20)
             page.wait_for_function("!window.vss.state().playing",
                                    timeout=int(1000 * (n / fps + 30)), polling=250)
             st = page.evaluate("window.vss.state()")
             if errors(msgs):
                 raise RuntimeError(f"console errors: {errors(msgs)}")
             r = _played(st, n, fps)
-            r.update(canvas=size, preloaded=preload, quality=quality, play=play + 1,
+            r.update(canvas=size, buffer_mb=buffer_mb, buffer_frames=st.get("bufferSize"),
+                     loaded_at_click=loaded0, wait_ms=st.get("bufferWaitMs"),
+                     whole_clip_buffered=st.get("playWhole"), draw_ms=st["drawMs"],
+                     quality=quality, play=play + 1,
                      scale_at_end=st["playScale"] if quality == "auto" else 1.0,
                      load_avg_1min_before=load0, load_avg_1min_after=os.getloadavg()[0])
             out.append(r)
@@ -173,7 +197,7 @@ def _played(st: dict, n: int, fps: float) -> dict:
         runs.append(run)
     span_s = (log[-1][1] - log[0][1]) / 1000
     return {"n_frames": n, "fps": fps, "frames_drawn": len(drawn),
-            "frames_dropped": len(dropped), "longest_drop_run": max(runs),
+            "frames_dropped": len(dropped), "dropped": dropped, "longest_drop_run": max(runs),
             "drawn_fps": (len(drawn) - 1) / span_s, "audio_end_s": st["audioTime"]}
 
 
@@ -219,8 +243,17 @@ def main(argv=None):
     ap.add_argument("--sequential", type=int, default=500)
     ap.add_argument("--canvas", default="480x480,240x240",
                     help="canvas sizes (CSS pixels) to play on, comma-separated")
+    ap.add_argument("--baseline", type=Path, help="another vss checkout (with its "
+                    "node_modules): its page and server played the same way, after ours, "
+                    "with its own default buffering")
     a = ap.parse_args(argv)
     parts = a.parts.split(",")
+    base = None
+    if a.baseline and "playback" in parts:  # checked before anything is timed
+        base = baseline_info(a.baseline)
+        if not (a.baseline / "node_modules/three/build/three.module.js").exists():
+            raise SystemExit(f"{a.baseline}: no node_modules/three (run 'npm ci' there, "
+                             "or link this checkout's node_modules)")
     res = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
     if "first" in parts or "playback" in parts:
         syn = a.synthesis or make_synthesis(a.workdir)
@@ -231,21 +264,33 @@ def main(argv=None):
               f"max {r['first_frame_ms_max']:.0f} ms over {a.trials} fresh servers + browsers "
               f"(target <= 1000 ms); fetching every frame first: median "
               f"{r['load_all_first_ms_median']:.0f} ms "
-              f"({r['ratio_load_all_vs_streamed']:.1f}x later)")
+              f"({r['ratio_load_all_vs_streamed']:.1f}x later), "
+              f"{r['load_all_cached_ms_median']:.0f} ms from the server's cache")
     if "playback" in parts:
         res["playback"] = []
-        # full resolution streamed and preloaded (what the browser alone can draw), and
-        # the page's default, auto resolution, streamed: played twice in one page (the
-        # second play starts at the scale the first one learned)
-        runs = [(False, "full", 1), (True, "full", 1), (False, "auto", 2)]
+        # the page's default buffer (the whole clip loaded before it plays) against a
+        # 16 MiB one (streamed as it plays), at full and at auto resolution, played twice
+        # in one page (the second play starts at the scale the first one learned)
+        runs = [(None, "full", 2, None), (STREAMED_MB, "full", 1, None),
+                (None, "auto", 2, None), (STREAMED_MB, "auto", 2, None)]
+        res.pop("playback_baseline", None)
+        if base:
+            res["playback_baseline"] = base
+            runs += [(None, "full", 1, a.baseline), (None, "auto", 2, a.baseline)]
         for canvas in a.canvas.split(","):
-            for preload, quality, plays in runs:
-                for r in playback(syn, canvas, preload, quality, plays):
+            for buffer_mb, quality, plays, checkout in runs:
+                for r in playback(syn, canvas, buffer_mb, quality, plays, checkout):
+                    r["baseline"] = base["commit"] if checkout else None
                     res["playback"].append(r)
+                    how = (f"baseline {r['baseline']}" if checkout else
+                           f"{'streamed' if buffer_mb else 'buffered'} "
+                           f"({r['buffer_frames']}-frame buffer)")
+                    wait = (f"started {r['wait_ms']:.0f} ms after play was pressed "
+                            if r["wait_ms"] is not None else "")
                     print(f"playback of {r['n_frames']} frames at {r['fps']:g} fps, {canvas} "
-                          f"canvas, {quality} resolution"
-                          f"{', frames preloaded' if preload else ', streamed'}, play "
-                          f"{r['play']}: {r['frames_drawn']} drawn, {r['frames_dropped']} "
+                          f"canvas, {quality} resolution, {how}, play {r['play']}: {wait}"
+                          f"({r['loaded_at_click']} frames loaded at the press); "
+                          f"{r['frames_drawn']} drawn, {r['frames_dropped']} "
                           f"dropped (longest run {r['longest_drop_run']}), "
                           f"{r['drawn_fps']:.2f} frames/s drawn, drawn at "
                           f"{r['scale_at_end']:g}x resolution at the end; load average "

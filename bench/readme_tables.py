@@ -484,19 +484,21 @@ def viewer() -> str:
                      f"median **{_n(f['first_frame_ms_median'], 0)} ms**, {f['trials']} trials "
                      f"{_n(min(ms), 0)}–{_n(max(ms), 0)} ms; a viewer fetching every frame "
                      f"first: median {_n(f['load_all_first_ms_median'] / 1000)} s "
-                     f"({_x(f['ratio_load_all_vs_streamed'])} later)"])
-    for r in d.get("playback", []):
-        quality = r.get("quality", "full")
-        scale = (f", drawn at {r['scale_at_end']:g}× resolution by the end"
-                 if quality == "auto" else "")
-        rows.append([f"playback at {r['fps']:g} fps, {r['canvas']} canvas, "
-                     f"{'frames preloaded' if r['preloaded'] else 'streamed'}, "
-                     f"{quality} resolution" + (f", play {r['play']}" if quality == "auto"
-                                                else ""),
-                     f"**{r['drawn_fps']:.1f} frames/s** drawn ({r['frames_drawn']} of "
-                     f"{r['n_frames']}, {r['frames_dropped']} dropped, at most "
-                     f"{r['longest_drop_run']} in a row{scale}); load average "
-                     f"{r['load_avg_1min_before']:.1f} → {r['load_avg_1min_after']:.1f}"])
+                     f"({_x(f['ratio_load_all_vs_streamed'])} later"
+                     + (f"; {_n(f['load_all_cached_ms_median'] / 1000)} s when the server "
+                        "has them cached" if "load_all_cached_ms_median" in f else "")
+                     + ")"])
+    plays = d.get("playback", [])
+    kinds = {}  # column group -> its label, in the order measured
+    for r in plays:
+        kinds.setdefault(_play_kind(r), _play_label(r))
+    if plays:
+        ok = {k: [r for r in plays if _play_kind(r) == k] for k in kinds}
+        rows.append(["playback at the capture's 25 fps without dropped frames",
+                     "; ".join(f"{label}: {sum(r['frames_dropped'] == 0 for r in ok[k])} of "
+                               f"{len(ok[k])} plays dropped none"
+                               for k, label in kinds.items())
+                     + " (per play below)"])
     m = d.get("memory")
     if m:
         rows.append(["server memory while scrubbing a full-size corpus",
@@ -506,9 +508,53 @@ def viewer() -> str:
                      f"after the first frame, max {_n(m['rss_max_first_half_mib'], 0)} MiB in "
                      f"the first half, {_n(m['rss_max_second_half_mib'], 0)} MiB in the second, "
                      f"against a {m['corpus_gb_on_disk']} GB corpus"])
-    return _table(["target", "measured"], rows) + _note(
+    out = _table(["target", "measured"], rows)
+    if plays:
+        head, cells = ["canvas", "resolution"], {}
+        for k, label in kinds.items():
+            n = max(r["play"] for r in plays if _play_kind(r) == k)
+            head += [f"{label}, play {i}" for i in range(1, n + 1)]
+        groups = list(dict.fromkeys((r["canvas"], r["quality"]) for r in plays))
+        for r in plays:
+            cells[(r["canvas"], r["quality"], _play_kind(r), r["play"])] = _play_cell(r)
+        body = []
+        for canvas, quality in groups:
+            row = [canvas.replace("x", "×"), quality]
+            for k in kinds:
+                n = max(r["play"] for r in plays if _play_kind(r) == k)
+                row += [cells.get((canvas, quality, k, i), "–") for i in range(1, n + 1)]
+            body.append(row)
+        r0 = plays[0]
+        out += (f"\n\nEach play: the whole {r0['n_frames']}-frame synthesis at 1×, play pressed "
+                "0.5 s after the first frame; frames/s drawn, frames dropped (never drawn), "
+                "the wait from the press to the clock's start, the 1-minute load average "
+                "before → after.\n\n" + _table(head, body))
+    return out + _note(
         "whole process (a cold `vss view` and a fresh headless Chromium each time)",
-        "python bench/bench_viewer.py")
+        "python bench/bench_viewer.py [--baseline CHECKOUT]")
+
+
+def _play_kind(r: dict) -> str:
+    return ("baseline" if r.get("baseline") else "streamed" if r.get("buffer_mb")
+            else "buffered")
+
+
+def _play_label(r: dict) -> str:
+    if r.get("baseline"):
+        return f"before buffering ({r['baseline'].split()[0]})"
+    if r.get("buffer_mb"):
+        return f"streamed ({r['buffer_frames']}-frame buffer)"
+    return "buffered (default)"
+
+
+def _play_cell(r: dict) -> str:
+    wait = r.get("wait_ms")
+    wait = ("" if wait is None else f", after {_n(wait / 1000)} s" if wait >= 50
+            else ", at once")
+    scale = (f", {r['scale_at_end']:g}× res. at the end"
+             if r["quality"] == "auto" and r["scale_at_end"] != 1 else "")
+    return (f"**{r['drawn_fps']:.1f}**/s, {r['frames_dropped']} dropped{wait}{scale}; "
+            f"load {r['load_avg_1min_before']:.1f} → {r['load_avg_1min_after']:.1f}")
 
 
 def faults() -> str:

@@ -436,6 +436,22 @@ def test_a_clip_that_fits_the_frame_budget_replays_from_memory(synth):
         assert res.exit_code == 2 and "expected a finite size in MiB > 0" in res.output
 
 
+def test_the_page_frame_buffer_is_told_to_the_page_and_checked(synth):
+    from vss_core.viewer.server import BUFFER_MB
+
+    _, _, out = synth
+    with ViewerServer(make_app(out)).start() as srv:
+        assert json.loads(get(srv.url + "api/info")[2])["buffer_mb"] == BUFFER_MB
+    with ViewerServer(make_app(out, buffer_mb=3.5)).start() as srv:
+        assert json.loads(get(srv.url + "api/info")[2])["buffer_mb"] == 3.5
+    for bad in (0, -1, float("nan"), float("inf")):
+        with pytest.raises(ViewerInputError, match="page frame buffer of .* expected a finite"):
+            make_app(out, buffer_mb=bad)
+    for bad in ("0", "-2", "nan"):
+        res = runner.invoke(cli, ["view", str(out), "--buffer-mb", bad])
+        assert res.exit_code == 2 and f"--buffer-mb is {float(bad)}" in res.output
+
+
 # -- which viewers run -----------------------------------------------------------------------
 
 def test_registry_lists_live_viewers_and_drops_stale_records(synth, tmp_path):

@@ -324,7 +324,8 @@ def _buffer_width(page) -> int:
 
 def test_auto_resolution_lowers_the_drawing_buffer_only_while_playing(page, server):
     """Playback resolution "auto": the first play starts at the largest scale whose timed
-    full-resolution draw fits half a frame's time; a scale learned (here: set, as a slow
+    full-resolution draw fits 0.9 of a frame's time (its frames all loaded; half of it
+    when they stream as it plays, below); a scale learned (here: set, as a slow
     machine would have learned it) applies while playing only, and "full" never scales."""
     page, messages = page
     ready(page, server.url + SIZE)
@@ -337,7 +338,9 @@ def test_auto_resolution_lowers_the_drawing_buffer_only_while_playing(page, serv
     page.wait_for_function("window.vss.state().playing && window.vss.state().drawMs !== null",
                            timeout=20_000)
     st = state(page)
-    scales, budget = [1, 0.75, 0.5], 0.5 * 1000 / fps
+    # the test clip fits the page's buffer: it played loaded, the draw given 0.9 of a frame
+    assert st["playWhole"] and st["playBudget"] == 0.9
+    scales, budget = [1, 0.75, 0.5], st["playBudget"] * 1000 / fps
     fits = [s for s in scales if st["drawMs"] * s * s <= budget]
     start = fits[0] if fits else scales[-1]
     assert st["drawMs"] > 0 and st["playScale"] <= start
@@ -367,3 +370,153 @@ def test_auto_resolution_lowers_the_drawing_buffer_only_while_playing(page, serv
     page.click("#play")
     page.wait_for_function("!window.vss.state().playing")
     assert errors(messages) == []
+
+
+def hold_fetching(page, keep: int) -> tuple[int, int]:
+    """Stop the page fetching frames (what is in flight lands first) and forget every
+    loaded frame but ``keep``; returns (frames fetched so far, frames forgotten)."""
+    return page.evaluate("""async (keep) => { const s = window.vss.store; s.maxInflight = 0;
+        await Promise.allSettled([...s.pending.values()]);
+        const gone = [...s.done.keys()].filter((k) => k !== keep);
+        for (const k of gone) s.done.delete(k);
+        return [s.fetched, gone.length]; }""", keep)
+
+
+def resume_fetching(page):
+    page.evaluate("() => { const s = window.vss.store; s.maxInflight = 4; s.pump(); }")
+
+
+def _frame_bytes(page) -> int:
+    return page.evaluate("window.vss.frameBytes()")
+
+
+def test_a_play_starts_once_its_frames_are_loaded_and_then_fetches_none(page, server):
+    """The page loads the frames ahead of the playhead while paused; a play whose range
+    fits its buffer waits for all of them ("buffering", cancelled by pause) and fetches
+    nothing while it plays."""
+    page, messages = page
+    ready(page, server.url + SIZE)
+    n = page.evaluate("window.vss.clip.n_frames")
+    # a play that finds its frames missing waits, and pause cancels it: fetching held
+    f0, gone = hold_fetching(page, 0)
+    page.evaluate("() => { window.vss.play(); }")
+    settle(page)
+    st = state(page)
+    assert st["buffering"] and not st["playing"] and st["loaded"] == 1
+    assert page.evaluate("document.body.dataset.state") == "buffering"
+    assert page.inner_text("#status").startswith(f"buffering: 1 of {n} frames loaded")
+    page.click("#play")  # pause while buffering
+    settle(page)
+    st = state(page)
+    assert not st["buffering"] and not st["playing"]
+    assert page.evaluate("document.body.dataset.state") == "ready"
+    assert page.inner_text("#status").startswith("frame 0 of")  # no stale "buffering"
+    # fetching again: the play starts when every frame is in, and fetches none as it plays
+    resume_fetching(page)
+    page.click("#play")
+    page.wait_for_function("window.vss.state().playing", timeout=30_000)
+    start = state(page)
+    assert start["loaded"] == n and start["playWhole"] and start["bufferedAtPlay"] < n
+    assert gone > 0 and start["fetched"] == f0 + n - 1  # each missing frame once
+    page.wait_for_function("!window.vss.state().playing", timeout=60_000)
+    end = state(page)
+    assert end["fetched"] == start["fetched"]
+    drawn = [k for k, _ in end["log"] if k >= 0]
+    assert drawn == sorted(drawn) and drawn[-1] == n - 1
+    assert errors(messages) == []
+
+
+def test_the_page_loads_no_more_frames_than_its_buffer_holds(page, server):
+    """A buffer smaller than the clip (?buffer_mb=; the synthesis's frames get half of it,
+    its reference the other half): paused, the page holds at most that many frames,
+    those ahead of the playhead; a play starts after two seconds of them
+    (or the buffer, if less) and streams the rest."""
+    page, messages = page
+    ready(page, server.url + SIZE)
+    per, n, fps = _frame_bytes(page), *page.evaluate("[window.vss.clip.n_frames, window.vss.clip.fps]")
+    size = 12
+    assert n > size + 8
+    shares = 2 if page.evaluate("!!window.vss.clip.reference") else 1  # shared with it
+    ready(page, server.url + SIZE + f"&buffer_mb={shares * (size + 0.5) * per / 2**20}")
+    page.wait_for_function(f"window.vss.state().loaded === {size}", timeout=30_000)
+    page.wait_for_timeout(500)  # nothing more arrives
+    st = state(page)
+    assert st["bufferSize"] == size and st["loaded"] == size and st["fetched"] == size - 1
+    page.evaluate("window.vss.seek(5)")
+    page.wait_for_function(f"window.vss.state().fetched === {size + 4}", timeout=30_000)
+    page.wait_for_timeout(500)
+    held = page.evaluate("[...window.vss.store.done.keys()].sort((a, b) => a - b)")
+    assert held == list(range(5, 5 + size))  # the frames behind the playhead went first
+    # a streamed play waits for two seconds of frames, or the buffer when that is less
+    hold_fetching(page, 5)
+    page.click("#play")
+    settle(page)
+    assert state(page)["buffering"]
+    resume_fetching(page)
+    page.wait_for_function("window.vss.state().playing", timeout=30_000)
+    st = state(page)
+    assert not st["playWhole"] and st["loaded"] == min(size, round(2 * fps))
+    page.wait_for_function("!window.vss.state().playing", timeout=60_000)
+    end = state(page)
+    assert end["fetched"] > size + 4 and end["loaded"] <= size  # streamed, bounded
+    assert [k for k, _ in end["log"] if k >= 0][-1] == n - 1
+    assert errors(messages) == []
+
+
+def test_frames_ahead_of_the_playhead_are_kept_over_those_behind_it(page, server):
+    """Eviction: the frames a play will show next are kept even when frames behind the
+    playhead were used more recently; while playing, the window ahead stays kept when
+    its nearest frames are too late to fetch."""
+    page, messages = page
+    ready(page, server.url + SIZE)
+    evicted = page.evaluate("""async () => {
+        const { FrameStore } = await import("/static/frames.js");
+        const s = new FrameStore((k) => `/api/frame/main/${k}`, 100, { size: 4 });
+        s.maxInflight = 0;
+        for (const k of [10, 11, 12, 13]) s.put(k, { k });
+        s.get(10);                        // 10, behind the playhead, used last
+        s.want([14], [11, 12, 13, 14]);   // playhead at 11: 11..14 kept
+        s.put(14, { k: 14 });
+        const a = [...s.done.keys()].sort((x, y) => x - y);
+        s.want([], [15, 11, 12, 13, 14]); // all kept (15 next): the farthest ahead goes
+        s.put(15, { k: 15 });
+        return [a, [...s.done.keys()].sort((x, y) => x - y)]; }""")
+    assert evicted == [[11, 12, 13, 14], [11, 12, 13, 15]]
+    # the viewer's wish while playing: the window kept whole, its near end not fetched
+    keep, fetch, size = page.evaluate("""() => { const v = window.vss;
+        v.store.latency = 0.2;  // 5 frames at 25 fps
+        const w = v.window(10);
+        return [[10, ...w], v.fetchable(w, true), v.store.size]; }""")
+    fps, n = page.evaluate("[window.vss.clip.fps, window.vss.clip.n_frames]")
+    late = int(0.2 * fps + 1e-9)
+    assert keep == list(range(10, min(10 + size, n))) and fetch == keep[1 + late:]
+    assert errors(messages) == []
+
+
+def test_buffering_follows_a_seek_and_does_not_wait_for_a_frame_that_failed(page, server):
+    """A seek while a play buffers moves where it starts (and what it waits for); a frame
+    that cannot be fetched does not hold the play back."""
+    page, messages = page
+    bad = 30
+    page.route(f"**/api/frame/main/{bad}", lambda route: route.fulfill(
+        status=500, content_type="application/json", body=json.dumps({"error": "broken"})))
+    ready(page, server.url + SIZE)
+    n = page.evaluate("window.vss.clip.n_frames")
+    hold_fetching(page, 0)
+    page.click("#play")
+    settle(page)
+    assert state(page)["buffering"]
+    page.evaluate("window.vss.seek(20)")
+    settle(page)
+    status = page.inner_text("#status")  # (the seek fetches frame 20 itself)
+    assert status.startswith("buffering: ") and f" of {n - 20} frames loaded" in status
+    resume_fetching(page)
+    page.wait_for_function("window.vss.state().playing", timeout=30_000)
+    st = state(page)
+    held = page.evaluate("[...window.vss.store.done.keys()].sort((a, b) => a - b)")
+    assert held == [0] + [k for k in range(20, n) if k != bad]  # 0: still there
+    assert st["playing"] and page.evaluate(f"window.vss.store.failed({bad})")
+    page.wait_for_function("!window.vss.state().playing", timeout=60_000)
+    drawn = [k for k, _ in state(page)["log"] if k >= 0]
+    assert drawn[0] > 20 and drawn[-1] == n - 1 and bad not in drawn
+    assert [m for m in errors(messages) if "status of 500" not in str(m)] == []

@@ -667,15 +667,22 @@ def view(
                                    "frame of the rig; a side-by-side reference needs as many "
                                    "again): a clip that fits replays without decoding a "
                                    "frame."),
+    buffer_mb: float = typer.Option(512, help="Memory for the frames the page loads ahead "
+                                    "of its playhead, MiB (shared with a side-by-side "
+                                    "reference): a play that fits starts once its frames "
+                                    "are loaded and fetches nothing while it plays; a "
+                                    "longer one streams."),
 ):
     """Serve a web viewer of a synthesis folder (or --corpus DIR) on 127.0.0.1 and print its URL.
 
     The page draws the textured 3D surface with WebGL (three.js, served by vss): free
     orbit, presets, play / loop / step / speed with the audio driving the frame shown, a
     timeline of target phones, unit boundaries and joins, head motion and display
-    toggles.  Frames stream on demand.  With --corpus the page also speaks: text typed
-    after 'Say:' is spoken by eSpeak NG (or given dictionary durations), planned by the
-    version shown -- loaded once, at start -- and played at once.  Runs until Ctrl-C."""
+    toggles.  Frames stream on demand: the page loads those ahead of the playhead
+    (--buffer-mb), and a play that fits starts once they are loaded.  With --corpus the
+    page also speaks: text typed after 'Say:' is spoken by eSpeak NG (or given
+    dictionary durations), planned by the version shown -- loaded once, at start -- and
+    played as soon as its frames are loaded.  Runs until Ctrl-C."""
     import os
 
     from .viewer import default_registry, make_app, serve
@@ -688,13 +695,15 @@ def view(
         _fail(ValueError("--dictionary needs --corpus (it is for 'Say:')"), 2)
     if not (math.isfinite(cache_mb) and cache_mb > 0):
         _fail(ValueError(f"--cache-mb is {cache_mb}; expected a finite size in MiB > 0"), 2)
+    if not (math.isfinite(buffer_mb) and buffer_mb > 0):
+        _fail(ValueError(f"--buffer-mb is {buffer_mb}; expected a finite size in MiB > 0"), 2)
     try:
         if dictionary is not None:
             from .speech.text import Lexicon
 
             Lexicon.from_file(dictionary)  # a bad file fails now, not on the first 'Say:'
         app_ = make_app(out, corpus=corpus, version=version, dictionary=dictionary,
-                        cache_mb=cache_mb)
+                        cache_mb=cache_mb, buffer_mb=buffer_mb)
     except VSSError as err:
         _fail(err)
     if open_browser is None:

@@ -34,12 +34,13 @@ __all__ = ["CorpusSource", "FrameCache", "SynthesisSource", "ViewerApp", "Viewer
 
 def make_app(synthesis=None, *, corpus=None, version: str | None = None, three_dir=None,
              cache_frames: int | None = None, cache_mb: float | None = None,
-             dictionary=None) -> ViewerApp:
+             buffer_mb: float | None = None, dictionary=None) -> ViewerApp:
     """The viewer of a synthesis folder, or (``corpus=``) of a corpus version.
 
     ``dictionary``: user pronunciations (``WORD PH1 PH2 ...``) for a corpus view's
     "Say:", before CMUdict.  ``cache_mb`` (or ``cache_frames``): memory for encoded
-    frames (:class:`~vss_core.viewer.server.ViewerApp`).
+    frames in the server, ``buffer_mb``: memory for the frames the page loads ahead
+    of its playhead (:class:`~vss_core.viewer.server.ViewerApp`).
 
     Raises
     ------
@@ -55,7 +56,7 @@ def make_app(synthesis=None, *, corpus=None, version: str | None = None, three_d
     opener = partial(SynthesisSource, synthesis) if corpus is None else \
         partial(CorpusSource, corpus, version)
     return ViewerApp(opener, three_dir=three_dir, cache_frames=cache_frames,
-                     cache_mb=cache_mb, dictionary=dictionary)
+                     cache_mb=cache_mb, buffer_mb=buffer_mb, dictionary=dictionary)
 
 
 def serve(app: ViewerApp, *, host: str = "127.0.0.1", port: int = 0, registry=None,

@@ -6,7 +6,8 @@ Routes (``GET`` unless marked)::
     /static/<file>              the page's own scripts and style
     /vendor/three/<path>        three.js from node_modules/three (build/, examples/jsm/)
     /api/health                 {"ok", "pid", "kind", "target", "token"}
-    /api/info                   what is shown: geometry, and for a corpus the lists to browse
+    /api/info                   what is shown: geometry, the page's buffer_mb, and for a
+                                corpus the lists to browse
     /api/clip[?first=F&stop=S]  a playable clip (a synthesis: the whole; a corpus: F..S-1)
     /api/frame/<track>/<n>      one frame, binary (vss_core.viewer.wire); track main or
                                 reference (a synthesis), corpus (a corpus)
@@ -94,6 +95,13 @@ which needs as many again (``--cache-mb``).  A clip replayed from the cache drew
 frames; read and encoded as it played, 20-24 frames/s (``bench/bench_viewer.py``)."""
 
 
+BUFFER_MB = 512
+"""Default memory for the frames a viewer page loads ahead of its playhead, MiB: 392
+frames of the rig, 15.7 s at 25 fps (with a side-by-side reference, half each).  A play
+whose frames all fit starts once they are loaded and then fetches nothing, so that
+drawing has the CPU; a longer one starts after 2 s of frames and streams the rest."""
+
+
 class FrameCache:
     """A bounded LRU of encoded frames; concurrent requests for one key decode it once.
 
@@ -158,6 +166,9 @@ class ViewerApp:
     cache_mb : float
         Memory for encoded frames (:data:`CACHE_MB` by default): a clip that fits plays
         again, looped or scrubbed, without reading or encoding a frame.
+    buffer_mb : float
+        Memory for the frames the page loads ahead of its playhead (:data:`BUFFER_MB` by
+        default), shared with a side-by-side reference.
     dictionary : path-like, optional
         User pronunciations for "Say:" (a corpus view), before CMUdict.
 
@@ -175,7 +186,8 @@ class ViewerApp:
     """
 
     def __init__(self, open_source: Callable, *, three_dir=None, cache_frames: int | None = None,
-                 cache_mb: float | None = None, dictionary=None):
+                 cache_mb: float | None = None, buffer_mb: float | None = None,
+                 dictionary=None):
         self.three_dir = Path(three_dir) if three_dir else default_three_dir()
         if not (self.three_dir / "build" / "three.module.js").is_file():
             raise ViewerServerError(f"{self.three_dir}: three.js is not installed there "
@@ -197,6 +209,10 @@ class ViewerApp:
             size = frame_bytes(self._source.depth_shape, self._source.texture_shape)
             cache_frames = max(8, int(mb * 2**20 // size))
         self.cache = FrameCache(cache_frames)
+        self.buffer_mb = BUFFER_MB if buffer_mb is None else float(buffer_mb)
+        if not (math.isfinite(self.buffer_mb) and self.buffer_mb > 0):
+            raise ViewerInputError(f"page frame buffer of {buffer_mb!r} MiB; expected a "
+                                   "finite size > 0")
         self.token = secrets.token_hex(8)
         src = self._source
         self.speaker = Speaker(src.corpus, src.version, dictionary=dictionary) \
@@ -438,7 +454,8 @@ class _Handler(BaseHTTPRequestHandler):
                                "target": app.target, "token": app.token})
         if path == "/api/info":
             src, _ = app.source()
-            return self._json(src.describe() | {"say": app.say_info()})
+            return self._json(src.describe() | {"say": app.say_info(),
+                                                 "buffer_mb": app.buffer_mb})
         if path == "/api/clip":
             src, _ = app.source()
             if src.kind == "synthesis":

@@ -1,27 +1,41 @@
-// Frames on demand: fetched when wanted, a small read-ahead, a bounded cache.
+// Frames on demand: fetched when wanted (the viewer asks for those ahead of the
+// playhead), kept in a cache bounded by a memory budget.
 import { parseFrame } from "./face.js";
 
 export class FrameStore {
   /**
    * @param urlFor  k -> URL of frame k
    * @param n       frames in the clip
-   * @param opts    {cache: frames kept, inflight: concurrent requests}
+   * @param opts    {size: frames kept (least recently used dropped), inflight:
+   *                concurrent requests}
    */
-  constructor(urlFor, n, { cache = 48, inflight = 4 } = {}) {
+  constructor(urlFor, n, { size = 48, inflight = 4 } = {}) {
     this.urlFor = urlFor;
     this.n = n;
-    this.size = cache;
+    this.size = Math.max(1, size);
     this.maxInflight = inflight;
     this.done = new Map();      // k -> parsed frame (insertion order = recency)
     this.pending = new Map();   // k -> Promise
     this.queue = [];            // wanted, not yet requested
     this.errors = new Map();    // k -> message
+    this.keep = new Set();      // frames kept by the last want(): evicted last
+    this.keepOrder = [];        // the same, in the order they will be used
     this.fetched = 0;
     this.latency = 0.05;        // seconds from request to parsed frame (moving average)
     this.onError = null;
   }
 
   has(k) { return this.done.has(k); }
+
+  /** Whether frame k cannot come (its fetch failed). */
+  failed(k) { return this.errors.has(k); }
+
+  /** How many of frames ks are loaded or failed (nothing more to wait for). */
+  settled(ks) {
+    let m = 0;
+    for (const k of ks) if (this.done.has(k) || this.errors.has(k)) m += 1;
+    return m;
+  }
 
   /** The newest loaded frame in (after, upto], or -1. */
   latest(after, upto) {
@@ -35,10 +49,20 @@ export class FrameStore {
     return f;
   }
 
-  /** Put an already fetched frame k. */
+  /** Put an already fetched frame k.  Over the size, the least recently used frames
+   *  that the last want() does not keep go first (frames buffered ahead of the playhead
+   *  are used later than the ones behind it, so recency alone would drop them); when
+   *  every frame is kept, the one it keeps last (the farthest ahead). */
   put(k, f) {
     this.done.set(k, f);
-    while (this.done.size > this.size) this.done.delete(this.done.keys().next().value);
+    while (this.done.size > this.size) {
+      let out;
+      for (const j of this.done.keys()) {
+        if (!this.keep.has(j)) { out = j; break; }
+      }
+      if (out === undefined) out = this.keepOrder.findLast((j) => this.done.has(j));
+      this.done.delete(out);
+    }
   }
 
   /** Take frame k from a fetch already under way (a promise of a parsed frame or null). */
@@ -83,8 +107,11 @@ export class FrameStore {
     return p;
   }
 
-  /** Want frames ks (in order): the first ones are requested as slots free up. */
-  want(ks) {
+  /** Want frames ks (in order): the first ones are requested as slots free up.  Frames
+   *  keep (default: ks; in the order they will be used) are evicted last. */
+  want(ks, keep = ks) {
+    this.keep = new Set(keep);
+    this.keepOrder = keep;
     this.queue = ks.filter((k) => k >= 0 && k < this.n && !this.done.has(k)
       && !this.pending.has(k) && !this.errors.has(k));
     this.pump();

@@ -1,5 +1,5 @@
 // "Say:" of a corpus view: the text goes to POST /api/say, the version shown plans it,
-// and the utterance's clip plays at once (its frames streamed like any clip's).
+// and the utterance's clip plays as soon as its frames are loaded (like any clip's).
 const $ = (id) => document.getElementById(id);
 
 /** Wire the form to a viewer (the page's Viewer); info is /api/info. */

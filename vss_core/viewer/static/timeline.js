@@ -1,6 +1,6 @@
-// The timeline: target phones, unit boundaries and joins of a clip, the playhead and
-// the loop range.  Click jumps (onto a join when one is within a few pixels), shift-drag
-// sets the loop range, hovering a frame tells its provenance.
+// The timeline: target phones, unit boundaries and joins of a clip, the playhead, the
+// loop range and the frames loaded so far.  Click jumps (onto a join when one is within
+// a few pixels), shift-drag sets the loop range, hovering a frame tells its provenance.
 const JOIN_SNAP_PX = 5;
 
 export class Timeline {
@@ -12,6 +12,7 @@ export class Timeline {
     this.clip = null;
     this.frame = 0;
     this.loop = null;  // [first, stop) or null
+    this.isBuffered = null;  // k -> whether frame k is loaded (drawn as a thin bar)
     this.drag = null;
     canvas.addEventListener("mousedown", (e) => this.down(e));
     canvas.addEventListener("mousemove", (e) => this.move(e));
@@ -149,6 +150,16 @@ export class Timeline {
       const x = this.xOf(k + 0.5);
       g.beginPath(); g.moveTo(x - 4, h - 1); g.lineTo(x + 4, h - 1); g.lineTo(x, h * 0.8);
       g.fill();
+    }
+    if (this.isBuffered) {  // the frames loaded in the page, along the top edge
+      g.fillStyle = "#9aa4b1";
+      for (let k = 0, n = this.clip.n_frames; k < n; k++) {
+        if (!this.isBuffered(k)) continue;
+        let e = k + 1;
+        while (e < n && this.isBuffered(e)) e += 1;
+        g.fillRect(this.xOf(k), 0, this.xOf(e) - this.xOf(k), 3);
+        k = e;
+      }
     }
     const x = this.xOf(this.frame + 0.5);
     g.strokeStyle = "#ffffff";

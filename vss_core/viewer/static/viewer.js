@@ -9,17 +9,23 @@ import { Timeline } from "./timeline.js";
 
 THREE.ColorManagement.enabled = false;  // the shader writes sRGB itself, as the preview does
 
-const READ_AHEAD = 10;  // frames requested ahead of the one shown (scaled by the speed)
+// Buffering: the page fetches the frames ahead of the playhead (to the end of the clip,
+// round the loop range when looping), as many as its frame buffer holds (the server's
+// buffer_mb, or ?buffer_mb= in the URL).  A play whose range fits the buffer starts once
+// every frame of it is loaded, so that nothing is fetched while it plays (fetching and
+// drawing share the machine's CPU: frames would be dropped); a longer one starts after
+// START_S seconds of frames and streams the rest, frames that would arrive late skipped.
+const START_S = 2;
 // Playback resolution ("auto"): while playing, the canvas is drawn at a scale of its full
 // resolution (SCALES).  The first play starts at the largest scale whose draw, timed at
-// full resolution just before (cost taken as proportional to the pixels), fits in BUDGET
-// of a frame's time -- the rest is for fetching and uploading frames on the same
-// machine; during playback the scale is lowered a step when frames are still dropped
-// (DROPS of the last WINDOW frames the clock advanced through), and the scale learned
-// is kept for the next play.  Paused, scrubbed or stepped, frames are drawn at full
-// resolution.
+// full resolution just before (cost taken as proportional to the pixels), fits in a
+// share of a frame's time: BUDGET_BUFFERED of it when the play range is all loaded,
+// BUDGET when frames are still to be fetched and uploaded as it plays; during playback
+// the scale is lowered a step when frames are still dropped (DROPS of the last WINDOW
+// frames the clock advanced through), and the scale learned is kept for the next play.
+// Paused, scrubbed or stepped, frames are drawn at full resolution.
 const SCALES = [1, 0.75, 0.5];
-const BUDGET = 0.5;
+const BUDGET = 0.5, BUDGET_BUFFERED = 0.9;
 const WINDOW = 12, DROPS = 2;
 const $ = (id) => document.getElementById(id);
 
@@ -144,7 +150,7 @@ class Viewer {
 
   /** Time one draw at full resolution (median of 3, each waited for with a 1-pixel
    *  read) and start playback at the largest scale that fits the budget. */
-  calibrate(fps) {
+  calibrate(fps, share) {
     const gl = this.renderer.getContext(), px = new Uint8Array(4);
     const times = [];
     for (let i = 0; i < 3; i++) {
@@ -155,7 +161,8 @@ class Viewer {
     }
     times.sort((a, b) => a - b);
     this.drawMs = times[1];
-    const budget = (BUDGET * 1000) / fps;
+    this.playBudget = share;
+    const budget = (share * 1000) / fps;
     let step = 0;
     while (step < SCALES.length - 1 && this.drawMs * SCALES[step] ** 2 > budget) step += 1;
     this.scaleStep = Math.max(this.scaleStep, step);
@@ -183,11 +190,17 @@ class Viewer {
     this.clip = clip;
     const n = clip.n_frames;
     const first = clip.first || 0;
-    this.store = new FrameStore((k) => `/api/${clip.frame_url}${first + k}`, n);
+    // the buffer, in frames: shared with the reference when there is one
+    const size = Math.max(8, Math.floor(this.bufferBytes() / (clip.reference ? 2 : 1)
+      / this.frameBytes()));
+    this.store = new FrameStore((k) => `/api/${clip.frame_url}${first + k}`, n, { size });
     this.store.onError = () => this.updateStatus();
     this.refStore = clip.reference
-      ? new FrameStore((k) => `/api/${clip.reference.frame_url}${k}`, clip.reference.n_frames)
+      ? new FrameStore((k) => `/api/${clip.reference.frame_url}${k}`, clip.reference.n_frames,
+        { size })
       : null;
+    this.bufferedCount = null;
+    this.timeline.isBuffered = (k) => this.store.has(k);
     $("side-label").hidden = !clip.reference;
     $("head-motion").parentElement.hidden = !clip.head_motion;  // a corpus clip has none
     if (this.audio) { this.audio.pause(); this.audio.removeAttribute("src"); this.audio.load(); }
@@ -218,19 +231,105 @@ class Viewer {
   // -- playback -------------------------------------------------------------------
   get playing() { return this.clock ? this.clock.playing : false; }
 
-  async play() {
-    if (!this.clip || this.playing) return;
-    let k = this.frame;
-    const range = this.range();
-    if (k >= range[1] - 1 || k < range[0]) k = range[0];
-    // a short buffer before the clock starts, so the first frames are not dropped
-    const ahead = [];
-    for (let j = k; j < Math.min(k + 6, this.clip.n_frames); j++) ahead.push(this.store.load(j));
-    await Promise.allSettled(ahead);
-    if ($("quality").value === "auto" && this.drawMs === null && this.main.loaded) {
-      this.calibrate(this.clip.fps * Number($("speed").value));
+  /** Bytes of one frame on the wire (vss_core/viewer/wire.py). */
+  frameBytes() {
+    const [H, W] = this.info.geometry.depth_shape, [TH, TW] = this.info.geometry.texture_shape;
+    return 16 + H * W * 8 + TH * TW * 4;
+  }
+
+  /** The page's frame buffer, bytes: ?buffer_mb= in the URL, else the server's. */
+  bufferBytes() {
+    const url = Number(new URLSearchParams(location.search).get("buffer_mb"));
+    const mb = Number.isFinite(url) && url > 0 ? url : this.info.buffer_mb || 512;
+    return mb * 2 ** 20;
+  }
+
+  /** Whether playback loops (the loop box: round the shift-dragged range, else the
+   *  whole clip). */
+  get looping() { return $("loop").checked; }
+
+  /** The frame a play pressed now starts from: the one wanted, or the range's first
+   *  when it is outside the range or at its last frame. */
+  startFrame() {
+    const [a, b] = this.range(), k = this.frame;
+    return k >= b - 1 || k < a ? a : k;
+  }
+
+  /** The frames after k in play order -- to the end of the clip, or round the range
+   *  when looping and k is inside it -- as many as the buffer holds besides k. */
+  window(k) {
+    const n = this.clip.n_frames, [a, b] = this.range();
+    const loop = this.looping && k >= a && k < b;
+    const out = [];
+    for (let i = 1; out.length < this.store.size - 1; i++) {
+      if (loop ? i >= b - a : k + i >= n) break;
+      out.push(loop ? a + ((k - a + i) % (b - a)) : k + i);
     }
-    this.frame = k;
+    return out;
+  }
+
+  /** Of window w (after the frame shown, in play order) those to fetch: all of them
+   *  paused; playing, not those due sooner than a fetch takes (they would arrive late;
+   *  still kept if they are loaded). */
+  fetchable(w, playing) {
+    if (!playing) return w;
+    const perFrame = 1 / (this.clip.fps * Number($("speed").value));
+    return w.filter((j, i) => (i + 1) * perFrame > this.store.latency);
+  }
+
+  /** Frames of a play from k in play order: all of them when the play's range fits
+   *  the buffer (whole), else the first START_S seconds' worth. */
+  startFrames(k) {
+    const [a, b] = this.range();
+    const total = this.looping ? b - a : b - k;
+    const order = [k, ...this.window(k)];
+    const whole = total <= this.store.size;
+    return { frames: order.slice(0, whole ? total : Math.ceil(START_S * this.clip.fps)), whole };
+  }
+
+  /** The reference frames shown beside frames ks (side by side). */
+  refFrames(ks) {
+    const last = this.clip.reference.n_frames - 1;
+    return [...new Set(ks.map((j) => Math.min(j, last)))];
+  }
+
+  /** Loaded or failed of what a play waits for (main and, side by side, reference). */
+  bufferedOf(need) {
+    let m = this.store.settled(need.frames), of = need.frames.length;
+    if (this.side) {
+      const r = this.refFrames(need.frames);
+      m += this.refStore.settled(r);
+      of += r.length;
+    }
+    return [m, of];
+  }
+
+  async play() {
+    if (!this.clip || this.playing || this.waiting) return;
+    this.frame = this.startFrame();
+    this.dirty = true;
+    const t0 = performance.now();
+    let need = this.startFrames(this.frame);
+    const [m, of] = this.bufferedOf(need);
+    this.bufferedAtPlay = m;
+    if (m < of) {
+      // buffer first: each tick fetches ahead of the start frame (moved by a seek or a
+      // new loop range meanwhile), counts what is in and ends the wait when all is
+      const w = this.waiting = { need, m, of };
+      $("play").innerHTML = "&#10074;&#10074;";
+      document.body.dataset.state = "buffering";
+      this.updateStatus();
+      const ok = await new Promise((resolve) => { w.done = resolve; });
+      if (!ok) return;  // paused while buffering
+      need = w.need;
+    }
+    const k = this.frame;
+    this.bufferWaitMs = performance.now() - t0;
+    this.playWhole = need.whole;
+    if ($("quality").value === "auto" && this.drawMs === null && this.main.loaded) {
+      this.calibrate(this.clip.fps * Number($("speed").value),
+        need.whole ? BUDGET_BUFFERED : BUDGET);
+    }
     this.log = [];
     this.advances = [];
     $("play").innerHTML = "&#10074;&#10074;";
@@ -240,6 +339,8 @@ class Viewer {
   }
 
   pause() {
+    const w = this.waiting;
+    if (w) { this.waiting = null; w.done(false); this.updateStatus(); }
     if (this.clock && this.clock.playing) {
       this.clock.pause();
       // the frame of where the clock stopped (it may have moved since the last tick)
@@ -248,7 +349,9 @@ class Viewer {
       this.store.load(this.frame).catch(() => {});
     }
     $("play").innerHTML = "&#9654;";
-    if (document.body.dataset.state === "playing") document.body.dataset.state = "ready";
+    if (["playing", "buffering"].includes(document.body.dataset.state)) {
+      document.body.dataset.state = "ready";
+    }
     this.applyScale();  // full resolution again
   }
 
@@ -267,18 +370,12 @@ class Viewer {
 
   step(d) { this.pause(); this.seek(this.frame + d); }
 
-  /** Frames to request after k: while playing, those that can still arrive in time
-   *  (a frame due sooner than the fetch latency is skipped), READ_AHEAD of them. */
-  aheadOf(k) {
-    if (this.firstFrameMs === null) return [];  // the first frame first
-    const speed = Number($("speed").value);
-    const out = [];
-    const perFrame = 1 / (this.clip.fps * speed);
-    for (let j = k + 1; out.length < Math.ceil(READ_AHEAD * Math.max(1, speed))
-      && j < this.clip.n_frames; j++) {
-      if (!this.playing || (j - k) * perFrame > this.store.latency) out.push(j);
-    }
-    return out;
+  /** What the stores should hold and fetch with frame k wanted: {keep, fetch}, nearest
+   *  first (k and its window; before the first frame is on screen, k alone). */
+  wanted(k) {
+    if (this.firstFrameMs === null) return { keep: [k], fetch: [k] };
+    const w = this.window(k);
+    return { keep: [k, ...w], fetch: this.playing ? this.fetchable(w, true) : [k, ...w] };
   }
 
   /** Which frame the clock asks for now (looping and stopping at the ends). */
@@ -311,9 +408,10 @@ class Viewer {
     }
     if (!this.clip) return;
     if (this.playing) this.frame = this.clockFrame();
+    else if (this.waiting) this.frame = this.startFrame();  // a seek meanwhile moves it
     const k = this.frame;
-    const ahead = this.aheadOf(k);
-    this.store.want(this.playing ? ahead : [k, ...ahead]);
+    const want = this.wanted(k);
+    this.store.want(want.fetch, want.keep);
     let changed = false;
     // the frame the clock asks for, else (playing, it is late) the newest one before it
     const show = this.store.has(k) ? k
@@ -332,12 +430,27 @@ class Viewer {
     if (String(shift) !== String(this.shift)) { this.main.setShift(shift); this.shift = shift; changed = true; }
     if (this.side) {
       const r = Math.min(k, this.clip.reference.n_frames - 1);
-      this.refStore.want([r, ...ahead.map((j) => Math.min(j, this.clip.reference.n_frames - 1))]);
+      this.refStore.want(this.refFrames(want.fetch), this.refFrames(want.keep));
       if (r !== this.shownRef && this.refStore.has(r)) {
         this.ref.upload(this.refStore.get(r));
         this.shownRef = r;
         changed = true;
       }
+    }
+    const w = this.waiting;
+    if (w) {  // a play waiting for its frames (from where it will start now)
+      w.need = this.startFrames(k);
+      const [m, of] = this.bufferedOf(w.need);
+      if (m >= of) { this.waiting = null; w.done(true); }
+      else if (m !== w.m || of !== w.of) {
+        Object.assign(w, { m, of });
+        this.updateStatus();
+      }
+    }
+    const held = `${this.store.fetched} ${this.store.done.size}`;
+    if (held !== this.bufferedCount) {  // the timeline's bar of loaded frames
+      this.bufferedCount = held;
+      this.timeline.draw();
     }
     if (k !== this.statusFrame) { this.statusFrame = k; this.updateStatus(); }
     if (changed || this.dirty) {
@@ -382,6 +495,11 @@ class Viewer {
     }
     if (k < 0) return;
     document.body.dataset.frame = String(k);
+    const w = this.waiting;
+    if (w && w.m !== undefined) {
+      this.status(`buffering: ${w.m} of ${w.of} frames loaded; it plays when all are`);
+      return;
+    }
     this.status(`frame ${k} of ${c.n_frames}  ${(k / c.fps).toFixed(2)} s  `
       + `${rows.session[k]}:${rows.source_frame[k]}  /${rows.phone[k]}/`);
   }
@@ -408,7 +526,8 @@ class Viewer {
   }
 
   bindControls() {
-    $("play").addEventListener("click", () => (this.playing ? this.pause() : this.play()));
+    $("play").addEventListener("click",
+      () => (this.playing || this.waiting ? this.pause() : this.play()));
     $("step-back").addEventListener("click", () => this.step(-1));
     $("step-fwd").addEventListener("click", () => this.step(1));
     $("speed").addEventListener("change", (e) => {
@@ -448,7 +567,10 @@ class Viewer {
       angles: this.main.angles, n: this.clip ? this.clip.n_frames : 0,
       side: this.side, camera: this.camera.position.toArray(),
       scale: this.scaleNow, playScale: SCALES[this.scaleStep], drawMs: this.drawMs,
-      quality: $("quality").value,
+      quality: $("quality").value, playBudget: this.playBudget,
+      buffering: !!this.waiting, bufferSize: this.store ? this.store.size : 0,
+      loaded: this.store ? this.store.done.size : 0, bufferedAtPlay: this.bufferedAtPlay,
+      bufferWaitMs: this.bufferWaitMs, playWhole: this.playWhole,
     };
   }
 }
