@@ -493,12 +493,17 @@ def viewer() -> str:
     for r in plays:
         kinds.setdefault(_play_kind(r), _play_label(r))
     if plays:
-        ok = {k: [r for r in plays if _play_kind(r) == k] for k in kinds}
+        parts = []
+        for k, label in kinds.items():
+            for q in ("auto", "full"):
+                some = [r for r in plays if _play_kind(r) == k and r["quality"] == q]
+                if some:
+                    parts.append(f"{label}, {q} resolution"
+                                 f"{' (the page default)' if (k, q) == ('buffered', 'auto') else ''}"
+                                 f": {sum(r['frames_dropped'] == 0 for r in some)} of "
+                                 f"{len(some)} plays dropped none")
         rows.append(["playback at the capture's 25 fps without dropped frames",
-                     "; ".join(f"{label}: {sum(r['frames_dropped'] == 0 for r in ok[k])} of "
-                               f"{len(ok[k])} plays dropped none"
-                               for k, label in kinds.items())
-                     + " (per play below)"])
+                     "; ".join(parts) + " (per play below)"])
     m = d.get("memory")
     if m:
         rows.append(["server memory while scrubbing a full-size corpus",
@@ -544,7 +549,7 @@ def _play_label(r: dict) -> str:
         return f"before buffering ({r['baseline'].split()[0]})"
     if r.get("buffer_mb"):
         return f"streamed ({r['buffer_frames']}-frame buffer)"
-    return "buffered (default)"
+    return "buffered"
 
 
 def _play_cell(r: dict) -> str:

@@ -324,7 +324,7 @@ def _buffer_width(page) -> int:
 
 def test_auto_resolution_lowers_the_drawing_buffer_only_while_playing(page, server):
     """Playback resolution "auto": the first play starts at the largest scale whose timed
-    full-resolution draw fits 0.9 of a frame's time (its frames all loaded; half of it
+    full-resolution draw fits 0.6 of a frame's time (its frames all loaded; half of it
     when they stream as it plays, below); a scale learned (here: set, as a slow
     machine would have learned it) applies while playing only, and "full" never scales."""
     page, messages = page
@@ -338,8 +338,8 @@ def test_auto_resolution_lowers_the_drawing_buffer_only_while_playing(page, serv
     page.wait_for_function("window.vss.state().playing && window.vss.state().drawMs !== null",
                            timeout=20_000)
     st = state(page)
-    # the test clip fits the page's buffer: it played loaded, the draw given 0.9 of a frame
-    assert st["playWhole"] and st["playBudget"] == 0.9
+    # the test clip fits the page's buffer: it played loaded, the draw given 0.6 of a frame
+    assert st["playWhole"] and st["playBudget"] == 0.6
     scales, budget = [1, 0.75, 0.5], st["playBudget"] * 1000 / fps
     fits = [s for s in scales if st["drawMs"] * s * s <= budget]
     start = fits[0] if fits else scales[-1]
@@ -427,23 +427,36 @@ def test_a_play_starts_once_its_frames_are_loaded_and_then_fetches_none(page, se
 
 
 def test_the_page_loads_no_more_frames_than_its_buffer_holds(page, server):
-    """A buffer smaller than the clip (?buffer_mb=; the synthesis's frames get half of it,
-    its reference the other half): paused, the page holds at most that many frames,
-    those ahead of the playhead; a play starts after two seconds of them
+    """A buffer smaller than the clip (?buffer_mb=; halved while the reference is shown
+    side by side): paused, the page holds at most that many frames, those ahead of the
+    playhead; a play starts after two seconds of them
     (or the buffer, if less) and streams the rest."""
     page, messages = page
     ready(page, server.url + SIZE)
     per, n, fps = _frame_bytes(page), *page.evaluate("[window.vss.clip.n_frames, window.vss.clip.fps]")
     size = 12
     assert n > size + 8
-    shares = 2 if page.evaluate("!!window.vss.clip.reference") else 1  # shared with it
-    ready(page, server.url + SIZE + f"&buffer_mb={shares * (size + 0.5) * per / 2**20}")
+    ready(page, server.url + SIZE + f"&buffer_mb={(size + 0.5) * per / 2**20}")
     page.wait_for_function(f"window.vss.state().loaded === {size}", timeout=30_000)
     page.wait_for_timeout(500)  # nothing more arrives
     st = state(page)
     assert st["bufferSize"] == size and st["loaded"] == size and st["fetched"] == size - 1
+    if page.evaluate("!!window.vss.clip.reference"):  # side by side: half each (>= 8)
+        page.check("#side")
+        settle(page)
+        st = state(page)
+        assert st["bufferSize"] == max(8, size // 2) and st["loaded"] == st["bufferSize"]
+        assert page.evaluate("window.vss.refStore.size") == st["bufferSize"]
+        page.uncheck("#side")
+        settle(page)
+        assert state(page)["bufferSize"] == size
+        page.wait_for_function(f"window.vss.state().loaded === {size}", timeout=30_000)
+        page.wait_for_timeout(500)
+        st = state(page)
+        assert st["loaded"] == size
+    f0 = st["fetched"]
     page.evaluate("window.vss.seek(5)")
-    page.wait_for_function(f"window.vss.state().fetched === {size + 4}", timeout=30_000)
+    page.wait_for_function(f"window.vss.state().fetched === {f0 + 5}", timeout=30_000)
     page.wait_for_timeout(500)
     held = page.evaluate("[...window.vss.store.done.keys()].sort((a, b) => a - b)")
     assert held == list(range(5, 5 + size))  # the frames behind the playhead went first
@@ -458,8 +471,13 @@ def test_the_page_loads_no_more_frames_than_its_buffer_holds(page, server):
     assert not st["playWhole"] and st["loaded"] == min(size, round(2 * fps))
     page.wait_for_function("!window.vss.state().playing", timeout=60_000)
     end = state(page)
-    assert end["fetched"] > size + 4 and end["loaded"] <= size  # streamed, bounded
+    assert end["fetched"] > f0 + 5 and end["loaded"] <= size  # streamed, bounded
     assert [k for k, _ in end["log"] if k >= 0][-1] == n - 1
+    # paused at the end, the page loads what the next play starts with: the first frames
+    page.wait_for_function("window.vss.store.has(0)", timeout=30_000)
+    page.wait_for_timeout(500)
+    held = page.evaluate("[...window.vss.store.done.keys()].sort((a, b) => a - b)")
+    assert held == list(range(size - 1)) + [n - 1]
     assert errors(messages) == []
 
 

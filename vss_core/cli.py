@@ -668,8 +668,8 @@ def view(
                                    "again): a clip that fits replays without decoding a "
                                    "frame."),
     buffer_mb: float = typer.Option(512, help="Memory for the frames the page loads ahead "
-                                    "of its playhead, MiB (shared with a side-by-side "
-                                    "reference): a play that fits starts once its frames "
+                                    "of its playhead, MiB (half of it while a reference "
+                                    "is shown side by side): a play that fits starts once its frames "
                                     "are loaded and fetches nothing while it plays; a "
                                     "longer one streams."),
 ):

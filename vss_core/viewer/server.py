@@ -97,9 +97,10 @@ frames; read and encoded as it played, 20-24 frames/s (``bench/bench_viewer.py``
 
 BUFFER_MB = 512
 """Default memory for the frames a viewer page loads ahead of its playhead, MiB: 392
-frames of the rig, 15.7 s at 25 fps (with a side-by-side reference, half each).  A play
+frames of the rig, 15.7 s at 25 fps (half each while a reference is shown beside).  A play
 whose frames all fit starts once they are loaded and then fetches nothing, so that
-drawing has the CPU; a longer one starts after 2 s of frames and streams the rest."""
+drawing has the CPU; a longer one starts after 2 s of frames (or a full buffer, if that
+is less) and streams the rest."""
 
 
 class FrameCache:
@@ -168,7 +169,7 @@ class ViewerApp:
         again, looped or scrubbed, without reading or encoding a frame.
     buffer_mb : float
         Memory for the frames the page loads ahead of its playhead (:data:`BUFFER_MB` by
-        default), shared with a side-by-side reference.
+        default), halved while a reference is shown side by side.
     dictionary : path-like, optional
         User pronunciations for "Say:" (a corpus view), before CMUdict.
 

@@ -55,6 +55,16 @@ export class FrameStore {
    *  every frame is kept, the one it keeps last (the farthest ahead). */
   put(k, f) {
     this.done.set(k, f);
+    this.trim();
+  }
+
+  /** Hold at most `size` frames from now on (dropping the ones over it at once). */
+  resize(size) {
+    this.size = Math.max(1, size);
+    this.trim();
+  }
+
+  trim() {
     while (this.done.size > this.size) {
       let out;
       for (const j of this.done.keys()) {

@@ -23,9 +23,11 @@ const START_S = 2;
 // BUDGET when frames are still to be fetched and uploaded as it plays; during playback
 // the scale is lowered a step when frames are still dropped (DROPS of the last WINDOW
 // frames the clock advanced through), and the scale learned is kept for the next play.
-// Paused, scrubbed or stepped, frames are drawn at full resolution.
+// Paused, scrubbed or stepped, frames are drawn at full resolution.  The rest of a
+// loaded play's frame is margin for the machine's stalls: with 0.9, a 480x480 canvas
+// whose draw took 28-35 ms of the 40 dropped frames in some plays on a 2-core machine.
 const SCALES = [1, 0.75, 0.5];
-const BUDGET = 0.5, BUDGET_BUFFERED = 0.9;
+const BUDGET = 0.5, BUDGET_BUFFERED = 0.6;
 const WINDOW = 12, DROPS = 2;
 const $ = (id) => document.getElementById(id);
 
@@ -190,15 +192,12 @@ class Viewer {
     this.clip = clip;
     const n = clip.n_frames;
     const first = clip.first || 0;
-    // the buffer, in frames: shared with the reference when there is one
-    const size = Math.max(8, Math.floor(this.bufferBytes() / (clip.reference ? 2 : 1)
-      / this.frameBytes()));
-    this.store = new FrameStore((k) => `/api/${clip.frame_url}${first + k}`, n, { size });
+    this.store = new FrameStore((k) => `/api/${clip.frame_url}${first + k}`, n);
     this.store.onError = () => this.updateStatus();
     this.refStore = clip.reference
-      ? new FrameStore((k) => `/api/${clip.reference.frame_url}${k}`, clip.reference.n_frames,
-        { size })
+      ? new FrameStore((k) => `/api/${clip.reference.frame_url}${k}`, clip.reference.n_frames)
       : null;
+    this.sizeStores();
     this.bufferedCount = null;
     this.timeline.isBuffered = (k) => this.store.has(k);
     $("side-label").hidden = !clip.reference;
@@ -230,6 +229,15 @@ class Viewer {
 
   // -- playback -------------------------------------------------------------------
   get playing() { return this.clock ? this.clock.playing : false; }
+
+  /** The buffer, in frames: the synthesis's alone, or half each with its reference
+   *  while side by side is shown (the frames over a new size are dropped at once). */
+  sizeStores() {
+    const size = Math.max(8, Math.floor(this.bufferBytes() / (this.side ? 2 : 1)
+      / this.frameBytes()));
+    this.store.resize(size);
+    if (this.refStore) this.refStore.resize(size);
+  }
 
   /** Bytes of one frame on the wire (vss_core/viewer/wire.py). */
   frameBytes() {
@@ -371,11 +379,20 @@ class Viewer {
   step(d) { this.pause(); this.seek(this.frame + d); }
 
   /** What the stores should hold and fetch with frame k wanted: {keep, fetch}, nearest
-   *  first (k and its window; before the first frame is on screen, k alone). */
+   *  first (k and the frames to play next; before the first frame is on screen, k
+   *  alone, unless a play waits). */
   wanted(k) {
-    if (this.firstFrameMs === null) return { keep: [k], fetch: [k] };
-    const w = this.window(k);
-    return { keep: [k, ...w], fetch: this.playing ? this.fetchable(w, true) : [k, ...w] };
+    if (this.firstFrameMs === null && !this.waiting) return { keep: [k], fetch: [k] };
+    if (this.playing) {
+      const w = this.window(k);
+      return { keep: [k, ...w], fetch: this.fetchable(w, true) };
+    }
+    // paused: the frames of the next play (from where it will start: the range's first
+    // frame when k is at its end or outside it)
+    const s = this.startFrame();
+    const next = [s, ...this.window(s)].filter((j) => j !== k).slice(0, this.store.size - 1);
+    const keep = [k, ...next];
+    return { keep, fetch: keep };
   }
 
   /** Which frame the clock asks for now (looping and stopping at the ends). */
@@ -441,7 +458,7 @@ class Viewer {
     if (w) {  // a play waiting for its frames (from where it will start now)
       w.need = this.startFrames(k);
       const [m, of] = this.bufferedOf(w.need);
-      if (m >= of) { this.waiting = null; w.done(true); }
+      if (m >= of) { this.waiting = null; w.done(true); this.updateStatus(); }
       else if (m !== w.m || of !== w.of) {
         Object.assign(w, { m, of });
         this.updateStatus();
@@ -546,6 +563,7 @@ class Viewer {
     for (const id of ["head-motion", "side", "loop"]) {
       $(id).addEventListener("change", () => { this.dirty = true; });
     }
+    $("side").addEventListener("change", () => { if (this.store) this.sizeStores(); });
     for (const b of document.querySelectorAll("[data-preset]")) {
       b.addEventListener("click", () => this.preset(b.dataset.preset));
     }
