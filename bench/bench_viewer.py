@@ -31,15 +31,13 @@ import os
 import re
 import statistics
 import subprocess
-import sys
 import time
 import urllib.request
 from pathlib import Path
 
-from common import baseline_info
+from common import baseline_info, vss_command
 
 RESULTS = Path(__file__).parent / "results" / "viewer.json"
-VSS = str(Path(sys.executable).parent / "vss")
 CORPUS_18K = Path("/work/bench-data/corpus-18k")
 STREAMED_MB = 16  # the page buffer of the streamed rows: 12 frames of the rig
 
@@ -75,10 +73,7 @@ class Viewer:
 
     def __init__(self, *args, checkout: Path | None = None):
         self.t0 = time.perf_counter()
-        cmd, env, cwd = [VSS, "view", *map(str, args), "--no-open"], None, None
-        if checkout is not None:
-            cmd = [sys.executable, "-P", "-c", "from vss_core.cli import main; main()", *cmd[1:]]
-            env, cwd = {**os.environ, "PYTHONPATH": str(checkout)}, str(checkout)
+        cmd, env, cwd = vss_command(["view", *map(str, args), "--no-open"], checkout)
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                      text=True, env=env, cwd=cwd)
         line = self.proc.stdout.readline()
@@ -150,9 +145,9 @@ def playback(synthesis: Path, size: str, buffer_mb: float | None = None,
     """Play the whole synthesis ``plays`` times in one page, play pressed 0.5 s after the
     first frame is on screen.  ``buffer_mb`` is the page's frame buffer (None: the
     default, which holds the whole clip, so a play starts once every frame is loaded;
-    16 MiB: 12 frames, a play starts after them and streams the rest as it plays); ``quality`` is the page's playback resolution
-    ("full", or "auto": lowered while playing when frames are dropped, the scale
-    learned kept for the next play).  ``checkout``: the page and server of another vss
+    16 MiB: 12 frames, a play starts after them and streams the rest as it plays);
+    ``quality`` is the page's playback resolution ("full", or "auto": lowered while
+    playing when frames are dropped, the scale learned kept for the next play).  ``checkout``: the page and server of another vss
     checkout instead (a baseline: its own default buffering)."""
     from vss_core.viewer.headless import browser_page, errors
 

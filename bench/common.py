@@ -76,6 +76,17 @@ def baseline_info(checkout: Path) -> dict:
     return {"checkout": str(checkout), "commit": checkout_commit(checkout)}
 
 
+def vss_command(args: list[str], checkout: Path | None = None):
+    """``(cmd, env, cwd)`` of ``vss ARGS`` for :class:`subprocess.Popen`: this
+    checkout's ``vss`` script, or (``checkout``) another checkout's code run with this
+    interpreter and its packages, with ``PYTHONPATH`` and cwd there and ``-P``, so that
+    it cannot import this checkout's ``vss_core`` (check it with :func:`baseline_info`)."""
+    if checkout is None:
+        return [str(Path(sys.executable).parent / "vss"), *args], None, None
+    return ([sys.executable, "-P", "-c", "from vss_core.cli import main; main()", *args],
+            {**os.environ, "PYTHONPATH": str(checkout)}, str(checkout))
+
+
 def run_vss(args: list[str], checkout: Path | None = None) -> float:
     """Wall seconds of one whole ``vss ARGS`` process, as a user runs it (the code of
     ``checkout`` when given: another vss checkout, run with this interpreter and its
@@ -87,10 +98,7 @@ def run_vss(args: list[str], checkout: Path | None = None) -> float:
     RuntimeError
         The process failed (the end of its output is in the message).
     """
-    env, cmd, cwd = None, [str(Path(sys.executable).parent / "vss"), *args], None
-    if checkout is not None:
-        env, cwd = {**os.environ, "PYTHONPATH": str(checkout)}, str(checkout)
-        cmd = [sys.executable, "-P", "-c", "from vss_core.cli import main; main()", *args]
+    cmd, env, cwd = vss_command(args, checkout)
     t0 = time.perf_counter()
     res = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd)
     dt = time.perf_counter() - t0

@@ -533,7 +533,7 @@ def test_buffering_follows_a_seek_and_does_not_wait_for_a_frame_that_failed(page
     st = state(page)
     held = page.evaluate("[...window.vss.store.done.keys()].sort((a, b) => a - b)")
     assert held == [0] + [k for k in range(20, n) if k != bad]  # 0: still there
-    assert st["playing"] and page.evaluate(f"window.vss.store.failed({bad})")
+    assert st["playing"] and page.evaluate(f"window.vss.store.errors.has({bad})")
     page.wait_for_function("!window.vss.state().playing", timeout=60_000)
     drawn = [k for k, _ in state(page)["log"] if k >= 0]
     assert drawn[0] > 20 and drawn[-1] == n - 1 and bad not in drawn

@@ -90,9 +90,10 @@ def default_three_dir() -> Path:
 CACHE_MB = 256
 """Default memory for a viewer's encoded frames, MiB: 196 frames of the rig (1.37 MB
 each), a 5-second synthesis with room to spare -- but not beside its captured reference,
-which needs as many again (``--cache-mb``).  A clip replayed from the cache drew
-23.2-24.6 frames/s at auto resolution on this 2-core machine, dropping 0-11 of 194
-frames; read and encoded as it played, 20-24 frames/s (``bench/bench_viewer.py``)."""
+which needs as many again (``--cache-mb``).  A page reloaded, a second page, or a clip
+longer than the page's buffer played again is served from it without reading or
+encoding a frame; the page fetched a 194-frame clip in 2.8 s from it against 4.1 s
+read and encoded (``bench/bench_viewer.py``)."""
 
 
 BUFFER_MB = 512

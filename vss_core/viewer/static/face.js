@@ -64,6 +64,9 @@ export function rotationMatrix(angles) {
 
 const FLIP = new THREE.Matrix3().set(1, 0, 0, 0, -1, 0, 0, 0, -1);
 
+/** Bytes of one frame of vss_core/viewer/wire.py (depth H x W, texture TH x TW). */
+export function frameBytes(H, W, TH, TW) { return 16 + H * W * 8 + TH * TW * 4; }
+
 /** Parse one frame of vss_core/viewer/wire.py. */
 export function parseFrame(buf) {
   const head = new DataView(buf, 0, 16);
@@ -71,7 +74,7 @@ export function parseFrame(buf) {
   if (magic !== "VSF1") throw new Error(`frame: magic ${magic}; expected VSF1`);
   const H = head.getUint16(4, true), W = head.getUint16(6, true);
   const TH = head.getUint16(8, true), TW = head.getUint16(10, true);
-  const expected = 16 + H * W * 8 + TH * TW * 4;
+  const expected = frameBytes(H, W, TH, TW);
   if (buf.byteLength !== expected) {
     throw new Error(`frame: ${buf.byteLength} bytes; expected ${expected}`);
   }

@@ -27,9 +27,6 @@ export class FrameStore {
 
   has(k) { return this.done.has(k); }
 
-  /** Whether frame k cannot come (its fetch failed). */
-  failed(k) { return this.errors.has(k); }
-
   /** How many of frames ks are loaded or failed (nothing more to wait for). */
   settled(ks) {
     let m = 0;

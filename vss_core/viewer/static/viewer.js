@@ -2,7 +2,7 @@
 // its frames streamed on demand, the audio clock driving the frame shown.
 import * as THREE from "three";
 import { OrbitControls } from "three/addons/controls/OrbitControls.js";
-import { Face, parseFrame } from "./face.js";
+import { Face, frameBytes, parseFrame } from "./face.js";
 import { FrameStore } from "./frames.js";
 import { bindSay } from "./say.js";
 import { Timeline } from "./timeline.js";
@@ -239,16 +239,16 @@ class Viewer {
     if (this.refStore) this.refStore.resize(size);
   }
 
-  /** Bytes of one frame on the wire (vss_core/viewer/wire.py). */
+  /** Bytes of one frame of this source on the wire. */
   frameBytes() {
     const [H, W] = this.info.geometry.depth_shape, [TH, TW] = this.info.geometry.texture_shape;
-    return 16 + H * W * 8 + TH * TW * 4;
+    return frameBytes(H, W, TH, TW);
   }
 
   /** The page's frame buffer, bytes: ?buffer_mb= in the URL, else the server's. */
   bufferBytes() {
     const url = Number(new URLSearchParams(location.search).get("buffer_mb"));
-    const mb = Number.isFinite(url) && url > 0 ? url : this.info.buffer_mb || 512;
+    const mb = Number.isFinite(url) && url > 0 ? url : this.info.buffer_mb;
     return mb * 2 ** 20;
   }
 
