@@ -48,7 +48,8 @@ import zarr
 from vss_core.corpus import store as vstore
 from vss_core.corpus import versions as vversions
 from vss_core.corpus.ingest import _aligned_blocks, ingest_session
-from vss_core.corpus.store import CorpusTransaction, open_corpus, read_corpus_attrs
+from vss_core.corpus.journal import CorpusTransaction
+from vss_core.corpus.store import open_corpus, read_corpus_attrs
 from vss_core.params import IngestParams
 
 RESULTS = Path(__file__).parent / "results" / "icechunk.json"
@@ -271,7 +272,7 @@ def part_throughput(workdir: Path, res: dict, n_sessions: int, n_frames: int, ru
             t_verified = None
             if kind == "ours":
                 try:  # vss's own reads: every chunk checked against the checksum manifest
-                    from vss_core.corpus.integrity import open_verified
+                    from vss_core.corpus.store import open_verified
                 except ImportError:
                     pass
                 else:
@@ -481,7 +482,7 @@ def part_damage(workdir: Path, res: dict):
             try:
                 if kind == "ours":
                     try:  # vss's own reader, where this vss has one
-                        from vss_core.corpus.integrity import open_verified
+                        from vss_core.corpus.store import open_verified
                         g = open_verified(path)
                     except ImportError:
                         g = zarr.open_group(str(path), mode="r")
@@ -506,11 +507,11 @@ def _lines(obj) -> int:
 def part_code(res: dict):
     """Lines of today's machinery that an Icechunk store would make unnecessary."""
     replaced = {
-        "store.CorpusTransaction (journal, rollback, commit)": _lines(vstore.CorpusTransaction),
+        "journal.CorpusTransaction (journal, rollback, commit)": _lines(CorpusTransaction),
         "store.consolidate": _lines(vstore.consolidate),
         "versions.link_tree (hard links)": _lines(vversions.link_tree),
-        "versions.publish / _write_pointer / recover": _lines(vversions.publish)
-        + _lines(vversions._write_pointer) + _lines(vversions.recover),
+        "versions.publish / write_pointer / recover": _lines(vversions.publish)
+        + _lines(vversions.write_pointer) + _lines(vversions.recover),
         "versions.collect_garbage / _trash": _lines(vversions.collect_garbage)
         + _lines(vversions._trash),
     }

@@ -127,7 +127,7 @@ class LowRankSource:
 def write_sources(corpus: Path, sources, frames_per_chunk=4):
     """Append frame sources to a (new or existing) corpus."""
     from vss_core.corpus.ingest import ingest_session
-    from vss_core.corpus.store import CorpusTransaction
+    from vss_core.corpus.journal import CorpusTransaction
     from vss_core.params import IngestParams
 
     s0 = sources[0]

@@ -268,8 +268,8 @@ def test_relative_corpus_paths_land_in_the_corpus_not_the_workers_directory(
 
     from vss_core.cli import app
     from vss_core.corpus.ingest import ingest
-    from vss_core.corpus.integrity import verify
     from vss_core.corpus.store import open_corpus
+    from vss_core.corpus.verify import verify
     from vss_core.rig.capture import write_capture_set
     from vss_core.rig.params import RigParams
 

@@ -384,7 +384,7 @@ def test_session_landed_by_another_ingest_meanwhile_is_skipped(tmp_path, monkeyp
 def test_kill_after_commit_keeps_the_committed_session(tmp_path, monkeypatch):
     """A process that dies after writing the new root attributes but before removing
     its journal has committed: the next writer finishes the commit, never undoes it."""
-    import vss_core.corpus.store as cm
+    import vss_core.corpus.journal as cm
 
     root = tmp_path / "r"
     root.mkdir()

@@ -21,8 +21,8 @@ from vss_core.cli import app
 from vss_core.corpus import versions as vs
 from vss_core.corpus.edit import remove_sessions
 from vss_core.corpus.ingest import ingest
-from vss_core.corpus.integrity import verify
 from vss_core.corpus.store import open_corpus, read_corpus_attrs
+from vss_core.corpus.verify import verify
 from vss_core.errors import CorpusError, CorpusLockedError
 from vss_core.params import BuildParams, IngestParams, PCAParams, TransitionParams, WaveletParams
 

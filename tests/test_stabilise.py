@@ -162,7 +162,7 @@ class _Blanked(RigFrameSource):
 
 def test_frames_without_a_pose_are_reported_and_never_played(tmp_path):
     from vss_core.corpus.ingest import ingest_session
-    from vss_core.corpus.store import CorpusTransaction
+    from vss_core.corpus.journal import CorpusTransaction
     from vss_core.params import IngestParams
 
     p = RigParams(depth_shape=(60, 60), texture_shape=(64, 64))

@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import shutil
 import time
 from collections.abc import Callable
@@ -62,7 +63,9 @@ from pathlib import Path
 import numpy as np
 import zarr
 
+from .corpus import durable
 from .corpus import versions as vs
+from .corpus.journal import recover
 from .corpus.store import (
     corpus_lock,
     no_consolidated_warning,
@@ -100,6 +103,7 @@ __all__ = ["BuildPlan", "BuildReport", "build", "plan_build", "build_pose", "bui
            "corpus_fingerprint"]
 
 STAGES = vs.STAGES
+log = logging.getLogger(__name__)
 _DRIFT_EPS = 1e-6
 
 
@@ -126,6 +130,12 @@ class BuildReport:
         Version the metric was fit in.
     reason : str
         Why this mode.
+    warnings : list of str
+        What went wrong after the version was published (a full disk while drawing the
+        pictures or writing the report): the version serves; the report is incomplete.
+    removed : dict
+        Versions that failed verification and were removed before a forced build
+        (id -> first problem).
     """
 
     corpus: str
@@ -141,6 +151,8 @@ class BuildReport:
     frames_added: int = 0
     metric_from: str | None = None
     reason: str = ""
+    warnings: list = field(default_factory=list)
+    removed: dict = field(default_factory=dict)
 
 
 def _digest(obj) -> str:
@@ -428,11 +440,13 @@ def _run_stage(plan: BuildPlan, stage: str, report: BuildReport,
                compute: Callable[[Path], str]) -> zarr.Group:
     """Reuse, resume or compute one stage into the staging folder, and stamp it."""
     t0 = time.perf_counter()
+    durable.step(f"stage {stage}")
     status = _reuse(plan, stage, report)
     if status is None:
         path = plan.staging / stage
         shutil.rmtree(path, ignore_errors=True)
         status = compute(path)
+        durable.step(f"computed {stage}")
         vs.finish_stage(path, {
             "stage": stage, "fingerprint": plan.fingerprints[stage],
             "params": plan.params.to_dict(), "n_frames": plan.attrs["n_frames"],
@@ -635,15 +649,51 @@ def _pictures(corpus: Path, report: BuildReport, where: Path) -> tuple[dict, ...
     if report.mode != "unchanged" or not all(p.exists() for p in report.pictures):
         from .evaluation.pictures import explained_variance_png, pose_png, transitions_png
 
-        out_dir.mkdir(parents=True, exist_ok=True)
-        explained_variance_png(sim_attrs, PCAParams.from_dict(sim_attrs["params"]["pca"]),
-                               pics["variance"])
-        transitions_png(tr_g["thumbnail"][:], tr_g["thumbnail"].attrs["frames_per_pixel"],
-                        snap["sessions"], pics["transitions"])
-        pose_png(pose_g["translation"][:], pose_g["rotation"][:], pose_g["valid"][:],
-                 snap["sessions"], dict(pose_g.attrs), float(snap["fps"]), pics["pose"])
+        tmp = {k: p.with_name(f".{p.name}.tmp.png") for k, p in pics.items()}
+        try:  # each picture drawn aside, then renamed: never half-written
+            out_dir.mkdir(parents=True, exist_ok=True)
+            explained_variance_png(sim_attrs, PCAParams.from_dict(sim_attrs["params"]["pca"]),
+                                   tmp["variance"])
+            transitions_png(tr_g["thumbnail"][:], tr_g["thumbnail"].attrs["frames_per_pixel"],
+                            snap["sessions"], tmp["transitions"])
+            pose_png(pose_g["translation"][:], pose_g["rotation"][:], pose_g["valid"][:],
+                     snap["sessions"], dict(pose_g.attrs), float(snap["fps"]), tmp["pose"])
+            for k, p in pics.items():
+                tmp[k].replace(p)
+        except OSError as err:
+            report.warnings.append(_after_publish(err, "drawing the build's pictures", out_dir))
+        finally:
+            for p in tmp.values():
+                p.unlink(missing_ok=True)
     report.seconds["pictures"] = time.perf_counter() - t0
     return dict(pose_g.attrs), sim_attrs, dict(tr_g.attrs), gr_attrs
+
+
+def _remove_damaged(corpus: Path) -> dict:
+    """Remove every version that fails the full check (unless a reader holds it); repoint
+    and re-consolidate.  Returns ``{version: first problem}``."""
+    from .corpus.verify import damaged_versions
+
+    gone = {}
+    for v, problems in damaged_versions(corpus).items():
+        path = corpus / vs.VERSIONS / v
+        if vs.collect_versions(corpus, [v]):
+            gone[v] = problems[0]
+            log.warning("removed damaged version %s (%s); the forced build replaces it",
+                        v, problems[0])
+        else:
+            log.warning("damaged version %s is being read; left in place (%s)", v, path)
+    if gone:
+        ids = vs.list_versions(corpus)
+        if vs.current_version(corpus) not in ids or vs.pointer_problem(corpus):
+            if ids:
+                vs.write_pointer(corpus, ids[-1])
+        from .corpus.store import write_root
+
+        attrs = read_corpus_attrs(corpus)  # ids are never reused: record the last one
+        last = max([int(v[1:]) for v in gone] + [int(attrs.get("last_version_id", 0))])
+        write_root(corpus, attrs | {"last_version_id": last})
+    return gone
 
 
 def build(corpus, params: BuildParams | None = None, *, force: bool = False,
@@ -682,7 +732,7 @@ def build(corpus, params: BuildParams | None = None, *, force: bool = False,
         Another ingest or build holds the corpus.
     """
     t_start = time.perf_counter()
-    from .corpus.integrity import require_intact
+    from .corpus.verify import require_intact
 
     params = params or BuildParams()
     corpus = Path(corpus).absolute()  # dask workers may run in another directory
@@ -690,12 +740,17 @@ def build(corpus, params: BuildParams | None = None, *, force: bool = False,
     report = BuildReport(corpus=str(corpus))
     kw = {"progress": progress, "num_workers": num_workers}
     with corpus_lock(corpus):
-        vs.recover(corpus)  # a killed ingest or build: finish or undo it first
+        recover(corpus)  # a killed ingest or build: finish or undo it first
         attrs = read_corpus_attrs(corpus)  # under the lock: no ingest commits meanwhile
         cur = vs.current_version(corpus)
-        # refuse missing or truncated chunks (of the frames; of the current version
-        # unless everything is recomputed)
-        require_intact(corpus, None if force else cur)
+        if force:  # versions that fail verification cannot be served: removed first
+            report.removed = _remove_damaged(corpus)
+            cur = vs.current_version(corpus)
+        # refuse missing or truncated chunks of the frames, and a current version that
+        # fails the full check (every chunk's CRC-32C) unless everything is recomputed
+        require_intact(corpus, None)
+        if not force and cur is not None:
+            require_intact(corpus, cur, frames=False, full=True)
         cur_frames = vs.version_attrs(corpus, cur)["n_frames"] if cur else 0
         report.frames_added = attrs["n_frames"] - cur_frames
         t_plan = time.perf_counter()
@@ -735,5 +790,24 @@ def build(corpus, params: BuildParams | None = None, *, force: bool = False,
         pose_attrs, sim_attrs, tr_attrs, gr_attrs = _pictures(corpus, report, where)
     report.seconds["total"] = time.perf_counter() - t_start
     report.report = build_markdown(report, pose_attrs, sim_attrs, tr_attrs, gr_attrs)
-    (report_dir(corpus) / "build_report.md").write_text(report.report)
+    out = report_dir(corpus) / "build_report.md"
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_name(".build_report.md.tmp")
+        tmp.write_text(report.report)
+        tmp.replace(out)
+    except OSError as err:
+        out.with_name(".build_report.md.tmp").unlink(missing_ok=True)
+        report.warnings.append(_after_publish(err, "writing the build report", out.parent))
     return report
+
+
+def _after_publish(err: OSError, doing: str, where: Path) -> str:
+    """The warning for a file-system fault after the version was published."""
+    from .errors import storage_error
+
+    msg = str(storage_error(err, doing, where)).replace(
+        "Nothing committed was changed.", "The version is published and serves; only the "
+        "report is incomplete (the next 'vss build' draws it again).")
+    log.warning("%s", msg)
+    return msg

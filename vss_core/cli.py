@@ -15,7 +15,7 @@ from pathlib import Path
 
 import typer
 
-from .errors import IngestError, VSSError, storage_error
+from .errors import CorpusVersionError, IngestError, VSSError, storage_error
 from .progress import ProgressReporter
 
 __all__ = ["app", "main"]
@@ -215,8 +215,8 @@ def verify(
     Exits 1 and lists every missing or damaged file (array, chunk, frames and session)
     if any is.  --adopt first records manifests for a corpus made before vss kept them
     (only on a corpus known to be good: it trusts the files as they are now)."""
-    from .corpus.integrity import adopt as run_adopt
-    from .corpus.integrity import verify as run_verify
+    from .corpus.verify import adopt as run_adopt
+    from .corpus.verify import verify as run_verify
 
     t0 = time.perf_counter()
     if adopt:
@@ -315,6 +315,9 @@ def build(
                             progress=_progress(), num_workers=_workers(workers))
     except (VSSError, ValueError) as err:
         _fail(err)
+    for v, why in rep.removed.items():
+        typer.secho(f"warning: removed damaged version {v}: {why}", fg=typer.colors.YELLOW,
+                    err=True)
     drift = "" if rep.drift is None else f", drift {rep.drift:.3f}"
     typer.echo(f"version {rep.version}: {rep.mode} ({rep.reason}); {rep.frames_added} frames "
                f"added{drift}")
@@ -329,6 +332,8 @@ def build(
     typer.echo(f"graph: {c['units']} units, {c['after_self']} edges after pruning "
                f"(of {c['ordered_pairs']} ordered pairs)")
     typer.echo("pictures: " + ", ".join(str(p) for p in rep.pictures))
+    for w in rep.warnings:
+        typer.secho(f"warning: {w}", fg=typer.colors.YELLOW, err=True)
 
 
 @_command()
@@ -355,16 +360,22 @@ def info(
     if cur is None:
         typer.echo("  built      nothing yet (run vss build)")
     else:
-        v = version_attrs(corpus, cur)
+        try:
+            v = version_attrs(corpus, cur)
+        except VSSError as err:
+            _fail(err)
         drift = "" if v.get("drift") is None else f", drift {v['drift']:.3f}"
         typer.echo(f"  version    {cur} (current): {v['mode']} build of {v['n_frames']} frames "
                    f"in {len(v['sessions'])} sessions at {v['created']}; metric fit in "
                    f"{v['metric']['version']}{drift}")
         for name in list_versions(corpus):
-            a = version_attrs(corpus, name)
+            try:
+                a = version_attrs(corpus, name)
+            except CorpusVersionError:
+                continue  # collected by a build meanwhile
             typer.echo(f"  versions   {name}{' *' if name == cur else '  '} {a['mode']:11s} "
                        f"{a['n_frames']:7d} frames  {a['created']}")
-    from .corpus.integrity import check_present
+    from .corpus.verify import check_present
 
     rep = check_present(corpus, "all")
     if not rep.ok:

@@ -25,7 +25,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import CorpusError
-from .store import CorpusTransaction, read_corpus_attrs
+from .journal import CorpusTransaction
+from .store import read_corpus_attrs
 
 __all__ = ["compact", "remove_sessions", "replace_labels", "write_labels"]
 
@@ -128,17 +129,9 @@ def remove_sessions(corpus, names, *, wait: bool = False) -> dict:
     starts = [s["frame_start"] for s in attrs["sessions"] if s["name"] in names]
     start = min(starts) if starts else attrs["n_frames"]
     with CorpusTransaction(corpus, wait=wait, rewrite_from=start) as tx:
-        before = set(_version_ids(tx.path))
         removed = compact(tx, names)
-        retired = sorted(before - set(_version_ids(tx.path)))
-    return {"removed": names, "frames_removed": removed, "versions_retired": retired,
+    return {"removed": names, "frames_removed": removed, "versions_retired": tx.retired,
             "n_frames": tx.attrs["n_frames"]}
-
-
-def _version_ids(path):
-    from .versions import _ids
-
-    return _ids(path)
 
 
 def write_labels(tx: CorpusTransaction, name: str, intervals, record: dict) -> None:

@@ -9,7 +9,7 @@ import numpy as np
 
 from ..errors import CorpusIntegrityError
 from .blocks import Unsupported, decode_range
-from .integrity import open_verified
+from .store import open_verified
 
 __all__ = ["FrameFetcher"]
 

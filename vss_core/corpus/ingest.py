@@ -24,7 +24,9 @@ from ..compute import run_tasks
 from ..errors import CorpusError, CorpusLockedError, IngestError, VSSError, storage_error
 from ..progress import Progress
 from ..speech.align import label_capture
-from .store import CorpusTransaction, corpus_lock, is_corpus, read_corpus_attrs, recover
+from .journal import CorpusTransaction, recover
+from .layout import JOURNAL
+from .store import corpus_lock, is_corpus, read_corpus_attrs
 
 __all__ = ["IngestReport", "ingest", "ingest_session"]
 
@@ -196,12 +198,14 @@ def ingest(captures, corpus, params=None, *,
     params = params or IngestParams()
     corpus = Path(corpus).absolute()
     replace = set(replace)
-    if corpus.exists() and not is_corpus(corpus) and not (corpus / ".vss-journal").exists():
+    if corpus.exists() and not is_corpus(corpus) and not (corpus / JOURNAL).exists():
+        if (corpus / "zarr.json").is_file():
+            read_corpus_attrs(corpus)  # a damaged root document: named there
         entries = [p.name for p in corpus.iterdir() if not p.name.startswith(".vss-")]
         if entries:
             raise CorpusError(f"{corpus}: exists and is not a vss corpus (holds "
                               f"{entries[:5]}); expected a corpus or a new folder")
-    if (corpus / ".vss-journal").exists():  # a write died here: undo or finish it first
+    if (corpus / JOURNAL).exists():  # a write died here: undo or finish it first
         with corpus_lock(corpus):
             recover(corpus)
     report = IngestReport()

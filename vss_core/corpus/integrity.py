@@ -19,61 +19,94 @@ written (all fill value, which zarr does not store: stage arrays, and frame chun
 corpora ingested before ingest wrote every chunk); a chunk in it that is missing, of
 another size or another checksum is damage.
 
-* :func:`open_verified` opens a corpus (or one stage) through :class:`VerifiedStore`,
-  which raises :class:`~vss_core.errors.CorpusIntegrityError` naming the array, the
-  chunk and the frames (and sessions) it holds instead of returning fill values.
-* :func:`check_present` is the cheap existence check (one ``stat`` per chunk file)
-  that ``build`` and ``synthesize`` run first; :func:`verify` reads and checksums
-  everything (``vss verify``).
+Metadata documents are covered too: the frame manifest lists each frame array's
+``zarr.json``; a stage manifest lists the ``zarr.json`` of every array and group below
+the stage; a version's own ``zarr.json`` and its stages' group documents (written
+after the stage manifests) are listed in ``<version>/.vss-version.json``
+(:func:`write_version_manifest`); the root ``zarr.json`` carries a checksum of itself
+(:func:`seal_root`).
+
+:class:`VerifiedStore` reads chunks through a manifest and raises
+:class:`~vss_core.errors.CorpusIntegrityError` naming the array, the chunk and the
+frames (and sessions) it holds instead of returning fill values.  The checks over
+whole corpora (``vss verify``) are in :mod:`vss_core.corpus.verify`.
 """
 
 from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
 import google_crc32c
-import zarr
 from zarr.storage import LocalStore
 
 from ..errors import CorpusIntegrityError
-from .store import JOURNAL_FILES
+from . import durable
+from .layout import (
+    JOURNAL_FILES,
+    MANIFEST_DIR,
+    STAGE_MANIFEST,
+    VERSION_MANIFEST,
+    chunk_entries,
+    no_consolidated_warning,
+    root_attrs,
+)
 
-__all__ = ["MANIFEST_DIR", "STAGE_MANIFEST", "VerifyReport", "VerifiedStore", "adopt",
-           "check_present",
-           "verified_store",
-           "frames_manifest", "open_verified", "prune_manifests", "require_intact",
-           "stage_manifest", "verify", "write_frames_manifest", "write_stage_manifest"]
+__all__ = ["VerifiedStore", "verified_store", "frames_manifest", "manifest_path",
+           "prune_manifests", "stage_manifest", "version_manifest", "write_frames_manifest",
+           "write_stage_manifest", "write_version_manifest", "seal_root", "root_seal_problem",
+           "file_entry", "describe", "verified_group"]
 
-MANIFEST_DIR = ".vss-manifest"
-STAGE_MANIFEST = ".vss-manifest.json"
+ROOT_SEAL = "vss_root_crc"  #: root attribute: CRC-32C of the rest of the root document
 
 
 def _crc(data: bytes) -> str:
     return f"{google_crc32c.value(data):08x}"
 
 
-def _file_entry(path: Path) -> list:
+def file_entry(path: Path) -> list:
+    """``[size, crc32c hex]`` of the file at ``path``."""
     data = path.read_bytes()
     return [len(data), _crc(data)]
 
 
 def _atomic_json(path: Path, obj) -> None:
-    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-    with open(tmp, "w") as fh:
-        json.dump(obj, fh, separators=(",", ":"))
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    durable.write_atomic(path, json.dumps(obj, separators=(",", ":")).encode(), "manifest")
+
+
+def _canonical(doc: dict) -> bytes:
+    return json.dumps(doc, sort_keys=True, separators=(",", ":")).encode()
+
+
+def seal_root(doc: dict) -> dict:
+    """``doc`` (a root ``zarr.json`` document) with :data:`ROOT_SEAL` set to the CRC-32C
+    of the rest of it, so that damage to the root document that still parses is found."""
+    attrs = {k: v for k, v in doc.get("attributes", {}).items() if k != ROOT_SEAL}
+    body = doc | {"attributes": attrs}
+    return doc | {"attributes": attrs | {ROOT_SEAL: _crc(_canonical(body))}}
+
+
+def root_seal_problem(doc: dict) -> str | None:
+    """What is wrong with a sealed root document (None: intact, or made before seals)."""
+    attrs = doc.get("attributes", {})
+    want = attrs.get(ROOT_SEAL)
+    if want is None:
+        return None
+    body = doc | {"attributes": {k: v for k, v in attrs.items() if k != ROOT_SEAL}}
+    got = _crc(_canonical(body))
+    return None if got == want else f"content checksum {got}, expected {want} (sealed at commit)"
 
 
 # -- writing -------------------------------------------------------------------------
 
-def _manifest_path(corpus: Path, generation: int) -> Path:
-    return corpus / MANIFEST_DIR / f"frames-{generation:08d}.json"
+def manifest_path(corpus: Path, generation: int) -> Path:
+    """Where the frame manifest of ``generation`` lies."""
+    return Path(corpus) / MANIFEST_DIR / f"frames-{generation:08d}.json"
+
+
+_manifest_path = manifest_path
 
 
 def frames_manifest(corpus, generation: int | None = None) -> dict | None:
@@ -81,9 +114,7 @@ def frames_manifest(corpus, generation: int | None = None) -> dict | None:
     or None for a corpus made before manifests existed."""
     corpus = Path(corpus)
     if generation is None:
-        from .store import read_corpus_attrs
-
-        generation = int(read_corpus_attrs(corpus).get("generation", 0))
+        generation = int((root_attrs(corpus) or {}).get("generation", 0))
     return _load(str(_manifest_path(corpus, generation)))
 
 
@@ -123,11 +154,9 @@ def write_frames_manifest(corpus, group, first: dict, generation: int,
         First frame whose content moved (a removal): readers of an older generation
         must not take those chunks for theirs.
     """
-    from .store import _chunk_entries, no_consolidated_warning
-
     corpus = Path(corpus)
     prev = frames_manifest(corpus, generation - 1) or {"arrays": {}, "files": {}}
-    files = dict(prev["files"])
+    files = {k: v for k, v in prev["files"].items() if "/c/" in k}
     arrays = {}
     with no_consolidated_warning():
         members = list(group.arrays())
@@ -139,9 +168,10 @@ def write_frames_manifest(corpus, group, first: dict, generation: int,
         for rel in [k for k in files if k.startswith(prefix)]:
             if int(rel[len(prefix):].split("/")[0]) >= lo:
                 del files[rel]
-        for f in _chunk_entries(corpus / name / "c", lo):
+        for f in chunk_entries(corpus / name / "c", lo):
             if not f.name.endswith(".partial"):
-                files[str(f.relative_to(corpus))] = _file_entry(f)
+                files[str(f.relative_to(corpus))] = file_entry(f)
+        files[f"{name}/zarr.json"] = file_entry(corpus / name / "zarr.json")
     moves = list(prev.get("moves", []))
     if moved_from is not None:
         moves.append([generation, int(moved_from)])
@@ -158,11 +188,12 @@ def prune_manifests(corpus, committed: int) -> None:
     keep = _manifest_path(Path(corpus), committed).name
     for p in d.iterdir():
         if p.name != keep:
-            p.unlink()
+            durable.unlink(p, "prune manifest")
 
 
 def write_stage_manifest(stage) -> None:
-    """List every chunk file of a finished stage in ``<stage>/.vss-manifest.json``."""
+    """List every chunk file of a finished stage, and the ``zarr.json`` of every array
+    and group below it, in ``<stage>/.vss-manifest.json``."""
     stage = Path(stage)
     arrays, files = {}, {}
     for dirpath, dirnames, filenames in os.walk(stage):
@@ -172,9 +203,11 @@ def write_stage_manifest(stage) -> None:
             for f in filenames:
                 if not f.endswith(".partial"):
                     p = Path(dirpath) / f
-                    files[str(p.relative_to(stage))] = _file_entry(p)
+                    files[str(p.relative_to(stage))] = file_entry(p)
         elif "zarr.json" in filenames and rel_dir != Path("."):
-            meta = json.loads((Path(dirpath) / "zarr.json").read_text())
+            p = Path(dirpath) / "zarr.json"
+            files[str(p.relative_to(stage))] = file_entry(p)
+            meta = json.loads(p.read_text())
             if meta.get("node_type") == "array":
                 arrays[str(rel_dir)] = {"chunk": 0}
     _atomic_json(stage / STAGE_MANIFEST, {"arrays": arrays, "files": files})
@@ -185,10 +218,30 @@ def stage_manifest(stage) -> dict | None:
     return _load(str(Path(stage) / STAGE_MANIFEST))
 
 
+def write_version_manifest(version) -> None:
+    """Record the checksums of a version's own ``zarr.json`` and of its stages' group
+    documents (written after their stage manifests) in ``<version>/.vss-version.json``."""
+    version = Path(version)
+    files = {"zarr.json": file_entry(version / "zarr.json")}
+    for stage in sorted(p for p in version.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        if (stage / "zarr.json").is_file():
+            files[f"{stage.name}/zarr.json"] = file_entry(stage / "zarr.json")
+    _atomic_json(version / VERSION_MANIFEST, {"arrays": {}, "files": files})
+
+
+def version_manifest(version) -> dict | None:
+    """The metadata manifest of a version folder (None: made before vss kept one)."""
+    return _load(str(Path(version) / VERSION_MANIFEST))
+
+
 # -- reading -------------------------------------------------------------------------
 
-def _describe(root: Path, key: str, manifest: dict, sessions) -> str:
-    """``array 'texture', chunk 12 (frames 192-207, session 'rig-s001')``."""
+def describe(root: Path, key: str, manifest: dict, sessions) -> str:
+    """``array 'texture', chunk 12 (frames 192-207, session 'rig-s001')``, or
+    ``metadata document of 'depth'`` for a ``zarr.json``."""
+    if "/c/" not in f"/{key}":
+        node = str(Path(key).parent)
+        return f"metadata document of {'the group' if node == '.' else repr(node)}"
     array, _, rest = key.partition("/c/")
     idx = rest.split("/")
     chunk = manifest["arrays"].get(array, {}).get("chunk", 0)
@@ -242,10 +295,9 @@ class VerifiedStore(LocalStore):
         return hash((str(self.root), self.manifest_file))
 
     def _journalled(self, key: str) -> str | None:
-        """While a transaction runs, the committed bytes of a chunk it may rewrite are
-        in its journal (a hard link): read those."""
-        if "/c/" not in f"/{key}":
-            return None
+        """While a transaction runs (or after one was killed), the committed bytes of a
+        file it may rewrite -- a chunk or a metadata document -- are in its journal (a
+        hard link): read those."""
         saved = Path(self.root) / JOURNAL_FILES / key
         return str(saved) if saved.is_file() else None
 
@@ -254,7 +306,8 @@ class VerifiedStore(LocalStore):
         if saved is not None:
             try:
                 return self._checked(key, await LocalStore(Path(saved).parent, read_only=True)
-                                     .get(Path(saved).name, prototype, byte_range), byte_range)
+                                     .get(Path(saved).name, prototype, byte_range), byte_range,
+                                     journal=True)
             except CorpusIntegrityError:
                 pass  # the transaction finished meanwhile: the live file is the truth
         return self._checked(key, await super().get(key, prototype, byte_range), byte_range)
@@ -265,7 +318,8 @@ class VerifiedStore(LocalStore):
             try:
                 return self._checked(key, LocalStore(Path(saved).parent, read_only=True)
                                      .get_sync(Path(saved).name, prototype=prototype,
-                                               byte_range=byte_range), byte_range)
+                                               byte_range=byte_range), byte_range,
+                                     journal=True)
             except CorpusIntegrityError:
                 pass
         return self._checked(key, super().get_sync(key, prototype=prototype,
@@ -289,9 +343,7 @@ class VerifiedStore(LocalStore):
         these bytes for ``key`` without having moved its frames (an append rewrote the
         partial last chunk: the frames a reader of the older generation sees are the
         same)."""
-        from .store import _root_attrs
-
-        attrs = _root_attrs(Path(self.root))
+        attrs = root_attrs(Path(self.root))
         mine = manifest.get("generation")
         if attrs is None or mine is None or int(attrs.get("generation", 0)) <= mine:
             return False
@@ -310,16 +362,17 @@ class VerifiedStore(LocalStore):
                 f"{mine} -> {attrs['generation']}); run the command again")
         return True
 
-    def _checked(self, key: str, buf, byte_range):
-        """``buf`` if the manifest agrees with it; else a clear error."""
+    def _checked(self, key: str, buf, byte_range, journal: bool = False):
+        """``buf`` if the manifest agrees with it; else a clear error.  ``journal``: the
+        bytes came from the journal."""
         if "/c/" not in f"/{key}":
-            return buf  # metadata
+            return self._checked_metadata(key, buf, journal)
         manifest = _load(self.manifest_file)
         entry = None if manifest is None else manifest["files"].get(key)
         if entry is None:
             return buf  # never written (all fill value), or no manifest
         where = f"{Path(self.root) / key}"
-        what = _describe(Path(self.root), key, manifest, self.sessions)
+        what = describe(Path(self.root), key, manifest, self.sessions)
         if byte_range is None and buf is not None:
             data = buf.as_numpy_array()  # a view of the bytes read: checked without a copy
             if len(data) == entry[0] and (not self.checksum or _crc(data) == entry[1]):
@@ -336,6 +389,22 @@ class VerifiedStore(LocalStore):
         raise CorpusIntegrityError(
             f"{where}: chunk file is damaged ({what}): {got}, expected {entry[0]} bytes "
             f"with CRC-32C {entry[1]}; run 'vss verify --corpus {self._corpus_hint()}'")
+
+    def _checked_metadata(self, key: str, buf, journal: bool):
+        """A metadata document read from the journal must be the one this store's
+        generation committed (else the transaction has committed since and the live file
+        is the truth: the caller falls back to it).  Live documents are returned as they
+        are (``vss verify`` checks them)."""
+        if buf is None or not journal:
+            return buf
+        manifest = _load(self.manifest_file)
+        entry = None if manifest is None else manifest["files"].get(key)
+        data = buf.as_numpy_array()
+        if entry is not None and len(data) == entry[0] and _crc(data) == entry[1]:
+            return buf
+        # not a document this generation lists (the root, the commit point, is always
+        # read live), or the transaction has committed since: the live file is the truth
+        raise CorpusIntegrityError(f"{Path(self.root) / key}: not this generation's metadata")
 
     def _corpus_hint(self) -> str:
         root = Path(self.root)
@@ -364,252 +433,21 @@ def _mapped(path: Path):
     return Buffer.from_array_like(np.frombuffer(view, np.uint8))
 
 
-def verified_store(corpus, attrs: dict | None = None) -> VerifiedStore | None:
-    """A :class:`VerifiedStore` on a corpus's committed generation (None: no manifest)."""
-    from .store import read_corpus_attrs
-
+def verified_store(corpus, attrs: dict) -> VerifiedStore | None:
+    """A :class:`VerifiedStore` on the corpus generation of ``attrs`` (its root
+    attributes); None when that generation has no manifest."""
     corpus = Path(corpus)
-    attrs = attrs if attrs is not None else read_corpus_attrs(corpus)
     mfile = _manifest_path(corpus, int(attrs.get("generation", 0)))
     return VerifiedStore(corpus, str(mfile), attrs["sessions"]) if mfile.is_file() else None
 
 
-def open_verified(corpus, *, stage=None, mode: str = "r"):
-    """Open a corpus's root group (or a stage folder) with verified chunk reads.
+def verified_group(root, manifest_file, sessions=None, mode: str = "r"):
+    """A zarr group at ``root`` read through :class:`VerifiedStore` and the manifest at
+    ``manifest_file`` (plain reads when there is no manifest)."""
+    import zarr
 
-    Parameters
-    ----------
-    corpus : path-like
-    stage : path-like, optional
-        A stage folder of a version (``versions/v0002/graph``) to open instead.
-
-    Returns
-    -------
-    zarr.Group
-        Reads of a chunk that is missing or damaged raise
-        :class:`~vss_core.errors.CorpusIntegrityError`.  A corpus (or stage) without a
-        manifest opens with plain reads.
-    """
-    from .store import no_consolidated_warning, read_corpus_attrs
-
-    corpus = Path(corpus)
-    if stage is not None:
-        root = Path(stage)
-        mfile = root / STAGE_MANIFEST
-        sessions = None
-    else:
-        attrs = read_corpus_attrs(corpus)
-        root = corpus
-        mfile = _manifest_path(corpus, int(attrs.get("generation", 0)))
-        sessions = attrs["sessions"]
     with no_consolidated_warning():
-        if not mfile.is_file():
+        if not Path(manifest_file).is_file():
             return zarr.open_group(str(root), mode=mode, use_consolidated=False)
-        store = VerifiedStore(root, str(mfile), sessions)
+        store = VerifiedStore(root, str(manifest_file), sessions)
         return zarr.open_group(store, mode=mode, use_consolidated=False)
-
-
-# -- checking ------------------------------------------------------------------------
-
-@dataclass
-class VerifyReport:
-    """What :func:`verify` / :func:`check_present` found.
-
-    Attributes
-    ----------
-    checked : int
-        Chunk files checked.
-    problems : list of str
-        One line per missing or damaged file (naming array, chunk and frames).
-    damaged_sessions : set of str
-        Sessions with a damaged frame chunk (re-ingest them with ``--replace``).
-    damaged_versions : set of str
-        Versions with a damaged stage.
-    """
-
-    checked: int = 0
-    problems: list = field(default_factory=list)
-    damaged_sessions: set = field(default_factory=set)
-    damaged_versions: set = field(default_factory=set)
-
-    @property
-    def ok(self) -> bool:
-        return not self.problems
-
-
-def _problem(p: Path, size: int, crc: str, full: bool) -> str | None:
-    """What is wrong with chunk file ``p`` against its manifest entry (None: nothing)."""
-    try:
-        st = p.stat()
-    except FileNotFoundError:
-        return "missing"
-    if st.st_size != size:
-        return f"{st.st_size} bytes, expected {size}"
-    if full and _crc(p.read_bytes()) != crc:
-        return f"CRC-32C differs from {crc} recorded at commit"
-    return None
-
-
-def _check(root: Path, manifest: dict, sessions, full: bool, report: VerifyReport,
-           label: str, journal: Path | None = None) -> bool:
-    """Check the files of ``manifest`` under ``root``.  ``journal``: the folder of a
-    transaction's saved files (``.vss-journal/files``): a file a running or killed write
-    has rewritten is checked there, as the readers read it (the committed bytes, kept
-    by hard link until the transaction commits or is rolled back)."""
-    ok = True
-    for rel, (size, crc) in manifest["files"].items():
-        p = root / rel
-        report.checked += 1
-        problem = _problem(p, size, crc, full)
-        if problem and journal is not None and (journal / rel).is_file():
-            problem = _problem(journal / rel, size, crc, full)
-        if problem:
-            ok = False
-            what = _describe(root, rel, manifest, sessions)
-            report.problems.append(f"{label}{p}: {problem} ({what})")
-            chunk = manifest["arrays"].get(rel.partition("/c/")[0], {}).get("chunk", 0)
-            if chunk and sessions:
-                lo = int(rel.partition("/c/")[2].split("/")[0]) * chunk
-                report.damaged_sessions |= {s["name"] for s in sessions
-                                            if s["frame_start"] < lo + chunk
-                                            and s["frame_start"] + s["n_frames"] > lo}
-    return ok
-
-
-def _run(corpus, version, full: bool, frames: bool = True) -> VerifyReport:
-    from . import versions as vs
-    from .store import read_corpus_attrs
-
-    corpus = Path(corpus)
-    attrs = read_corpus_attrs(corpus)
-    report = VerifyReport()
-    if frames:
-        manifest = frames_manifest(corpus, int(attrs.get("generation", 0)))
-        if manifest is None:
-            report.problems.append(
-                f"{corpus}: no checksum manifest for generation {attrs.get('generation', 0)} "
-                f"(expected {_manifest_path(corpus, int(attrs.get('generation', 0)))}); the "
-                "corpus was made by an older vss or the manifest was lost; if its files are "
-                f"known good, record their checksums: vss verify --corpus {corpus} --adopt")
-        else:
-            _check(corpus, manifest, attrs["sessions"], full, report, "",
-                   journal=corpus / JOURNAL_FILES)
-    if version == "none":
-        return report
-    ids = vs.list_versions(corpus) if version == "all" else [version]
-    for v in ids:
-        vpath = vs.version_path(corpus, v)
-        stages = sorted(p for p in vpath.iterdir() if p.is_dir() and not p.name.startswith("."))
-        if not stages:
-            report.problems.append(f"{vpath}: version {v} holds no stage")
-            report.damaged_versions.add(v)
-        for stage in stages:
-            m = stage_manifest(stage)
-            if m is None:
-                report.problems.append(f"{stage}: stage {stage.name!r} of version {v} has no "
-                                       f"checksum manifest ({STAGE_MANIFEST}); made by an "
-                                       "older vss? 'vss verify --adopt' records one")
-                report.damaged_versions.add(v)
-            elif not _check(stage, m, None, full, report, f"version {v}: "):
-                report.damaged_versions.add(v)
-    return report
-
-
-def verify(corpus, version: str | None = "all", *, frames: bool = True) -> VerifyReport:
-    """Read every committed chunk file and compare size and CRC-32C with the manifests.
-
-    Parameters
-    ----------
-    corpus : path-like
-    version : str, optional
-        ``"all"`` (every published version), one version id, or ``"none"``.
-    frames : bool
-        Check the frame arrays too.
-
-    Returns
-    -------
-    VerifyReport
-
-    Raises
-    ------
-    CorpusError, CorpusVersionError
-        Not a corpus; the version does not exist.
-    """
-    return _run(corpus, version, True, frames)
-
-
-def check_present(corpus, version: str | None = "all", *, frames: bool = True) -> VerifyReport:
-    """The cheap check: every chunk file in the manifests exists with its size."""
-    return _run(corpus, version, False, frames)
-
-
-def adopt(corpus) -> list[str]:
-    """Record checksum manifests for a corpus made before vss kept them.
-
-    Lists the frame arrays' chunk files for the committed generation and every stage of
-    every version that has no manifest, trusting the files as they are now (so run it
-    only on a corpus known to be good).  Manifests that exist are left alone.
-
-    Parameters
-    ----------
-    corpus : path-like
-
-    Returns
-    -------
-    list of str
-        What was recorded (``"frames"``, ``"v0001/graph"`` ...); empty when nothing
-        lacked a manifest.
-
-    Raises
-    ------
-    CorpusError, CorpusLockedError
-        Not a corpus; another process writes it.
-    """
-    from . import versions as vs
-    from .store import corpus_lock, read_corpus_attrs
-
-    corpus = Path(corpus)
-    done = []
-    with corpus_lock(corpus):
-        attrs = read_corpus_attrs(corpus)
-        gen = int(attrs.get("generation", 0))
-        if frames_manifest(corpus, gen) is None:
-            group = zarr.open_group(str(corpus), mode="r+")
-            write_frames_manifest(corpus, group, {}, gen)
-            done.append("frames")
-        for v in vs.list_versions(corpus):
-            vpath = vs.version_path(corpus, v)
-            for stage in sorted(p for p in vpath.iterdir()
-                                if p.is_dir() and not p.name.startswith(".")):
-                if stage_manifest(stage) is None:
-                    write_stage_manifest(stage)
-                    done.append(f"{v}/{stage.name}")
-    return done
-
-
-def require_intact(corpus, version: str | None, *, frames: bool = True) -> None:
-    """Refuse a corpus that fails :func:`check_present` (frames, and ``version`` if
-    given).
-
-    Raises
-    ------
-    CorpusIntegrityError
-        Naming the first missing or damaged files and what to do.
-    """
-    rep = check_present(corpus, version or "none", frames=frames)
-    if rep.ok:
-        return
-    fix = []
-    if rep.damaged_sessions:
-        fix.append("restore the corpus from a good copy, or re-ingest the damaged sessions "
-                   f"from their captures: vss ingest CAPTURES --corpus {corpus} --replace "
-                   + " --replace ".join(sorted(rep.damaged_sessions)))
-    if rep.damaged_versions:
-        fix.append(f"rebuild without the damaged version: vss build --corpus {corpus} --force")
-    if not fix:
-        fix.append(f"run 'vss verify --corpus {corpus}' for details")
-    shown = "\n  ".join(rep.problems[:5])
-    more = f"\n  ... and {len(rep.problems) - 5} more" if len(rep.problems) > 5 else ""
-    raise CorpusIntegrityError(f"{corpus}: the corpus is damaged ({len(rep.problems)} chunk "
-                               f"file(s) missing or of the wrong size):\n  {shown}{more}\n"
-                               + "\n".join(fix))

@@ -42,43 +42,41 @@ from __future__ import annotations
 import fcntl
 import json
 import os
-import re
-import shutil
 import time
 from contextlib import contextmanager
 from pathlib import Path
 
-from ..errors import CorpusError, CorpusVersionError
-from .store import no_consolidated_warning, read_corpus_attrs, write_root
+from ..errors import CorpusError, CorpusIntegrityError, CorpusVersionError
+from . import durable
+from .integrity import write_stage_manifest, write_version_manifest
+from .layout import (
+    NEXT,
+    POINTER,
+    STAGING,
+    VERSIONS,
+    no_consolidated_warning,
+    read_pointer,
+    root_attrs,
+    version_ids,
+)
+from .layout import VERSION_ID as _ID
+from .store import open_verified, read_corpus_attrs, write_root
 
 __all__ = ["STAGES", "KEEP", "current_version", "list_versions", "version_path",
-           "version_attrs", "open_stage", "lease_version", "pointer_problem"]
+           "version_attrs", "open_stage", "lease_version", "pointer_problem",
+           "staging_path", "stage_complete", "finish_stage", "link_tree", "write_pointer",
+           "next_id", "publish", "reconsolidate", "collect_garbage", "collect_versions", "recover",
+           "versions_group_problem"]
 
 STAGES = ("pose", "similarity", "transitions", "graph")
 KEEP = 2  #: versions kept after a publish (the current one always among them)
-VERSIONS = "versions"
-POINTER = "CURRENT"
-STAGING = ".vss-build"
-NEXT = "next"
 SNAPSHOT_KEYS = ("n_frames", "n_intervals", "sessions", "fps", "depth_shape", "texture_shape",
                  "ingest_params", "pixel_mm")
-_ID = re.compile(r"^v(\d{4,})$")
-
 
 def _corpus(corpus) -> Path:
     corpus = Path(corpus)
     read_corpus_attrs(corpus)  # clear errors for a missing path or a non-corpus
     return corpus
-
-
-def _ids(corpus: Path) -> list[str]:
-    root = corpus / VERSIONS
-    if not root.is_dir():
-        return []
-    found = [p.name for p in root.iterdir()
-             if _ID.match(p.name) and (p / "zarr.json").is_file()]
-    return sorted(found, key=lambda v: int(v[1:]))
-
 
 def list_versions(corpus) -> list[str]:
     """Ids of the corpus's published versions, oldest first.
@@ -88,23 +86,13 @@ def list_versions(corpus) -> list[str]:
     CorpusError
         Missing path or not a corpus.
     """
-    return _ids(_corpus(corpus))
-
-
-def _read_pointer(corpus: Path) -> str | None:
-    """What ``versions/CURRENT`` names, if it names a version id at all."""
-    try:
-        v = (corpus / VERSIONS / POINTER).read_bytes().decode("utf-8").strip()
-    except (FileNotFoundError, NotADirectoryError, IsADirectoryError, UnicodeDecodeError):
-        return None
-    return v if _ID.match(v) else None
-
+    return version_ids(_corpus(corpus))
 
 def pointer_problem(corpus) -> str | None:
     """What is wrong with ``versions/CURRENT`` (None when it names a present version, or
     when there is no version at all)."""
     corpus = Path(corpus)
-    ids = _ids(corpus)
+    ids = version_ids(corpus)
     if not ids:
         return None
     path = corpus / VERSIONS / POINTER
@@ -124,17 +112,15 @@ def pointer_problem(corpus) -> str | None:
         return f"{path} names {text!r}, which does not exist"
     return None
 
-
 def _pointer(corpus: Path) -> str | None:
     """The served version: what the pointer names when that version is present, else
     the newest complete version (what the next build's recovery points it at: a
     version folder newer than the pointer was renamed into place complete)."""
-    ids = _ids(corpus)
-    v = _read_pointer(corpus)
+    ids = version_ids(corpus)
+    v = read_pointer(corpus)
     if v is not None and v in ids:
         return v
     return ids[-1] if ids else None
-
 
 def current_version(corpus) -> str | None:
     """Id of the current (served) version, or None if the corpus was never built.
@@ -142,7 +128,6 @@ def current_version(corpus) -> str | None:
     A pointer that is missing, unreadable or names a version that does not exist
     is read as the newest complete version (``vss build`` rewrites it so)."""
     return _pointer(_corpus(corpus))
-
 
 def version_path(corpus, version: str | None = None) -> Path:
     """Folder of a version (default: the current one).
@@ -162,12 +147,11 @@ def version_path(corpus, version: str | None = None) -> Path:
                               "transitions or unit graph yet); run 'vss build' on it first")
     path = corpus / VERSIONS / str(version)
     if not (_ID.match(str(version)) and (path / "zarr.json").is_file()):
-        have = _ids(corpus)
+        have = version_ids(corpus)
         raise CorpusVersionError(f"{corpus}: corpus version {version!r} does not exist; "
                                  f"available: {', '.join(have) if have else 'none'}"
                                  + (f" (current: {_pointer(corpus)})" if have else ""))
     return path
-
 
 def version_attrs(corpus, version: str | None = None) -> dict:
     """A version's attributes: the corpus snapshot it was built from and its build record.
@@ -185,9 +169,15 @@ def version_attrs(corpus, version: str | None = None) -> dict:
     CorpusError, CorpusVersionError
         As :func:`version_path`.
     """
-    path = version_path(corpus, version)
-    return json.loads((path / "zarr.json").read_text())["attributes"]
-
+    path = version_path(corpus, version) / "zarr.json"
+    try:
+        doc = json.loads(path.read_bytes())
+        return dict(doc["attributes"])
+    except (ValueError, KeyError, TypeError) as err:
+        raise CorpusIntegrityError(
+            f"{path}: metadata document of version {path.parent.name} is damaged ({err!r}); "
+            f"rebuild without it: vss build --corpus {path.parent.parent.parent} --force"
+        ) from None
 
 def open_stage(corpus, stage: str, version: str | None = None):
     """Open one stage of a version (default: the current one) read-only.
@@ -209,20 +199,16 @@ def open_stage(corpus, stage: str, version: str | None = None):
     CorpusError, CorpusVersionError
         As :func:`version_path`.
     """
-    from .integrity import open_verified
-
     if stage not in STAGES:
         raise ValueError(f"stage is {stage!r}; expected one of {STAGES}")
     path = version_path(corpus, version) / stage
     return open_verified(corpus, stage=path)
-
 
 # -- writing (used by vss_core.build, under the corpus lock) --------------------------
 
 def staging_path(corpus) -> Path:
     """Where the next version is assembled: ``<corpus>/.vss-build/next``."""
     return Path(corpus) / STAGING / NEXT
-
 
 def stage_complete(path: Path, fingerprint: str) -> bool:
     """Whether ``path`` holds a complete stage made for ``fingerprint``.
@@ -237,7 +223,6 @@ def stage_complete(path: Path, fingerprint: str) -> bool:
     return (meta.get("attributes", {}).get("fingerprint") == fingerprint
             and bool(meta.get("consolidated_metadata")))
 
-
 def _all_arrays(group):
     for name, arr in group.arrays():
         yield name, arr
@@ -245,12 +230,9 @@ def _all_arrays(group):
         for sub_name, arr in _all_arrays(sub):
             yield f"{name}/{sub_name}", arr
 
-
 def finish_stage(path: Path, stamp: dict) -> None:
     """Stamp every array and the group of a stage, then consolidate it (its completion)."""
     import zarr
-
-    from .integrity import write_stage_manifest
 
     with no_consolidated_warning():
         g = zarr.open_group(str(path), mode="r+", use_consolidated=False)
@@ -258,8 +240,8 @@ def finish_stage(path: Path, stamp: dict) -> None:
             arr.attrs.update(stamp)
         g.attrs.update(stamp)
         write_stage_manifest(path)  # checksums of every chunk file, before completion
+        durable.step(f"complete {path.name}")
         zarr.consolidate_metadata(str(path))
-
 
 def link_tree(src: Path, dst: Path, *, skip=()) -> int:
     """Hard-link every file below ``src`` into ``dst`` (created); returns the count.
@@ -273,6 +255,7 @@ def link_tree(src: Path, dst: Path, *, skip=()) -> int:
     replaces its own link by rename.  Temporary ``*.partial`` files are not linked.
     """
     src, dst = Path(src), Path(dst)
+    durable.step(f"link {src.name}")
     skip = set(skip)
     n = 0
     for dirpath, dirnames, filenames in os.walk(src):
@@ -287,22 +270,16 @@ def link_tree(src: Path, dst: Path, *, skip=()) -> int:
                 n += 1
     return n
 
-
-def _write_pointer(corpus: Path, version: str) -> None:
-    tmp = corpus / VERSIONS / f".{POINTER}.tmp"
-    with open(tmp, "w") as fh:
-        fh.write(version + "\n")
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, corpus / VERSIONS / POINTER)
-
+def write_pointer(corpus: Path, version: str) -> None:
+    """Point ``versions/CURRENT`` at ``version`` (one durable atomic replace)."""
+    durable.write_atomic(Path(corpus) / VERSIONS / POINTER, (version + "\n").encode(),
+                         "pointer")
 
 def next_id(corpus: Path) -> str:
     """The id the next published version gets (one more than any present)."""
-    ids = _ids(corpus)
+    ids = version_ids(corpus)
     retired = int(read_corpus_attrs(corpus).get("last_version_id", 0))  # ``vss remove``
     return f"v{max(int(ids[-1][1:]) if ids else 0, retired) + 1:04d}"
-
 
 def publish(corpus: Path, attrs: dict, version: str) -> str:
     """Publish the staging folder as ``version``: write its attributes, rename, repoint.
@@ -319,38 +296,67 @@ def publish(corpus: Path, attrs: dict, version: str) -> str:
     with no_consolidated_warning():
         g = zarr.open_group(str(nxt), mode="a", zarr_format=3, use_consolidated=False)
         g.attrs.update(attrs | {"version": version, "created": time.strftime("%Y-%m-%d %H:%M:%S")})
-    with no_consolidated_warning():
-        zarr.open_group(str(corpus / VERSIONS), mode="a", zarr_format=3)
-    os.replace(nxt, corpus / VERSIONS / version)  # the version exists, complete ...
-    _reconsolidate(corpus)  # ... the root metadata lists it (xarray's group= finds it) ...
-    _write_pointer(corpus, version)  # ... and now it serves
+    write_version_manifest(nxt)  # the version's own metadata documents, checksummed
+    vdir = corpus / VERSIONS
+    if not _group_document_ok(vdir):
+        vdir.mkdir(exist_ok=True)
+        durable.write_atomic(vdir / "zarr.json", _GROUP_DOC, "versions group")
+    durable.replace(nxt, vdir / version, "publish")  # the version exists, complete ...
+    reconsolidate(corpus)  # ... the root metadata lists it (xarray's group= finds it) ...
+    write_pointer(corpus, version)  # ... and now it serves
     if collect_garbage(corpus):
-        _reconsolidate(corpus)
+        reconsolidate(corpus)
     return version
 
+_GROUP_DOC = json.dumps({"zarr_format": 3, "node_type": "group", "attributes": {}}).encode()
 
-def _reconsolidate(corpus: Path) -> None:
+def _group_document_ok(folder: Path) -> bool:
+    """Whether ``folder/zarr.json`` is a zarr v3 group document."""
+    try:
+        doc = json.loads((folder / "zarr.json").read_bytes())
+    except (OSError, ValueError):
+        return False
+    return isinstance(doc, dict) and doc.get("zarr_format") == 3 \
+        and doc.get("node_type") == "group"
+
+def versions_group_problem(corpus) -> str | None:
+    """What is wrong with ``versions/zarr.json`` (None: fine, or no versions folder)."""
+    vdir = Path(corpus) / VERSIONS
+    if not vdir.is_dir() or _group_document_ok(vdir):
+        return None
+    return f"{vdir / 'zarr.json'}: not a zarr group document (missing or damaged)"
+
+def reconsolidate(corpus: Path) -> None:
     """Rewrite the root metadata (same attributes) to list the versions present."""
     write_root(corpus, read_corpus_attrs(corpus))
 
-
 def _trash(corpus: Path, path: Path) -> None:
     """Remove a folder by first renaming it aside (so it never looks half-deleted)."""
-    bin_ = corpus / STAGING / f"trash-{path.name}-{os.getpid()}-{time.monotonic_ns()}"
-    bin_.parent.mkdir(exist_ok=True)
-    os.replace(path, bin_)
-    shutil.rmtree(bin_)
+    durable.trash(path, corpus / STAGING / f"trash-{path.name}-{os.getpid()}-"
+                  f"{time.monotonic_ns()}", "collect")
 
+def _retired_present(corpus: Path) -> list[str]:
+    """Version folders a committed removal retired that are still on disk."""
+    retired = (root_attrs(corpus) or {}).get("retired_versions", ())
+    return [v for v in retired if (corpus / VERSIONS / v).is_dir()]
 
 def collect_garbage(corpus: Path, keep: int = KEEP) -> list[str]:
     """Remove all but the newest ``keep`` versions (never the current one, never one that
-    a reader holds a lease on: :func:`lease_version`; those go at a later publish)."""
+    a reader holds a lease on: :func:`lease_version`; those go at a later publish), and
+    the folders of versions a removal retired."""
     corpus = Path(corpus)
-    ids = _ids(corpus)
+    ids = version_ids(corpus)
     cur = _pointer(corpus)
     old = [v for v in ids[:-keep] if v != cur] if keep > 0 else [v for v in ids if v != cur]
+    return collect_versions(corpus, old + _retired_present(corpus))
+
+
+def collect_versions(corpus: Path, ids) -> list[str]:
+    """Remove the version folders ``ids`` unless a reader holds them; returns those
+    removed."""
+    corpus = Path(corpus)
     gone = []
-    for v in old:
+    for v in dict.fromkeys(ids):
         path = corpus / VERSIONS / v
         try:
             fh = open(path / "zarr.json", "rb")
@@ -406,9 +412,10 @@ def lease_version(corpus, version: str | None = None):
     raise CorpusVersionError(f"{corpus}: version {version or 'current'} was removed while "
                              "being opened; run the command again")
 
-
 def recover(corpus: Path) -> None:
-    """Tidy what a killed build left (call under the corpus lock).
+    """Tidy what a killed build left (call under the corpus lock, after
+    :func:`vss_core.corpus.journal.recover` has settled any corpus transaction; that
+    function calls this one).
 
     A version folder newer than the pointer was renamed into place complete, so the
     build that made it was killed just before repointing: the pointer rolls forward.
@@ -416,24 +423,25 @@ def recover(corpus: Path) -> None:
     to the newest version.  Leftovers in the staging area other than ``next`` (which
     a build resumes from) are removed.
     """
-    from .store import recover as recover_transaction
-
     corpus = Path(corpus)
-    recover_transaction(corpus)  # an ingest or removal that died: finish or undo it first
-    ids = _ids(corpus)
-    raw = _read_pointer(corpus)
+    ids = version_ids(corpus)
+    raw = read_pointer(corpus)
     if ids and (raw is None or raw not in ids or int(ids[-1][1:]) > int(raw[1:])):
         # killed before repointing, or a pointer that is missing, empty, not UTF-8 or
         # names a version that does not exist: the newest complete version serves
-        _write_pointer(corpus, ids[-1])
+        write_pointer(corpus, ids[-1])
+    if ids or _retired_present(corpus):
         collect_garbage(corpus)
-    tmp = corpus / VERSIONS / f".{POINTER}.tmp"
-    if tmp.exists():
-        tmp.unlink()
+    for tmp in (corpus / VERSIONS).glob(f".{POINTER}.*tmp"):
+        durable.unlink(tmp, "tidy pointer")
     staging = corpus / STAGING
     if staging.is_dir():
         for entry in staging.iterdir():
             if entry.name != NEXT:
-                shutil.rmtree(entry) if entry.is_dir() else entry.unlink()
+                durable.rmtree(entry, "tidy staging") if entry.is_dir() \
+                    else durable.unlink(entry, "tidy staging")
     if ids:
-        _reconsolidate(corpus)  # in case a build died between publishing and consolidating
+        try:  # in case a build died between publishing and consolidating
+            reconsolidate(corpus)
+        except (CorpusIntegrityError, ValueError, KeyError, TypeError):
+            pass  # a damaged metadata document: named by the checks that follow

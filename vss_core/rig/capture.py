@@ -28,7 +28,8 @@ import numpy as np
 from ..capture.exr import write_depth, write_texture
 from ..capture.labels import PhoneIntervals, write_htk_lab, write_textgrid
 from ..compute import run_tasks
-from ..corpus.store import CorpusTransaction, is_corpus, read_corpus_attrs
+from ..corpus.journal import CorpusTransaction
+from ..corpus.store import is_corpus, read_corpus_attrs
 from ..errors import CorpusError
 from ..params import IngestParams
 from ..progress import Progress

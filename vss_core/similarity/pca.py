@@ -210,8 +210,7 @@ def fit_hierarchical_pca(corpus, wparams: WaveletParams | None = None,
     CorpusError
         Fewer frames than components, or no variance at all.
     """
-    from ..corpus.integrity import open_verified
-    from ..corpus.store import read_corpus_attrs
+    from ..corpus.store import open_verified, read_corpus_attrs
 
     wparams, params = wparams or WaveletParams(), params or PCAParams()
     attrs = read_corpus_attrs(corpus)
@@ -447,7 +446,7 @@ def project_frames(corpus, basis: SimilarityBasis, sessions, wparams: WaveletPar
         basis leaves unexplained (compare ``basis.unexplained``).
     """
     from ..compute import run_tasks  # dask: imported when a stage runs
-    from ..corpus.integrity import open_verified
+    from ..corpus.store import open_verified
 
     wparams = wparams or WaveletParams()
     frames = open_verified(corpus)  # a missing or damaged chunk is an error, not zeros

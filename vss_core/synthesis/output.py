@@ -268,8 +268,8 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
     CorpusError
         Unbuilt corpus or unknown version (from planning).
     """
-    from ..corpus.integrity import require_intact
     from ..corpus.store import pixel_mm
+    from ..corpus.verify import require_intact
     from ..corpus.versions import current_version, version_attrs
     from ..geometry import field_mm
 

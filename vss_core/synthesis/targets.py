@@ -289,7 +289,7 @@ def prepare_target(corpus, *, version: str | None = None, phones=None, text: str
         Unbuilt corpus; CorpusVersionError for an unknown version;
         CorpusIntegrityError for missing or damaged chunk files.
     """
-    from ..corpus.integrity import require_intact
+    from ..corpus.verify import require_intact
     from ..corpus.versions import current_version, version_attrs
     from ..errors import CorpusError
 
