@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import shutil
 import subprocess
@@ -99,18 +100,25 @@ def main(argv=None) -> dict:
               f"{len(rep.failures)}  ({rows[name]['seconds']} s)", flush=True)
         for f in rep.failures[:10]:
             print("    FAIL " + f)
+        _write(rows, args, t0)
+    out = _write(rows, args, t0)
+    print(f"wrote {RESULTS}")
+    return out
+
+
+def _write(rows: dict, args, t0: float) -> dict:
+    """The results so far, with the commit, date and machine that produced them."""
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
                                 cwd=Path(__file__).parent).stdout.strip()
     except OSError:
         commit = ""
     out = {"commit": commit, "date": time.strftime("%Y-%m-%d %H:%M:%S"),
-           "machine": f"{platform.machine()}, {__import__('os').cpu_count()} cores",
+           "machine": f"{platform.machine()}, {os.cpu_count()} cores",
            "every": args.every, "double_every": args.double_every, "operations": rows,
            "seconds": round(time.perf_counter() - t0, 1)}
     RESULTS.parent.mkdir(exist_ok=True)
     RESULTS.write_text(json.dumps(out, indent=1) + "\n")
-    print(f"wrote {RESULTS}")
     return out
 
 

@@ -111,10 +111,10 @@ def test_locked_corpus_is_waited_for_not_corrupted(harness, tmp_path, monkeypatc
     1 s) and succeeds once the lock is released; `vss build` itself refuses."""
     import threading
 
-    import flows.build_corpus as fb
+    import vss_core.flows.build_corpus as fb
     from flows.build_corpus import build_corpus
-    from flows.retry import retry_transient as _retry_io
     from vss_core.build import build
+    from vss_core.flows.retry import retry_transient as _retry_io
 
     caps = tmp_path / "inbox"
     write_capture_set(caps, n_sessions=2, sentences_per_session=1, seed=9, params=SMALL,

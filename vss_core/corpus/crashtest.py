@@ -261,7 +261,8 @@ def sweep(op: Operation, base: Path, work: Path, *, every: int = 1, double_every
     every, double_every : int
         Sweep every n-th crash point (1: all of them).
     rerun : bool
-        After each recovery, run the writer again to its end (no stuck writer).
+        After each distinct crash state, run the writer again to its end (no stuck
+        writer; it recovers first, as every writer does).
 
     Returns
     -------
@@ -319,7 +320,7 @@ def sweep(op: Operation, base: Path, work: Path, *, every: int = 1, double_every
                                            f"writer): {err}")
                     continue
                 _check(w2 + ", recovered again", twice, ok_states, report, True)
-        if rerun and seen_by_reader is not None:
+        if rerun and fresh and seen_by_reader is not None:
             # the next writer recovers first, then writes: a write that had not committed
             # runs again to the clean result; one that had is done (run a recovery)
             done = seen_by_reader["frames"] == after["frames"] and after != before

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+import os
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
 
@@ -13,8 +13,16 @@ __all__ = ["corpus_summary", "store_bytes", "build_markdown", "pose_line"]
 
 
 def store_bytes(path) -> int:
-    """Bytes on disk of every file under ``path``."""
-    return sum(p.stat().st_size for p in Path(path).rglob("*") if p.is_file())
+    """Bytes on disk of every file under ``path`` (files that a running build or
+    ingest removes meanwhile are not counted; its folders may vanish mid-walk)."""
+    total = 0
+    for dirpath, _, filenames in os.walk(path):  # os.walk skips folders that vanish
+        for f in filenames:
+            try:
+                total += os.stat(os.path.join(dirpath, f)).st_size
+            except FileNotFoundError:
+                pass
+    return total
 
 
 def corpus_summary(ds, path=None) -> str:

@@ -82,8 +82,15 @@ _SAY_AUDIO = re.compile(r"^/api/audio/say/(\d{1,9})$")
 _RANGE = re.compile(r"^bytes=(\d*)-(\d*)$")
 
 
+VENDOR_THREE = Path(__file__).parent / "vendor" / "three"
+"""three.js vendored into an installed wheel (``setup.py`` copies it at build time)."""
+
+
 def default_three_dir() -> Path:
-    """``node_modules/three`` of the vss checkout (where ``npm ci`` puts it)."""
+    """Where three.js is: vendored into the package (a wheel install), else
+    ``node_modules/three`` of the vss checkout (where ``npm ci`` puts it)."""
+    if (VENDOR_THREE / "build" / "three.module.js").is_file():
+        return VENDOR_THREE
     return Path(__file__).resolve().parents[2] / "node_modules" / "three"
 
 
@@ -193,8 +200,9 @@ class ViewerApp:
         self.three_dir = Path(three_dir) if three_dir else default_three_dir()
         if not (self.three_dir / "build" / "three.module.js").is_file():
             raise ViewerServerError(f"{self.three_dir}: three.js is not installed there "
-                                    "(no build/three.module.js); run 'npm ci' in the vss "
-                                    "checkout ('make setup' does)")
+                                    "(no build/three.module.js); in a vss checkout run "
+                                    "'npm ci' ('make setup' does); a wheel built from a "
+                                    "checkout carries it")
         self._open = open_source
         self._lock = threading.Lock()
         self._source = open_source()
