@@ -10,10 +10,7 @@ NODE_STAMP := node_modules/.installed-stamp
 # setup` installs through it (as constraints, so a dependency added to pyproject.toml
 # since the last `make lock` still installs, unpinned, until the lock is regenerated).
 $(STAMP): pyproject.toml requirements.lock
-	@/sbin/ldconfig -p 2>/dev/null | grep -q libEGL_mesa || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 >/dev/null)
-	@/sbin/ldconfig -p 2>/dev/null | grep -q libespeak-ng.so.1 || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq espeak-ng >/dev/null)
-	@test -x /usr/bin/chromium || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null)
-	@command -v exrheader >/dev/null 2>&1 && command -v oiiotool >/dev/null 2>&1 || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq openexr openimageio-tools >/dev/null)
+	@deploy/system-packages
 	$(PY) -m venv $(VENV)
 	$(VENV)/bin/python -m pip install -q --upgrade pip
 	$(VENV)/bin/python -m pip install -q -c requirements.lock -e '.[test,bench]'
@@ -21,7 +18,7 @@ $(STAMP): pyproject.toml requirements.lock
 
 # three.js for the web viewer (vss view), from the npm registry at the locked version
 $(NODE_STAMP): package.json package-lock.json
-	@command -v npm >/dev/null 2>&1 || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq nodejs npm >/dev/null)
+	@deploy/system-packages
 	npm ci --no-audit --no-fund --loglevel=error
 	touch $(NODE_STAMP)
 

@@ -56,3 +56,49 @@ def test_every_requirement_is_locked_and_installed_at_the_locked_version():
             wrong[name] = (ver, have)
     assert not wrong, f"installed versions differ from requirements.lock (locked, installed): " \
                       f"{wrong}; run 'make setup' (or 'make lock' if pyproject.toml changed)"
+
+
+def test_the_wheel_carries_three_js_and_the_flows_and_serves_them_installed(tmp_path):
+    """A wheel built from the checkout (issue 24): three.js vendored with its licence, the
+    flows under the package's own name (no top-level 'flows'), vss's licence; unpacked
+    away from the checkout, the viewer finds its three.js and the flows import."""
+    import subprocess
+    import sys
+    import zipfile
+
+    out = tmp_path / "wheel"
+    res = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w",
+                          str(out), str(ROOT)], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    wheel = next(out.glob("vss-*.whl"))
+    names = set(zipfile.ZipFile(wheel).namelist())
+    vendor = "vss_core/viewer/vendor/three/"
+    for f in ("LICENSE", "build/three.module.js", "build/three.core.js",
+              "examples/jsm/controls/OrbitControls.js"):
+        assert vendor + f in names
+    assert "vss_core/flows/build_corpus.py" in names
+    assert not any(n.startswith("flows/") for n in names)
+    assert any(n.endswith(".dist-info/licenses/LICENSE") for n in names)
+    site = tmp_path / "site"
+    zipfile.ZipFile(wheel).extractall(site)
+    probe = ("import sys; sys.path.insert(0, sys.argv[1]); "
+             "from vss_core.viewer.server import default_three_dir; "
+             "import vss_core.flows.build_corpus, vss_core.flows.synthesize; "
+             "print(default_three_dir())")
+    res = subprocess.run([sys.executable, "-c", probe, str(site)], capture_output=True,
+                         text=True, cwd=tmp_path, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout.strip() == str(site / "vss_core" / "viewer" / "vendor" / "three")
+
+
+def test_missing_system_packages_are_named_not_left_to_apt(tmp_path):
+    import os
+    import subprocess
+
+    res = subprocess.run(["/bin/bash", str(ROOT / "deploy" / "system-packages"), "--check"],
+                         capture_output=True, text=True, env=os.environ | {"PATH": str(tmp_path)})
+    assert res.returncode == 1
+    assert "vss needs these Debian packages, which are not installed" in res.stderr
+    assert "openexr openimageio-tools: independent EXR readers" in res.stderr
+    assert "nodejs npm: three.js for the web viewer (npm ci)" in res.stderr
+    assert "Install them with: sudo apt-get install" in res.stderr
