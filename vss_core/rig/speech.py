@@ -399,7 +399,7 @@ def head_pose(n_frames: int, rng: np.random.Generator, params: RigParams) -> np.
 
 
 def max_pose_extent(params: RigParams) -> tuple[float, float]:
-    """Bounds of :func:`head_pose`: (largest |translation| mm, largest |angle| deg)."""
+    """Bounds of :func:`head_pose`: (largest ``|translation|`` mm, largest ``|angle|`` deg)."""
     return (_DRIFT_CLIP * params.head_drift_mm + 5.0 * params.head_jitter_mm,
             _DRIFT_CLIP * params.head_drift_deg + 5.0 * params.head_jitter_deg)
 

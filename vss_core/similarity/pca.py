@@ -6,7 +6,7 @@ own PCA over time by a randomized subspace iteration (Halko, Martinsson & Tropp
 the corpus: the F x D feature matrix of a block is never formed; each pass visits
 every frame once, span by span, and keeps only D x s sketches and F x s coordinates
 (s = per_level + oversample).  All blocks share each pass, so the whole PCA costs
-2 + power_iterations reads of the frames (plus one of depth alone for the hole fill).
+2 + power_iterations reads of the frames (plus one of depth alone for the hole fill)::
 
     pass 1   means, sums of squares, A = X^T (X Omega)   (Omega: D x s Gaussian, seeded)
              V = orth(C Omega) with (F - 1) C Omega = A - F mean (mean^T Omega)

@@ -625,7 +625,7 @@ def pose_summary(reference: PoseReference | None, track: PoseTrack, sessions,
         ``motion_mm`` (median / p95 / max over frames of the rigid points' mean
         distance from the reference pose), ``step_mm`` (median / p95 of that distance
         between consecutive frames of a session), ``translation_mm`` and
-        ``rotation_deg`` (median / max of |t| and of the rotation angle),
+        ``rotation_deg`` (median / max of ``|t|`` and of the rotation angle),
         ``residual_mm`` (median fit residual), ``n_invalid``, ``invalid`` (up to
         ``max_listed`` ``[session, frame]``) and ``sessions`` (per session the same
         motion figures).
