@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import shutil
 from pathlib import Path
 
@@ -29,7 +30,13 @@ def cluster(tmp_path_factory):
     a working directory of its own (not the test's)."""
     from conftest import LoopbackCluster
 
-    env = {"PYTHONPATH": str(Path(__file__).parent)}  # tasks defined here
+    import os
+
+    # tasks defined here; and the vss_core this test imports (not another checkout's
+    # installed one), so that workers and client run the same code
+    import vss_core
+    here = Path(__file__).parent
+    env = {"PYTHONPATH": os.pathsep.join([str(here), str(Path(vss_core.__file__).parent.parent)])}
     with LoopbackCluster(tmp_path_factory.mktemp("cluster"), 2, env=env) as c:
         with connect(c.address, timeout=60, min_workers=2) as client:
             assert len(client.scheduler_info()["workers"]) == 2
@@ -165,6 +172,41 @@ def test_tree_reduction_on_the_workers_equals_the_local_sum(cluster):
                   combine=lambda i, r: None, tree=_sum_parts)
 
 
+# values whose float sum depends on its order (issue 27: sums of results taken in the
+# order tasks finish made builds differ in the last bits)
+_VALUES = np.random.default_rng(7).standard_normal(12) * 10.0 ** np.arange(-6, 6)[::-1]
+
+
+def _late_part(i):
+    import time
+    time.sleep(0.04 * (len(_VALUES) - i))  # the first tasks finish last
+    v = float(_VALUES[i])
+    return {"a": (np.array([v, -v / 3]), v)}
+
+
+def test_cluster_sums_are_in_task_order_whatever_order_tasks_finish(cluster):
+    n = len(_VALUES)
+    want = np.zeros(2), 0.0  # the local sum: combine adds into zeros, in task order
+    for i in range(n):
+        v = float(_VALUES[i])
+        want = want[0] + np.array([v, -v / 3]), want[1] + v
+    assert sum(_VALUES[::-1]) != sum(_VALUES)  # the order matters for these values
+    for where, tree in (("cluster", _sum_parts), ("cluster", None), ("local", _sum_parts)):
+        order, acc = [], [np.zeros(2), 0.0]
+
+        def combine(i, r, order=order, acc=acc):
+            order.append(i)
+            acc[0] = acc[0] + r["a"][0]
+            acc[1] = acc[1] + r["a"][1]
+
+        with connect(cluster) if where == "cluster" else contextlib.nullcontext():
+            run_tasks(_late_part, [(i,) for i in range(n)], [1] * n, stage="late",
+                      combine=combine, tree=tree, num_workers=2)
+        # in task order (a tree's total comes back once, as combine(0, total))
+        assert order == ([0] if tree and where == "cluster" else list(range(n))), where
+        assert acc[0].tobytes() == want[0].tobytes() and acc[1] == want[1], where  # same bits
+
+
 def test_build_on_cluster_equals_local(tmp_path, lowrank_corpus, cluster):
     local, remote = tmp_path / "local", tmp_path / "remote"
     shutil.copytree(lowrank_corpus[0], local)
@@ -174,14 +216,10 @@ def test_build_on_cluster_equals_local(tmp_path, lowrank_corpus, cluster):
         build(remote, PARAMS)  # every dask computation on the cluster
     workers = {t["worker"] for t in ts.data}
     assert len(ts.data) > 10 and len(workers) == 2, workers  # it really ran there
-    for group, var in (("similarity", "projections"), ("transitions", "P"), ("graph", "prob")):
-        a = xr.open_zarr(local, group=f"versions/{current_version(local)}/{group}")[var].values
-        b = xr.open_zarr(remote, group=f"versions/{current_version(remote)}/{group}")[var].values
-        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6, err_msg=group)
-    for var in ("stitch_from", "stitch_to"):  # the stitch frames came back as offsets
-        a = xr.open_zarr(local, group=f"versions/{current_version(local)}/graph")[var].values
-        b = xr.open_zarr(remote, group=f"versions/{current_version(remote)}/graph")[var].values
-        np.testing.assert_array_equal(a, b, err_msg=var)
+    # the same bytes in every array of every stage: one BLAS thread in every task and
+    # every sum in task order, on the workers as here (issue 27)
+    from test_determinism import assert_same_bytes, stage_arrays
+    assert_same_bytes(stage_arrays(remote), stage_arrays(local))
 
 
 def test_graph_rows_come_back_from_the_workers_at_six_bytes_a_pair(tmp_path, lowrank_corpus,

@@ -682,6 +682,7 @@ def build(corpus, params: BuildParams | None = None, *, force: bool = False,
         Another ingest or build holds the corpus.
     """
     t_start = time.perf_counter()
+    from .compute import one_blas_thread  # dask: imported when a build runs
     from .corpus.integrity import require_intact
 
     params = params or BuildParams()
@@ -689,7 +690,10 @@ def build(corpus, params: BuildParams | None = None, *, force: bool = False,
     read_corpus_attrs(corpus)  # clear errors for a missing path or a non-corpus
     report = BuildReport(corpus=str(corpus))
     kw = {"progress": progress, "num_workers": num_workers}
-    with corpus_lock(corpus):
+    # one BLAS thread in this thread too (its QR, SVDs and products), as in every task:
+    # the bits of a product depend on the count (see vss_core.compute), so a build's
+    # output does not depend on the machine's cores or on what the caller set
+    with corpus_lock(corpus), one_blas_thread():
         vs.recover(corpus)  # a killed ingest or build: finish or undo it first
         attrs = read_corpus_attrs(corpus)  # under the lock: no ingest commits meanwhile
         cur = vs.current_version(corpus)

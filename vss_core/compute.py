@@ -4,20 +4,31 @@ All parallel work of vss goes through :func:`run_tasks`: a list of
 ``dask.delayed`` objects whose results are small (statistics, not arrays).  When a
 ``distributed.Client`` is active (``distributed.default_client()`` succeeds), the
 tasks run on its cluster; otherwise on the local threaded scheduler.
+
+**Same input, same bits.**  A task computes with one BLAS thread
+(:func:`one_blas_thread`): OpenBLAS splits a product among its threads by rows, and
+the rows at the seams come out different in the last bits with 1 and with 2 threads
+(a span's ``(64, 1024) @ (1024, 20)`` float32 product: 22 of its 64 rows).  Results that are summed are summed in
+task order, never in the order tasks finish: locally ``combine`` sees them in order; on
+a cluster ``combine`` is called in task order too, and a ``tree`` sum is a chain in task
+order on the workers (``((r0 + r1) + r2) + ...``), the same sum as the local one.  So a
+build's arrays are equal byte for byte run to run, with any number of workers, under
+any load, locally or on a cluster (``tests/test_determinism.py``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
+import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 
 import dask
-from threadpoolctl import threadpool_limits
 
 from .progress import Progress
 
-__all__ = ["run_tasks", "local_workers", "peak_rss_mib"]
+__all__ = ["run_tasks", "local_workers", "one_blas_thread", "peak_rss_mib"]
 
 
 def peak_rss_mib() -> float:
@@ -42,6 +53,56 @@ def local_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+_blas_lock = threading.Lock()
+_blas_holders = 0
+_blas_saved: dict = {}  # library path -> (threadpoolctl controller, its count before)
+
+
+def _set_blas_threads(lib, n: int) -> None:
+    # threadpoolctl >= 3.6 lets only one "controlling" thread set OpenBLAS's count (the
+    # others' calls do nothing); this lock-guarded, counted setter is the only one here
+    getattr(lib, "_real_set_num_threads", lib.set_num_threads)(n)
+
+
+@contextlib.contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """While any thread of the process is inside, its BLAS libraries use one thread.
+
+    The count is process-wide (OpenBLAS with pthreads): the first holder sets it to 1,
+    the last one to leave restores what the first found; holders may nest and overlap
+    from any threads.  Every task of :func:`run_tasks` holds it (dask supplies the
+    parallelism; more BLAS threads would oversubscribe the cores), and so does a build
+    as a whole, so that its bits do not depend on the cores of the machine either.
+
+    ``threadpoolctl.threadpool_limits`` cannot do this per task: only one thread's call
+    takes effect, and the first task to leave restores the count under the others
+    still computing -- the cause of builds that differed in the last bits, 1 in 8
+    (issue 27).  A BLAS whose count is per thread (OpenMP) is set to 1 in each holder's
+    thread (and given back in the last one's only).
+    """
+    global _blas_holders
+    from threadpoolctl import ThreadpoolController
+
+    with _blas_lock:
+        # scanned each time: a library loaded since (scipy's OpenBLAS) is covered too
+        for lib in ThreadpoolController().select(user_api="blas").lib_controllers:
+            n = lib.get_num_threads()
+            _blas_saved.setdefault(lib.filepath, (lib, n))
+            if n is not None and n != 1:
+                _set_blas_threads(lib, 1)
+        _blas_holders += 1
+    try:
+        yield
+    finally:
+        with _blas_lock:
+            _blas_holders -= 1
+            if _blas_holders == 0:
+                for lib, n in _blas_saved.values():
+                    if n is not None:
+                        _set_blas_threads(lib, n)
+                _blas_saved.clear()
+
+
 def _client():
     try:
         from distributed import default_client
@@ -64,7 +125,7 @@ def _tree_step(tree, a, b):
     if isinstance(b, _Failed):
         return b
     try:
-        with threadpool_limits(limits=1, user_api="blas"):
+        with one_blas_thread():
             return tree(a, b)
     except Exception as exc:
         return _Failed(exc)
@@ -121,7 +182,7 @@ def _guarded(func, stop, *args):
         args = args[0].args
     args = tuple(v.value if isinstance(v, _Shared) else v for v in args)
     try:
-        with threadpool_limits(limits=1, user_api="blas"):  # dask supplies the parallelism
+        with one_blas_thread():  # dask supplies the parallelism; and see the module notes
             return func(*args)
     except Exception as exc:  # returned, raised by run_tasks once all tasks are done
         if stop is not None:
@@ -156,15 +217,18 @@ def run_tasks(func: Callable, args: Sequence[tuple], weights: Sequence[int], *, 
     num_workers : int, optional
         Threads of the local scheduler (default: the usable CPUs).
     combine : callable, optional
-        ``combine(i, result)`` is called for each result as it arrives and the
-        result is then dropped (use it to reduce large partial sums without
-        holding all of them).  Locally the tasks then run in waves of twice the
-        worker count, so at most that many results exist at once.
+        ``combine(i, result)`` is called for each result in task order (``i`` = 0, 1,
+        ...), whatever order the tasks finish in, and the result is then dropped (use
+        it to reduce large partial sums without holding all of them; a float sum in
+        task order is the same bits every run).  Locally the tasks then run in waves
+        of twice the worker count, so at most that many results exist at once; on a
+        cluster a result that finishes early waits on its worker for the ones before.
     tree : callable, optional
-        With ``combine``: ``tree(a, b)`` sums two results (associatively).  On a
-        cluster the results are then summed pairwise on the workers as they arrive (a
-        tree reduction) and only the total comes back, passed once as
-        ``combine(0, total)``; locally ``combine`` sees every result as without it.
+        With ``combine``: ``tree(a, b)`` sums two results.  On a cluster the results
+        are then summed on the workers, in task order (``tree(tree(r0, r1), r2)``...),
+        and only the total comes back, passed once as ``combine(0, total)``; locally
+        ``combine`` sees every result as without it.  For a ``combine`` that adds
+        into zeros (``acc += r``) both give the same bits.
 
     Large arguments that several tasks share (the same object, at least
     :data:`SHARE_BYTES`) are sent to a cluster's workers once, not with every task.
@@ -199,44 +263,54 @@ def run_tasks(func: Callable, args: Sequence[tuple], weights: Sequence[int], *, 
         live = list(futures)  # what to cancel and wait for on an interrupt
         try:
             if tree is not None:
-                # leaves and partial sums both arrive here; two finished ones become a
-                # sum on the workers, so only the total ever comes back
-                ac, ready, steps = as_completed(futures), [], 0
-                for fut in ac:
-                    if fut.key in index:
-                        done += weights[index[fut.key]]
-                        if progress:
-                            progress(Progress(stage, done, total, time.perf_counter() - t0))
-                    ready.append(fut)
-                    if len(ready) == 2:
-                        a, b = ready
-                        ready = []
-                        steps += 1
-                        s = client.submit(_tree_step, tree, a, b, key=f"{name}-sum-{steps}",
-                                          pure=False)
-                        live.append(s)
-                        ac.add(s)
-                        a.release()
-                        b.release()
-                if ready:
-                    r = ready[0].result()
-                    ready[0].release()
+                # a chain of sums on the workers in task order, never in the order the
+                # tasks finish (a float sum's bits depend on its order); only the
+                # total comes back
+                acc, nxt, finished = None, 0, set()
+                for fut in as_completed(futures):
+                    i = index[fut.key]
+                    finished.add(i)
+                    while nxt in finished:
+                        leaf = futures[nxt]
+                        if acc is None:
+                            acc = leaf
+                        else:
+                            s = client.submit(_tree_step, tree, acc, leaf,
+                                              key=f"{name}-sum-{nxt}", pure=False)
+                            live.append(s)
+                            acc.release()
+                            leaf.release()
+                            acc = s
+                        nxt += 1
+                    done += weights[i]
+                    if progress:
+                        progress(Progress(stage, done, total, time.perf_counter() - t0))
+                if acc is not None:
+                    r = acc.result()
+                    acc.release()
                     if isinstance(r, _Failed):
                         failed = r
                     else:
                         combine(0, r)
             else:
+                # results are taken in task order (combine's sums are then the same
+                # every run); one that finishes early waits on its worker
+                nxt, finished = 0, set()
                 for fut in as_completed(futures):
                     i = index[fut.key]
-                    r = fut.result()
-                    if isinstance(r, _Failed):
-                        failed = failed or r
-                    elif combine is not None:
-                        if failed is None:
-                            combine(i, r)
-                    else:
-                        results[i] = r
-                    fut.release()
+                    finished.add(i)
+                    while nxt in finished:
+                        f = futures[nxt]
+                        r = f.result()
+                        if isinstance(r, _Failed):
+                            failed = failed or r
+                        elif combine is not None:
+                            if failed is None:
+                                combine(nxt, r)
+                        else:
+                            results[nxt] = r
+                        f.release()
+                        nxt += 1
                     done += weights[i]
                     if progress:
                         progress(Progress(stage, done, total, time.perf_counter() - t0))
@@ -286,7 +360,8 @@ def run_tasks(func: Callable, args: Sequence[tuple], weights: Sequence[int], *, 
     workers = num_workers or local_workers()
     pool = ThreadPoolExecutor(workers)
     try:
-        with _Report():
+        # held here too, so that the count stays 1 between one task and the next
+        with one_blas_thread(), _Report():
             results = list(dask.compute(*tasks, scheduler="threads", pool=pool,
                                         num_workers=workers))
     except BaseException:

@@ -309,8 +309,11 @@ def fit_hierarchical_pca(corpus, wparams: WaveletParams | None = None,
 
 def _sum_gram(a: dict, b: dict) -> dict:
     """The sum of two gram tasks' results (per block: sum, sum of squares, ``X^T X V``),
-    for the tree reduction on a cluster's workers."""
-    return {k: tuple(x + y for x, y in zip(a[k], b[k])) for k in a}
+    for the tree reduction on a cluster's workers.
+
+    In float64, as the local sum (``acc += r`` into float64 zeros): a task's ``X^T X V``
+    is float32, and a float32 sum would lose bits the local build keeps."""
+    return {k: tuple(np.add(x, y, dtype=np.float64) for x, y in zip(a[k], b[k])) for k in a}
 
 
 def select_basis(blocks: list, params: PCAParams, depth_fill=None,
