@@ -28,15 +28,16 @@ PARAMS = BuildParams(wavelet=WaveletParams(texture_levels=None), pca=PCAParams(n
 def cluster(tmp_path_factory):
     """Address of a scheduler with two single-threaded worker processes, each started in
     a working directory of its own (not the test's)."""
+    import os
+
     from conftest import LoopbackCluster
 
-    import os
+    import vss_core
 
     # tasks defined here; and the vss_core this test imports (not another checkout's
     # installed one), so that workers and client run the same code
-    import vss_core
-    here = Path(__file__).parent
-    env = {"PYTHONPATH": os.pathsep.join([str(here), str(Path(vss_core.__file__).parent.parent)])}
+    here, code = Path(__file__).parent, Path(vss_core.__file__).parent.parent
+    env = {"PYTHONPATH": os.pathsep.join([str(here), str(code)])}
     with LoopbackCluster(tmp_path_factory.mktemp("cluster"), 2, env=env) as c:
         with connect(c.address, timeout=60, min_workers=2) as client:
             assert len(client.scheduler_info()["workers"]) == 2
