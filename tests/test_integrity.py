@@ -324,8 +324,9 @@ def test_a_damaged_metadata_document_is_named_never_a_traceback(corpus, doc, dam
 
 def test_a_flipped_byte_in_the_served_version_stops_a_plain_build(corpus):
     v = vs.current_version(corpus)
-    chunk = next(p for p in (vs.version_path(corpus, v) / "transitions").rglob("c/*")
-                 if p.is_file())
+    chunk = max((p for p in (vs.version_path(corpus, v) / "transitions").rglob("*")
+                 if p.is_file() and "c" in p.relative_to(vs.version_path(corpus, v)).parts),
+                key=lambda p: p.stat().st_size)
     data = bytearray(chunk.read_bytes())
     data[len(data) // 2] ^= 0x40
     chunk.write_bytes(bytes(data))
