@@ -1,11 +1,14 @@
-"""The README's measured figures, generated from ``bench/results/*.json``.
+"""The measured figures of the README and the docs, generated from ``bench/results/*.json``.
 
-Every table of figures in ``README.md`` sits between ``<!-- bench:NAME -->`` and
-``<!-- /bench:NAME -->`` and is written by the function ``NAME`` below from the JSON
-that the benchmark wrote, so a figure cannot outlive the run that produced it::
+Every table of figures in ``README.md`` and ``docs/*.md`` sits between
+``<!-- bench:NAME -->`` and ``<!-- /bench:NAME -->`` and is written by the function
+``NAME`` below from the JSON that the benchmark wrote, so a figure cannot outlive the
+run that produced it; each table ends with its source: the JSON file, the first 12 hex
+digits of its SHA-256, and the commit, date and machine the JSON records (``git log
+bench/results/NAME.json`` gives the commit that wrote it)::
 
-    python bench/readme_tables.py            # rewrite the tables in README.md
-    python bench/readme_tables.py --check    # exit 1 if README.md and the JSON disagree
+    python bench/readme_tables.py            # rewrite the tables
+    python bench/readme_tables.py --check    # exit 1 if a page and the JSON disagree
 
 ``tests/test_readme_tables.py`` runs the check in CI.  Each table says whether its
 figures are whole-process (a fresh ``vss`` process or child process, timed from
@@ -23,12 +26,34 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "bench" / "results"
 README = ROOT / "README.md"
+PAGES = (README, *sorted((ROOT / "docs").glob("*.md")))
+_READ: list[str] = []  # the JSON files a table read (its source line)
 _BLOCK = re.compile(r"(<!-- bench:(?P<name>[a-z_]+) -->\n)(?P<body>.*?)(<!-- /bench:(?P=name) -->)",
                     re.S)
 
 
 def _load(name: str) -> dict:
+    if name not in _READ:
+        _READ.append(name)
     return json.loads((RESULTS / f"{name}.json").read_text())
+
+
+def _source() -> str:
+    """Where the figures of the table just made come from."""
+    import hashlib
+
+    out = []
+    for name in _READ:
+        path = RESULTS / f"{name}.json"
+        raw = path.read_bytes()
+        data = json.loads(raw)
+        meta = data if isinstance(data, dict) else {}
+        rec = [f"{k} {meta[k]}" for k in ("commit", "date", "when", "machine")
+               if isinstance(meta.get(k), str) and meta[k]]
+        out.append(f"`bench/results/{name}.json` (sha256 {hashlib.sha256(raw).hexdigest()[:12]}"
+                   + (f"; {', '.join(rec)}" if rec else "; no commit, date or machine recorded "
+                      "in it: see `git log` of the file") + ")")
+    return "\n*Source: " + "; ".join(out) + ".*\n" if out else ""
 
 
 def _n(x, digits: int = 1) -> str:
@@ -631,7 +656,8 @@ def render(text: str) -> tuple[str, list[str]]:
             problems.append(f"{name}: no such table (known: {sorted(TABLES)})")
             return m.group(0)
         try:
-            body = TABLES[name]().strip() + "\n"
+            _READ.clear()
+            body = TABLES[name]().strip() + "\n" + _source()
         except FileNotFoundError as err:
             problems.append(f"{name}: {err.filename} missing; run its benchmark")
             return m.group(0)
@@ -644,22 +670,25 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--check", action="store_true", help="Only compare; exit 1 on a difference.")
     args = ap.parse_args(argv)
-    text = README.read_text()
-    new, problems = render(text)
-    for p in problems:
-        print(f"error: {p}", file=sys.stderr)
-    if args.check:
-        if new != text:
-            names = [m.group("name") for m in _BLOCK.finditer(text)
-                     if m.group(0) not in new]
-            print(f"README.md disagrees with bench/results for: {', '.join(names)}; run "
+    status = 0
+    for page in PAGES:
+        text = page.read_text()
+        new, problems = render(text)
+        rel = page.relative_to(ROOT)
+        for p in problems:
+            print(f"error: {rel}: {p}", file=sys.stderr)
+        status |= bool(problems)
+        if new == text:
+            continue
+        if args.check:
+            names = [m.group("name") for m in _BLOCK.finditer(text) if m.group(0) not in new]
+            print(f"{rel} disagrees with bench/results for: {', '.join(names)}; run "
                   "'python bench/readme_tables.py'", file=sys.stderr)
-            return 1
-        return 1 if problems else 0
-    if new != text:
-        README.write_text(new)
-        print(f"README.md: tables rewritten from {RESULTS}")
-    return 1 if problems else 0
+            status = 1
+        else:
+            page.write_text(new)
+            print(f"{rel}: tables rewritten from {RESULTS}")
+    return status
 
 
 if __name__ == "__main__":

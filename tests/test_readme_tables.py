@@ -1,4 +1,5 @@
-"""The README's measured figures agree with bench/results (bench/readme_tables.py)."""
+"""The measured figures of the README and the docs agree with bench/results
+(bench/readme_tables.py)."""
 
 from __future__ import annotations
 
@@ -16,9 +17,14 @@ def _tables():
     return mod
 
 
+def _pages_text() -> str:
+    return "".join(p.read_text() for p in [ROOT / "README.md",
+                                            *sorted((ROOT / "docs").glob("*.md"))])
+
+
 def test_readme_tables_are_the_ones_the_benchmark_json_gives(capsys):
     rt = _tables()
-    text = (ROOT / "README.md").read_text()
+    text = _pages_text()
     names = [m.group("name") for m in rt._BLOCK.finditer(text)]
     assert {"ingest", "build", "synthesize", "quality", "speech"} <= set(names), names
     assert rt.main(["--check"]) == 0, capsys.readouterr().err
@@ -26,7 +32,7 @@ def test_readme_tables_are_the_ones_the_benchmark_json_gives(capsys):
 
 def test_a_figure_edited_by_hand_is_caught_and_regenerated():
     rt = _tables()
-    text = (ROOT / "README.md").read_text()
+    text = _pages_text()
     m = next(m for m in rt._BLOCK.finditer(text) if m.group("name") == "quality")
     body = m.group("body")
     digit = next(i for i, c in enumerate(body) if c.isdigit())
