@@ -72,6 +72,27 @@ def test_utf16_textgrid(tmp_path):
     assert read_textgrid(p, "arpabet").phone[1] == "g"
 
 
+@pytest.mark.parametrize("enc", ["utf-16-le", "utf-16-be"])
+def test_utf16_textgrid_without_bom(tmp_path, enc):
+    # Windows tools write UTF-16 without a byte-order mark; it was "IndexError"
+    p = tmp_path / "phones.TextGrid"
+    p.write_bytes(MFA_SHORT.encode(enc))
+    assert not p.read_bytes().startswith((b"\xff\xfe", b"\xfe\xff"))
+    assert read_textgrid(p, "arpabet").phone == ("sil", "g", "ʊ", "d", "sil")
+
+
+def test_undecodable_label_file_names_the_encoding(tmp_path):
+    p = tmp_path / "phones.TextGrid"
+    p.write_bytes(MFA_SHORT.encode("utf-16-le")[:-1] + b"\x00\xd8")  # lone surrogate
+    with pytest.raises(LabelError, match=r"phones.TextGrid: not readable as UTF-16-LE text"):
+        read_textgrid(p, "arpabet")
+    q = tmp_path / "phones.lab"
+    q.write_bytes(b"0 100 AA\n\xff\xfe\xfd")
+    with pytest.raises(LabelError, match=r"phones.lab: not readable as UTF-8 text.*expected "
+                       "UTF-8 or UTF-16"):
+        read_htk_lab(q, "arpabet")
+
+
 def test_speaker_prefixed_tier(tmp_path):
     p = tmp_path / "phones.TextGrid"
     p.write_text(MFA_SHORT.replace('"phones"', '"spk1 - phones"'))

@@ -162,6 +162,10 @@ def ingest(
                                   "(tcp://HOST:PORT) to run on instead of this machine."),
     replace: list[str] = typer.Option(None, "--replace", help="Re-ingest this session from "
                                       "its files although the corpus holds it (repeatable)."),
+    accept_unlabelled_speech: bool = typer.Option(
+        False, "--accept-unlabelled-speech", help="Take sessions whose audio.wav speaks "
+        "where their labels give silence (refused by default), storing those frames as "
+        "silence."),
 ):
     """Append every capture session the corpus does not hold yet (idempotent).
 
@@ -180,7 +184,8 @@ def ingest(
     with connect(scheduler, corpus=corpus):
         report = run_ingest(captures, corpus, params, progress=_progress(),
                             num_workers=_workers(workers), raise_on_failure=False,
-                            replace=replace or ())
+                            replace=replace or (),
+                            accept_unlabelled_speech=accept_unlabelled_speech)
     for r in _reporters:
         r.close()
     for name in report.changed:

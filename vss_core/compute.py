@@ -238,7 +238,7 @@ def run_tasks(func: Callable, args: Sequence[tuple], weights: Sequence[int], *, 
                         results[i] = r
                     fut.release()
                     done += weights[i]
-                    if progress:
+                    if progress and failed is None:
                         progress(Progress(stage, done, total, time.perf_counter() - t0))
         except BaseException:
             # stop what has not started and wait for what runs, so that nothing of this
@@ -278,7 +278,9 @@ def run_tasks(func: Callable, args: Sequence[tuple], weights: Sequence[int], *, 
     class _Report(Callback):
         def _posttask(self, key, result, dsk, st, worker_id):
             w = keys.get(key)
-            if w is not None:
+            # a failed task, and those skipped or finished after a failure, are not
+            # progress: the stage never shows 100 % before it raises
+            if w is not None and not stop.is_set() and not isinstance(result, _Failed):
                 state["done"] += w
                 if progress:
                     progress(Progress(stage, state["done"], total, time.perf_counter() - t0))

@@ -194,14 +194,42 @@ def _read_text(path: Path, session: str) -> str:
     except OSError as err:
         raise LabelError(f"{path}: cannot read label file ({err})", session=session,
                          path=str(path)) from None
-    for bom, enc in ((b"\xff\xfe", "utf-16"), (b"\xfe\xff", "utf-16"), (b"\xef\xbb\xbf", "utf-8-sig")):
+    enc = None
+    for bom, name in ((b"\xff\xfe", "utf-16"), (b"\xfe\xff", "utf-16"),
+                      (b"\xef\xbb\xbf", "utf-8-sig")):
         if raw.startswith(bom):
-            return raw.decode(enc)
+            enc = name
+            break
+    if enc is None:
+        enc = _utf16_without_bom(raw) or "utf-8"
     try:
-        return raw.decode("utf-8")
+        text = raw.decode(enc)
     except UnicodeDecodeError as err:
-        raise LabelError(f"{path}: not UTF-8 or UTF-16 text ({err})", session=session,
+        what = {"utf-8": "UTF-8", "utf-8-sig": "UTF-8"}.get(enc, enc.upper())
+        raise LabelError(f"{path}: not readable as {what} text ({err}); expected UTF-8 or "
+                         "UTF-16 text (with or without a byte-order mark)", session=session,
                          path=str(path)) from None
+    if "\x00" in text:
+        k = text.index("\x00")
+        raise LabelError(f"{path}: NUL character at text position {k} (read as {enc}); "
+                         "expected UTF-8 or UTF-16 text", session=session,
+                         path=str(path))
+    return text
+
+
+def _utf16_without_bom(raw: bytes) -> str | None:
+    """``"utf-16-le"`` or ``"utf-16-be"`` for UTF-16 text without a byte-order mark, from
+    where its NUL bytes fall (mostly-ASCII text has a NUL beside every character: at odd
+    offsets little-endian, even big-endian); None for text with few NULs."""
+    head = raw[:4096]
+    if len(head) < 2 or head.count(0) < len(head) // 4:
+        return None
+    even, odd = head[0::2].count(0), head[1::2].count(0)
+    if odd > 2 * even:
+        return "utf-16-le"
+    if even > 2 * odd:
+        return "utf-16-be"
+    return None
 
 
 def read_textgrid(path, phone_set: str, *, tier: str = "phones", session: str = "") -> PhoneIntervals:

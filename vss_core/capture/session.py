@@ -22,6 +22,7 @@ import hashlib
 import json
 import math
 import re
+import unicodedata
 import wave
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,7 +36,7 @@ from .phones import PHONE_SETS
 
 __all__ = ["CaptureSession", "open_session", "discover_sessions", "session_fingerprints",
            "read_session_labels", "combined_fingerprint", "LABEL_FILES", "DEFAULT_PIXEL_MM",
-           "parse_pixel_mm", "TRANSCRIPT_FILE"]
+           "parse_pixel_mm", "TRANSCRIPT_FILE", "normalised_name"]
 
 LABEL_FILES = ("phones.TextGrid", "phones.lab")
 TRANSCRIPT_FILE = "transcript.txt"
@@ -47,6 +48,29 @@ The depth map is a height field seen along the optical axis (orthographic): dept
 pixel_mm[0]`` mm from the optical axis (x right, y down), at depth ``z`` mm; the texture
 covers the same field at its own resolution.  Head stabilisation and the 3D renderer
 use this geometry; a 200 x 200 depth map at the default covers 200 x 200 mm."""
+
+
+def normalised_name(folder) -> str:
+    """A session's identity: its folder's name in Unicode NFC.
+
+    File systems keep names as the bytes they were given: ``café`` typed on one
+    machine is ``'caf\\xe9'`` (NFC), copied from macOS it may be ``'cafe\\u0301'`` (NFD),
+    and the two look identical.  Every session name vss stores or compares is NFC, so
+    both spellings are one session.
+
+    Parameters
+    ----------
+    folder : path-like or str
+        The session folder (its last component is used) or a name.
+
+    Returns
+    -------
+    str
+    """
+    name = folder.name if isinstance(folder, Path) else str(folder)
+    return unicodedata.normalize("NFC", name)
+
+
 _FRAME_RE = re.compile(r"^(\d+)\.exr$", re.IGNORECASE)
 
 
@@ -57,7 +81,8 @@ class CaptureSession:
     Attributes
     ----------
     name : str
-        Folder name; the session's identity in a corpus.
+        Folder name in Unicode NFC (:func:`normalised_name`); the session's identity in a
+        corpus.
     path : Path
     fps : float
     phone_set : str
@@ -369,7 +394,7 @@ def read_session_labels(path, n_frames: int, fps: float, *,
         As :func:`open_session`, naming the file.
     """
     path = Path(path)
-    name = path.name
+    name = normalised_name(path)
     meta = _read_meta(path, name)
     sources = _label_sources(path)
     if sources is None or (sources[1] and labeller is None):
@@ -415,7 +440,7 @@ def open_session(path, *, depth_shape=None, texture_shape=None,
         Naming the session, the file and what was expected.
     """
     path = Path(path)
-    name = path.name
+    name = normalised_name(path)
     if not path.is_dir():
         raise _err(name, f"{path}: not a folder; expected a capture session folder", path)
     meta = _read_meta(path, name)
@@ -503,4 +528,4 @@ def discover_sessions(captures) -> list[Path]:
     if (captures / "session.json").is_file():
         return [captures]
     return sorted((p for p in captures.iterdir() if p.is_dir() and not p.name.startswith(".")),
-                  key=lambda p: p.name)
+                  key=lambda p: (normalised_name(p), p.name))

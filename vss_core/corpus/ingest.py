@@ -13,13 +13,15 @@ all.
 from __future__ import annotations
 
 import logging
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ..capture.session import discover_sessions, open_session
+from ..capture.coverage import check_label_coverage
+from ..capture.session import discover_sessions, normalised_name, open_session
 from ..compute import run_tasks
 from ..errors import CorpusError, CorpusLockedError, IngestError, VSSError, storage_error
 from ..progress import Progress
@@ -152,10 +154,40 @@ def ingest_session(tx: CorpusTransaction, session, *,
     tx.add_session(record, n, m)
 
 
+def _folders(root: Path) -> set[str]:
+    """Every folder under ``root`` (relative paths; empty when ``root`` does not exist)."""
+    return {os.path.relpath(d, root) for d, _, _ in os.walk(root)}
+
+
+def _prune_new_empty(corpus: Path, before: set[str]) -> None:
+    """Remove the empty folders under ``corpus`` that were not there ``before`` (a
+    rolled-back session's chunk folders), deepest first, holding the corpus lock so no
+    writer is between making a folder and writing into it."""
+    if not corpus.is_dir():
+        return
+    try:
+        with corpus_lock(corpus):
+            for rel in sorted(_folders(corpus) - before, key=lambda r: -r.count(os.sep)):
+                try:
+                    (corpus / rel).rmdir()  # only if empty
+                except OSError:
+                    pass
+    except (CorpusLockedError, OSError):
+        pass  # another writer holds the corpus: empty folders are harmless, the error is ours
+
+
+def _check_coverage(session, accept: bool) -> None:
+    """Refuse (unless ``accept``) labels whose silence holds speech in ``audio.wav``."""
+    if accept or session.audio is None or session.intervals is None:
+        return
+    check_label_coverage(session.intervals, session.path / session.audio["path"],
+                         session.n_frames, session.fps, session=session.name)
+
+
 def ingest(captures, corpus, params=None, *,
            progress: Callable[[Progress], None] | None = None,
            num_workers: int | None = None, raise_on_failure: bool = True,
-           replace=()) -> IngestReport:
+           replace=(), accept_unlabelled_speech: bool = False) -> IngestReport:
     """Append every session under ``captures`` that the corpus does not hold yet.
 
     Sessions are taken in name order, each in its own transaction: a bad session is
@@ -182,6 +214,14 @@ def ingest(captures, corpus, params=None, *,
         Raise :class:`IngestError` at the end if any session was rejected.
     replace : iterable of str
         Sessions to re-ingest from their files even though the corpus holds them.
+    accept_unlabelled_speech : bool
+        Take sessions whose ``audio.wav`` shows speech where their labels give silence
+        (:func:`vss_core.capture.coverage.check_label_coverage`), storing those frames
+        as silence; by default such a session is refused, naming the stretches.
+
+    Session names are compared in Unicode NFC
+    (:func:`vss_core.capture.session.normalised_name`): a folder named ``café`` in NFD
+    is the session ``café`` an NFC folder would be.
 
     Returns
     -------
@@ -195,7 +235,7 @@ def ingest(captures, corpus, params=None, *,
 
     params = params or IngestParams()
     corpus = Path(corpus).absolute()
-    replace = set(replace)
+    replace = {normalised_name(r) for r in replace}
     if corpus.exists() and not is_corpus(corpus) and not (corpus / ".vss-journal").exists():
         entries = [p.name for p in corpus.iterdir() if not p.name.startswith(".vss-")]
         if entries:
@@ -208,14 +248,14 @@ def ingest(captures, corpus, params=None, *,
     t0 = time.perf_counter()
     known = {}
     if is_corpus(corpus):
-        known = {s["name"]: s for s in read_corpus_attrs(corpus)["sessions"]}
+        known = {normalised_name(s["name"]): s for s in read_corpus_attrs(corpus)["sessions"]}
     folders = discover_sessions(captures)
-    missing = replace - {f.name for f in folders}
+    missing = replace - {normalised_name(f) for f in folders}
     for name in sorted(missing):
         report.failed[name] = CorpusError(f"--replace {name}: no session folder {name!r} "
                                           f"in {captures}")
     for folder in folders:
-        name = folder.name
+        name = normalised_name(folder)
         try:
             shapes = {}
             if is_corpus(corpus):
@@ -234,10 +274,14 @@ def ingest(captures, corpus, params=None, *,
                 elif frames_same:
                     intervals, rec = read_session_labels(folder, old["n_frames"], old["fps"],
                                                       labeller=label_capture)
+                    if not accept_unlabelled_speech and (folder / "audio.wav").is_file():
+                        check_label_coverage(intervals, folder / "audio.wav", old["n_frames"],
+                                             old["fps"], session=name)
                     rec["fingerprint"] = combined_fingerprint(fps[0], fps[1])
                     with CorpusTransaction(corpus) as tx:
-                        write_labels(tx, name, intervals, rec)
-                    known[name] = next(s for s in tx.attrs["sessions"] if s["name"] == name)
+                        write_labels(tx, old["name"], intervals, rec)
+                    known[name] = next(s for s in tx.attrs["sessions"]
+                                       if s["name"] == old["name"])
                     report.relabelled.append(name)
                 else:
                     log.warning("session %r is in the corpus but its frames changed since it "
@@ -246,6 +290,7 @@ def ingest(captures, corpus, params=None, *,
                     report.changed.append(name)
                 continue
             session = open_session(folder, **shapes, labeller=label_capture)
+            _check_coverage(session, accept_unlabelled_speech)
             if session.pixel_mm_default:
                 log.warning("session %r: session.json gives no pixel_mm; using the default "
                             "%s mm per depth pixel (rows, cols)", name, list(session.pixel_mm))
@@ -253,17 +298,22 @@ def ingest(captures, corpus, params=None, *,
                       "texture_shape": session.texture_shape, "params": params,
                       "pixel_mm": session.pixel_mm}
             start = old["frame_start"] if old is not None else None
+            before = _folders(corpus)
             try:
                 with CorpusTransaction(corpus, create=create, rewrite_from=start) as tx:
-                    here = {s["name"] for s in tx.attrs.get("sessions", [])}
+                    here = {normalised_name(s["name"]): s["name"]
+                            for s in tx.attrs.get("sessions", [])}
                     if old is None and name in here:
                         raise _AlreadyIngested  # another ingest landed it meanwhile
                     if old is not None and name in here:
-                        compact(tx, [name])
+                        compact(tx, [here[name]])
                     ingest_session(tx, session, progress=progress, num_workers=num_workers)
             except _AlreadyIngested:
                 report.skipped.append(name)
                 continue
+            except BaseException:
+                _prune_new_empty(corpus, before)  # the chunk folders of the rolled-back frames
+                raise
             known[name] = tx.attrs["sessions"][-1]
             (report.replaced if old is not None else report.added).append(name)
             report.frames_added += session.n_frames

@@ -17,6 +17,7 @@ import numpy as np
 import zarr
 
 from ..capture.labels import PhoneIntervals, write_textgrid
+from ..capture.session import normalised_name
 from ..errors import CorpusError
 from .store import no_consolidated_warning, read_corpus_attrs
 
@@ -32,8 +33,9 @@ def session_record(corpus, session: str) -> dict:
         No such session (the message lists the sessions there are).
     """
     sessions = read_corpus_attrs(corpus)["sessions"]
+    want = normalised_name(session)  # NFC: 'café' typed or stored either way is one name
     for rec in sessions:
-        if rec["name"] == session:
+        if normalised_name(rec["name"]) == want:
             return rec
     names = [s["name"] for s in sessions]
     raise CorpusError(f"{corpus}: no session {session!r} in the corpus; it holds "
