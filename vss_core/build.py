@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import shutil
 import time
 from collections.abc import Callable
@@ -94,6 +95,8 @@ from .similarity.store import (
     write_similarity,
 )
 from .similarity.transitions import extend_transitions, write_transitions
+
+log = logging.getLogger(__name__)
 
 __all__ = ["BuildPlan", "BuildReport", "build", "plan_build", "build_pose", "build_similarity",
            "build_transitions", "build_graph_stage", "publish_version", "stage_fingerprints",
@@ -646,6 +649,22 @@ def _pictures(corpus: Path, report: BuildReport, where: Path) -> tuple[dict, ...
     return dict(pose_g.attrs), sim_attrs, dict(tr_g.attrs), gr_attrs
 
 
+def _texture_weight(params: BuildParams, attrs: dict, report: BuildReport) -> BuildParams:
+    """``params`` with texture weighed 0 when a session's texture is shaded, not captured
+    (an untextured mesh import, ``"texture": "shaded"``): its grey says nothing about
+    the mouth, and one metric over the corpus cannot weigh texture for some sessions
+    only.  Noted in ``report.figures["texture"]``."""
+    shaded = [s["name"] for s in attrs.get("sessions", []) if s.get("texture") == "shaded"]
+    if not shaded or params.pca.texture_weight == 0:
+        return params
+    note = (f"texture weighed 0 (was {params.pca.texture_weight:g}): {len(shaded)} "
+            f"session(s) have shaded, not captured, texture ({', '.join(shaded[:3])}"
+            f"{' ...' if len(shaded) > 3 else ''}; imported from untextured meshes)")
+    log.warning("%s", note)
+    report.figures["texture"] = {"weight": 0.0, "shaded_sessions": shaded, "note": note}
+    return replace(params, pca=replace(params.pca, texture_weight=0.0))
+
+
 def build(corpus, params: BuildParams | None = None, *, force: bool = False,
           full: bool = False, basis_from: str | None = None,
           progress: Callable[[Progress], None] | None = None,
@@ -692,6 +711,7 @@ def build(corpus, params: BuildParams | None = None, *, force: bool = False,
     with corpus_lock(corpus):
         vs.recover(corpus)  # a killed ingest or build: finish or undo it first
         attrs = read_corpus_attrs(corpus)  # under the lock: no ingest commits meanwhile
+        params = _texture_weight(params, attrs, report)
         cur = vs.current_version(corpus)
         # refuse missing or truncated chunks (of the frames; of the current version
         # unless everything is recomputed)

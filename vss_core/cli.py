@@ -206,6 +206,71 @@ def ingest(
         _fail(IngestError(report.failed))
 
 
+@_command("import-meshes")
+def import_meshes(
+    src: Path = typer.Argument(..., help="Folder of meshes (per-frame OBJ/PLY, or a template "
+                               "mesh + (T, V, 3) .npy), audio.wav and phones.TextGrid / "
+                               ".lab or transcript.txt."),
+    out: Path = typer.Argument(..., help="Capture session folder to write (must not exist)."),
+    fps: float = typer.Option(None, help="Frames per second of the meshes, where "
+                              "SRC/session.json gives none."),
+    template: Path = typer.Option(None, help="Mesh in the canonical head frame: the first "
+                                  "frame is fitted to it rigidly (and for a .npy, its "
+                                  "topology)."),
+    registered: bool = typer.Option(False, "--registered", help="Per-frame files share one "
+                                    "topology: interpolate vertices instead of taking the "
+                                    "nearest frame."),
+    units: str = typer.Option("auto", help="Mesh units: auto, mm, cm or m."),
+    keep_position: bool = typer.Option(False, "--keep-position", help="Keep the meshes' "
+                                       "position (origin on the optical axis at --depth-mm) "
+                                       "instead of centring the first frame."),
+    depth_mm: float = typer.Option(550.0, help="Camera distance of the face's nearest point "
+                                   "(or, with --keep-position, of the mesh origin), mm."),
+    out_fps: float = typer.Option(25.0, help="Frame rate of the session (the corpus rate)."),
+    depth_size: int = typer.Option(200, help="Depth map rows and columns."),
+    texture_size: int = typer.Option(512, help="Texture rows and columns."),
+    field: float = typer.Option(200.0, help="Field of view of both maps, mm."),
+    workers: int = typer.Option(None, help="Threads reading meshes and writing EXR files "
+                                "(default: all CPUs)."),
+):
+    """Turn a mesh sequence with its audio and labels into a capture session for 'vss ingest'.
+
+    The meshes are placed in a canonical head frame (the first frame centred, or fitted
+    to --template), retimed to --out-fps (registered meshes interpolated, scans by
+    nearest frame; labels and audio keep their times) and rendered along the optical
+    axis into depth (mm) and texture EXR frames.  Untextured meshes get a shaded texture,
+    flagged in session.json: the build weighs texture at 0.  Nothing is left at OUT if
+    the import fails."""
+    from .capture.meshimport import MeshImportParams
+    from .capture.meshimport import import_meshes as run_import
+
+    try:
+        params = MeshImportParams(fps_out=out_fps, depth_shape=(depth_size, depth_size),
+                                  texture_shape=(texture_size, texture_size),
+                                  field_mm=(field, field), units=units,
+                                  placement="keep" if keep_position else "centre",
+                                  depth_mm=depth_mm)
+    except ValueError as err:
+        _fail(err, 2)
+    rep = run_import(_abs(src), _abs(out), fps=fps, template=_abs(template),
+                     registered=registered, params=params, progress=_progress(),
+                     num_workers=_workers(workers))
+    for r in _reporters:
+        r.close()
+    how = "interpolated" if rep.kind == "registered" else "nearest frame"
+    typer.echo(f"imported {rep.n_source} {rep.kind} mesh frames at {rep.source_fps:g} fps "
+               f"({rep.units}) as {rep.n_frames} frames at {rep.fps:g} fps ({how}) into "
+               f"{rep.out} in {rep.seconds:.1f} s ({rep.frames_per_second:.1f} frames/s)")
+    if not rep.textured:
+        typer.secho("note: the meshes have no texture: the session's texture is shaded grey "
+                    "(session.json \"texture\": \"shaded\"), and 'vss build' weighs texture "
+                    "at 0 for a corpus holding it", fg=typer.colors.YELLOW, err=True)
+    fit = rep.transform.get("fit_rms_mm")
+    if fit is not None:
+        typer.echo(f"first frame fitted to the template: RMS {fit:.2f} mm")
+    typer.echo(f"next: vss ingest {Path(rep.out).parent} --corpus <corpus>")
+
+
 @_command()
 def verify(
     corpus: Path = typer.Option(..., help="Corpus store."),
@@ -326,6 +391,8 @@ def build(
     for stage, what in rep.stages.items():
         typer.echo(f"{stage:12s} {what:11s} {rep.seconds[stage]:7.1f} s")
     typer.echo(pose_line(rep.figures.get("pose", {})))
+    if "texture" in rep.figures:
+        typer.secho(f"note: {rep.figures['texture']['note']}", fg=typer.colors.YELLOW, err=True)
     if "context_weight" in rep.figures:
         typer.echo(f"selection: context weight {rep.figures['context_weight']:g}")
     typer.echo(f"basis: {rep.figures['n_components']} components explain "

@@ -23,6 +23,7 @@ __all__ = [
     "VSSError",
     "CaptureFormatError",
     "LabelError",
+    "MeshFormatError",
     "PhoneSymbolError",
     "CorpusError",
     "CorpusMismatchError",
@@ -64,6 +65,13 @@ class CaptureFormatError(VSSError, ValueError):
 
 class LabelError(CaptureFormatError):
     """Phone labels that cannot be read or that contradict the frames."""
+
+
+class MeshFormatError(CaptureFormatError):
+    """A mesh sequence that cannot be imported as a capture session (``vss
+    import-meshes``): a missing or unreadable mesh, texture image or vertex array,
+    non-finite vertices, a registered sequence whose vertex count changes, no faces, no
+    frame rate.  The message names the file and the value found."""
 
 
 class PhoneSymbolError(LabelError):

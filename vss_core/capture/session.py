@@ -3,7 +3,7 @@
 A session is a folder::
 
     <session>/session.json      {"fps": 25, "speaker": "...", "phone_set": "arpabet",
-                                 "pixel_mm": 1.0}
+                                 "pixel_mm": 1.0, "texture": "captured" or "shaded"}
     <session>/depth/<n>.exr     channel Z, millimetres, NaN = no surface
     <session>/texture/<n>.exr   channels R, G, B
     <session>/phones.TextGrid   or phones.lab
@@ -36,9 +36,12 @@ from .phones import PHONE_SETS
 
 __all__ = ["CaptureSession", "open_session", "discover_sessions", "session_fingerprints",
            "read_session_labels", "combined_fingerprint", "LABEL_FILES", "DEFAULT_PIXEL_MM",
-           "parse_pixel_mm", "TRANSCRIPT_FILE", "normalised_name"]
+           "parse_pixel_mm", "TRANSCRIPT_FILE", "normalised_name", "TEXTURE_KINDS"]
 
 LABEL_FILES = ("phones.TextGrid", "phones.lab")
+TEXTURE_KINDS = ("captured", "shaded")
+"""``session.json``'s ``"texture"``: captured albedo (the default), or a shaded grey made
+for an untextured mesh sequence (``vss import-meshes``), which the build weighs at 0."""
 TRANSCRIPT_FILE = "transcript.txt"
 DEFAULT_PIXEL_MM = (1.0, 1.0)
 """Capture geometry when ``session.json`` gives none: 1 mm per depth pixel (rows, cols).
@@ -180,7 +183,13 @@ class CaptureSession:
             "fingerprint": self.fingerprint,
             "frames_fingerprint": self.frames_fingerprint,
             "labels_fingerprint": self.labels_fingerprint,
-        } | self.labels_source
+        } | self.labels_source | ({"texture": "shaded"} if self.texture_shaded else {})
+
+    @property
+    def texture_shaded(self) -> bool:
+        """Whether the texture is a shaded grey, not captured (``session.json``'s
+        ``"texture": "shaded"``; the build then weighs texture at 0)."""
+        return self.meta.get("texture") == "shaded"
 
 
 def _all_finite(a: np.ndarray) -> bool:
@@ -239,6 +248,9 @@ def _read_meta(path: Path, name: str) -> dict:
                    f"{list(PHONE_SETS)}", meta_path)
     if "pixel_mm" in meta:
         parse_pixel_mm(meta["pixel_mm"], where=f"session {name!r}: {meta_path}")
+    if meta.get("texture", "captured") not in TEXTURE_KINDS:
+        raise _err(name, f"{meta_path}: texture is {meta['texture']!r}; expected one of "
+                   f"{list(TEXTURE_KINDS)}", meta_path)
     return meta
 
 

@@ -413,6 +413,34 @@ class FaceModel:
             tex = window.copy()
         return depth, tex
 
+    def rest_frame(self, mouth) -> tuple[np.ndarray, np.ndarray]:
+        """A frame in the rest pose without sensor noise (what a registered mesh of the
+        rig is made from).
+
+        Parameters
+        ----------
+        mouth : (4,) float
+            As for :meth:`render`.
+
+        Returns
+        -------
+        depth : (H, W) float32
+            The unposed surface with this mouth (NaN outside the face).
+        texture : (TH, TW, 3) float32
+            Its unposed albedo, linear RGB.
+        """
+        mouth = np.asarray(mouth, dtype=np.float64).reshape(4)
+        bd = self._dbox
+        relief, cavity = self._mouth(self._ddx, self._ddy, mouth, False)
+        np.subtract(self._depth_base[bd], relief, out=self._depth_canvas[bd])
+        self._depth_canvas[bd] += cavity
+        self._paint(mouth)
+        H, W = self.params.depth_shape
+        TH, TW = self.params.texture_shape
+        pd, pt = self._pd, self._pt
+        return (self._depth_canvas[pd:pd + H, pd:pd + W].copy(),
+                self._tex_canvas[pt:pt + TH, pt:pt + TW].copy())
+
     def _pose(self, pose):
         pose = np.asarray(pose, dtype=np.float64).reshape(6)
         return rotation_matrix(pose[3:]), pose[:3]

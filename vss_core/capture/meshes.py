@@ -1,0 +1,419 @@
+"""Mesh sequences on disk: what ``vss import-meshes`` reads, checked frame by frame.
+
+Two layouts of a source folder ``SRC`` are read (meshes through trimesh):
+
+* **scans** -- one mesh file per frame, ``*.obj`` (with its ``.mtl`` and texture image)
+  or ``*.ply`` (texture image, vertex colours or none), numbered by the last run of
+  digits in the name (``frame_0001.obj`` ...), consecutive.  Every frame has its own
+  topology.  With ``registered=True`` the files share one topology (VOCASET ships its
+  sequences so), which every frame must keep.
+* **registered** -- one template mesh (topology, UVs, texture) plus a ``(T, V, 3)``
+  vertex array ``*.npy`` (read memory-mapped: frames are streamed), optionally with
+  per-frame texture images ``texture/<n>.png|.jpg|.exr``.
+
+The frame rate is ``fps`` (``--fps``) or ``SRC/session.json``'s ``"fps"``; frame ``n``
+is at ``n / fps``.  Mesh coordinates follow the usual mesh convention -- ``y`` up, the
+face looking towards ``+z`` -- in mm, cm or m (:mod:`vss_core.capture.meshimport`
+converts them).  Every error is a :class:`~vss_core.errors.MeshFormatError` naming the
+file and the value found.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import MeshFormatError
+
+__all__ = ["MeshFrame", "MeshSequence", "open_mesh_sequence", "read_mesh", "read_image",
+           "MESH_SUFFIXES", "IMAGE_SUFFIXES"]
+
+MESH_SUFFIXES = (".obj", ".ply")
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".exr")
+_NUMBER = re.compile(r"(\d+)(?!.*\d)")
+
+
+@dataclass(frozen=True)
+class MeshFrame:
+    """One mesh as read.
+
+    Attributes
+    ----------
+    vertices : (V, 3) float64
+        File units and axes.
+    faces : (F, 3) int64
+    uv : (V, 2) float32 or None
+        Texture coordinates (OBJ convention: ``v`` up from the image's bottom).
+    image : (h, w, 3) float32 or None
+        The texture image, linear RGB, row 0 at the top.
+    colors : (V, 3) float32 or None
+        Linear RGB per vertex.
+    path : str
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    uv: np.ndarray | None
+    image: np.ndarray | None
+    colors: np.ndarray | None
+    path: str
+
+    @property
+    def textured(self) -> bool:
+        return (self.uv is not None and self.image is not None) or self.colors is not None
+
+
+def _err(msg: str, path) -> MeshFormatError:
+    return MeshFormatError(msg, path=str(path))
+
+
+def read_image(path) -> np.ndarray:
+    """A texture image as linear RGB.
+
+    PNG and JPEG are taken as sRGB-encoded (8 or 16 bits), EXR as linear.
+
+    Returns
+    -------
+    (h, w, 3) float32
+
+    Raises
+    ------
+    MeshFormatError
+        Missing or unreadable file.
+    """
+    from ..render.meshcam import srgb_to_linear
+
+    path = Path(path)
+    if not path.is_file():
+        raise _err(f"{path}: texture image not found", path)
+    if path.suffix.lower() == ".exr":
+        from .exr import read_texture
+        try:
+            return read_texture(path, dtype=np.float32)
+        except Exception as err:
+            raise _err(f"{path}: not a readable texture image ({err})", path) from None
+    from PIL import Image
+    try:
+        with Image.open(path) as im:
+            if im.mode in ("I;16", "I;16B", "I"):
+                a = np.asarray(im).astype(np.uint16)
+                a = np.repeat(a[..., None], 3, axis=2)
+            else:
+                a = np.asarray(im.convert("RGB"))
+    except Exception as err:
+        raise _err(f"{path}: not a readable texture image ({type(err).__name__}: {err}); "
+                   f"expected one of {list(IMAGE_SUFFIXES)}", path) from None
+    return srgb_to_linear(a)
+
+
+def _mtl_images(obj: Path) -> list[tuple[Path, str]]:
+    """(mtl file, map_Kd name) of every diffuse texture an OBJ's materials name."""
+    out = []
+    with open(obj, "rb") as fh:
+        for raw in fh:
+            if raw.startswith(b"mtllib"):
+                for name in raw.decode("utf-8", "replace").split(None, 1)[1:]:
+                    mtl = obj.parent / name.strip()
+                    if not mtl.is_file():
+                        out.append((mtl, ""))
+                        continue
+                    for line in mtl.read_text("utf-8", "replace").splitlines():
+                        f = line.split()
+                        if f and f[0] == "map_Kd" and len(f) > 1:
+                            out.append((mtl, f[-1]))
+    return out
+
+
+def _check_finite(v: np.ndarray, where, what="vertex") -> None:
+    bad = ~np.isfinite(v).all(axis=1)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise _err(f"{where}: {int(bad.sum())} {what}(s) not finite, the first is {what} "
+                   f"{i} = {v[i].tolist()}; expected finite coordinates", where)
+
+
+def read_mesh(path, *, texture: bool = True) -> MeshFrame:
+    """Read and check one OBJ or PLY mesh.
+
+    Parameters
+    ----------
+    path : path-like
+    texture : bool
+        Read its texture image / vertex colours (False: geometry only).
+
+    Returns
+    -------
+    MeshFrame
+
+    Raises
+    ------
+    MeshFormatError
+        Missing, unreadable, no vertices, no faces, non-finite vertices, faces naming
+        vertices that are not there, a texture image its material names that is
+        missing.
+    """
+    import trimesh
+
+    path = Path(path)
+    if not path.is_file():
+        raise _err(f"{path}: mesh file not found", path)
+    try:
+        with warnings.catch_warnings():  # trimesh warns about what we check below
+            warnings.simplefilter("ignore")
+            mesh = trimesh.load(str(path), force="mesh", process=False,
+                                skip_materials=not texture)
+    except Exception as err:
+        raise _err(f"{path}: not a readable {path.suffix.lstrip('.').upper()} mesh "
+                   f"({type(err).__name__}: {err})", path) from None
+    v = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=np.float64)
+    f = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int64)
+    if v.ndim != 2 or len(v) == 0:
+        raise _err(f"{path}: no vertices (read {v.shape}); expected a triangle mesh", path)
+    if f.ndim != 2 or len(f) == 0:
+        raise _err(f"{path}: mesh has no faces ({len(v)} vertices, 0 faces: a point "
+                   "cloud?); expected a triangle mesh", path)
+    _check_finite(v, path)
+    if f.min() < 0 or f.max() >= len(v):
+        raise _err(f"{path}: a face names vertex {int(f.max())} of {len(v)}", path)
+    uv = image = colors = None
+    if texture:
+        visual = getattr(mesh, "visual", None)
+        kind = getattr(visual, "kind", None)
+        if kind == "texture" and getattr(visual, "uv", None) is not None \
+                and len(visual.uv) == len(v):
+            uv = np.asarray(visual.uv, dtype=np.float32)
+            mat = getattr(visual, "material", None)
+            img = getattr(mat, "image", None) or getattr(mat, "baseColorTexture", None)
+            if img is None:
+                named = _mtl_images(path) if path.suffix.lower() == ".obj" else []
+                missing = [(m, n) for m, n in named if not n or not (m.parent / n).is_file()]
+                if missing:
+                    m, n = missing[0]
+                    what = (f"its material file {m} is missing" if not n else
+                            f"the texture image {m.parent / n} named by {m.name} (map_Kd "
+                            f"{n}) is not there")
+                    raise _err(f"{path}: has texture coordinates, but {what}", path)
+                uv = None  # UVs and no image named: untextured
+            else:
+                a = np.asarray(img.convert("RGB") if hasattr(img, "convert") else img)
+                from ..render.meshcam import srgb_to_linear
+                image = srgb_to_linear(a[..., :3])
+        elif kind == "vertex":
+            c = np.asarray(visual.vertex_colors)[:, :3]
+            if c.dtype == np.uint8 and not (c == c[0]).all():
+                from ..render.meshcam import srgb_to_linear
+                colors = srgb_to_linear(c[None])[0]
+    return MeshFrame(v, f, uv, image, colors, str(path))
+
+
+def _numbered(files: list[Path], what: str, where: Path) -> list[Path]:
+    """``files`` sorted by the last number in their names, checked consecutive."""
+    numbered = {}
+    for p in files:
+        m = _NUMBER.search(p.stem)
+        if not m:
+            raise _err(f"{p}: {what} file name {p.name!r} holds no frame number; expected "
+                       "names such as frame_0000" + p.suffix, p)
+        n = int(m.group(1))
+        if n in numbered:
+            raise _err(f"{p}: frame {n} appears twice ({numbered[n].name} and {p.name})", p)
+        numbered[n] = p
+    keys = sorted(numbered)
+    for a, b in zip(keys, keys[1:]):
+        if b != a + 1:
+            raise _err(f"{where}: gap in the {what} numbering: {numbered[a].name} is followed "
+                       f"by {numbered[b].name}; expected frame {a + 1}", where)
+    return [numbered[k] for k in keys]
+
+
+@dataclass
+class MeshSequence:
+    """A checked mesh sequence (frames read on demand).
+
+    Attributes
+    ----------
+    src : Path
+    kind : {"scans", "registered"}
+        Scans are retimed by nearest frame, registered meshes by interpolation.
+    fps : float
+    n_frames : int
+    files : list of Path
+        Per-frame meshes (scans), or ``[template, vertex array]``.
+    textures : list of Path or None
+        Per-frame texture images of a registered sequence.
+    meta : dict
+        ``SRC/session.json`` (empty when there is none).
+    """
+
+    src: Path
+    kind: str
+    fps: float
+    n_frames: int
+    files: list
+    textures: list | None = None
+    meta: dict | None = None
+    _template: MeshFrame | None = None
+    _array: np.ndarray | None = None
+
+    @property
+    def from_array(self) -> bool:
+        """A template mesh plus a vertex array (not per-frame files)."""
+        return self._array is not None
+
+    @property
+    def template(self) -> MeshFrame | None:
+        """The shared topology (registered; per-frame files with ``registered=True``: the
+        first frame)."""
+        return self._template
+
+    def vertices(self, n: int) -> np.ndarray:
+        """Frame ``n``'s vertices ``(V, 3) float64``, checked finite and of the template's
+        count (registered)."""
+        if self._array is not None:
+            v = np.asarray(self._array[n], dtype=np.float64)
+            _check_finite(v, f"{self.files[1]} frame {n}")
+            return v
+        return self.frame(n, texture=False).vertices
+
+    def frame(self, n: int, *, texture: bool = True) -> MeshFrame:
+        """Frame ``n`` as a :class:`MeshFrame` (a registered frame: the template's
+        topology, UVs and image -- or frame ``n``'s own image -- with its vertices)."""
+        if self._array is not None:
+            t = self._template
+            image = t.image
+            if texture and self.textures is not None:
+                image = read_image(self.textures[n])
+            return MeshFrame(self.vertices(n), t.faces, t.uv, image, t.colors,
+                             f"{self.files[1]} frame {n}")
+        m = read_mesh(self.files[n], texture=texture)
+        t = self._template
+        if t is not None and len(m.vertices) != len(t.vertices):
+            raise _err(f"{self.files[n]}: {len(m.vertices)} vertices, but the registered "
+                       f"sequence's first frame {self.files[0].name} has {len(t.vertices)}; "
+                       "expected the same topology in every frame (or import the files as "
+                       "scans, without --registered)", self.files[n])
+        return m
+
+
+def _read_src_meta(src: Path) -> dict:
+    p = src / "session.json"
+    if not p.is_file():
+        return {}
+    try:
+        meta = json.loads(p.read_text("utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise _err(f"{p}: malformed session.json ({err}); expected a JSON object", p) from None
+    if not isinstance(meta, dict):
+        raise _err(f"{p}: session.json holds a {type(meta).__name__}; expected an object", p)
+    return meta
+
+
+def _frame_rate(src: Path, fps, meta: dict) -> float:
+    given = meta.get("fps")
+    where = src / "session.json"
+    if fps is None and given is None:
+        raise _err(f"{src}: no frame rate: neither --fps nor {where}'s \"fps\" gives the "
+                   "meshes' frames per second; expected one of them (e.g. --fps 60)", src)
+    for value, name in ((fps, "--fps"), (given, f"{where}: fps")):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int | float)
+                                  or not math.isfinite(value) or value <= 0):
+            raise _err(f"{name} is {value!r}; expected a positive number of frames per "
+                       "second", where if name != "--fps" else src)
+    if fps is not None and given is not None and abs(float(fps) - float(given)) > 1e-9:
+        raise _err(f"{src}: --fps {fps:g} contradicts {where}'s fps {given!r}; give one",
+                   src)
+    return float(fps if fps is not None else given)
+
+
+def open_mesh_sequence(src, *, fps: float | None = None, template=None,
+                       registered: bool = False) -> MeshSequence:
+    """Find and check a mesh sequence (the first frame read, the others on demand).
+
+    Parameters
+    ----------
+    src : path-like
+        The source folder.
+    fps : float, optional
+        Frames per second of the meshes, where ``SRC/session.json`` does not say.
+    template : path-like, optional
+        The template mesh of a registered sequence (default: the one mesh file in
+        ``src`` beside the ``.npy``).
+    registered : bool
+        Per-frame files share one topology (retimed by interpolation).
+
+    Returns
+    -------
+    MeshSequence
+
+    Raises
+    ------
+    MeshFormatError
+    """
+    src = Path(src)
+    if not src.is_dir():
+        raise _err(f"{src}: mesh source folder does not exist or is not a folder", src)
+    meta = _read_src_meta(src)
+    rate = _frame_rate(src, fps, meta)
+    arrays = sorted(p for p in src.iterdir() if p.suffix.lower() == ".npy")
+    meshes = [p for p in src.iterdir() if p.suffix.lower() in MESH_SUFFIXES
+              and not p.name.startswith(".")]
+    if len(arrays) > 1:
+        raise _err(f"{src}: {len(arrays)} vertex arrays ({[p.name for p in arrays]}); "
+                   "expected one (T, V, 3) .npy", src)
+    if arrays:
+        npy = arrays[0]
+        tpl = Path(template) if template is not None else None
+        if tpl is None:
+            if len(meshes) != 1:
+                raise _err(f"{src}: a vertex array {npy.name} and {len(meshes)} mesh files "
+                           f"({sorted(p.name for p in meshes)[:5]}); expected one template "
+                           "mesh beside it (or --template)", src)
+            tpl = meshes[0]
+        t = read_mesh(tpl)
+        try:
+            arr = np.load(npy, mmap_mode="r", allow_pickle=False)
+        except Exception as err:
+            raise _err(f"{npy}: not a readable .npy vertex array ({type(err).__name__}: "
+                       f"{err}); expected a (T, V, 3) float array", npy) from None
+        if arr.ndim != 3 or arr.shape[2] != 3 or arr.shape[0] < 1 or arr.dtype.kind != "f":
+            raise _err(f"{npy}: vertex array is {arr.shape} {arr.dtype}; expected (T, V, 3) "
+                       "float (frames, vertices, xyz)", npy)
+        if arr.shape[1] != len(t.vertices):
+            raise _err(f"{npy}: {arr.shape[1]} vertices per frame, but the template {tpl} "
+                       f"has {len(t.vertices)}; expected the template's topology (an OBJ "
+                       "whose UV seams split vertices reads with more, one with vertices on "
+                       "no face with fewer: export it with one UV per vertex, every vertex "
+                       "on a face)", npy)
+        textures = None
+        tex_dir = src / "texture"
+        if tex_dir.is_dir():
+            imgs = [p for p in tex_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES]
+            if imgs:
+                textures = _numbered(imgs, "texture image", tex_dir)
+                if len(textures) != arr.shape[0]:
+                    raise _err(f"{tex_dir}: {len(textures)} texture images for "
+                               f"{arr.shape[0]} frames of {npy.name}; expected one per "
+                               "frame", tex_dir)
+                if t.uv is None:
+                    raise _err(f"{tpl}: per-frame texture images in {tex_dir}, but the "
+                               "template has no texture coordinates", tpl)
+        seq = MeshSequence(src, "registered", rate, int(arr.shape[0]), [tpl, npy], textures,
+                           meta, t, arr)
+        seq.vertices(0)
+        return seq
+    if not meshes:
+        raise _err(f"{src}: no meshes: expected per-frame {'/'.join(MESH_SUFFIXES)} files, or "
+                   "a template mesh and a (T, V, 3) .npy vertex array", src)
+    kinds = {p.suffix.lower() for p in meshes}
+    if len(kinds) > 1:
+        raise _err(f"{src}: both {sorted(kinds)} frames; expected one mesh format", src)
+    files = _numbered(meshes, "mesh", src)
+    first = read_mesh(files[0])
+    return MeshSequence(src, "registered" if registered else "scans", rate, len(files), files,
+                        None, meta, first if registered else None)
