@@ -174,6 +174,15 @@ def read_mesh(path, *, texture: bool = True) -> MeshFrame:
     v = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=np.float64)
     f = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int64)
     if v.ndim != 2 or len(v) == 0:
+        try:  # a point cloud reads as an empty mesh: say what it is
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                n = len(getattr(trimesh.load(str(path), process=False), "vertices", ()))
+        except Exception:
+            n = 0
+        if n:
+            raise _err(f"{path}: mesh has no faces ({n} vertices, 0 faces: a point cloud); "
+                       "expected a triangle mesh", path)
         raise _err(f"{path}: no vertices (read {v.shape}); expected a triangle mesh", path)
     if f.ndim != 2 or len(f) == 0:
         raise _err(f"{path}: mesh has no faces ({len(v)} vertices, 0 faces: a point "

@@ -1,0 +1,381 @@
+"""``vss import-meshes`` (issue 25): the rig's face exported as mesh sequences at 60 fps,
+imported at 25 fps, compared with the rig's own frames; every bad mesh refused with its
+file and value, nothing left behind."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from scipy import ndimage
+from typer.testing import CliRunner
+
+from vss_core.capture.meshimport import MeshImportParams, import_meshes, retime, rigid_fit
+from vss_core.capture.session import open_session
+from vss_core.errors import CaptureFormatError, MeshFormatError
+from vss_core.rig.face import FaceModel
+from vss_core.rig.meshes import write_mesh_registered, write_mesh_scans
+from vss_core.rig.params import RigParams
+from vss_core.rig.session import make_session
+
+RIG = RigParams(depth_shape=(40, 40), texture_shape=(64, 64), fps=60.0, depth_noise_mm=0.0,
+                spike_rate=0.0, texture_noise=0.0)
+KEEP = MeshImportParams(depth_shape=(40, 40), texture_shape=(64, 64), placement="keep")
+N_SOURCE = 60  # 1 s at 60 fps -> 25 frames at 25 fps
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory):
+    """The rig's session 0 (seed 2) exported three ways, first second only."""
+    root = tmp_path_factory.mktemp("meshes")
+    model = FaceModel(RIG, 2)
+    script = make_session(RIG, 5, 1)
+    write_mesh_scans(root / "scans", script, model, n_frames=N_SOURCE)
+    write_mesh_registered(root / "registered", script, model, n_frames=N_SOURCE)
+    write_mesh_registered(root / "untextured", script, model, n_frames=N_SOURCE,
+                          textures=False, template_format="ply")
+    return root, script, model
+
+
+def _face(rig_depth, depth):
+    """Depth pixels inside the face (valid in both, their 3x3 neighbourhood too) and the
+    texture pixels over them."""
+    inner = ndimage.binary_erosion(np.isfinite(rig_depth) & np.isfinite(depth), np.ones((3, 3)))
+    H, TH = rig_depth.shape[0], RIG.texture_shape[0]
+    idx = np.floor((np.arange(TH) + 0.5) * H / TH).astype(int)
+    return inner, inner[idx][:, idx]
+
+
+def _compare(out, script, model):
+    """Median depth error (mm) and texture PSNR (dB) inside the face at the instants the
+    25 fps session shares with the 60 fps meshes (every 0.2 s)."""
+    s = open_session(out)
+    depth, tex = s.read_frames(0, s.n_frames, "float32")
+    errs, psnr = [], []
+    for k in range(0, s.n_frames, 5):
+        n = k * 12 // 5
+        rd, rt = next(script.frames(n, n + 1, model))
+        inner, tin = _face(rd, depth[k])
+        errs.append(float(np.median(np.abs(rd - depth[k])[inner])))
+        psnr.append(float(10 * np.log10(1.0 / np.mean((rt[tin] - tex[k][tin]) ** 2))))
+        assert inner.sum() > 0.5 * np.isfinite(rd).sum()
+    return max(errs), min(psnr)
+
+
+def test_per_frame_obj_scans_round_trip(rig, tmp_path):
+    root, script, model = rig
+    rep = import_meshes(root / "scans", tmp_path / "s", params=KEEP, num_workers=2)
+    assert (rep.kind, rep.n_source, rep.n_frames, rep.units, rep.textured) == \
+        ("scans", 60, 25, "mm", True)
+    err, psnr = _compare(tmp_path / "s", script, model)
+    assert err <= 0.5 and psnr >= 30.0, (err, psnr)
+    meta = json.loads((tmp_path / "s" / "session.json").read_text())
+    assert meta["fps"] == 25.0 and meta["texture"] == "captured"
+    assert meta["imported_from"]["fps"] == 60.0
+    # labels and audio keep their times: copied as they are
+    for name in ("phones.TextGrid", "audio.wav"):
+        assert (tmp_path / "s" / name).read_bytes() == (root / "scans" / name).read_bytes()
+    assert not list(tmp_path.glob(".*tmp*"))
+
+
+def test_template_and_vertex_array_round_trip(rig, tmp_path):
+    root, script, model = rig
+    rep = import_meshes(root / "registered", tmp_path / "r", params=KEEP, num_workers=2)
+    assert (rep.kind, rep.n_frames, rep.units, rep.textured) == ("registered", 25, "m", True)
+    err, psnr = _compare(tmp_path / "r", script, model)
+    assert err <= 0.5 and psnr >= 30.0, (err, psnr)
+
+
+def test_registered_frames_are_interpolated_scans_take_the_nearest():
+    lo, hi, w, near = retime(60, 60.0, 25.0, "registered")
+    assert len(lo) == 25
+    np.testing.assert_allclose(lo + w, np.arange(25) * 2.4, atol=1e-12)
+    assert (near == np.floor(np.arange(25) * 2.4 + 0.5)).all()
+    lo, hi, w, near = retime(60, 60.0, 25.0, "scans")
+    assert (lo == hi).all() and (w == 0).all() and (lo == near).all()
+    lo, hi, w, _ = retime(5, 10.0, 25.0, "registered")  # upsampling: 0.4 s -> 11 frames
+    assert len(lo) == 11 and w[1] == pytest.approx(0.4) and hi[-1] == 4
+
+
+def test_interpolated_frame_lies_between_its_neighbours(rig, tmp_path):
+    """Output frame 1 (t = 0.04 s) of the registered import is source frame 2.4: the
+    vertices 0.6 * frame 2 + 0.4 * frame 3, rendered."""
+    root, _, _ = rig
+    v = np.load(root / "registered" / "vertices.npy").astype(np.float64)
+    mix = tmp_path / "mix"
+    shutil.copytree(root / "registered", mix)
+    np.save(mix / "vertices.npy", np.repeat((0.6 * v[2] + 0.4 * v[3])[None], len(v), axis=0)
+            .astype(np.float32))
+    import_meshes(root / "registered", tmp_path / "all", params=KEEP)
+    import_meshes(mix, tmp_path / "mix-out", params=KEEP)
+    d1 = open_session(tmp_path / "all").read_frames(1, 2, "float32")[0][0]
+    d2 = open_session(tmp_path / "mix-out").read_frames(0, 1, "float32")[0][0]
+    both = np.isfinite(d1) & np.isfinite(d2)
+    assert both.sum() > 500
+    assert np.max(np.abs(d1 - d2)[both]) < 1e-3
+    d3 = open_session(tmp_path / "all").read_frames(0, 1, "float32")[0][0]
+    assert np.max(np.abs(d3 - d2)[both & np.isfinite(d3)]) > 0.01  # frame 0 is another
+
+
+def test_default_placement_centres_the_first_frame(rig, tmp_path):
+    root, _, _ = rig
+    params = MeshImportParams(depth_shape=(40, 40), texture_shape=(64, 64), depth_mm=600.0)
+    rep = import_meshes(root / "scans", tmp_path / "c", params=params)
+    d = open_session(tmp_path / "c").read_frames(0, 1, "float32")[0][0]
+    assert np.nanmin(d) == pytest.approx(600.0, abs=1.0)  # the nearest point (nose tip)
+    rows, cols = np.nonzero(np.isfinite(d))
+    px = 200.0 / 40
+    assert abs((rows.min() + rows.max() + 1) / 2 - 20) * px <= px  # centred on the axis
+    assert abs((cols.min() + cols.max() + 1) / 2 - 20) * px <= px
+    assert rep.transform["rotation"] == np.eye(3).tolist()
+
+
+def test_first_frame_fitted_to_a_template(rig, tmp_path):
+    """The same registered sequence turned by 8 degrees and moved: fitted to the
+    template it comes out as the unturned one does."""
+    from vss_core.geometry import rotation_matrix
+
+    root, _, _ = rig
+    turned = tmp_path / "turned"
+    shutil.copytree(root / "registered", turned)
+    v = np.load(turned / "vertices.npy").astype(np.float64)
+    rot = rotation_matrix(np.array([8.0, -3.0, 2.0]))
+    np.save(turned / "vertices.npy", (v @ rot.T + [0.01, -0.02, 0.005]).astype(np.float32))
+    tpl = root / "registered" / "template.obj"
+    import_meshes(root / "registered", tmp_path / "a", template=tpl, params=KEEP)
+    rep = import_meshes(turned, tmp_path / "b", template=tpl, params=KEEP)
+    assert rep.transform["fit_rms_mm"] < 1.0
+    da = open_session(tmp_path / "a").read_frames(0, 25, "float32")[0]
+    db = open_session(tmp_path / "b").read_frames(0, 25, "float32")[0]
+    both = np.isfinite(da) & np.isfinite(db)
+    assert np.median(np.abs(da - db)[both]) < 0.05
+
+
+def test_rigid_fit_recovers_a_motion():
+    from vss_core.geometry import rotation_matrix
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=(300, 3)) * 50
+    rot = rotation_matrix(np.array([5.0, 2.0, -7.0]))
+    q = p @ rot.T + [3.0, -1.0, 20.0]
+    q[:40] += rng.normal(size=(40, 3)) * 15  # a moving jaw: trimmed away
+    r, t, rms = rigid_fit(p, q)
+    np.testing.assert_allclose(r, rot, atol=1e-6)
+    np.testing.assert_allclose(t, [3.0, -1.0, 20.0], atol=1e-4)
+
+
+def test_untextured_meshes_get_shaded_texture_and_the_flag(rig, tmp_path):
+    root, _, _ = rig
+    rep = import_meshes(root / "untextured", tmp_path / "u", params=KEEP)
+    assert not rep.textured
+    s = open_session(tmp_path / "u")
+    assert s.texture_shaded and s.record()["texture"] == "shaded"
+    d, t = s.read_frames(0, 1, "float32")
+    _, tin = _face(d[0], d[0])
+    grey = t[0][tin]
+    assert np.allclose(grey[:, 0], grey[:, 1]) and np.allclose(grey[:, 1], grey[:, 2])
+    assert 0.15 < grey.min() and grey.max() <= 0.75 + 1e-6 and grey.std() > 0.01  # shading
+
+
+def test_build_weighs_shaded_texture_zero():
+    from vss_core.build import BuildReport, _texture_weight
+    from vss_core.params import BuildParams
+
+    attrs = {"sessions": [{"name": "a"}, {"name": "b", "texture": "shaded"}]}
+    rep = BuildReport(corpus="c")
+    p = _texture_weight(BuildParams(), attrs, rep)
+    assert p.pca.texture_weight == 0.0 and p.pca.depth_weight == 1.0
+    assert "texture weighed 0" in rep.figures["texture"]["note"]
+    assert _texture_weight(BuildParams(), {"sessions": [{"name": "a"}]}, rep) == BuildParams()
+
+
+def test_imported_session_ingests_builds_and_synthesises(tmp_path):
+    from vss_core.build import build
+    from vss_core.capture.labels import read_labels
+    from vss_core.corpus.ingest import ingest
+    from vss_core.params import BuildParams, PCAParams, TransitionParams, WaveletParams
+    from vss_core.synthesis.output import synthesize
+
+    model = FaceModel(RIG, 7)
+    caps = tmp_path / "captures"
+    for k in range(2):
+        script = make_session(RIG, 20 + k, 2)
+        write_mesh_scans(tmp_path / f"m{k}", script, model)
+        import_meshes(tmp_path / f"m{k}", caps / f"mesh-{k}", params=KEEP, num_workers=2)
+    corpus = tmp_path / "corpus.zarr"
+    rep = ingest(caps, corpus, num_workers=2)
+    assert rep.added == ["mesh-0", "mesh-1"]
+    build(corpus, BuildParams(wavelet=WaveletParams(texture_levels=4),
+                              pca=PCAParams(n_components=6),
+                              transitions=TransitionParams(block=256)), num_workers=2)
+    target = read_labels(caps / "mesh-1" / "phones.TextGrid", "arpabet")
+    res = synthesize(corpus, target, tmp_path / "out", preview=False,
+                     exclude_sessions=("mesh-1",))
+    rows = (tmp_path / "out" / "manifest.csv").read_text().splitlines()[1:]
+    assert len(rows) > 20 and {r.split(",")[2] for r in rows} == {"mesh-0"}
+    assert len(list((tmp_path / "out" / "frames").glob("*.exr"))) == len(rows)
+    assert res is not None
+
+
+def test_cli_import_meshes(rig, tmp_path):
+    from vss_core.cli import app
+
+    root, _, _ = rig
+    res = CliRunner().invoke(app, ["import-meshes", str(root / "untextured"),
+                                   str(tmp_path / "u"), "--depth-size", "40",
+                                   "--texture-size", "64", "--workers", "2"])
+    assert res.exit_code == 0, res.output
+    assert "imported 60 registered mesh frames at 60 fps (m) as 25 frames at 25 fps" in \
+        res.output
+    assert "'vss build' weighs texture at 0" in res.output
+    res = CliRunner().invoke(app, ["import-meshes", str(root / "untextured"),
+                                   str(tmp_path / "u")])
+    assert res.exit_code == 1 and "exists already" in res.output
+
+
+# -- bad meshes ------------------------------------------------------------------------
+
+def _bad_missing_mesh(src):
+    return {"template": src / "nowhere.obj"}, "nowhere.obj: mesh file not found"
+
+
+def _bad_unreadable(src):
+    (src / "frame_00005.obj").write_bytes(b"\x00\x01garbage\xff" * 10)  # read for t = 0.08 s
+    return {}, "frame_00005.obj: "
+
+
+def _bad_missing_texture(src):
+    (src / "frame_00002.png").unlink()  # the nearest frame to t = 0.04 s
+    return {}, ("frame_00002.obj: has texture coordinates, but the texture image "
+                f"{src / 'frame_00002.png'} named by frame_00002.mtl (map_Kd "
+                "frame_00002.png) is not there")
+
+
+def _bad_nan_vertex_obj(src):
+    p = src / "frame_00010.obj"
+    lines = p.read_text().splitlines()
+    i = next(k for k, line in enumerate(lines) if line.startswith("v "))
+    lines[i + 7] = "v nan 1.0 2.0"
+    p.write_text("\n".join(lines) + "\n")
+    return {}, "frame_00010.obj: 1 vertex(s) not finite, the first is vertex 7 = [nan, 1.0, 2.0]"
+
+
+def _bad_no_fps(src):
+    meta = json.loads((src / "session.json").read_text())
+    meta.pop("fps")
+    (src / "session.json").write_text(json.dumps(meta))
+    return {}, "no frame rate: neither --fps nor"
+
+
+def _bad_no_faces(src):
+    import trimesh
+    v = trimesh.load(src / "frame_00000.obj", force="mesh", process=False).vertices
+    for p in src.glob("frame_*"):
+        p.unlink()
+    trimesh.PointCloud(v).export(src / "frame_00000.ply")
+    trimesh.PointCloud(v).export(src / "frame_00001.ply")
+    return {}, "frame_00000.ply: mesh has no faces"
+
+
+def _bad_vertex_count_changes(src):
+    # per-frame PLY files declared registered (one topology), but every scan has its own
+    import trimesh
+    for p in sorted(src.glob("frame_*.obj")):
+        m = trimesh.load(p, force="mesh", process=False)
+        trimesh.Trimesh(m.vertices, m.faces, process=False).export(p.with_suffix(".ply"))
+    for p in list(src.glob("frame_*.obj")) + list(src.glob("frame_*.mtl")) + \
+            list(src.glob("frame_*.png")):
+        p.unlink()
+    return {"registered": True}, ("vertices, but the registered sequence's first frame "
+                                  "frame_00000.ply has")
+
+
+def _bad_gap(src):
+    (src / "frame_00005.obj").unlink()
+    return {}, "gap in the mesh numbering: frame_00004.obj is followed by frame_00006.obj"
+
+
+def _bad_off_field(src):
+    # a scan in a world frame 0.5 m to the side, imported with --keep-position
+    for p in src.glob("frame_*.obj"):
+        lines = [f"v {float(x) + 500.0:.5f} {y} {z}" if line.startswith("v ") else line
+                 for line in p.read_text().splitlines()
+                 for x, y, z in [line.split()[1:4] if line.startswith("v ") else (0, 0, 0)]]
+        p.write_text("\n".join(lines) + "\n")
+    return {}, "output frame 0 shows no surface: the mesh lies outside the 200 x 200 mm field"
+
+
+def _bad_no_labels(src):
+    (src / "phones.TextGrid").unlink()
+    return {}, "no phone labels; expected phones.TextGrid or phones.lab"
+
+
+SCAN_CASES = {f.__name__.removeprefix("_bad_"): f for f in [
+    _bad_missing_mesh, _bad_unreadable, _bad_missing_texture, _bad_nan_vertex_obj, _bad_no_fps,
+    _bad_no_faces, _bad_vertex_count_changes, _bad_gap, _bad_off_field, _bad_no_labels]}
+
+
+@pytest.fixture(scope="module")
+def small_scans(tmp_path_factory):
+    """12 frames (0.2 s) of per-frame scans."""
+    root = tmp_path_factory.mktemp("bad")
+    write_mesh_scans(root / "scans", make_session(RIG, 9, 1), FaceModel(RIG, 3), n_frames=12)
+    return root / "scans"
+
+
+@pytest.mark.parametrize("case", sorted(SCAN_CASES))
+def test_bad_scans_are_refused_naming_file_and_value(small_scans, tmp_path, case):
+    src = tmp_path / "src"
+    shutil.copytree(small_scans, src)
+    kw, expected = SCAN_CASES[case](src)
+    kw = {"params": KEEP} | kw
+    out = tmp_path / "out"
+    with pytest.raises(CaptureFormatError) as info:
+        import_meshes(src, out, **kw)
+    assert expected in str(info.value), str(info.value)
+    assert not out.exists() and [p.name for p in tmp_path.iterdir()] == ["src"]
+
+
+def _reg_nan(src):
+    v = np.load(src / "vertices.npy")
+    v[7, 12, 1] = np.inf
+    np.save(src / "vertices.npy", v)
+    return "vertices.npy frame 7: 1 vertex(s) not finite, the first is vertex 12 = ["
+
+
+def _reg_count(src):
+    v = np.load(src / "vertices.npy")
+    np.save(src / "vertices.npy", v[:, :-5])
+    return f"vertices.npy: {v.shape[1] - 5} vertices per frame, but the template"
+
+
+def _reg_shape(src):
+    np.save(src / "vertices.npy", np.zeros((4, 10), np.float32))
+    return "vertices.npy: vertex array is (4, 10) float32; expected (T, V, 3)"
+
+
+def _reg_texture_missing(src):
+    (src / "texture" / "00004.png").unlink()
+    return "gap in the texture image numbering: 00003.png is followed by 00005.png"
+
+
+def _reg_bad_npy(src):
+    (src / "vertices.npy").write_bytes(b"not numpy")
+    return "vertices.npy: not a readable .npy vertex array"
+
+
+REG_CASES = {f.__name__.removeprefix("_reg_"): f for f in [
+    _reg_nan, _reg_count, _reg_shape, _reg_texture_missing, _reg_bad_npy]}
+
+
+@pytest.mark.parametrize("case", sorted(REG_CASES))
+def test_bad_registered_sequences_are_refused(rig, tmp_path, case):
+    root, _, _ = rig
+    src = tmp_path / "src"
+    shutil.copytree(root / "registered", src)
+    expected = REG_CASES[case](src)
+    with pytest.raises(MeshFormatError) as info:
+        import_meshes(src, tmp_path / "out", params=KEEP)
+    assert expected in str(info.value), str(info.value)
+    assert [p.name for p in tmp_path.iterdir()] == ["src"]
