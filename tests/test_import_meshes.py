@@ -247,7 +247,7 @@ def _bad_unreadable(src):
 
 def _bad_missing_texture(src):
     (src / "frame_00002.png").unlink()  # the nearest frame to t = 0.04 s
-    return {}, ("frame_00002.obj: has texture coordinates, but the texture image "
+    return {}, ("frame_00002.obj: the texture image "
                 f"{src / 'frame_00002.png'} named by frame_00002.mtl (map_Kd "
                 "frame_00002.png) is not there")
 

@@ -112,22 +112,48 @@ def read_image(path) -> np.ndarray:
     return srgb_to_linear(a)
 
 
-def _mtl_images(obj: Path) -> list[tuple[Path, str]]:
-    """(mtl file, map_Kd name) of every diffuse texture an OBJ's materials name."""
-    out = []
-    with open(obj, "rb") as fh:
-        for raw in fh:
-            if raw.startswith(b"mtllib"):
-                for name in raw.decode("utf-8", "replace").split(None, 1)[1:]:
-                    mtl = obj.parent / name.strip()
-                    if not mtl.is_file():
-                        out.append((mtl, ""))
-                        continue
-                    for line in mtl.read_text("utf-8", "replace").splitlines():
-                        f = line.split()
-                        if f and f[0] == "map_Kd" and len(f) > 1:
-                            out.append((mtl, f[-1]))
-    return out
+_MTLLIB = re.compile(rb"^[ \t]*mtllib[ \t]+([^\r\n]+)", re.MULTILINE)
+_PLY_TEXTURE = re.compile(rb"^comment[ \t]+TextureFile[ \t]+([^\r\n]+)", re.MULTILINE)
+
+
+def _texture_file(path: Path) -> Path | None:
+    """The texture image a mesh names (OBJ: its materials' ``map_Kd``; PLY: its header's
+    ``comment TextureFile``), or None.
+
+    Raises
+    ------
+    MeshFormatError
+        A material file or texture image that is not there, or several images.
+    """
+    with open(path, "rb") as fh:
+        head = fh.read() if path.suffix.lower() == ".obj" else fh.read(4096)
+    if path.suffix.lower() == ".ply":
+        m = _PLY_TEXTURE.search(head.split(b"end_header")[0])
+        if not m:
+            return None
+        img = path.parent / m.group(1).decode("utf-8", "replace").strip()
+        if not img.is_file():
+            raise _err(f"{path}: the texture image {img} named by its header (comment "
+                       f"TextureFile {img.name}) is not there", path)
+        return img
+    images = []
+    for lib in _MTLLIB.findall(head):
+        mtl = path.parent / lib.decode("utf-8", "replace").strip()
+        if not mtl.is_file():
+            raise _err(f"{path}: its material file {mtl} (mtllib) is not there", path)
+        for line in mtl.read_text("utf-8", "replace").splitlines():
+            f = line.split()
+            if f and f[0] == "map_Kd" and len(f) > 1:
+                img = mtl.parent / f[-1]
+                if not img.is_file():
+                    raise _err(f"{path}: the texture image {img} named by {mtl.name} (map_Kd "
+                               f"{f[-1]}) is not there", path)
+                if img not in images:
+                    images.append(img)
+    if len(images) > 1:
+        raise _err(f"{path}: its materials name {len(images)} texture images "
+                   f"({[p.name for p in images][:4]}); expected one texture atlas", path)
+    return images[0] if images else None
 
 
 def _check_finite(v: np.ndarray, where, what="vertex") -> None:
@@ -166,8 +192,9 @@ def read_mesh(path, *, texture: bool = True) -> MeshFrame:
     try:
         with warnings.catch_warnings():  # trimesh warns about what we check below
             warnings.simplefilter("ignore")
-            mesh = trimesh.load(str(path), force="mesh", process=False,
-                                skip_materials=not texture)
+            # materials are read here (one image, named in the messages): trimesh's
+            # loading of them costs more than the geometry
+            mesh = trimesh.load(str(path), force="mesh", process=False, skip_materials=True)
     except Exception as err:
         raise _err(f"{path}: not a readable {path.suffix.lstrip('.').upper()} mesh "
                    f"({type(err).__name__}: {err})", path) from None
@@ -183,7 +210,9 @@ def read_mesh(path, *, texture: bool = True) -> MeshFrame:
         if n:
             raise _err(f"{path}: mesh has no faces ({n} vertices, 0 faces: a point cloud); "
                        "expected a triangle mesh", path)
-        raise _err(f"{path}: no vertices (read {v.shape}); expected a triangle mesh", path)
+        fmt = path.suffix.lstrip(".").upper()
+        raise _err(f"{path}: no vertices read (an empty file, or not {'an' if fmt == 'OBJ' else 'a'} "
+                   f"{fmt} mesh); expected a triangle mesh", path)
     if f.ndim != 2 or len(f) == 0:
         raise _err(f"{path}: mesh has no faces ({len(v)} vertices, 0 faces: a point "
                    "cloud?); expected a triangle mesh", path)
@@ -194,25 +223,14 @@ def read_mesh(path, *, texture: bool = True) -> MeshFrame:
     if texture:
         visual = getattr(mesh, "visual", None)
         kind = getattr(visual, "kind", None)
-        if kind == "texture" and getattr(visual, "uv", None) is not None \
+        img = _texture_file(path)
+        if img is not None and kind == "texture" and getattr(visual, "uv", None) is not None \
                 and len(visual.uv) == len(v):
             uv = np.asarray(visual.uv, dtype=np.float32)
-            mat = getattr(visual, "material", None)
-            img = getattr(mat, "image", None) or getattr(mat, "baseColorTexture", None)
-            if img is None:
-                named = _mtl_images(path) if path.suffix.lower() == ".obj" else []
-                missing = [(m, n) for m, n in named if not n or not (m.parent / n).is_file()]
-                if missing:
-                    m, n = missing[0]
-                    what = (f"its material file {m} is missing" if not n else
-                            f"the texture image {m.parent / n} named by {m.name} (map_Kd "
-                            f"{n}) is not there")
-                    raise _err(f"{path}: has texture coordinates, but {what}", path)
-                uv = None  # UVs and no image named: untextured
-            else:
-                a = np.asarray(img.convert("RGB") if hasattr(img, "convert") else img)
-                from ..render.meshcam import srgb_to_linear
-                image = srgb_to_linear(a[..., :3])
+            image = read_image(img)
+        elif img is not None:
+            raise _err(f"{path}: names the texture image {img.name} but has no texture "
+                       "coordinates for its vertices (vt / u v)", path)
         elif kind == "vertex":
             c = np.asarray(visual.vertex_colors)[:, :3]
             if c.dtype == np.uint8 and not (c == c[0]).all():

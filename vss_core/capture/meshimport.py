@@ -412,7 +412,7 @@ def import_meshes(src, out, *, fps: float | None = None, template=None,
 
         def write(k: int, depth, tex):
             write_depth(tmp / "depth" / f"{k:05d}.exr", depth)
-            write_texture(tmp / "texture" / f"{k:05d}.exr", tex)
+            write_texture(tmp / "texture" / f"{k:05d}.exr", tex, compression="piz")
             return k
 
         if shared:

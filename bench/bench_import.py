@@ -1,0 +1,182 @@
+"""``vss import-meshes`` benchmark (issue 25): a ~5,000-vertex textured mesh sequence.
+
+The rig's face is exported at 60 fps (:mod:`vss_core.rig.meshes`, depth grid ``--grid``
+pixels, 512x512 texture images) two ways -- per-frame OBJ scans (+MTL+PNG) and a template
+OBJ + ``(T, V, 3)`` vertex array + per-frame PNG textures -- at two sequence lengths,
+then imported into 200x200 / 512x512 capture sessions at 25 fps, each as a whole fresh
+process (imports, GL context, reading, rendering, EXR writing, the final session check).
+Beside it the rig's direct render of the same number of 25 fps frames into a capture
+session (``write_capture_set``'s render and EXR writes, same threads).  Peak RSS at both
+lengths shows whether memory stays flat.
+
+    python bench/bench_import.py                     # figures, bench/results/import.json
+    python bench/bench_import.py --frames 120,480 --grid 96 --workers 2
+
+Generated data lives under ``--workdir`` (default /tmp/vss-bench-import), never in git.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+BENCH = Path(__file__).resolve().parent
+ROOT = BENCH.parent
+sys.path.insert(0, str(BENCH))
+sys.path.insert(0, str(ROOT))
+
+from common import child  # noqa: E402
+
+RIG_SEED, SESSION_SEED = 0, 1
+
+
+def _rig(grid: int, fps: float = 60.0):
+    from vss_core.rig.face import FaceModel
+    from vss_core.rig.params import RigParams
+    from vss_core.rig.session import make_session
+
+    params = RigParams(depth_shape=(grid, grid), texture_shape=(512, 512), fps=fps)
+    return FaceModel(params, RIG_SEED), make_session(params, SESSION_SEED, 12)
+
+
+def prepare(work: Path, grid: int, lengths: list[int]) -> dict:
+    """Exports of the longest length, and shorter ones made of its first frames."""
+    import numpy as np
+
+    from vss_core.rig.meshes import (
+        _session_files,
+        grid_mesh,
+        write_mesh_registered,
+        write_mesh_scans,
+    )
+
+    model, script = _rig(grid)
+    n = max(lengths)
+    if n > script.n_frames:
+        raise SystemExit(f"--frames {n}: the rig session has {script.n_frames} frames")
+    srcs = {}
+    for route, write in (("scans", write_mesh_scans), ("registered", write_mesh_registered)):
+        full = work / f"{route}-{n}"
+        if not (full / "session.json").is_file():
+            shutil.rmtree(full, ignore_errors=True)
+            t0 = time.perf_counter()
+            write(full, script, model, n_frames=n)
+            print(f"exported {n} {route} frames in {time.perf_counter() - t0:.0f} s", flush=True)
+        srcs[(route, n)] = full
+        for m in lengths:
+            if m == n:
+                continue
+            part = work / f"{route}-{m}"
+            shutil.rmtree(part, ignore_errors=True)
+            part.mkdir()
+            if route == "scans":
+                for k in range(m):
+                    for ext in ("obj", "mtl", "png"):
+                        os.symlink(full / f"frame_{k:05d}.{ext}", part / f"frame_{k:05d}.{ext}")
+            else:
+                os.symlink(full / "template.obj", part / "template.obj")
+                os.symlink(full / "template.mtl", part / "template.mtl")
+                os.symlink(full / "template.png", part / "template.png")
+                np.save(part / "vertices.npy", np.load(full / "vertices.npy", mmap_mode="r")[:m])
+                (part / "texture").mkdir()
+                for k in range(m):
+                    os.symlink(full / "texture" / f"{k:05d}.png", part / "texture" / f"{k:05d}.png")
+            _session_files(part, script, m, 60.0, {})
+            srcs[(route, m)] = part
+    d, _ = next(script.frames(0, 1, model))
+    return {"srcs": srcs, "vertices": int(len(grid_mesh(d)[0]))}
+
+
+def child_import(src: str, out: str, workers: str) -> dict:
+    """In a fresh process: ``import_meshes`` as ``vss import-meshes`` runs it."""
+    from vss_core.capture.meshimport import import_meshes
+
+    rep = import_meshes(src, out, num_workers=int(workers))
+    return {"n_frames": rep.n_frames, "n_source": rep.n_source, "seconds_in": rep.seconds}
+
+
+def child_rig(n_frames: str, workers: str, out: str) -> dict:
+    """In a fresh process: the rig's own render of ``n_frames`` 25 fps frames (200x200
+    depth, 512x512 texture) into EXR files, as ``write_capture_set`` does it."""
+    from vss_core.compute import run_tasks
+    from vss_core.rig.capture import _BLOCK, _render_exr_block
+    from vss_core.rig.face import FaceModel
+    from vss_core.rig.params import RigParams
+    from vss_core.rig.session import make_session
+
+    n = int(n_frames)
+    params = RigParams()
+    model, script = FaceModel(params, RIG_SEED), make_session(params, SESSION_SEED, 12)
+    folder = Path(out)
+    (folder / "depth").mkdir(parents=True)
+    (folder / "texture").mkdir()
+    t0 = time.perf_counter()
+    blocks = [(lo, min(lo + _BLOCK, n)) for lo in range(0, n, _BLOCK)]
+    run_tasks(_render_exr_block, [(script, model, folder, lo, hi, False) for lo, hi in blocks],
+              [hi - lo for lo, hi in blocks], stage="rig", num_workers=int(workers))
+    return {"n_frames": n, "seconds_in": time.perf_counter() - t0}
+
+
+def _timed(target: str, *args) -> dict:
+    env = {"PYTHONPATH": str(ROOT)}
+    t0 = time.perf_counter()
+    res = child(target, *args, env=env)
+    return res | {"seconds": time.perf_counter() - t0}
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", default="120,480", help="Source frame counts at 60 fps.")
+    ap.add_argument("--grid", type=int, default=96, help="Depth grid of the exported face "
+                    "(96: ~5,000 vertices).")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--workdir", type=Path, default=Path("/tmp/vss-bench-import"))
+    ap.add_argument("--out", type=Path, default=BENCH / "results" / "import.json")
+    a = ap.parse_args(argv)
+    lengths = sorted(int(x) for x in a.frames.split(","))
+    a.workdir.mkdir(parents=True, exist_ok=True)
+    prep = prepare(a.workdir, a.grid, lengths)
+    rows = []
+    for route in ("scans", "registered"):
+        for m in lengths:
+            out = a.workdir / f"out-{route}-{m}"
+            shutil.rmtree(out, ignore_errors=True)
+            r = _timed("bench_import:child_import", prep["srcs"][(route, m)], out, a.workers)
+            rows.append({"what": f"import-meshes {route}", "source_frames": m} | r
+                        | {"frames_per_s": r["n_frames"] / r["seconds"]})
+            shutil.rmtree(out, ignore_errors=True)
+    for m in lengths:
+        n = rows[0]["n_frames"] if m == lengths[0] else rows[1]["n_frames"]
+        out = a.workdir / f"rig-{m}"
+        shutil.rmtree(out, ignore_errors=True)
+        r = _timed("bench_import:child_rig", n, a.workers, out)
+        rows.append({"what": "rig direct render", "source_frames": m} | r
+                    | {"frames_per_s": r["n_frames"] / r["seconds"]})
+        shutil.rmtree(out, ignore_errors=True)
+    res = {"vertices": prep["vertices"], "texture_image": [512, 512], "session": [200, 512],
+           "workers": a.workers, "cpus": os.cpu_count(), "load_average": os.getloadavg(),
+           "commit": subprocess.run(["git", "-C", str(ROOT), "log", "-1", "--format=%h"],
+                                    capture_output=True, text=True).stdout.strip(),
+           "rows": rows}
+    print(f"{prep['vertices']} vertices per frame, 512x512 texture images, 60 -> 25 fps, "
+          f"{a.workers} workers, load average {res['load_average'][0]:.1f} on "
+          f"{os.cpu_count()} CPUs")
+    print(f"{'what':28s} {'source':>6s} {'frames':>6s} {'wall s':>7s} {'frames/s':>8s} "
+          f"{'in-call/s':>9s} {'peak RSS MiB':>12s}")
+    for r in rows:
+        print(f"{r['what']:28s} {r['source_frames']:6d} {r['n_frames']:6d} {r['seconds']:7.1f} "
+              f"{r['frames_per_s']:8.1f} {r['n_frames'] / r['seconds_in']:9.1f} "
+              f"{r['peak_rss_mib']:12.0f}")
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    a.out.write_text(json.dumps(res, indent=2))
+    return res
+
+
+if __name__ == "__main__":
+    main()
