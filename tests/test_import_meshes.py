@@ -80,6 +80,17 @@ def test_per_frame_obj_scans_round_trip(rig, tmp_path):
     assert not list(tmp_path.glob(".*tmp*"))
 
 
+def test_scans_parsed_in_worker_processes_give_the_same_session(small_scans, tmp_path):
+    from conftest import tree_digest
+
+    import_meshes(small_scans, tmp_path / "threads", params=KEEP, num_workers=2,
+                  processes=False)
+    import_meshes(small_scans, tmp_path / "procs", params=KEEP, num_workers=2, processes=True)
+    a, b = tree_digest(tmp_path / "threads"), tree_digest(tmp_path / "procs")
+    a.pop("session.json"), b.pop("session.json")
+    assert a == b and len(a) == 2 * 5 + 2  # 5 frames of depth and texture, labels, audio
+
+
 def test_template_and_vertex_array_round_trip(rig, tmp_path):
     root, script, model = rig
     rep = import_meshes(root / "registered", tmp_path / "r", params=KEEP, num_workers=2)

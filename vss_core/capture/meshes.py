@@ -318,7 +318,10 @@ class MeshSequence:
                 image = read_image(self.textures[n])
             return MeshFrame(self.vertices(n), t.faces, t.uv, image, t.colors,
                              f"{self.files[1]} frame {n}")
-        m = read_mesh(self.files[n], texture=texture)
+        return self.checked(n, read_mesh(self.files[n], texture=texture))
+
+    def checked(self, n: int, m: MeshFrame) -> MeshFrame:
+        """``m`` (frame ``n``'s file as read) checked against the shared topology."""
         t = self._template
         if t is not None and len(m.vertices) != len(t.vertices):
             raise _err(f"{self.files[n]}: {len(m.vertices)} vertices, but the registered "

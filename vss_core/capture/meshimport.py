@@ -253,9 +253,9 @@ class _Frames:
     """Source frames read on demand, the last few kept (interpolation and upsampling
     reuse them); reads are thread-safe (one lock per frame)."""
 
-    def __init__(self, seq: MeshSequence, keep: int = 6):
+    def __init__(self, seq: MeshSequence, keep: int = 6, submit=None):
         import threading
-        self.seq, self.keep = seq, keep
+        self.seq, self.keep, self.submit = seq, keep, submit
         self._cache: OrderedDict[int, object] = OrderedDict()
         self._lock = threading.Lock()
 
@@ -270,7 +270,11 @@ class _Frames:
                     self._cache.popitem(last=False)
         if mine:
             try:
-                fut.set_result(self.seq.frame(n, texture=texture))
+                if self.submit is not None and not self.seq.from_array:  # another process
+                    m = self.submit(read_mesh, self.seq.files[n], texture=texture).result()
+                    fut.set_result(self.seq.checked(n, m))
+                else:
+                    fut.set_result(self.seq.frame(n, texture=texture))
             except BaseException as err:
                 fut.set_exception(err)
         return fut.result()
@@ -327,7 +331,8 @@ def _placement(seq: MeshSequence, template, params: MeshImportParams, units: str
 def import_meshes(src, out, *, fps: float | None = None, template=None,
                   registered: bool = False, params: MeshImportParams | None = None,
                   progress: Callable[[Progress], None] | None = None,
-                  num_workers: int | None = None) -> MeshImportReport:
+                  num_workers: int | None = None,
+                  processes: bool | None = None) -> MeshImportReport:
     """Turn a mesh sequence with its audio and labels into a capture session.
 
     Parameters
@@ -350,6 +355,10 @@ def import_meshes(src, out, *, fps: float | None = None, template=None,
         Receives :class:`~vss_core.progress.Progress` in session frames.
     num_workers : int, optional
         Threads reading meshes and writing EXR files (default: the usable CPUs).
+    processes : bool, optional
+        Parse per-frame mesh files in ``num_workers`` worker processes (the parsing
+        holds the GIL); by default when there are files to parse, more than one worker
+        and at least 100 output frames (the processes take ~1 s to start).
 
     Returns
     -------
@@ -385,7 +394,14 @@ def import_meshes(src, out, *, fps: float | None = None, template=None,
     first = seq.frame(0)
     textured = first.textured
     workers = num_workers or local_workers()
-    frames = _Frames(seq)
+    if processes is None:
+        processes = not seq.from_array and workers > 1 and n_out >= 100
+    procs = None
+    if processes and not seq.from_array:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+        procs = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+    frames = _Frames(seq, submit=procs.submit if procs is not None else None)
     shared = seq.template is not None  # one topology: set once
     tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
     if tmp.exists():
@@ -491,6 +507,8 @@ def import_meshes(src, out, *, fps: float | None = None, template=None,
     finally:
         if camera is not None:
             camera.close()
+        if procs is not None:
+            procs.shutdown(wait=True, cancel_futures=True)
     return MeshImportReport(out=str(out), kind=seq.kind, n_source=seq.n_frames,
                             n_frames=n_out, source_fps=seq.fps, fps=params.fps_out,
                             textured=textured, units=units, transform=transform,

@@ -9,73 +9,33 @@ axis (orthographic, as the session format's depth maps are, see
 centred on the axis, and returns at every depth pixel centre the depth of the nearest
 surface (mm, NaN where none) and at every texture pixel centre its albedo (linear RGB):
 
-* sampled from a texture image at the mesh's UV coordinates (bilinear; OBJ's convention,
-  ``v`` up from the image's bottom row),
+* sampled from a texture image at the mesh's UV coordinates (bilinear, edges clamped;
+  OBJ's convention, ``v`` up from the image's bottom row; texel centres at
+  ``(i + 0.5) / size``, as OpenGL samples),
 * or interpolated from per-vertex colours,
-* or, for an untextured mesh, a shaded grey: ``0.75 * (0.25 + 0.75 * abs(n . l))``
-  with the per-vertex normal ``n`` and a light from the camera (``l`` = towards it).
+* or, for an untextured mesh, a shaded grey ``0.75 * (0.25 + 0.75 * |n . z|)`` from the
+  interpolated vertex normal ``n`` (a light at the camera, either winding).
 
-Both passes use the same OpenGL context as the renderer (Mesa's EGL, llvmpipe on a
-machine without a GPU); the depth test keeps the nearest surface.  A camera is not
-thread-safe: give every thread its own.
+A pixel centre is covered by a triangle when it lies inside or on its edges; the
+nearest covering triangle wins (a z-buffer).  The rasteriser is a numba kernel (compiled
+on first use, cached): an OpenGL version of this camera on Mesa's llvmpipe (the 3D
+renderer's context) took 15 ms for a 10,700-triangle face at 200 x 200 and 31 ms at
+512 x 512 on the 2-core machine; the kernel draws both in a few ms.  A camera keeps
+per-call buffers: give every thread its own.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from ..errors import RenderError, RenderInputError
-from .renderer import _MESA_HINT
+from ..errors import RenderInputError
+from ..jit import njit
 
 __all__ = ["MeshCamera", "vertex_normals", "srgb_to_linear"]
 
 _F32 = np.float32
-_NEAR, _FAR = 0.0, 100000.0  # mm along the optical axis kept by the depth buffer
-
-_VERTEX = """
-#version 330
-in vec3 in_pos;
-in vec2 in_uv;
-in vec3 in_col;
-in vec3 in_nrm;
-uniform vec2 half_field;  // (x, y) half extents, mm
-out float v_z;
-out vec2 v_uv;
-out vec3 v_col;
-out vec3 v_nrm;
-void main() {
-    gl_Position = vec4(in_pos.x / half_field.x, in_pos.y / half_field.y,
-                       2.0 * (in_pos.z - NEAR) / (FAR - NEAR) - 1.0, 1.0);
-    v_z = in_pos.z;
-    v_uv = vec2(in_uv.x, 1.0 - in_uv.y);  // OBJ v is up from the image's last row
-    v_col = in_col;
-    v_nrm = in_nrm;
-}
-""".replace("NEAR", f"{_NEAR:.1f}").replace("FAR", f"{_FAR:.1f}")
-
-_FRAGMENT = """
-#version 330
-uniform sampler2D image;  // linear RGB, row 0 = the image's top row
-uniform int mode;         // 0: image at uv, 1: vertex colour, 2: shaded grey
-uniform int depth_pass;
-in float v_z;
-in vec2 v_uv;
-in vec3 v_col;
-in vec3 v_nrm;
-out vec4 f_out;
-void main() {
-    if (depth_pass == 1) { f_out = vec4(v_z, 0.0, 0.0, 1.0); return; }
-    vec3 c;
-    if (mode == 0) c = texture(image, v_uv).rgb;
-    else if (mode == 1) c = v_col;
-    else {
-        vec3 n = normalize(v_nrm);
-        c = vec3(0.75 * (0.25 + 0.75 * abs(n.z)));  // light from the camera, either winding
-    }
-    f_out = vec4(c, 1.0);
-}
-"""
-
 _SRGB_LUT = None
 
 
@@ -111,8 +71,7 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     Returns
     -------
     (V, 3) float32
-        Oriented by the faces' winding (counter-clockwise seen from the outside);
-        zero for a vertex on no face.
+        Oriented by the faces' winding; zero for a vertex on no face.
     """
     v = np.asarray(vertices, dtype=np.float64)
     a, b, c = v[faces[:, 0]], v[faces[:, 1]], v[faces[:, 2]]
@@ -123,6 +82,96 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
             n[:, j] += np.bincount(faces[:, k], weights=fn[:, j], minlength=len(v))
     norm = np.linalg.norm(n, axis=1, keepdims=True)
     return (n / np.where(norm > 0, norm, 1.0)).astype(_F32)
+
+
+@njit(cache=True, nogil=True)
+def _rasterise(px, py, z, faces, zbuf, tri, b1, b2):  # pragma: no cover - compiled
+    """Z-buffer rasterisation at pixel centres: per pixel the nearest covering triangle
+    and the barycentric weights of its 2nd and 3rd vertex.
+
+    px, py : (V,) float64 vertex positions in pixels (pixel centre ``(c + 0.5, r + 0.5)``)
+    z : (V,) float64; faces : (F, 3) int64
+    zbuf : (H, W) float32, +inf; tri : (H, W) int32, -1; b1, b2 : (H, W) float32
+    """
+    H, W = zbuf.shape
+    for f in range(faces.shape[0]):
+        i, j, k = faces[f, 0], faces[f, 1], faces[f, 2]
+        x0, y0, x1, y1, x2, y2 = px[i], py[i], px[j], py[j], px[k], py[k]
+        area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+        if area == 0.0 or not math.isfinite(area):
+            continue
+        inv = 1.0 / area
+        eps = 1e-9 * abs(area)
+        c0 = max(int(math.ceil(min(x0, x1, x2) - 0.5)), 0)
+        c1 = min(int(math.floor(max(x0, x1, x2) - 0.5)), W - 1)
+        r0 = max(int(math.ceil(min(y0, y1, y2) - 0.5)), 0)
+        r1 = min(int(math.floor(max(y0, y1, y2) - 0.5)), H - 1)
+        for r in range(r0, r1 + 1):
+            yc = r + 0.5
+            for c in range(c0, c1 + 1):
+                xc = c + 0.5
+                w1 = ((xc - x0) * (y2 - y0) - (x2 - x0) * (yc - y0))
+                w2 = ((x1 - x0) * (yc - y0) - (xc - x0) * (y1 - y0))
+                w0 = area - w1 - w2
+                if area > 0:
+                    if w0 < -eps or w1 < -eps or w2 < -eps:
+                        continue
+                elif w0 > eps or w1 > eps or w2 > eps:
+                    continue
+                u1, u2 = w1 * inv, w2 * inv
+                d = z[i] + u1 * (z[j] - z[i]) + u2 * (z[k] - z[i])
+                if d < zbuf[r, c]:
+                    zbuf[r, c] = d
+                    tri[r, c] = f
+                    b1[r, c] = u1
+                    b2[r, c] = u2
+
+
+@njit(cache=True, nogil=True)
+def _interpolate(tri, b1, b2, faces, attr, out):  # pragma: no cover - compiled
+    """``out[r, c] = attr`` interpolated over the covering triangle (0 where none)."""
+    H, W = tri.shape
+    for r in range(H):
+        for c in range(W):
+            f = tri[r, c]
+            if f < 0:
+                for ch in range(out.shape[2]):
+                    out[r, c, ch] = 0.0
+                continue
+            i, j, k = faces[f, 0], faces[f, 1], faces[f, 2]
+            u1, u2 = b1[r, c], b2[r, c]
+            u0 = 1.0 - u1 - u2
+            for ch in range(out.shape[2]):
+                out[r, c, ch] = u0 * attr[i, ch] + u1 * attr[j, ch] + u2 * attr[k, ch]
+
+
+@njit(cache=True, nogil=True)
+def _sample(tri, b1, b2, faces, uv, image, out):  # pragma: no cover - compiled
+    """``out[r, c]``: ``image`` (h, w, 3) bilinear at the interpolated ``(u, 1 - v)``,
+    texel centres at ``(i + 0.5) / size``, edges clamped; 0 where no triangle."""
+    H, W = tri.shape
+    h, w = image.shape[0], image.shape[1]
+    for r in range(H):
+        for c in range(W):
+            f = tri[r, c]
+            if f < 0:
+                for ch in range(3):
+                    out[r, c, ch] = 0.0
+                continue
+            i, j, k = faces[f, 0], faces[f, 1], faces[f, 2]
+            u1, u2 = b1[r, c], b2[r, c]
+            u0 = 1.0 - u1 - u2
+            u = u0 * uv[i, 0] + u1 * uv[j, 0] + u2 * uv[k, 0]
+            v = u0 * uv[i, 1] + u1 * uv[j, 1] + u2 * uv[k, 1]
+            x = min(max(u * w - 0.5, 0.0), w - 1.0)
+            y = min(max((1.0 - v) * h - 0.5, 0.0), h - 1.0)
+            xi, yi = min(int(x), w - 2) if w > 1 else 0, min(int(y), h - 2) if h > 1 else 0
+            fx, fy = x - xi, y - yi
+            xj, yj = min(xi + 1, w - 1), min(yi + 1, h - 1)
+            for ch in range(3):
+                top = image[yi, xi, ch] * (1.0 - fx) + image[yi, xj, ch] * fx
+                bot = image[yj, xi, ch] * (1.0 - fx) + image[yj, xj, ch] * fx
+                out[r, c, ch] = top * (1.0 - fy) + bot * fy
 
 
 class MeshCamera:
@@ -136,11 +185,6 @@ class MeshCamera:
         Rows and columns of the texture.
     field_mm : (float, float)
         Field of view (rows, cols) in mm of both, centred on the optical axis.
-
-    Raises
-    ------
-    RenderError
-        When no OpenGL 3.3 context can be made through EGL.
     """
 
     def __init__(self, depth_shape, texture_shape, field_mm=(200.0, 200.0)):
@@ -152,42 +196,9 @@ class MeshCamera:
             raise RenderInputError(f"MeshCamera: depth_shape {depth_shape!r}, texture_shape "
                                    f"{texture_shape!r}, field_mm {field_mm!r}; expected "
                                    "positive (rows, cols) pairs")
-        try:
-            import moderngl
-            self._ctx = moderngl.create_standalone_context(backend="egl", require=330)
-        except Exception as err:
-            raise RenderError(f"MeshCamera: cannot create an OpenGL context ({err}); "
-                              f"{_MESA_HINT}") from err
-        self._mgl = moderngl
-        ctx = self._ctx
-        self._prog = ctx.program(vertex_shader=_VERTEX, fragment_shader=_FRAGMENT)
-        self._prog["half_field"].value = (self.field_mm[1] / 2, self.field_mm[0] / 2)
-        if "image" in self._prog:
-            self._prog["image"].value = 0
-        H, W = self.depth_shape
-        TH, TW = self.texture_shape
-        self._fbo_depth = ctx.framebuffer(color_attachments=[ctx.renderbuffer((W, H), 1, dtype="f4")],
-                                          depth_attachment=ctx.depth_renderbuffer((W, H)))
-        self._fbo_tex = ctx.framebuffer(color_attachments=[ctx.renderbuffer((TW, TH), 4, dtype="f4")],
-                                        depth_attachment=ctx.depth_renderbuffer((TW, TH)))
-        self._image = None
+        self._faces = np.zeros((0, 3), np.int64)
+        self._uv = self._colors = self._image = None
         self._bufs = {}
-        self._vao = None
-        self._n_index = 0
-        self._mode = 2
-
-    # -- inputs -------------------------------------------------------------------
-    def _buffer(self, name: str, data: np.ndarray):
-        data = np.ascontiguousarray(data)
-        buf = self._bufs.get(name)
-        if buf is None or buf.size != data.nbytes:
-            if buf is not None:
-                buf.release()
-            buf = self._bufs[name] = self._ctx.buffer(data.tobytes(), dynamic=True)
-            self._vao = None
-        else:
-            buf.write(data.tobytes())
-        return buf
 
     def set_mesh(self, faces: np.ndarray, n_vertices: int, *, uv: np.ndarray | None = None,
                  colors: np.ndarray | None = None, image: np.ndarray | None = None) -> None:
@@ -205,46 +216,38 @@ class MeshCamera:
         image : (h, w, 3) float, optional
             Linear RGB texture image, row 0 at the top.
         """
-        with self._ctx:
-            self._set_mesh(faces, n_vertices, uv, colors, image)
-
-    def _set_mesh(self, faces, n_vertices, uv, colors, image) -> None:
-        faces = np.ascontiguousarray(faces, dtype=np.uint32)
-        self._buffer("index", faces)
-        self._n_index = int(faces.size)
-        n = int(n_vertices)
+        faces = np.ascontiguousarray(faces, dtype=np.int64)
+        if faces.ndim != 2 or faces.shape[1] != 3 or (faces.size and (
+                faces.min() < 0 or faces.max() >= n_vertices)):
+            raise RenderInputError(f"MeshCamera.set_mesh: faces {faces.shape} must be (F, 3) "
+                                   f"indices below {n_vertices}")
+        self._faces = faces
+        self._uv = self._colors = self._image = None
         if image is not None and uv is not None:
-            self._mode = 0
-            self._buffer("uv", np.asarray(uv, _F32).reshape(n, 2))
-            self._set_image(image)
+            self._uv = np.ascontiguousarray(uv, dtype=np.float64).reshape(n_vertices, 2)
+            self.set_image(image)
         elif colors is not None:
-            self._mode = 1
-            self._buffer("col", np.asarray(colors, _F32).reshape(n, 3))
-        else:
-            self._mode = 2
-        for name, width in (("uv", 2), ("col", 3), ("nrm", 3)):
-            if name not in self._bufs or self._bufs[name].size != n * width * 4:
-                self._buffer(name, np.zeros((n, width), _F32))
-        if "pos" not in self._bufs or self._bufs["pos"].size != n * 12:
-            self._buffer("pos", np.zeros((n, 3), _F32))
+            self._colors = np.ascontiguousarray(colors, dtype=np.float64).reshape(n_vertices, 3)
 
     def set_image(self, image: np.ndarray) -> None:
         """Replace the texture image (same topology and UVs): ``(h, w, 3)`` linear float."""
-        with self._ctx:
-            self._set_image(image)
+        self._image = np.ascontiguousarray(image, dtype=np.float32)
 
-    def _set_image(self, image: np.ndarray) -> None:
-        img = np.ascontiguousarray(image, dtype=np.float16)
-        h, w = img.shape[:2]
-        if self._image is None or self._image.size != (w, h):
-            if self._image is not None:
-                self._image.release()
-            self._image = self._ctx.texture((w, h), 3, dtype="f2")
-            self._image.filter = (self._mgl.LINEAR, self._mgl.LINEAR)
-            self._image.repeat_x = self._image.repeat_y = False
-        self._image.write(img.tobytes())
+    def _raster(self, vertices: np.ndarray, shape):
+        H, W = shape
+        fy, fx = self.field_mm
+        px = (vertices[:, 0] + fx / 2) * (W / fx)
+        py = (vertices[:, 1] + fy / 2) * (H / fy)
+        bufs = self._bufs.get(shape)
+        if bufs is None:  # reused: allocating 4 fresh maps a frame costs more than drawing
+            bufs = self._bufs[shape] = (np.empty((H, W), _F32), np.empty((H, W), np.int32),
+                                        np.empty((H, W), _F32), np.empty((H, W), _F32))
+        zbuf, tri, b1, b2 = bufs
+        zbuf.fill(np.inf)
+        tri.fill(-1)
+        _rasterise(px, py, np.ascontiguousarray(vertices[:, 2]), self._faces, zbuf, tri, b1, b2)
+        return zbuf, tri, b1, b2
 
-    # -- drawing ------------------------------------------------------------------
     def render(self, vertices: np.ndarray, faces: np.ndarray | None = None
                ) -> tuple[np.ndarray, np.ndarray]:
         """Depth and texture of the mesh with these vertex positions.
@@ -252,9 +255,9 @@ class MeshCamera:
         Parameters
         ----------
         vertices : (V, 3) float
-            Capture camera coordinates, mm (``z`` > 0 in front of the camera).
+            Capture camera coordinates, mm.
         faces : (F, 3) int, optional
-            The topology of :meth:`set_mesh` (needed only for the shaded mode's normals).
+            Ignored (the topology is :meth:`set_mesh`'s); kept for callers that pass it.
 
         Returns
         -------
@@ -263,53 +266,27 @@ class MeshCamera:
         texture : (TH, TW, 3) float32
             Linear RGB; 0 where no triangle covers the pixel centre.
         """
-        if self._ctx is None:
-            raise RenderError("MeshCamera.render: the camera is closed")
-        v = np.ascontiguousarray(vertices, dtype=_F32)
-        if self._mode == 2 and faces is None:
-            raise RenderInputError("MeshCamera.render: a shaded (untextured) mesh needs "
-                                   "its faces for the normals")
-        normals = vertex_normals(v, np.asarray(faces)) if self._mode == 2 else None
-        with self._ctx:
-            return self._render(v, normals)
-
-    def _render(self, v: np.ndarray, normals) -> tuple[np.ndarray, np.ndarray]:
-        self._buffer("pos", v)
-        if normals is not None:
-            self._buffer("nrm", normals)
-        if self._vao is None:
-            b = self._bufs
-            self._vao = self._ctx.vertex_array(
-                self._prog, [(b["pos"], "3f", "in_pos"), (b["uv"], "2f", "in_uv"),
-                             (b["col"], "3f", "in_col"), (b["nrm"], "3f", "in_nrm")],
-                index_buffer=b["index"], index_element_size=4)
-        mgl = self._mgl
-        H, W = self.depth_shape
-        TH, TW = self.texture_shape
-        self._ctx.enable(mgl.DEPTH_TEST)
-        self._ctx.disable(mgl.CULL_FACE | mgl.BLEND)
-        self._prog["mode"].value = self._mode
-        if self._mode == 0:
-            self._image.use(0)
-        for fbo, depth_pass in ((self._fbo_depth, 1), (self._fbo_tex, 0)):
-            fbo.use()
-            fbo.clear(-1.0 if depth_pass else 0.0, 0.0, 0.0, 0.0, depth=1.0)
-            self._prog["depth_pass"].value = depth_pass
-            if self._n_index:
-                self._vao.render(mgl.TRIANGLES, vertices=self._n_index)
-        depth = np.frombuffer(self._fbo_depth.read(components=1, dtype="f4"),
-                              _F32).reshape(H, W).copy()
-        tex = np.frombuffer(self._fbo_tex.read(components=3, dtype="f4"),
-                            _F32).reshape(TH, TW, 3).copy()
-        depth[depth < 0] = np.nan
+        v = np.ascontiguousarray(vertices, dtype=np.float64)
+        if v.ndim != 2 or v.shape[1] != 3:
+            raise RenderInputError(f"MeshCamera.render: vertices are {v.shape}; expected (V, 3)")
+        zbuf, _, _, _ = self._raster(v, self.depth_shape)
+        depth = np.where(zbuf < np.inf, zbuf, np.float32(np.nan))
+        _, tri, b1, b2 = self._raster(v, self.texture_shape)
+        tex = np.empty((*self.texture_shape, 3), np.float32)
+        if self._image is not None:
+            _sample(tri, b1, b2, self._faces, self._uv, self._image, tex)
+        elif self._colors is not None:
+            _interpolate(tri, b1, b2, self._faces, self._colors, tex)
+        else:
+            n = vertex_normals(v, self._faces).astype(np.float64)
+            _interpolate(tri, b1, b2, self._faces, n, tex)
+            norm = np.linalg.norm(tex, axis=2)
+            grey = 0.75 * (0.25 + 0.75 * np.abs(tex[..., 2]) / np.maximum(norm, 1e-12))
+            tex[:] = np.where(tri >= 0, grey, 0.0)[..., None]
         return depth, tex
 
-    # -- life ---------------------------------------------------------------------
     def close(self) -> None:
-        """Release the OpenGL context (idempotent)."""
-        ctx, self._ctx = self._ctx, None
-        if ctx is not None:
-            ctx.release()
+        """Nothing to release (kept for the context-manager protocol)."""
 
     def __enter__(self):
         return self
