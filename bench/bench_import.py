@@ -123,11 +123,19 @@ def child_rig(n_frames: str, workers: str, out: str) -> dict:
     return {"n_frames": n, "seconds_in": time.perf_counter() - t0}
 
 
+def _cpu() -> float:
+    """CPU seconds (user + system) of this process and its finished children."""
+    import resource
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def _timed(target: str, *args) -> dict:
+    """Wall seconds and CPU seconds of a whole fresh process running ``target``."""
     env = {"PYTHONPATH": str(ROOT)}
-    t0 = time.perf_counter()
+    c0, t0 = _cpu(), time.perf_counter()
     res = child(target, *args, env=env)
-    return res | {"seconds": time.perf_counter() - t0}
+    return res | {"seconds": time.perf_counter() - t0, "cpu_seconds": _cpu() - c0}
 
 
 def main(argv=None) -> dict:
@@ -168,11 +176,19 @@ def main(argv=None) -> dict:
           f"{a.workers} workers, load average {res['load_average'][0]:.1f} on "
           f"{os.cpu_count()} CPUs")
     print(f"{'what':28s} {'source':>6s} {'frames':>6s} {'wall s':>7s} {'frames/s':>8s} "
-          f"{'in-call/s':>9s} {'peak RSS MiB':>12s}")
+          f"{'in-call/s':>9s} {'CPU ms/frame':>12s} {'2 idle cores/s':>14s} "
+          f"{'peak RSS MiB':>12s}")
     for r in rows:
+        r["cpu_ms_per_frame"] = 1000 * r["cpu_seconds"] / r["n_frames"]
+        # what 2 idle cores would give if the work spread over both (an upper bound)
+        r["frames_per_s_2_idle_cores"] = 2 * r["n_frames"] / r["cpu_seconds"]
         print(f"{r['what']:28s} {r['source_frames']:6d} {r['n_frames']:6d} {r['seconds']:7.1f} "
               f"{r['frames_per_s']:8.1f} {r['n_frames'] / r['seconds_in']:9.1f} "
+              f"{r['cpu_ms_per_frame']:12.1f} {r['frames_per_s_2_idle_cores']:14.1f} "
               f"{r['peak_rss_mib']:12.0f}")
+    res["note"] = ("frames/s: whole processes (wall clock) on this machine as loaded at the "
+                   "time (load_average); '2 idle cores': 2 x frames per CPU-second of the "
+                   "whole process, the rate if both cores were free and busy")
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(res, indent=2))
     return res

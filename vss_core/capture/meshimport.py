@@ -468,7 +468,7 @@ def import_meshes(src, out, *, fps: float | None = None, template=None,
                 while writes and (writes[0].done() or len(writes) > ahead):
                     writes.pop(0).result()
                     done += 1
-                    if progress:
+                    if progress and done < n_out:  # 100 % only once the session is in place
                         progress(Progress(f"import {src.name}", done, n_out,
                                           time.perf_counter() - t0))
             for f in writes:
