@@ -140,11 +140,8 @@ def read_texture(path, shape=None, dtype=np.float16, *, session: str = "") -> np
     return out
 
 
-def _header(compression: str = "zip") -> dict:
-    if compression not in FRAME_COMPRESSIONS:
-        raise ValueError(f"EXR compression is {compression!r}; expected one of "
-                         f"{list(FRAME_COMPRESSIONS)}")
-    return {"compression": FRAME_COMPRESSIONS[compression], "type": OpenEXR.scanlineimage}
+def _header() -> dict:
+    return {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
 
 
 def write_depth(path, depth: np.ndarray, *, half: bool = False) -> None:
@@ -162,8 +159,7 @@ def write_depth(path, depth: np.ndarray, *, half: bool = False) -> None:
     OpenEXR.File(_header(), {"Z": z}, num_threads=1).write(str(path))
 
 
-def write_texture(path, texture: np.ndarray, *, half: bool = True,
-                  compression: str = "zip") -> None:
+def write_texture(path, texture: np.ndarray, *, half: bool = True) -> None:
     """Write a texture frame as channels ``R``, ``G``, ``B``.
 
     Parameters
@@ -173,13 +169,10 @@ def write_texture(path, texture: np.ndarray, *, half: bool = True,
         Linear RGB.
     half : bool
         Store as HALF (default) instead of FLOAT.
-    compression : str
-        One of :data:`FRAME_COMPRESSIONS` (lossless); ``"piz"`` encodes noisy textures
-        faster and smaller than ``"zip"``.
     """
     dt = np.float16 if half else np.float32
     chans = {c: np.ascontiguousarray(texture[..., i], dtype=dt) for i, c in enumerate("RGB")}
-    OpenEXR.File(_header(compression), chans, num_threads=1).write(str(path))
+    OpenEXR.File(_header(), chans, num_threads=1).write(str(path))
 
 
 #: Lossless EXR compressions a synthesised frame may be written with (``--exr-compression``).

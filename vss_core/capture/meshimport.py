@@ -396,20 +396,19 @@ def import_meshes(src, out, *, fps: float | None = None, template=None,
     workers = num_workers or local_workers()
     if processes is None:
         processes = not seq.from_array and workers > 1 and n_out >= 100
-    procs = None
-    if processes and not seq.from_array:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-        procs = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
-    frames = _Frames(seq, submit=procs.submit if procs is not None else None)
     shared = seq.template is not None  # one topology: set once
     tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
     if tmp.exists():
         shutil.rmtree(tmp)
-    (tmp / "depth").mkdir(parents=True)
-    (tmp / "texture").mkdir()
-    camera = None
+    camera = procs = None
     try:
+        (tmp / "depth").mkdir(parents=True)
+        (tmp / "texture").mkdir()
+        if processes and not seq.from_array:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+            procs = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+        frames = _Frames(seq, submit=procs.submit if procs is not None else None)
         camera = MeshCamera(params.depth_shape, params.texture_shape, params.field_mm)
 
         def load(k: int):
@@ -428,7 +427,7 @@ def import_meshes(src, out, *, fps: float | None = None, template=None,
 
         def write(k: int, depth, tex):
             write_depth(tmp / "depth" / f"{k:05d}.exr", depth)
-            write_texture(tmp / "texture" / f"{k:05d}.exr", tex, compression="piz")
+            write_texture(tmp / "texture" / f"{k:05d}.exr", tex)
             return k
 
         if shared:
