@@ -164,6 +164,28 @@ def test_first_frame_fitted_to_a_template(rig, tmp_path):
     assert np.median(np.abs(da - db)[both]) < 0.05
 
 
+def test_scans_fitted_to_a_template_by_icp(rig, tmp_path):
+    """Per-frame scans (their own topology) fitted to the rest-pose template by ICP come
+    out where the registered sequence fitted to it (corresponding vertices) does."""
+    root, _, _ = rig
+    tpl = root / "registered" / "template.obj"  # metres; the scans are mm
+    params = MeshImportParams(depth_shape=(40, 40), texture_shape=(64, 64), placement="keep",
+                              units="mm")
+    import_meshes(root / "registered", tmp_path / "reg", template=tpl, params=KEEP)
+    mm = tmp_path / "tpl-mm"  # a template is read in the meshes' units
+    mm.mkdir()
+    import trimesh
+    t = trimesh.load(tpl, force="mesh", process=False)
+    trimesh.Trimesh(t.vertices * 1000.0, t.faces, process=False).export(mm / "template.ply")
+    rep = import_meshes(root / "scans", tmp_path / "scans", template=mm / "template.ply",
+                        params=params)
+    assert rep.transform["fit_rms_mm"] < 0.5  # point to plane
+    da = open_session(tmp_path / "reg").read_frames(0, 25, "float32")[0]
+    db = open_session(tmp_path / "scans").read_frames(0, 25, "float32")[0]
+    both = np.isfinite(da) & np.isfinite(db)
+    assert np.median(np.abs(da - db)[both]) < 0.3
+
+
 def test_rigid_fit_recovers_a_motion():
     from vss_core.geometry import rotation_matrix
     rng = np.random.default_rng(0)

@@ -15,7 +15,7 @@ removes):
    become camera ``y`` down and depth away from the camera;
 2. with a template (``template=``, a mesh in the canonical head frame) the first frame is
    fitted to it rigidly (least squares over corresponding vertices for the same
-   topology; trimmed ICP otherwise) and every frame moved by that fit;
+   topology; trimmed point-to-plane ICP otherwise) and every frame moved by that fit;
 3. the reference (the template, or else the first frame) is centred: its bounding box
    centred on the optical axis and its nearest point ``depth_mm`` from the camera
    (``placement="keep"``: the mesh origin on the axis at ``depth_mm``, nothing centred).
@@ -189,32 +189,51 @@ def rigid_fit(p: np.ndarray, q: np.ndarray, *, trim: float = 0.25,
     return rot, shift, rms
 
 
-def icp_fit(p: np.ndarray, q: np.ndarray, *, iterations: int = 40, trim: float = 0.2,
-            tol_mm: float = 1e-4) -> tuple[np.ndarray, np.ndarray, float]:
-    """Trimmed point-to-point ICP of points ``p`` onto the point set ``q`` (no
+def icp_fit(p: np.ndarray, q: np.ndarray, q_normals: np.ndarray, *, iterations: int = 40,
+            trim: float = 0.2, tol_mm: float = 1e-4) -> tuple[np.ndarray, np.ndarray, float]:
+    """Trimmed point-to-plane ICP of points ``p`` onto the surface sampled by ``q`` (no
     correspondence), started from aligned centroids.
+
+    Point to plane (each step minimises the distances along the target's normals, the
+    rotation linearised) does not pull the fit towards the target's vertices, as point to
+    point does when both are sampled a few mm apart.
+
+    Parameters
+    ----------
+    p : (N, 3) float
+    q : (M, 3) float
+    q_normals : (M, 3) float
+        Unit normals of ``q``'s surface at its points.
 
     Returns
     -------
-    rot, shift, rms : as :func:`rigid_fit`
+    rot, shift : as :func:`rigid_fit`
+    rms : float
+        RMS point-to-plane distance of the kept points (mm).
     """
     from scipy.spatial import cKDTree
 
     p, q = np.asarray(p, np.float64), np.asarray(q, np.float64)
+    nq = np.asarray(q_normals, np.float64)
     tree = cKDTree(q)
     rot, shift = np.eye(3), q.mean(axis=0) - p.mean(axis=0)
-    prev = math.inf
     rms = math.inf
     for _ in range(iterations):
         moved = p @ rot.T + shift
-        dist, idx = tree.query(moved)
-        keep = dist <= np.quantile(dist, 1.0 - trim)
-        r, s, _ = rigid_fit(p[keep], q[idx[keep]], trim=0.0, iterations=1)
-        rot, shift = r, s
-        rms = float(np.sqrt(np.mean(dist[keep] ** 2)))
-        if abs(prev - rms) < tol_mm:
+        _, idx = tree.query(moved)
+        n = nq[idx]
+        d = np.einsum("ij,ij->i", q[idx] - moved, n)  # signed distance along the normal
+        keep = np.abs(d) <= np.quantile(np.abs(d), 1.0 - trim)
+        a = np.hstack([np.cross(moved[keep], n[keep]), n[keep]])
+        x, *_ = np.linalg.lstsq(a, d[keep], rcond=None)
+        wx, wy, wz = x[:3]
+        step = np.array([[1.0, -wz, wy], [wz, 1.0, -wx], [-wy, wx, 1.0]])
+        u, _, vt = np.linalg.svd(step)  # nearest rotation
+        step = u @ vt
+        rot, shift = step @ rot, step @ shift + x[3:]
+        rms = float(np.sqrt(np.mean(d[keep] ** 2)))
+        if np.linalg.norm(x[3:]) < tol_mm and np.linalg.norm(x[:3]) < 1e-7:
             break
-        prev = rms
     return rot, shift, rms
 
 
@@ -313,11 +332,13 @@ def _placement(seq: MeshSequence, template, params: MeshImportParams, units: str
     rot, shift, rms = np.eye(3), np.zeros(3), None
     ref = first
     if template is not None:
-        t = read_mesh(template, texture=False).vertices * scale
+        from ..render.meshcam import vertex_normals
+        tm = read_mesh(template, texture=False)
+        t = tm.vertices * scale
         if len(t) == len(first):
             rot, shift, rms = rigid_fit(first, t)
         else:
-            rot, shift, rms = icp_fit(first, t)
+            rot, shift, rms = icp_fit(first, t, vertex_normals(t, tm.faces))
         ref = t
     if params.placement == "centre":
         lo, hi = ref.min(axis=0), ref.max(axis=0)
