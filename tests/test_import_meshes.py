@@ -186,6 +186,39 @@ def test_scans_fitted_to_a_template_by_icp(rig, tmp_path):
     assert np.median(np.abs(da - db)[both]) < 0.3
 
 
+def test_ply_scans_with_vertex_colours(small_scans, tmp_path):
+    """PLY scans coloured per vertex: at a vertex the texture is its colour (linear)."""
+    import trimesh
+    from PIL import Image
+
+    from vss_core.render.meshcam import srgb_to_linear
+
+    src = tmp_path / "ply"
+    shutil.copytree(small_scans, src)
+    colours = {}
+    for p in sorted(src.glob("frame_*.obj")):
+        m = trimesh.load(p, force="mesh", process=False)
+        img = np.asarray(Image.open(p.with_suffix(".png")).convert("RGB"))
+        h, w = img.shape[:2]
+        uv = np.asarray(m.visual.uv)
+        rc = (np.clip(((1 - uv[:, 1]) * h).astype(int), 0, h - 1),
+              np.clip((uv[:, 0] * w).astype(int), 0, w - 1))
+        c = img[rc]
+        colours[p.stem] = (np.asarray(m.vertices), srgb_to_linear(c[None])[0])
+        trimesh.Trimesh(m.vertices, m.faces, vertex_colors=np.c_[c, np.full(len(c), 255)],
+                        process=False).export(p.with_suffix(".ply"))
+        for ext in (".obj", ".mtl", ".png"):
+            p.with_suffix(ext).unlink()
+    params = MeshImportParams(depth_shape=(40, 40), texture_shape=(40, 40), placement="keep")
+    rep = import_meshes(src, tmp_path / "out", params=params)
+    assert rep.textured
+    t = open_session(tmp_path / "out").read_frames(0, 1, "float32")[1][0]
+    v, c = colours["frame_00000"]
+    col = ((v[:, 0] + 100) / 5).astype(int)  # vertices sit on the pixel centres
+    row = ((100 - v[:, 1]) / 5).astype(int)  # mesh y is up
+    np.testing.assert_allclose(t[row, col], c, atol=2e-3)
+
+
 def test_rigid_fit_recovers_a_motion():
     from vss_core.geometry import rotation_matrix
     rng = np.random.default_rng(0)
