@@ -98,6 +98,8 @@ from .similarity.store import (
 )
 from .similarity.transitions import extend_transitions, write_transitions
 
+log = logging.getLogger(__name__)
+
 __all__ = ["BuildPlan", "BuildReport", "build", "plan_build", "build_pose", "build_similarity",
            "build_transitions", "build_graph_stage", "publish_version", "stage_fingerprints",
            "corpus_fingerprint"]
@@ -696,6 +698,22 @@ def _remove_damaged(corpus: Path) -> dict:
     return gone
 
 
+def _texture_weight(params: BuildParams, attrs: dict, report: BuildReport) -> BuildParams:
+    """``params`` with texture weighed 0 when a session's texture is shaded, not captured
+    (an untextured mesh import, ``"texture": "shaded"``): its grey says nothing about
+    the mouth, and one metric over the corpus cannot weigh texture for some sessions
+    only.  Noted in ``report.figures["texture"]``."""
+    shaded = [s["name"] for s in attrs.get("sessions", []) if s.get("texture") == "shaded"]
+    if not shaded or params.pca.texture_weight == 0:
+        return params
+    note = (f"texture weighed 0 (was {params.pca.texture_weight:g}): {len(shaded)} "
+            f"session(s) have shaded, not captured, texture ({', '.join(shaded[:3])}"
+            f"{' ...' if len(shaded) > 3 else ''}; imported from untextured meshes)")
+    log.warning("%s", note)
+    report.figures["texture"] = {"weight": 0.0, "shaded_sessions": shaded, "note": note}
+    return replace(params, pca=replace(params.pca, texture_weight=0.0))
+
+
 def build(corpus, params: BuildParams | None = None, *, force: bool = False,
           full: bool = False, basis_from: str | None = None,
           progress: Callable[[Progress], None] | None = None,
@@ -746,6 +764,7 @@ def build(corpus, params: BuildParams | None = None, *, force: bool = False,
     with corpus_lock(corpus), one_blas_thread():
         recover(corpus)  # a killed ingest or build: finish or undo it first
         attrs = read_corpus_attrs(corpus)  # under the lock: no ingest commits meanwhile
+        params = _texture_weight(params, attrs, report)
         cur = vs.current_version(corpus)
         if force:  # versions that fail verification cannot be served: removed first
             report.removed = _remove_damaged(corpus)

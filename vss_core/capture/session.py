@@ -3,7 +3,7 @@
 A session is a folder::
 
     <session>/session.json      {"fps": 25, "speaker": "...", "phone_set": "arpabet",
-                                 "pixel_mm": 1.0}
+                                 "pixel_mm": 1.0, "texture": "captured" or "shaded"}
     <session>/depth/<n>.exr     channel Z, millimetres, NaN = no surface
     <session>/texture/<n>.exr   channels R, G, B
     <session>/phones.TextGrid   or phones.lab
@@ -22,6 +22,7 @@ import hashlib
 import json
 import math
 import re
+import unicodedata
 import wave
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,9 +36,12 @@ from .phones import PHONE_SETS
 
 __all__ = ["CaptureSession", "open_session", "discover_sessions", "session_fingerprints",
            "read_session_labels", "combined_fingerprint", "LABEL_FILES", "DEFAULT_PIXEL_MM",
-           "parse_pixel_mm", "TRANSCRIPT_FILE"]
+           "parse_pixel_mm", "TRANSCRIPT_FILE", "normalised_name", "TEXTURE_KINDS"]
 
 LABEL_FILES = ("phones.TextGrid", "phones.lab")
+TEXTURE_KINDS = ("captured", "shaded")
+"""``session.json``'s ``"texture"``: captured albedo (the default), or a shaded grey made
+for an untextured mesh sequence (``vss import-meshes``), which the build weighs at 0."""
 TRANSCRIPT_FILE = "transcript.txt"
 DEFAULT_PIXEL_MM = (1.0, 1.0)
 """Capture geometry when ``session.json`` gives none: 1 mm per depth pixel (rows, cols).
@@ -47,6 +51,29 @@ The depth map is a height field seen along the optical axis (orthographic): dept
 pixel_mm[0]`` mm from the optical axis (x right, y down), at depth ``z`` mm; the texture
 covers the same field at its own resolution.  Head stabilisation and the 3D renderer
 use this geometry; a 200 x 200 depth map at the default covers 200 x 200 mm."""
+
+
+def normalised_name(folder) -> str:
+    """A session's identity: its folder's name in Unicode NFC.
+
+    File systems keep names as the bytes they were given: ``café`` typed on one
+    machine is ``'caf\\xe9'`` (NFC), copied from macOS it may be ``'cafe\\u0301'`` (NFD),
+    and the two look identical.  Every session name vss stores or compares is NFC, so
+    both spellings are one session.
+
+    Parameters
+    ----------
+    folder : path-like or str
+        The session folder (its last component is used) or a name.
+
+    Returns
+    -------
+    str
+    """
+    name = folder.name if isinstance(folder, Path) else str(folder)
+    return unicodedata.normalize("NFC", name)
+
+
 _FRAME_RE = re.compile(r"^(\d+)\.exr$", re.IGNORECASE)
 
 
@@ -57,7 +84,8 @@ class CaptureSession:
     Attributes
     ----------
     name : str
-        Folder name; the session's identity in a corpus.
+        Folder name in Unicode NFC (:func:`normalised_name`); the session's identity in a
+        corpus.
     path : Path
     fps : float
     phone_set : str
@@ -155,7 +183,13 @@ class CaptureSession:
             "fingerprint": self.fingerprint,
             "frames_fingerprint": self.frames_fingerprint,
             "labels_fingerprint": self.labels_fingerprint,
-        } | self.labels_source
+        } | self.labels_source | ({"texture": "shaded"} if self.texture_shaded else {})
+
+    @property
+    def texture_shaded(self) -> bool:
+        """Whether the texture is a shaded grey, not captured (``session.json``'s
+        ``"texture": "shaded"``; the build then weighs texture at 0)."""
+        return self.meta.get("texture") == "shaded"
 
 
 def _all_finite(a: np.ndarray) -> bool:
@@ -214,6 +248,9 @@ def _read_meta(path: Path, name: str) -> dict:
                    f"{list(PHONE_SETS)}", meta_path)
     if "pixel_mm" in meta:
         parse_pixel_mm(meta["pixel_mm"], where=f"session {name!r}: {meta_path}")
+    if meta.get("texture", "captured") not in TEXTURE_KINDS:
+        raise _err(name, f"{meta_path}: texture is {meta['texture']!r}; expected one of "
+                   f"{list(TEXTURE_KINDS)}", meta_path)
     return meta
 
 
@@ -369,7 +406,7 @@ def read_session_labels(path, n_frames: int, fps: float, *,
         As :func:`open_session`, naming the file.
     """
     path = Path(path)
-    name = path.name
+    name = normalised_name(path)
     meta = _read_meta(path, name)
     sources = _label_sources(path)
     if sources is None or (sources[1] and labeller is None):
@@ -415,7 +452,7 @@ def open_session(path, *, depth_shape=None, texture_shape=None,
         Naming the session, the file and what was expected.
     """
     path = Path(path)
-    name = path.name
+    name = normalised_name(path)
     if not path.is_dir():
         raise _err(name, f"{path}: not a folder; expected a capture session folder", path)
     meta = _read_meta(path, name)
@@ -503,4 +540,4 @@ def discover_sessions(captures) -> list[Path]:
     if (captures / "session.json").is_file():
         return [captures]
     return sorted((p for p in captures.iterdir() if p.is_dir() and not p.name.startswith(".")),
-                  key=lambda p: p.name)
+                  key=lambda p: (normalised_name(p), p.name))
