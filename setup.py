@@ -20,6 +20,8 @@ class VendorThree(build_py):
 
     def run(self):
         super().run()
+        if getattr(self, "editable_mode", False):
+            return  # an editable install serves node_modules/three of the checkout
         missing = [f for f in THREE_FILES if not (THREE / f).is_file()]
         if missing:
             raise SystemExit(f"{THREE}: three.js files missing ({', '.join(missing)}); run "

@@ -45,7 +45,7 @@ def base(tmp_path_factory):
 
 
 @pytest.mark.parametrize("kind,every,double_every", [
-    ("remove", 6, 6), ("replace", 8, 7), ("ingest", 8, 6)])
+    ("remove", 6, 6), ("replace", 8, 7), ("ingest", 6, 4)])
 def test_every_sampled_single_and_double_crash_point_loses_nothing(base, kind, every,
                                                                    double_every):
     root, corpus, more, changed = base
@@ -85,7 +85,7 @@ def test_the_steps_are_named_and_a_rollback_restores_before_it_deletes(base, tmp
     rsteps = [s.split()[0] for s in count_steps(Operation("recover"), run,
                                                tmp_path / "r.log")]
     restores = [i for i, s in enumerate(rsteps) if s == "restore"]
-    deletes = [i for i, s in enumerate(rsteps) if s in ("undo", "unlink", "rmtree")]
+    deletes = [i for i, s in enumerate(rsteps) if s in ("undo", "prune", "unlink", "rmtree")]
     assert restores and deletes and max(restores) < min(deletes)
     assert rsteps[-1] == "finish"  # the journal goes last
 
