@@ -67,27 +67,30 @@ def test_a_forced_build_killed_at_sampled_points_keeps_the_served_version(base):
 
 
 def test_the_steps_are_named_and_a_rollback_restores_before_it_deletes(base, tmp_path):
-    """The journal's order, read off the steps of a removal killed after its intent:
-    the recovery restores every saved file before it removes anything."""
-    _, corpus, _, _ = base
-    work = tmp_path / "c"
-    shutil.copytree(corpus, work)
-    steps = count_steps(Operation("remove", ("a",)), work, tmp_path / "steps.log")
-    labels = [s.split()[0] for s in steps]
-    assert labels[0] == "begin" and "intent" in labels and "commit" in labels
-    assert labels.index("intent") < labels.index("commit")
+    """The journal's order, read off the steps of an append killed just before its commit
+    point (every chunk written, the manifest of the next generation too): the recovery
+    restores every saved file before it removes anything the append added, and the
+    journal goes after both."""
     from vss_core.corpus.crashtest import run_killed
 
+    _, corpus, more, _ = base
+    op = Operation("ingest", (str(more),))
+    work = tmp_path / "c"
+    shutil.copytree(corpus, work)
+    steps = count_steps(op, work, tmp_path / "steps.log")
+    assert steps[0].startswith("begin journal")
+    labels = [" ".join(s.split()[:2]) for s in steps]
+    assert labels.index("intent journal.json") < labels.index("commit manifest") \
+        < labels.index("commit root")
     run = tmp_path / "run"
     shutil.copytree(corpus, run)
-    # killed at the first step of the commit: every frame written, nothing committed
-    assert run_killed(Operation("remove", ("a",)), run, labels.index("commit") + 1)
-    rsteps = [s.split()[0] for s in count_steps(Operation("recover"), run,
-                                               tmp_path / "r.log")]
+    assert run_killed(op, run, labels.index("commit root") + 1)  # 1-based: that step
+    rsteps = [s.split()[0] for s in count_steps(Operation("recover"), run, tmp_path / "r.log")]
     restores = [i for i, s in enumerate(rsteps) if s == "restore"]
-    deletes = [i for i, s in enumerate(rsteps) if s in ("undo", "prune", "unlink", "rmtree")]
-    assert restores and deletes and max(restores) < min(deletes)
-    assert rsteps[-1] == "finish"  # the journal goes last
+    deletes = [i for i, s in enumerate(rsteps) if s in ("undo", "prune")]
+    finish = rsteps.index("finish")
+    assert restores and deletes, rsteps
+    assert max(restores) < min(deletes) and max(deletes) < finish, rsteps
 
 
 def test_no_hook_no_cost():
