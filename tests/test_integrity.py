@@ -358,3 +358,28 @@ def test_verify_skips_a_version_collected_while_it_runs(corpus, monkeypatch):
     real = vs.list_versions
     monkeypatch.setattr(vs, "list_versions", lambda c: real(c) + ["v0999"])
     assert verify(corpus, "all").ok
+
+
+def test_a_full_disk_while_repointing_fails_the_build_whole(corpus, monkeypatch):
+    """The pointer cannot be written (no space): the build fails, the new version goes
+    back to staging (never listed, never served), the old one serves; a plain build then
+    finds nothing changed (the inputs are the served version's), a forced one publishes."""
+    import errno
+
+    before = vs.current_version(corpus)
+    real = vs.write_pointer
+
+    def full(c, v):
+        raise OSError(errno.ENOSPC, "No space left on device", str(c / "versions" / "CURRENT"))
+
+    monkeypatch.setattr(vs, "write_pointer", full)
+    with pytest.raises(OSError, match="No space left"):
+        build(corpus, PARAMS, force=True, num_workers=2)
+    assert vs.current_version(corpus) == before and vs.list_versions(corpus) == [before]
+    assert (corpus / ".vss-build" / "next").is_dir()
+    assert verify(corpus, "all").ok
+    monkeypatch.setattr(vs, "write_pointer", real)
+    assert build(corpus, PARAMS, num_workers=2).mode == "unchanged"
+    assert not (corpus / ".vss-build").exists()
+    rep = build(corpus, PARAMS, force=True, num_workers=2)
+    assert rep.version != before and vs.current_version(corpus) == rep.version

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import fcntl
 import json
+import logging
 import os
 import time
 from contextlib import contextmanager
@@ -70,13 +71,16 @@ __all__ = ["STAGES", "KEEP", "current_version", "list_versions", "version_path",
 
 STAGES = ("pose", "similarity", "transitions", "graph")
 KEEP = 2  #: versions kept after a publish (the current one always among them)
+log = logging.getLogger(__name__)
 SNAPSHOT_KEYS = ("n_frames", "n_intervals", "sessions", "fps", "depth_shape", "texture_shape",
                  "ingest_params", "pixel_mm")
+
 
 def _corpus(corpus) -> Path:
     corpus = Path(corpus)
     read_corpus_attrs(corpus)  # clear errors for a missing path or a non-corpus
     return corpus
+
 
 def list_versions(corpus) -> list[str]:
     """Ids of the corpus's published versions, oldest first.
@@ -87,6 +91,7 @@ def list_versions(corpus) -> list[str]:
         Missing path or not a corpus.
     """
     return version_ids(_corpus(corpus))
+
 
 def pointer_problem(corpus) -> str | None:
     """What is wrong with ``versions/CURRENT`` (None when it names a present version, or
@@ -112,6 +117,7 @@ def pointer_problem(corpus) -> str | None:
         return f"{path} names {text!r}, which does not exist"
     return None
 
+
 def _pointer(corpus: Path) -> str | None:
     """The served version: what the pointer names when that version is present, else
     the newest complete version (what the next build's recovery points it at: a
@@ -122,12 +128,14 @@ def _pointer(corpus: Path) -> str | None:
         return v
     return ids[-1] if ids else None
 
+
 def current_version(corpus) -> str | None:
     """Id of the current (served) version, or None if the corpus was never built.
 
     A pointer that is missing, unreadable or names a version that does not exist
     is read as the newest complete version (``vss build`` rewrites it so)."""
     return _pointer(_corpus(corpus))
+
 
 def version_path(corpus, version: str | None = None) -> Path:
     """Folder of a version (default: the current one).
@@ -152,6 +160,7 @@ def version_path(corpus, version: str | None = None) -> Path:
                                  f"available: {', '.join(have) if have else 'none'}"
                                  + (f" (current: {_pointer(corpus)})" if have else ""))
     return path
+
 
 def version_attrs(corpus, version: str | None = None) -> dict:
     """A version's attributes: the corpus snapshot it was built from and its build record.
@@ -178,6 +187,7 @@ def version_attrs(corpus, version: str | None = None) -> dict:
             f"{path}: metadata document of version {path.parent.name} is damaged ({err!r}); "
             f"rebuild without it: vss build --corpus {path.parent.parent.parent} --force"
         ) from None
+
 
 def open_stage(corpus, stage: str, version: str | None = None):
     """Open one stage of a version (default: the current one) read-only.
@@ -206,9 +216,11 @@ def open_stage(corpus, stage: str, version: str | None = None):
 
 # -- writing (used by vss_core.build, under the corpus lock) --------------------------
 
+
 def staging_path(corpus) -> Path:
     """Where the next version is assembled: ``<corpus>/.vss-build/next``."""
     return Path(corpus) / STAGING / NEXT
+
 
 def stage_complete(path: Path, fingerprint: str) -> bool:
     """Whether ``path`` holds a complete stage made for ``fingerprint``.
@@ -223,12 +235,14 @@ def stage_complete(path: Path, fingerprint: str) -> bool:
     return (meta.get("attributes", {}).get("fingerprint") == fingerprint
             and bool(meta.get("consolidated_metadata")))
 
+
 def _all_arrays(group):
     for name, arr in group.arrays():
         yield name, arr
     for name, sub in group.groups():
         for sub_name, arr in _all_arrays(sub):
             yield f"{name}/{sub_name}", arr
+
 
 def finish_stage(path: Path, stamp: dict) -> None:
     """Stamp every array and the group of a stage, then consolidate it (its completion)."""
@@ -242,6 +256,7 @@ def finish_stage(path: Path, stamp: dict) -> None:
         write_stage_manifest(path)  # checksums of every chunk file, before completion
         durable.step(f"complete {path.name}")
         zarr.consolidate_metadata(str(path))
+
 
 def link_tree(src: Path, dst: Path, *, skip=()) -> int:
     """Hard-link every file below ``src`` into ``dst`` (created); returns the count.
@@ -270,16 +285,19 @@ def link_tree(src: Path, dst: Path, *, skip=()) -> int:
                 n += 1
     return n
 
+
 def write_pointer(corpus: Path, version: str) -> None:
     """Point ``versions/CURRENT`` at ``version`` (one durable atomic replace)."""
     durable.write_atomic(Path(corpus) / VERSIONS / POINTER, (version + "\n").encode(),
                          "pointer")
+
 
 def next_id(corpus: Path) -> str:
     """The id the next published version gets (one more than any present)."""
     ids = version_ids(corpus)
     retired = int(read_corpus_attrs(corpus).get("last_version_id", 0))  # ``vss remove``
     return f"v{max(int(ids[-1][1:]) if ids else 0, retired) + 1:04d}"
+
 
 def publish(corpus: Path, attrs: dict, version: str) -> str:
     """Publish the staging folder as ``version``: write its attributes, rename, repoint.
@@ -302,13 +320,28 @@ def publish(corpus: Path, attrs: dict, version: str) -> str:
         vdir.mkdir(exist_ok=True)
         durable.write_atomic(vdir / "zarr.json", _GROUP_DOC, "versions group")
     durable.replace(nxt, vdir / version, "publish")  # the version exists, complete ...
-    reconsolidate(corpus)  # ... the root metadata lists it (xarray's group= finds it) ...
-    write_pointer(corpus, version)  # ... and now it serves
-    if collect_garbage(corpus):
-        reconsolidate(corpus)
+    try:
+        reconsolidate(corpus)  # ... the root metadata lists it (xarray's group= finds it) ...
+        write_pointer(corpus, version)  # ... and now it serves
+    except OSError:
+        # not served (a full disk, say): the version goes back to staging, where the
+        # next build finds its stages complete, so the build fails as a whole
+        try:
+            durable.replace(vdir / version, nxt, "unpublish")
+            reconsolidate(corpus)
+        except OSError:
+            pass  # the next build's recovery serves it (a complete version newer than CURRENT)
+        raise
+    try:
+        if collect_garbage(corpus):
+            reconsolidate(corpus)
+    except OSError as err:  # published and served: the old versions go at the next build
+        log.warning("version %s published; removing old versions failed: %s", version, err)
     return version
 
+
 _GROUP_DOC = json.dumps({"zarr_format": 3, "node_type": "group", "attributes": {}}).encode()
+
 
 def _group_document_ok(folder: Path) -> bool:
     """Whether ``folder/zarr.json`` is a zarr v3 group document."""
@@ -319,6 +352,7 @@ def _group_document_ok(folder: Path) -> bool:
     return isinstance(doc, dict) and doc.get("zarr_format") == 3 \
         and doc.get("node_type") == "group"
 
+
 def versions_group_problem(corpus) -> str | None:
     """What is wrong with ``versions/zarr.json`` (None: fine, or no versions folder)."""
     vdir = Path(corpus) / VERSIONS
@@ -326,19 +360,23 @@ def versions_group_problem(corpus) -> str | None:
         return None
     return f"{vdir / 'zarr.json'}: not a zarr group document (missing or damaged)"
 
+
 def reconsolidate(corpus: Path) -> None:
     """Rewrite the root metadata (same attributes) to list the versions present."""
     write_root(corpus, read_corpus_attrs(corpus))
+
 
 def _trash(corpus: Path, path: Path) -> None:
     """Remove a folder by first renaming it aside (so it never looks half-deleted)."""
     durable.trash(path, corpus / STAGING / f"trash-{path.name}-{os.getpid()}-"
                   f"{time.monotonic_ns()}", "collect")
 
+
 def _retired_present(corpus: Path) -> list[str]:
     """Version folders a committed removal retired that are still on disk."""
     retired = (root_attrs(corpus) or {}).get("retired_versions", ())
     return [v for v in retired if (corpus / VERSIONS / v).is_dir()]
+
 
 def collect_garbage(corpus: Path, keep: int = KEEP) -> list[str]:
     """Remove all but the newest ``keep`` versions (never the current one, never one that
@@ -411,6 +449,7 @@ def lease_version(corpus, version: str | None = None):
             fh.close()
     raise CorpusVersionError(f"{corpus}: version {version or 'current'} was removed while "
                              "being opened; run the command again")
+
 
 def recover(corpus: Path) -> None:
     """Tidy what a killed build left (call under the corpus lock, after
