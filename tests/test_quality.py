@@ -88,8 +88,19 @@ def test_played_frames_never_run_on_between_non_consecutive_units(built):
 
 def test_the_build_chooses_and_records_the_context_weight(built, tmp_path):
     path, rep = built
-    sel = version_attrs(path)["selection"]
-    assert sel["chosen"] == "leave-one-sentence-out" and sel["sentences"] == 6
+    snap = version_attrs(path)
+    sel = snap["selection"]
+    # chosen on the tuning part of a session split: no test sentence was resynthesised
+    split = sel["split"]
+    names = [s["name"] for s in snap["sessions"]]
+    assert sel["chosen"] == "tuning split" and len(names) < 3 and split["rule"] == "sentence"
+    ivs = read_intervals(path, snap["n_intervals"])
+    sentences = find_sentences(snap, ivs)
+    test = [s for i, s in enumerate(sentences) if (i + 1) % 3 == 0]
+    assert split["test_frames"] == [[s.frame0, s.frame0 + s.n_frames] for s in test]
+    assert split["test_sentences"] == len(test) >= 1
+    assert split["tuning_sentences"] == len(sentences) - len(test)
+    assert sel["sentences"] == min(6, split["tuning_sentences"]) >= 2
     assert sel["context_weight"] in (0.0, 1.0, 4.0)
     errors = {w: (e, se) for w, e, se in sel["errors"]}
     assert set(errors) == {0.0, 1.0, 4.0}
@@ -98,6 +109,17 @@ def test_the_build_chooses_and_records_the_context_weight(built, tmp_path):
     # the smallest weight within one standard error of the best
     near = [w for w in errors if errors[w][0] <= errors[best][0] + errors[best][1]]
     assert sel["context_weight"] == min(near)
+    # the trajectory cost was tuned beside it, and the default is the cost whose kept
+    # weight has the lower tuning error
+    terr = {w: (e, se) for w, e, se in sel["trajectory_errors"]}
+    assert set(terr) == set(SelectionParams().trajectory_weights)
+    tbest = min(terr, key=lambda w: terr[w][0])
+    assert sel["trajectory_weight"] == min(w for w in terr
+                                           if terr[w][0] <= terr[tbest][0] + terr[tbest][1])
+    kept = {"context": errors[sel["context_weight"]][0],
+            "trajectory": terr[sel["trajectory_weight"]][0]}
+    assert sel["target_cost"] == min(kept, key=kept.get)
+    assert Planner(path).target_cost == sel["target_cost"]
     assert rep.figures["context_weight"] == sel["context_weight"]
     assert Planner(path).context_weight == sel["context_weight"]
     # a weight that is given is used as given (and only the selection is redone)

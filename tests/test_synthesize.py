@@ -241,7 +241,12 @@ def test_overwrite_replaces_the_previous_output_whole(rig, tmp_path):
 def test_evaluation_compares_methods_and_paper_viterbi_has_the_cheapest_path(rig, tmp_path):
     _, corpus = rig
     res = evaluate(corpus, k=3, out=tmp_path, random_seeds=2)
-    assert set(res["summary"]) == {"viterbi", "paper", "greedy", "random"}
+    assert set(res["summary"]) == {"viterbi", "paper", "greedy", "random", "context",
+                                   "trajectory", "trajectory-only"}
+    # test-only: the sentences evaluated are the test part's, synthesised from the rest
+    assert res["split"]["rule"] == "session" and res["split"]["test_sessions"]
+    assert {r["session"] for r in res["sentences"]} <= set(res["split"]["test_sessions"])
+    assert "test-only" in (tmp_path / "evaluation.md").read_text()
     for m, v in res["summary"].items():
         assert all(np.isfinite(x) and x >= 0 for x in v.values()), (m, v)
         # what a viewer sees: the rig's true mouth state, the mouth region, head jumps

@@ -570,18 +570,26 @@ def build_graph_stage(plan: BuildPlan, report: BuildReport, tr: zarr.Group,
 
 
 def choose_selection(plan: BuildPlan, groups: dict) -> dict:
-    """The context weight of selection: the parameters' own, or the one leave-one-sentence-
-    out resynthesis on the staged stages finds best (:mod:`vss_core.evaluation.tuning`)."""
-    from .evaluation.tuning import tune_context_weight
+    """Selection's target cost and weight: the parameters' own, or the one resynthesis of
+    the tuning split's sentences finds best on the staged stages
+    (:mod:`vss_core.evaluation.tuning`; the test split is never used)."""
+    from .evaluation.tuning import tune_selection
     from .synthesis.planning import Planner
 
     sp = plan.params.selection
-    if sp.context_weight is not None:
+    if sp.context_weight is not None and sp.target_cost is None:
         return {"context_weight": float(sp.context_weight), "chosen": "given"}
-    planner = Planner.from_groups(plan.corpus, plan.attrs, groups["graph"],
-                                  groups["similarity"], groups["pose"])
-    res = tune_context_weight(planner, weights=sp.weights, k=sp.tune_sentences)
-    return res | {"chosen": "leave-one-sentence-out" if res["sentences"] else "default"}
+    if sp.target_cost is not None and (sp.context_weight if sp.target_cost == "context"
+                                       else sp.trajectory_weight) is not None:
+        return {"target_cost": sp.target_cost, "chosen": "given",
+                "context_weight": float(sp.context_weight if sp.context_weight is not None
+                                        else 1.0),
+                "trajectory_weight": float(sp.trajectory_weight
+                                           if sp.trajectory_weight is not None else 1.0)}
+    planner = Planner.from_groups(plan.corpus, plan.attrs | {"params": plan.params.to_dict()},
+                                  groups["graph"], groups["similarity"], groups["pose"])
+    res = tune_selection(planner, sp)
+    return res | {"chosen": "tuning split" if res["sentences"] else "default"}
 
 
 def publish_version(plan: BuildPlan, report: BuildReport, pose: dict, sim: dict, tr: dict,

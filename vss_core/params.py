@@ -10,7 +10,7 @@ import math
 from dataclasses import asdict, dataclass, field, fields, replace
 
 __all__ = ["Params", "IngestParams", "WaveletParams", "PCAParams", "TransitionParams", "GraphParams",
-           "IncrementalParams", "PoseParams", "SelectionParams", "BuildParams", "RenderParams", "check_bounded"]
+           "IncrementalParams", "PoseParams", "SelectionParams", "TrajectoryParams", "BuildParams", "RenderParams", "check_bounded"]
 
 _CODECS = ("zstd", "blosc-lz4", "none")
 
@@ -312,43 +312,121 @@ class GraphParams(Params):
 
 
 @dataclass(frozen=True)
+class TrajectoryParams(Params):
+    """The trajectory predictor of the trajectory target cost
+    (:mod:`vss_core.graph.trajectory`).
+
+    Attributes
+    ----------
+    half_window : int
+        Frames of phone context on each side of the predicted frame.
+    step : int
+        Offsets of the window are ``-half_window, -half_window + step, ..``.
+    ridge : float
+        Ridge penalty (on one-hot inputs: roughly the number of frames of evidence
+        below which a coefficient is shrunk to the mean).
+    samples : int
+        Points per half of a candidate's span at which it is compared.
+    """
+
+    half_window: int = 10
+    step: int = 2
+    ridge: float = 10.0
+    samples: int = 4
+
+    def __post_init__(self):
+        for name, lo in (("half_window", 0), ("step", 1), ("samples", 1)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < lo:
+                raise ValueError(f"TrajectoryParams.{name} is {v!r}; expected an integer "
+                                 f">= {lo}")
+        r = self.ridge
+        if isinstance(r, bool) or not isinstance(r, int | float) or not math.isfinite(r) \
+                or r <= 0:
+            raise ValueError(f"TrajectoryParams.ridge is {r!r}; expected a number > 0")
+        object.__setattr__(self, "ridge", float(r))
+
+
+TARGET_COSTS = ("context", "trajectory")
+
+
+@dataclass(frozen=True)
 class SelectionParams(Params):
-    """Context-aware unit selection (:mod:`vss_core.graph.context`).
+    """Unit selection's target cost and how the build chooses it.
+
+    Two target costs share the Viterbi search with the join cost ``-ln P``: the
+    context cost (:mod:`vss_core.graph.context`) and the trajectory cost
+    (:mod:`vss_core.graph.trajectory`).  The build splits the corpus into a tuning
+    and a test part (:mod:`vss_core.evaluation.protocol`, every ``test_every``-th
+    session is test) and chooses the cost and its weight by resynthesising tuning
+    sentences only, each fold's models fitted without the fold
+    (:mod:`vss_core.evaluation.tuning`).
 
     Attributes
     ----------
     context_weight : float or None
-        Weight of the context target cost against the join cost ``-ln P``.  None: the
-        build chooses it by leave-one-sentence-out resynthesis over ``weights``
-        (:mod:`vss_core.evaluation.tuning`).
+        Weight of the context target cost against the join cost.  Given (and
+        ``target_cost`` None): the context cost at this weight is used, nothing tuned.
     weights : tuple of float
-        The grid the build tries.
+        The context weights the build tries.
+    target_cost : {"context", "trajectory"} or None
+        Force one cost (its weight still tuned unless given); None: the build chooses.
+    trajectory_weight : float or None
+        Weight of the trajectory cost (None: tuned over ``trajectory_weights``).
+    trajectory_weights : tuple of float
     tune_sentences : int
-        Captured sentences the choice resynthesises (at most).
+        Tuning sentences the choice resynthesises (at most).
+    test_every : int
+        Every ``test_every``-th session (the 3rd, 6th, ...) is the test part.
+    trajectory_half_window, trajectory_step, trajectory_ridge, trajectory_samples
+        :class:`TrajectoryParams`.
     """
 
     context_weight: float | None = None
     weights: tuple = (0.0, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
+    target_cost: str | None = None
+    trajectory_weight: float | None = None
+    trajectory_weights: tuple = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
     tune_sentences: int = 40
+    test_every: int = 3
+    trajectory_half_window: int = 10
+    trajectory_step: int = 2
+    trajectory_ridge: float = 10.0
+    trajectory_samples: int = 4
 
     def __post_init__(self):
-        w = self.context_weight
-        if w is not None and (isinstance(w, bool) or not isinstance(w, int | float)
-                              or not math.isfinite(w) or w < 0):
-            raise ValueError(f"SelectionParams.context_weight is {w!r}; expected None or a "
-                             "number >= 0")
-        try:
-            ws = tuple(float(x) for x in self.weights)
-        except (TypeError, ValueError):
-            ws = ()
-        if not ws or any(not math.isfinite(x) or x < 0 for x in ws):
-            raise ValueError(f"SelectionParams.weights is {self.weights!r}; expected numbers "
-                             ">= 0")
-        object.__setattr__(self, "weights", ws)
+        for name in ("context_weight", "trajectory_weight"):
+            w = getattr(self, name)
+            if w is not None and (isinstance(w, bool) or not isinstance(w, int | float)
+                                  or not math.isfinite(w) or w < 0):
+                raise ValueError(f"SelectionParams.{name} is {w!r}; expected None or a "
+                                 "number >= 0")
+        for name in ("weights", "trajectory_weights"):
+            raw = getattr(self, name)
+            try:
+                ws = tuple(float(x) for x in raw)
+            except (TypeError, ValueError):
+                ws = ()
+            if not ws or any(not math.isfinite(x) or x < 0 for x in ws):
+                raise ValueError(f"SelectionParams.{name} is {raw!r}; expected numbers >= 0")
+            object.__setattr__(self, name, ws)
+        if self.target_cost is not None and self.target_cost not in TARGET_COSTS:
+            raise ValueError(f"SelectionParams.target_cost is {self.target_cost!r}; expected "
+                             f"None or one of {TARGET_COSTS}")
         v = self.tune_sentences
         if isinstance(v, bool) or not isinstance(v, int) or v < 2:
             raise ValueError(f"SelectionParams.tune_sentences is {v!r}; expected an integer "
                              ">= 2")
+        v = self.test_every
+        if isinstance(v, bool) or not isinstance(v, int) or v < 2:
+            raise ValueError(f"SelectionParams.test_every is {v!r}; expected an integer >= 2")
+        self.trajectory()  # validates the predictor's fields
+
+    def trajectory(self) -> TrajectoryParams:
+        """The trajectory predictor's parameters."""
+        return TrajectoryParams(half_window=self.trajectory_half_window,
+                                step=self.trajectory_step, ridge=self.trajectory_ridge,
+                                samples=self.trajectory_samples)
 
 
 @dataclass(frozen=True)

@@ -61,7 +61,7 @@ class ContextModel:
     duration: np.ndarray
 
     @classmethod
-    def fit(cls, units: UnitTable, y: np.ndarray, allowed=None) -> ContextModel:
+    def fit(cls, units: UnitTable, y: np.ndarray, allowed=None, frames=None) -> ContextModel:
         """The model of a corpus from its units and frame coordinates.
 
         Parameters
@@ -71,20 +71,26 @@ class ContextModel:
             Every frame's coordinates in the similarity basis.
         allowed : (U,) bool, optional
             Units whose centre frames count for the class statistics.
+        frames : (F,) bool, optional
+            Frames whose variance is the total (the floor and the stand-in of a class
+            without allowed units); default all.  Nothing outside ``allowed`` and
+            ``frames`` enters the statistics.
         """
         y = np.asarray(y, dtype=np.float32)
         ok = np.ones(len(units), bool) if allowed is None else np.asarray(allowed, bool)
         classes = tuple(sorted({str(c) for c in units.cls}))
         k = y.shape[1]
-        total = y.var(axis=0) if len(y) > 1 else np.ones(k, np.float32)
+        fy = y if frames is None else y[np.asarray(frames, bool)]
+        total = fy.var(axis=0) if len(fy) > 1 else np.ones(k, np.float32)
         floor = np.maximum(_VAR_FLOOR * total, 1e-12)
         mean = np.zeros((len(classes), k), np.float32)
         var = np.tile(total.astype(np.float32), (len(classes), 1))
         cls_arr = units.cls.astype(str)
         for i, c in enumerate(classes):
             sel = (cls_arr == c) & ok
-            if not sel.any():
-                sel = cls_arr == c
+            if not sel.any():  # no allowed unit of the class: the allowed frames' mean
+                mean[i] = fy.mean(axis=0) if len(fy) else 0.0
+                continue
             pts = y[units.centre[sel]]
             mean[i] = pts.mean(axis=0)
             if len(pts) > 1:

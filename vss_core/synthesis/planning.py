@@ -7,11 +7,22 @@ runs), selects units for the target, scales them onto the target timing
 the rows of ``manifest.csv`` (``out_frame, time, session, source_frame, target_phone,
 unit, jump``).  Writing the frames and the preview is the synthesis command's job.
 
-Methods (:data:`METHODS`): ``viterbi`` -- joins and the context target cost in one
-search (:mod:`vss_core.graph.context`, weight chosen by the build); ``paper`` -- the
-paper's transition-only Viterbi; ``greedy`` -- longest-match tiling (Cao et al. 2003);
-``random`` -- a random unit of the right class.  Units that contain a frame without a
-head pose are never used.
+Methods (:data:`METHODS`): ``viterbi`` -- the default: joins and the target cost the
+build chose on its tuning split (``selection.target_cost`` of the version: context or
+trajectory) in one search; ``context`` -- joins and the context target cost
+(:mod:`vss_core.graph.context`); ``trajectory`` -- joins and the trajectory target cost
+(:mod:`vss_core.graph.trajectory`); ``trajectory-only`` -- per phone the unit nearest to
+the predicted trajectory, joins ignored; ``paper`` -- the paper's transition-only
+Viterbi; ``greedy`` -- longest-match tiling (Cao et al. 2003); ``random`` -- a random
+unit of the right class.  Units that contain a frame without a head pose are never
+used.  Every model a target cost uses (class statistics, the trajectory predictor) is
+fitted on the frames the plan may use: excluded sessions and frames (a left-out
+sentence, a test part) never reach their own selection.
+
+Silence that looks like rest: a target silence at either end of the target, or one of
+at least ``REST_PAUSE_S``, takes only *rest* units -- silences of at least that length
+or at a session's ends, where the captured mouth has come to rest -- when any is
+allowed.
 """
 
 from __future__ import annotations
@@ -24,6 +35,7 @@ import numpy as np
 
 from ..capture.labels import PhoneIntervals
 from ..corpus.versions import current_version, open_stage, version_attrs
+from ..capture.phones import SILENCE, inventory
 from ..errors import CorpusError, SynthesisInputError
 from ..graph.context import ContextModel
 from ..graph.selection import (
@@ -35,12 +47,17 @@ from ..graph.selection import (
     random_units,
 )
 from ..graph.store import read_selection, read_stitch_offsets, read_units
+from ..graph.trajectory import TrajectoryModel
+from ..params import SelectionParams
 from .timing import frame_plan, unit_spans
 
 __all__ = ["Plan", "Planner", "plan", "write_manifest", "METHODS"]
 
-METHODS = ("viterbi", "paper", "greedy", "random")
+METHODS = ("viterbi", "paper", "greedy", "random", "context", "trajectory",
+           "trajectory-only")
 DEFAULT_CONTEXT_WEIGHT = 1.0  # for versions built before the build chose one
+DEFAULT_TRAJECTORY_WEIGHT = 1.0
+REST_PAUSE_S = 0.25  # a target silence this long (or at an end) takes rest units
 MANIFEST_COLUMNS = ("out_frame", "time", "session", "source_frame", "target_phone", "unit",
                     "jump")
 
@@ -154,8 +171,17 @@ class Planner:
         # a unit is usable when every frame of it has a pose
         bad = np.concatenate([[0], np.cumsum(~self.posed)])
         self.usable = (bad[self.units.end + 1] - bad[self.units.start]) == 0
-        self.context_weight = float(self.attrs.get("selection", {}).get(
-            "context_weight", DEFAULT_CONTEXT_WEIGHT))
+        sel = self.attrs.get("selection", {})
+        self.context_weight = float(sel.get("context_weight", DEFAULT_CONTEXT_WEIGHT))
+        self.trajectory_weight = float(sel.get("trajectory_weight", DEFAULT_TRAJECTORY_WEIGHT))
+        self.target_cost = str(sel.get("target_cost", "context"))
+        sp = self.attrs.get("params", {}).get("selection", {})
+        known = {k: v for k, v in sp.items() if k.startswith("trajectory_")
+                 and k not in ("trajectory_weight", "trajectory_weights")}
+        self.trajectory_params = SelectionParams.from_dict(
+            {k: tuple(v) if isinstance(v, list) else v for k, v in known.items()}).trajectory()
+        self.rest_silence = True
+        self._models: dict = {}  # allowed-mask bytes -> (ContextModel, TrajectoryModel)
         self._selection = None
         self._context = None
         self._stitches = None
@@ -166,6 +192,7 @@ class Planner:
         the stitch frames of every pair (see the ``hold`` parameter)."""
         self._selection_graph()
         self._context_model()
+        self.models(self.usable, self.posed)
         if self._stitches is None:
             self._stitches = read_stitch_offsets(self._g, self.units)
 
@@ -178,6 +205,55 @@ class Planner:
         if self._context is None:
             self._context = ContextModel.fit(self.units, self.y, self.usable)
         return self._context
+
+    def models(self, allowed: np.ndarray, frames: np.ndarray) -> tuple:
+        """The context model and the trajectory predictor fitted on what a plan may use.
+
+        Parameters
+        ----------
+        allowed : (U,) bool
+            Units the plan may use (their centres give the class statistics).
+        frames : (F,) bool
+            Frames the plan may use (the trajectory predictor learns from them).
+
+        Returns
+        -------
+        (ContextModel, TrajectoryModel)
+        """
+        key = allowed.tobytes() + frames.tobytes()
+        if key not in self._models:
+            if len(self._models) >= 4:
+                self._models.clear()
+            if (allowed == self.usable).all() and frames.all():
+                ctx = self._context_model()
+            else:
+                ctx = ContextModel.fit(self.units, self.y, allowed, frames)
+            traj = TrajectoryModel.fit(self.units, self.y, frames, self.attrs["sessions"],
+                                       self.trajectory_params)
+            self._models[key] = (ctx, traj)
+        return self._models[key]
+
+    def _rest_pools(self, target, pools: list, allowed: np.ndarray) -> list:
+        """Pools with the target's rest silences restricted to rest units."""
+        inv = inventory()
+        sil = inv.merge_class(SILENCE)
+        units = self.units
+        is_sil = units.cls.astype(str) == sil
+        first = np.r_[True, units.session[1:] != units.session[:-1]]
+        last = np.r_[units.session[1:] != units.session[:-1], True]
+        rest = allowed & is_sil & ((units.duration >= REST_PAUSE_S) | first | last)
+        if not rest.any():
+            return pools
+        rest_idx = np.flatnonzero(rest)
+        out = list(pools)
+        n = len(target)
+        for t in range(n):
+            if inv.merge_class(str(target.phone[t])) != sil:
+                continue
+            d = float(target.end[t] - target.start[t])
+            if t == 0 or t == n - 1 or d >= REST_PAUSE_S:
+                out[t] = rest_idx
+        return out
 
     def _stitch(self, path) -> dict:
         """``stitch_from`` / ``stitch_to`` of the consecutive units of a path:
@@ -225,18 +301,21 @@ class Planner:
 
     def plan(self, target: PhoneIntervals, method: str = "viterbi", *, seed: int = 0,
              exclude_sessions=(), exclude_frames=(), context_weight: float | None = None,
-             warn: bool = True) -> Plan:
+             trajectory_weight: float | None = None, warn: bool = True) -> Plan:
         """Plan the synthesis of a target.
 
         Parameters
         ----------
         target : PhoneIntervals
             Target phones (internal symbols) and their timing in seconds.
-        method : {"viterbi", "paper", "greedy", "random"}
+        method : str
+            One of :data:`METHODS`.
         seed : int
             For ``"random"``.
         context_weight : float, optional
-            Weight of the context target cost (``"viterbi"``; default: the version's).
+            Weight of the context target cost (default: the version's).
+        trajectory_weight : float, optional
+            Weight of the trajectory target cost (default: the version's).
         warn : bool
             Log the class substitutions (repeated plans of one target pass False).
         exclude_sessions : iterable of str
@@ -276,14 +355,33 @@ class Planner:
         cands = candidates(list(target.phone), units, allowed, warn=warn,
                            index=self._index[key])
         pools = cands.units
-        if method in ("viterbi", "paper"):
-            costs = None
-            w = self.context_weight if context_weight is None else float(context_weight)
-            if method == "viterbi" and w > 0:
-                ctx = self._context_model()
-                costs = ctx.costs(ctx.target_rows(target.phone), pools, w,
-                                  np.asarray(target.end) - np.asarray(target.start))
-            path, _ = self._selection_graph().viterbi(pools, costs)
+        if self.rest_silence and method != "random":
+            pools = self._rest_pools(target, pools, allowed)
+        cost_kind = {"viterbi": self.target_cost, "context": "context",
+                     "trajectory": "trajectory", "trajectory-only": "trajectory"}.get(method)
+        costs = None
+        if cost_kind is not None:
+            frames = self.posed & ~np.isin(sess_of, excluded)
+            for lo, hi in exclude_frames:
+                frames[max(int(lo), 0):max(int(hi), 0)] = False
+            ctx, traj = self.models(allowed, frames)
+            durations = np.asarray(target.end) - np.asarray(target.start)
+            if cost_kind == "context":
+                w = self.context_weight if context_weight is None else float(context_weight)
+                if w > 0:
+                    costs = ctx.costs(ctx.target_rows(target.phone), pools, w, durations)
+            else:
+                w = self.trajectory_weight if trajectory_weight is None \
+                    else float(trajectory_weight)
+                fps = float(self.attrs["fps"])
+                yhat = traj.predict(target.phone, target.start, target.end, fps)
+                costs = traj.costs(yhat, self.y, units, pools, target.start, target.end, fps,
+                                   max(w, 1e-9) if method == "trajectory-only" else w)
+        if method == "trajectory-only":
+            path = [int(np.asarray(c)[int(np.argmin(k))]) for c, k in zip(pools, costs)]
+        elif method in ("viterbi", "paper", "context", "trajectory"):
+            path, _ = self._selection_graph().viterbi(pools,
+                                                      None if method == "paper" else costs)
         elif method == "greedy":
             path = greedy_tiles(self.prob, pools, units)
         else:

@@ -1,0 +1,169 @@
+"""The held-out protocol: tuning/test split, folds, bootstrap intervals, and that nothing
+computed from excluded frames reaches a plan (the trajectory predictor against
+scikit-learn's ridge, the models against perturbed excluded frames)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vss_core.build import build
+from vss_core.corpus.versions import version_attrs
+from vss_core.evaluation.protocol import bootstrap_mean, make_split, tuning_folds
+from vss_core.evaluation.sentences import find_sentences, read_intervals, sentence_target
+from vss_core.graph.trajectory import TrajectoryModel, _design, frame_classes
+from vss_core.params import BuildParams, PCAParams, SelectionParams, TrajectoryParams, \
+    TransitionParams
+from vss_core.rig.capture import write_direct_corpus
+from vss_core.rig.params import RigParams
+from vss_core.synthesis.planning import Planner
+
+RIG = RigParams(depth_shape=(48, 48), texture_shape=(64, 64))
+PARAMS = BuildParams(pca=PCAParams(n_components=6), transitions=TransitionParams(block=128),
+                     selection=SelectionParams(weights=(0.0, 1.0), trajectory_weights=(1.0, 4.0),
+                                               tune_sentences=6))
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    path = tmp_path_factory.mktemp("protocol") / "c.zarr"
+    # sessions of 2 sentences: enough sessions for a session split
+    write_direct_corpus(path, 700, seed=11, params=RIG, sentences_per_session=2,
+                        num_workers=2)
+    build(path, PARAMS, num_workers=2)
+    return path
+
+
+def _snapshot():
+    sessions = [{"name": f"s{k}", "frame_start": 100 * k, "n_frames": 100} for k in range(7)]
+    rows = []
+    for k in range(7):  # per session: sil, two sentences split by a long pause, sil
+        rows += [(f"s{k}", 0.0, 0.5, "sil"), (f"s{k}", 0.5, 1.0, "p"), (f"s{k}", 1.0, 1.5, "æ"),
+                 (f"s{k}", 1.5, 2.0, "sil"), (f"s{k}", 2.0, 2.5, "t"), (f"s{k}", 2.5, 3.0, "iː"),
+                 (f"s{k}", 3.0, 4.0, "sil")]
+    s, a, b, p = zip(*rows)
+    ivs = (np.array(s, dtype=object), np.array(a), np.array(b), np.array(p, dtype=object))
+    return {"sessions": sessions, "fps": 25.0}, ivs
+
+
+def test_session_split_puts_every_third_session_in_the_test_part():
+    snap, ivs = _snapshot()
+    sp = make_split(snap, ivs, test_every=3)
+    assert sp.rule == "session" and sp.test_sessions == ("s2", "s5")
+    assert sp.tuning_sessions == ("s0", "s1", "s3", "s4", "s6")
+    assert {s.name for s in sp.test} == {"s2", "s5"} and len(sp.test) == 4
+    assert not {s.name for s in sp.tuning} & set(sp.test_sessions) and len(sp.tuning) == 10
+    assert sp.test_frames == ((200, 300), (500, 600))
+    mask = sp.is_test_frame(700)
+    assert mask.sum() == 200 and mask[200:300].all() and mask[500:600].all()
+    folds = tuning_folds(sp, snap)
+    assert len(folds) == 5  # one per tuning session
+    for sentences, exclude in folds:
+        assert len({s.name for s in sentences}) == 1
+        k = int(sentences[0].name[1:])
+        # the fold's whole session and the test part are excluded
+        assert (100 * k, 100 * k + 100) in exclude and set(sp.test_frames) <= set(exclude)
+        for s in sentences:
+            assert any(lo <= s.frame0 and s.frame0 + s.n_frames <= hi for lo, hi in exclude)
+    # a cap keeps fold membership
+    capped = tuning_folds(sp, snap, 4)
+    assert sum(len(ss) for ss, _ in capped) == 4
+
+
+def test_sentence_split_when_sessions_are_few():
+    snap, ivs = _snapshot()
+    snap = {"sessions": snap["sessions"][:2], "fps": 25.0}
+    keep = np.isin(ivs[0], ["s0", "s1"])
+    ivs = tuple(c[keep] for c in ivs)
+    sp = make_split(snap, ivs, test_every=3)
+    sentences = find_sentences(snap, ivs)
+    assert sp.rule == "sentence" and len(sentences) == 4
+    assert list(sp.test) == [sentences[2]]
+    assert sp.test_frames == ((sentences[2].frame0, sentences[2].frame0 + sentences[2].n_frames),)
+    assert set(sp.tuning) | set(sp.test) == set(sentences) and not set(sp.tuning) & set(sp.test)
+    with pytest.raises(ValueError, match="test_every"):
+        make_split(snap, ivs, test_every=1)
+
+
+def test_bootstrap_interval_agrees_with_scipy():
+    from scipy.stats import bootstrap
+
+    rng = np.random.default_rng(3)
+    v = rng.gamma(2.0, 0.2, size=30)
+    ours = bootstrap_mean(v, seed=5, n=20000)
+    ref = bootstrap(v[None], np.mean, n_resamples=20000, method="percentile",
+                    random_state=np.random.default_rng(9)).confidence_interval
+    assert ours["mean"] == pytest.approx(v.mean()) and ours["n"] == 30
+    assert ours["lo"] == pytest.approx(ref.low, abs=0.01)
+    assert ours["hi"] == pytest.approx(ref.high, abs=0.01)
+    assert bootstrap_mean(v, seed=5, n=2000) == bootstrap_mean(v, seed=5, n=2000)
+    assert bootstrap_mean([np.nan])["n"] == 0
+
+
+def test_trajectory_predictor_is_scikit_learn_ridge_on_its_windows(built):
+    from sklearn.linear_model import Ridge
+
+    planner = Planner(built)
+    snap = planner.attrs
+    params = TrajectoryParams(half_window=4, step=2, ridge=3.0)
+    rng = np.random.default_rng(0)
+    frames = rng.random(len(planner.y)) < 0.7
+    m = TrajectoryModel.fit(planner.units, planner.y, frames, snap["sessions"], params)
+    rows = frame_classes(planner.units, len(planner.y), m.classes)
+    segs = [(s["frame_start"], s["frame_start"] + s["n_frames"]) for s in snap["sessions"]]
+    x = _design(rows, segs, len(m.classes), m.offsets, m.classes.index("sil"))
+    ref = Ridge(alpha=3.0).fit(x[frames, :-1].astype(np.float64),
+                               planner.y[frames].astype(np.float64))
+    ours = x.astype(np.float64) @ m.coef
+    np.testing.assert_allclose(ours, ref.predict(x[:, :-1].astype(np.float64)), atol=1e-6)
+    assert m.n_fit == frames.sum()
+
+
+def test_frame_classes_follow_the_labels(built):
+    planner = Planner(built)
+    snap = planner.attrs
+    ivs = read_intervals(built, snap["n_intervals"])
+    classes = tuple(sorted({str(c) for c in planner.units.cls}))
+    rows = frame_classes(planner.units, len(planner.y), classes)
+    from vss_core.capture.phones import inventory
+
+    inv = inventory()
+    fps = snap["fps"]
+    agree = total = 0
+    for k, s in enumerate(snap["sessions"]):
+        sel = ivs[0] == s["name"]
+        st, en, ph = ivs[1][sel], ivs[2][sel], ivs[3][sel]
+        for n in range(s["n_frames"]):
+            j = np.searchsorted(st, n / fps, side="right") - 1
+            if 0 <= j and n / fps < en[j]:
+                total += 1
+                agree += classes[rows[s["frame_start"] + n]] == inv.merge_class(str(ph[j]))
+    assert agree / total > 0.97
+
+
+def test_nothing_from_excluded_frames_reaches_a_plan(built):
+    snap = version_attrs(built)
+    planner = Planner(built)
+    ivs = read_intervals(built, snap["n_intervals"])
+    sp = make_split(snap, ivs, test_every=3)
+    assert sp.rule == "session" and len(sp.test) >= 2
+    s = sp.test[0]
+    target = sentence_target(s, ivs)
+    ex = list(sp.test_frames)
+    methods = ("context", "trajectory", "trajectory-only", "viterbi")
+    before = {m: planner.plan(target, m, exclude_frames=ex, warn=False).path for m in methods}
+    coef_all = planner.models(planner.usable, planner.posed)[1].coef.copy()
+    # the test part's frames scrambled: the models fitted without them give the same plans
+    mask = sp.is_test_frame(len(planner.y))
+    planner.y = planner.y.copy()
+    planner.y[mask] = np.random.default_rng(1).normal(0, 50, planner.y[mask].shape)
+    planner._models.clear()
+    after = {m: planner.plan(target, m, exclude_frames=ex, warn=False).path for m in methods}
+    assert after == before
+    # ... and no unit of the test part is used
+    units = planner.units
+    for p in before.values():
+        assert not any(mask[units.start[u]:units.end[u] + 1].any() for u in p)
+    # whereas a predictor allowed to learn from them changes (the check has teeth)
+    coef_now = planner.models(planner.usable, planner.posed)[1].coef
+    assert np.abs(coef_now - coef_all).max() > 1.0
