@@ -1,16 +1,23 @@
-"""Synthesis quality as a viewer sees it, on rig corpora whose heads move.
+"""Synthesis quality as a viewer sees it, on the held-out protocol, on two generators.
 
-Parts (``--parts``, default all), on a full-resolution direct-mode rig corpus of
-``--frames`` frames (default head motion: a slow drift of a few mm and degrees plus
-jitter), built in a fresh process:
+Parts (``--parts``, default all), on a direct-mode corpus of ``--frames`` frames from
+``--generator`` (``rig``: the project's rig, full resolution unless ``--small``, head
+motion a slow drift of a few mm and degrees plus jitter; ``rig2``: the second,
+structurally different generator of :mod:`vss_core.rig2`, never tuned on), built in a
+fresh process:
 
-* ``pose``     head-pose recovery against the rig's known motion: per frame the
-               translation error (mm, at the face's centre) and the rotation error
+* ``pose``     head-pose recovery against the rig's known motion (rig only): per frame
+               the translation error (mm, at the face's centre) and the rotation error
                (degrees) once the reference's own pose is taken out;
-* ``loo``      ``vss evaluate``'s leave-one-sentence-out resynthesis of ``--k`` sentences:
-               the true mouth error of context Viterbi, the paper's Viterbi, greedy tiling
-               and random units (ratio to random), mouth-region errors, head jumps at
-               joins against the capture's own frame-to-frame head motion;
+* ``loo``      ``vss evaluate`` itself (one code path): the test split's sentences
+               (every 3rd session), each synthesised from the tuning part alone, by every
+               method; per method the mean per-utterance ratio to random with a seeded
+               bootstrap 95 % interval and the paired difference to greedy, rest-silence
+               errors, mouth-region errors, head jumps at joins;
+* ``variants`` selection variants scored on the *tuning* split only (its folds, each
+               resynthesised without itself and without the test part), on the true
+               mouth state: how the defaults were chosen (never on test sentences, never
+               on ``rig2``);
 * ``preview``  the head jump a viewer sees in the 480x480 preview: the face's centroid
                in rendered frames at joins, against the capture's own frame-to-frame
                motion rendered as captured; stabilised playback drawn as ``vss
@@ -19,7 +26,11 @@ jitter), built in a fresh process:
                playback as captured.
 
 Figures are printed and written to ``bench/results/quality.json``; corpora live under
-``--workdir`` (default /tmp/vss-bench), never in git.
+``--workdir`` (default /tmp/vss-bench), never in git.  The tables of docs/quality.md
+come from::
+
+    python bench/bench_quality.py --generator rig --small --frames 5400 --parts loo,variants
+    python bench/bench_quality.py --generator rig2 --frames 5400 --parts loo
 """
 
 from __future__ import annotations
@@ -34,16 +45,28 @@ import numpy as np
 from common import child
 
 RESULTS = Path(__file__).parent / "results" / "quality.json"
+SMALL = {"depth_shape": (60, 60), "texture_shape": (64, 64)}
 
 
-def corpus_path(workdir: Path, frames: int, seed: int) -> Path:
-    path = workdir / f"corpus-quality-{frames}-s{seed}"
+def corpus_path(workdir: Path, frames: int, seed: int, generator: str = "rig",
+                small: bool = False) -> Path:
+    tag = "" if generator == "rig" and not small else f"-{generator}{'-small' if small else ''}"
+    path = workdir / f"corpus-quality{tag}-{frames}-s{seed}"
     if not (path / "zarr.json").exists():
-        from vss_core.rig.capture import write_direct_corpus
-
         t = time.perf_counter()
-        write_direct_corpus(path, frames, seed=seed, sentences_per_session=10)
-        print(f"  wrote {frames}-frame rig corpus in {time.perf_counter() - t:.0f} s", flush=True)
+        if generator == "rig":
+            from vss_core.rig.capture import write_direct_corpus
+            from vss_core.rig.params import RigParams
+
+            params = RigParams(**SMALL) if small else None
+            write_direct_corpus(path, frames, seed=seed, params=params,
+                                sentences_per_session=10)
+        else:
+            from vss_core.rig2.capture import write_direct_corpus as write2
+
+            write2(path, frames, seed=seed, sentences_per_session=10, **SMALL)
+        print(f"  wrote {frames}-frame {generator} corpus in {time.perf_counter() - t:.0f} s",
+              flush=True)
     return path
 
 
@@ -55,7 +78,7 @@ def child_build(corpus: str) -> dict:
     rep = build(corpus, force=True)
     return {"seconds": time.perf_counter() - t, "stage_seconds": rep.seconds,
             "pose": rep.figures["pose"], "context_weight": rep.figures["context_weight"],
-            "explained": rep.figures["explained"]}
+            "selection": rep.figures.get("selection"), "explained": rep.figures["explained"]}
 
 
 def part_pose(corpus: Path, seed: int) -> dict:
@@ -104,10 +127,66 @@ def part_loo(corpus: Path, k: int) -> dict:
     t = time.perf_counter()
     res = evaluate(corpus, k=k, random_seeds=5, out=corpus.parent / (corpus.name + ".eval"))
     out = {"k": res["k"], "sentences_available": res["sentences_available"],
+           "split": {key: v for key, v in res["split"].items()
+                     if key not in ("test_frames", "test_sentence_starts")},
+           "selection": res["selection"],
+           "weights_tuned_without_test": res["weights_tuned_without_test"],
            "context_weight": res["context_weight"], "capture_step_mm": res["capture_step_mm"],
-           "capture_step_px": res["capture_step_px"], "summary": res["summary"],
-           "seconds": round(time.perf_counter() - t, 1)}
-    print(json.dumps(out, indent=1), flush=True)
+           "capture_step_px": res["capture_step_px"], "protocol": res["protocol"],
+           "summary": res["summary"], "seconds": round(time.perf_counter() - t, 1)}
+    print(json.dumps({"protocol": out["protocol"], "selection": out["selection"]}, indent=1),
+          flush=True)
+    return out
+
+
+VARIANTS = (
+    ("paper", {}), ("greedy", {}),
+    *(("context", {"context_weight": w}) for w in (0.25, 1.0, 4.0)),
+    *(("trajectory", {"trajectory_weight": w}) for w in (0.5, 1.0, 2.0, 4.0, 8.0)),
+    *(("trajectory-only", {}),),
+)
+
+
+def part_variants(corpus: Path, k: int, traj_params: dict | None = None) -> dict:
+    """Selection variants on the tuning split's folds, scored on the true mouth state as
+    a per-utterance ratio to random (5 seeds); the test part is excluded throughout."""
+    from vss_core.corpus.versions import version_attrs
+    from vss_core.evaluation.protocol import bootstrap_mean, make_split, tuning_folds
+    from vss_core.evaluation.sentences import read_intervals, sentence_target
+    from vss_core.evaluation.truth import load_ground_truth
+    from vss_core.params import SelectionParams
+    from vss_core.synthesis.planning import Planner
+
+    planner = Planner(corpus)
+    if traj_params:
+        planner.trajectory_params = SelectionParams(**traj_params).trajectory()
+    snap = version_attrs(corpus, planner.version)
+    ivs = read_intervals(corpus, snap["n_intervals"])
+    split = make_split(snap, ivs, test_every=3)
+    truth = load_ground_truth(corpus, snap)
+    ratios = {f"{m} {kw}" if kw else m: [] for m, kw in VARIANTS}
+    for sentences, exclude in tuning_folds(split, snap, k):
+        for si, s in enumerate(sentences):
+            target = sentence_target(s, ivs)
+            ref = np.arange(s.frame0, s.frame0 + s.n_frames)
+
+            def err(p):
+                n = min(len(p.source), s.n_frames)
+                return truth.mouth_error(p.source[:n], ref[:n])
+            base = np.mean([err(planner.plan(target, "random", seed=1000 * j + si,
+                                             exclude_frames=exclude, warn=False))
+                            for j in range(5)])
+            for m, kw in VARIANTS:
+                p = planner.plan(target, m, exclude_frames=exclude, warn=False, **kw)
+                ratios[f"{m} {kw}" if kw else m].append(err(p) / base)
+    out = {"trajectory_params": planner.trajectory_params.to_dict(),
+           "sentences": len(next(iter(ratios.values()))),
+           "ratio": {name: bootstrap_mean(v) for name, v in ratios.items()}}
+    g = np.asarray(ratios["greedy"])
+    out["diff_greedy"] = {name: bootstrap_mean(np.asarray(v) - g, seed=1)
+                          for name, v in ratios.items()}
+    for name, v in out["ratio"].items():
+        print(f"  {name:40s} {v['mean']:.3f} [{v['lo']:.3f}, {v['hi']:.3f}]", flush=True)
     return out
 
 
@@ -199,21 +278,35 @@ def main():
     ap.add_argument("--k", type=int, default=40, help="sentences left out (loo)")
     ap.add_argument("--k-preview", type=int, default=6, help="sentences rendered (preview)")
     ap.add_argument("--no-build", action="store_true", help="reuse the corpus's current version")
+    ap.add_argument("--generator", choices=("rig", "rig2"), default="rig")
+    ap.add_argument("--small", action="store_true", help="60x60 depth, 64x64 texture (rig2 "
+                    "always is)")
+    ap.add_argument("--trajectory", default="", help="variants: trajectory predictor fields "
+                    "as JSON, e.g. '{\"trajectory_half_window\": 6}'")
     args = ap.parse_args()
     args.workdir.mkdir(parents=True, exist_ok=True)
     res = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
-    corpus = corpus_path(args.workdir, args.frames, args.seed)
-    key = f"{args.frames}-s{args.seed}"
-    entry = res.setdefault(key, {"frames": args.frames, "seed": args.seed})
+    corpus = corpus_path(args.workdir, args.frames, args.seed, args.generator, args.small)
+    key = f"{args.frames}-s{args.seed}" if args.generator == "rig" and not args.small else \
+        f"{args.generator}{'-small' if args.small else ''}-{args.frames}-s{args.seed}"
+    entry = res.setdefault(key, {"frames": args.frames, "seed": args.seed,
+                                 "generator": args.generator})
     if not args.no_build:
         entry["build"] = child("bench_quality:child_build", corpus)
         print(json.dumps(entry["build"], indent=1), flush=True)
     for part in args.parts.split(","):
         print(f"== {part}", flush=True)
         if part == "pose":
+            if args.generator != "rig" or args.small:
+                print("  (pose: full-resolution rig only; skipped)")
+                continue
             entry["pose"] = part_pose(corpus, args.seed)
         elif part == "loo":
             entry["loo"] = part_loo(corpus, args.k)
+        elif part == "variants":
+            tp = json.loads(args.trajectory) if args.trajectory else None
+            entry.setdefault("variants", {})[args.trajectory or "default"] = \
+                part_variants(corpus, args.k, tp)
         elif part == "preview":
             entry["preview"] = part_preview(corpus, args.k_preview)
         RESULTS.parent.mkdir(parents=True, exist_ok=True)

@@ -11,7 +11,7 @@ from vss_core.build import build
 from vss_core.corpus.versions import version_attrs
 from vss_core.evaluation.protocol import bootstrap_mean, make_split, tuning_folds
 from vss_core.evaluation.sentences import find_sentences, read_intervals, sentence_target
-from vss_core.graph.trajectory import TrajectoryModel, _design, frame_classes
+from vss_core.graph.trajectory import TrajectoryModel, design, frame_classes
 from vss_core.params import BuildParams, PCAParams, SelectionParams, TrajectoryParams, \
     TransitionParams
 from vss_core.rig.capture import write_direct_corpus
@@ -105,18 +105,22 @@ def test_trajectory_predictor_is_scikit_learn_ridge_on_its_windows(built):
 
     planner = Planner(built)
     snap = planner.attrs
-    params = TrajectoryParams(half_window=4, step=2, ridge=3.0)
+    params = TrajectoryParams(half_window=4, step=2, ridge=3.0, phone_terms=True)
     rng = np.random.default_rng(0)
     frames = rng.random(len(planner.y)) < 0.7
     m = TrajectoryModel.fit(planner.units, planner.y, frames, snap["sessions"], params)
-    rows = frame_classes(planner.units, len(planner.y), m.classes)
-    segs = [(s["frame_start"], s["frame_start"] + s["n_frames"]) for s in snap["sessions"]]
-    x = _design(rows, segs, len(m.classes), m.offsets, m.classes.index("sil"))
+    x = design(planner.units, len(planner.y), m.classes, params)
     ref = Ridge(alpha=3.0).fit(x[frames, :-1].astype(np.float64),
                                planner.y[frames].astype(np.float64))
     ours = x.astype(np.float64) @ m.coef
     np.testing.assert_allclose(ours, ref.predict(x[:, :-1].astype(np.float64)), atol=1e-6)
     assert m.n_fit == frames.sum()
+    # the window's centre block is the one-hot class of the frame's own phone
+    c = len(m.classes)
+    rows = frame_classes(planner.units, len(planner.y), m.classes)
+    centre = x[:, 2 * c:3 * c]  # offsets -4, -2, 0, 2, 4
+    np.testing.assert_array_equal(centre.argmax(axis=1), rows)
+    assert (centre.sum(axis=1) == 1).all()
 
 
 def test_frame_classes_follow_the_labels(built):

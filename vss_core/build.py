@@ -588,8 +588,34 @@ def choose_selection(plan: BuildPlan, groups: dict) -> dict:
                                            if sp.trajectory_weight is not None else 1.0)}
     planner = Planner.from_groups(plan.corpus, plan.attrs | {"params": plan.params.to_dict()},
                                   groups["graph"], groups["similarity"], groups["pose"])
+    mouth = _mouth_metric(plan, planner, groups["pose"], sp)
+    if mouth is not None:
+        planner.mouth_metric = np.asarray(mouth["mouth_metric"])
     res = tune_selection(planner, sp)
-    return res | {"chosen": "tuning split" if res["sentences"] else "default"}
+    return res | (mouth or {}) | {"chosen": "tuning split" if res["sentences"] else "default"}
+
+
+def _mouth_metric(plan: BuildPlan, planner, pose_group, sp) -> dict | None:
+    """The mouth-region metric of the staged version (:mod:`vss_core.graph.mouth`), from
+    frames of the tuning part only; None when the mouth cannot be located."""
+    from .errors import CorpusError
+    from .evaluation.evaluate import mouth_box
+    from .evaluation.protocol import make_split
+    from .evaluation.sentences import read_intervals
+    from .graph.mouth import mouth_metric
+    from .synthesis.playback import PlaybackFrames
+
+    play = PlaybackFrames(plan.corpus, None, pose_group=pose_group, cache=4)
+    try:
+        box = mouth_box(play, planner.units)
+    except CorpusError:
+        return None
+    snap = planner.attrs
+    split = make_split(snap, read_intervals(plan.corpus, snap["n_intervals"]),
+                       test_every=sp.test_every)
+    frames = planner.posed & ~split.is_test_frame(len(planner.y))
+    m = mouth_metric(play, planner.y, box, frames)
+    return {"mouth_metric": [[float(v) for v in row] for row in m], "mouth_box": list(box)}
 
 
 def publish_version(plan: BuildPlan, report: BuildReport, pose: dict, sim: dict, tr: dict,
@@ -609,7 +635,9 @@ def publish_version(plan: BuildPlan, report: BuildReport, pose: dict, sim: dict,
                   "sigma": float(tr["sigma"]), "mean_distance": float(tr["mean_distance"]),
                   "params": plan.params.metric_dict()}
     report.figures = _figures(a, pose, sim, tr, gr, plan.drift) | {
-        "context_weight": selection["context_weight"]}
+        "context_weight": selection["context_weight"],
+        "selection": {k: selection[k] for k in ("target_cost", "trajectory_weight", "chosen")
+                      if k in selection}}
     record = {k: a[k] for k in vs.SNAPSHOT_KEYS if k in a} | {
         "vss_version_format": 1, "fingerprints": plan.fingerprints,
         "params": plan.params.to_dict(), "mode": plan.mode, "reason": plan.reason,

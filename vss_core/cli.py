@@ -278,8 +278,13 @@ def build(
                                    "frame) before the metric; --no-stabilise uses the frames "
                                    "as captured."),
     context_weight: float = typer.Option(None, help="Weight of the phonetic-context target "
-                                         "cost in selection (default: chosen by "
-                                         "leave-one-sentence-out resynthesis)."),
+                                         "cost in selection (given: that cost at that "
+                                         "weight; default: the target cost and its weight "
+                                         "are chosen on the tuning split)."),
+    target_cost: str = typer.Option(None, help="Force the target cost: context or "
+                                    "trajectory (its weight still tuned unless given)."),
+    trajectory_weight: float = typer.Option(None, help="Weight of the trajectory target "
+                                            "cost (default: tuned)."),
     workers: int = typer.Option(None, help="Parallel threads (default: all CPUs)."),
     scheduler: str = typer.Option(None, help="Address of a dask.distributed scheduler "
                                   "(tcp://HOST:PORT) to run on instead of this machine."),
@@ -303,7 +308,9 @@ def build(
 
     try:
         params = BuildParams(pose=PoseParams(enabled=stabilise),
-                             selection=SelectionParams(context_weight=context_weight),
+                             selection=SelectionParams(context_weight=context_weight,
+                                                       target_cost=target_cost,
+                                                       trajectory_weight=trajectory_weight),
                              pca=PCAParams(n_components=components, depth_weight=depth_weight,
                                            texture_weight=texture_weight,
                                            power_iterations=power_iterations),
@@ -322,7 +329,10 @@ def build(
         typer.echo(f"{stage:12s} {what:11s} {rep.seconds[stage]:7.1f} s")
     typer.echo(pose_line(rep.figures.get("pose", {})))
     if "context_weight" in rep.figures:
-        typer.echo(f"selection: context weight {rep.figures['context_weight']:g}")
+        sel = rep.figures.get("selection", {})
+        typer.echo(f"selection: {sel.get('target_cost', 'context')} target cost (context "
+                   f"weight {rep.figures['context_weight']:g}, trajectory weight "
+                   f"{sel.get('trajectory_weight', 1.0):g}; {sel.get('chosen', 'default')})")
     typer.echo(f"basis: {rep.figures['n_components']} components explain "
                f"{100 * rep.figures['explained']:.1f} % of the weighted variance")
     c = rep.figures["graph"]
@@ -530,21 +540,29 @@ def labels_export(
 @_command()
 def evaluate(
     corpus: Path = typer.Option(..., help="A built corpus."),
-    k: int = typer.Option(12, help="Captured sentences to leave out and resynthesise."),
+    k: int = typer.Option(40, help="Test sentences to resynthesise (at most; evenly "
+                          "spread over the test split)."),
     out: Path = typer.Option(None, help="Folder for evaluation.md/.json/.png "
                              "(default: <corpus>.report)."),
     version: str = typer.Option(None, help="Corpus version (default: the current one)."),
     min_pause: float = typer.Option(0.25, help="Shortest silence (s) between sentences."),
     seed: int = typer.Option(0, help="Seed of the random baseline."),
     random_seeds: int = typer.Option(3, help="Repetitions of the random baseline, averaged."),
-    methods: str = typer.Option("viterbi,paper,greedy,random", help="Comma-separated "
+    methods: str = typer.Option("viterbi,context,trajectory,trajectory-only,paper,greedy,"
+                                "random", help="Comma-separated "
                                 "selection methods to compare."),
+    test_every: int = typer.Option(None, help="Every Nth session (or sentence) is test "
+                                   "(default: the split the build tuned on, else 3)."),
 ):
-    """Leave-one-sentence-out resynthesis: context Viterbi vs the paper's Viterbi vs greedy
-    tiles vs random units, scored as a viewer sees them.
+    """Held-out resynthesis of the test split: the default selection vs the context and
+    trajectory costs, the paper's Viterbi, greedy tiles and random units, scored as a
+    viewer sees them.  Every figure is test-only.
 
-    Each of K captured sentences is synthesised from the rest of the corpus with its own
-    phone timings and compared frame by frame with the capture: the true mouth state on
+    The corpus is split by session into tuning and test parts (the split the build chose
+    selection's weights on).  Each test sentence is synthesised from the tuning part alone
+    with its own phone timings and compared frame by frame with the capture: the per-
+    utterance ratio to random with a bootstrap 95 % interval and the paired difference to
+    greedy; the true mouth state on
     the synthetic rig (its ground_truth.csv) as a ratio to random selection, the mouth
     region's texture and depth error in head-stabilised frames, the head jump at joins
     (mm and preview pixels, beside the capture's own frame-to-frame head motion), joins
@@ -561,7 +579,7 @@ def evaluate(
     try:
         with lease_version(corpus, version) as version:
             res = run_evaluate(corpus, k=k, out=out, version=version, min_pause_s=min_pause,
-                               seed=seed, random_seeds=random_seeds,
+                               seed=seed, random_seeds=random_seeds, test_every=test_every,
                                methods=tuple(m.strip() for m in methods.split(",") if m.strip()),
                                progress=_progress())
     except (VSSError, ValueError) as err:

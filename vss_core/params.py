@@ -327,12 +327,16 @@ class TrajectoryParams(Params):
         below which a coefficient is shrunk to the mean).
     samples : int
         Points per half of a candidate's span at which it is compared.
+    phone_terms : bool
+        Add inputs in phone time: the current phone's class times its relative position
+        (and its square), the neighbours' classes fading in towards them.
     """
 
-    half_window: int = 10
-    step: int = 2
-    ridge: float = 10.0
+    half_window: int = 4
+    step: int = 1
+    ridge: float = 1.0
     samples: int = 4
+    phone_terms: bool = True
 
     def __post_init__(self):
         for name, lo in (("half_window", 0), ("step", 1), ("samples", 1)):
@@ -345,6 +349,9 @@ class TrajectoryParams(Params):
                 or r <= 0:
             raise ValueError(f"TrajectoryParams.ridge is {r!r}; expected a number > 0")
         object.__setattr__(self, "ridge", float(r))
+        if not isinstance(self.phone_terms, bool):
+            raise ValueError(f"TrajectoryParams.phone_terms is {self.phone_terms!r}; "
+                             "expected a bool")
 
 
 TARGET_COSTS = ("context", "trajectory")
@@ -378,7 +385,8 @@ class SelectionParams(Params):
         Tuning sentences the choice resynthesises (at most).
     test_every : int
         Every ``test_every``-th session (the 3rd, 6th, ...) is the test part.
-    trajectory_half_window, trajectory_step, trajectory_ridge, trajectory_samples
+    trajectory_half_window, trajectory_step, trajectory_ridge, trajectory_samples, \
+    trajectory_phone_terms
         :class:`TrajectoryParams`.
     """
 
@@ -389,10 +397,11 @@ class SelectionParams(Params):
     trajectory_weights: tuple = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
     tune_sentences: int = 40
     test_every: int = 3
-    trajectory_half_window: int = 10
-    trajectory_step: int = 2
-    trajectory_ridge: float = 10.0
+    trajectory_half_window: int = 4
+    trajectory_step: int = 1
+    trajectory_ridge: float = 1.0
     trajectory_samples: int = 4
+    trajectory_phone_terms: bool = True
 
     def __post_init__(self):
         for name in ("context_weight", "trajectory_weight"):
@@ -426,7 +435,8 @@ class SelectionParams(Params):
         """The trajectory predictor's parameters."""
         return TrajectoryParams(half_window=self.trajectory_half_window,
                                 step=self.trajectory_step, ridge=self.trajectory_ridge,
-                                samples=self.trajectory_samples)
+                                samples=self.trajectory_samples,
+                                phone_terms=self.trajectory_phone_terms)
 
 
 @dataclass(frozen=True)

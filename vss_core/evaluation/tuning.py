@@ -8,8 +8,9 @@ statistics and the trajectory predictor without it), with their own phone timing
 every candidate: the context cost at each of ``weights`` (0: the paper's
 transition-only search) and the trajectory cost at each of ``trajectory_weights``.
 The error of a resynthesis is the mean distance between played and captured frame in
-the similarity metric (computed on head-stabilised frames: the face, not the head; no
-ground truth is needed, so real corpora tune the same way).
+the similarity space (computed on head-stabilised frames: the face, not the head), under
+the mouth-region metric when the planner has one (:mod:`vss_core.graph.mouth`: what a
+viewer sees); no ground truth is needed, so real corpora tune the same way.
 
 Per cost the *smallest* weight whose mean error is within one standard error of that
 cost's best is kept (the one-standard-error rule); the default cost is the one whose
@@ -94,6 +95,13 @@ def tune_selection(planner: Planner, params: SelectionParams | None = None, *,
         grids = {sp.target_cost: grids[sp.target_cost]}
     errs = {(c, float(w)): [] for c, ws in grids.items() for w in ws}
     y = planner.y
+    m = planner.mouth_metric
+    chol = None if m is None else np.linalg.cholesky(m + 1e-9 * np.eye(len(m))).T
+
+    def dist(a, b):
+        d = y[a] - y[b]
+        return np.linalg.norm(d if chol is None else d @ chol.T, axis=1).mean()
+
     for sentences, exclude in folds:
         for s in sentences:
             target = sentence_target(s, ivs)
@@ -102,8 +110,7 @@ def tune_selection(planner: Planner, params: SelectionParams | None = None, *,
                 kw = {"context_weight": w} if c == "context" else {"trajectory_weight": w}
                 p = planner.plan(target, c, exclude_frames=exclude, warn=False, **kw)
                 n = min(len(p.source), s.n_frames)
-                errs[(c, w)].append(float(np.linalg.norm(y[p.source[:n]] - y[lo:lo + n],
-                                                         axis=1).mean()))
+                errs[(c, w)].append(float(dist(p.source[:n], np.arange(lo, lo + n))))
     out = dict(base)
     picks = {}
     for c in grids:

@@ -17,11 +17,10 @@ as playback maps them (:mod:`vss_core.synthesis.timing`), and its cost is
 
     cost = w * mean_s  0.5 * sum_k (y[f_u(tau_s)]_k - yhat(tau_s)_k)^2 / r_k
 
-at ``S`` points ``tau_s`` of the span, with ``r_k`` the regression's residual variance
-of component ``k`` summed to one over the components (``sum_k 1/r_k`` normalised so that
-the cost of a frame off by one residual spread in every component is 0.5).  Components
-are optionally weighed by what a viewer sees: ``component_weight`` (``K``) multiplies
-each term (the build derives it from the mouth region; default 1).
+at ``S`` points ``tau_s`` of the span -- written above with the default metric, each
+component over its residual variance ``r_k``; the build passes the mouth region's
+metric instead (:func:`vss_core.graph.mouth.mouth_metric`: what a viewer sees).  Either
+is scaled so that the predictor's own mean residual costs 0.5 a frame.
 """
 
 from __future__ import annotations
@@ -34,87 +33,131 @@ from ..capture.phones import SILENCE, inventory
 from ..params import TrajectoryParams
 from .units import UnitTable
 
-__all__ = ["TrajectoryModel", "frame_classes", "target_frame_classes"]
+__all__ = ["TrajectoryModel", "corpus_phones", "design", "frame_classes", "target_phones",
+           "target_frame_classes"]
 
 
-def frame_classes(units: UnitTable, n_frames: int, classes: tuple) -> np.ndarray:
-    """The class row of the phone under every corpus frame (from the unit table).
-
-    A unit's phone occupies ``centre_pos +- duration * fps / 2``; the unit table has no
-    fps, so the phone boundaries are taken halfway between consecutive centres of one
-    session, weighted by the phones' durations.
-
-    Parameters
-    ----------
-    units : UnitTable
-    n_frames : int
-    classes : tuple of str
-        Class order (rows).
-
-    Returns
-    -------
-    (F,) int64
-        Row of ``classes`` (the silence row where no unit lies; -1 if no silence row).
-    """
+def _rows_of(classes: tuple, cls_names) -> np.ndarray:
     row = {c: i for i, c in enumerate(classes)}
     sil = row.get(inventory().merge_class(SILENCE), -1)
-    out = np.full(int(n_frames), sil, dtype=np.int64)
-    cls_rows = np.array([row.get(str(c), sil) for c in units.cls], dtype=np.int64)
+    return np.array([row.get(str(c), sil) for c in cls_names], dtype=np.int64)
+
+
+def corpus_phones(units: UnitTable, classes: tuple) -> list:
+    """Per session, its phones as a sequence: ``[(lo, hi, rows (P,), edges (P+1,))]``.
+
+    ``lo:hi`` are the session's corpus frames; ``rows`` the class row of every phone
+    (its unit's class); ``edges`` the phone boundaries as frame positions from ``lo``.
+    A unit's phone is centred on ``centre_pos``; the boundary between two phones splits
+    the gap between their centres in proportion to their durations (the unit table holds
+    no fps).
+    """
+    cls_rows = _rows_of(classes, units.cls)
     pos = np.asarray(units.centre_pos, np.float64)
     dur = np.maximum(np.asarray(units.duration, np.float64), 1e-6)
+    out = []
     for k in np.unique(units.session):
         idx = np.flatnonzero(units.session == k)
         lo = int(units.start[idx[0]])
         hi = int(units.end[idx[-1]]) + 1
-        c = pos[idx]
-        d = dur[idx]
-        # boundary between phones j and j+1: split the gap between centres by duration
+        c, d = pos[idx], dur[idx]
         b = c[:-1] + (c[1:] - c[:-1]) * d[:-1] / (d[:-1] + d[1:])
-        frames = np.arange(lo, hi)
-        j = np.searchsorted(b, frames, side="right")
-        out[lo:hi] = cls_rows[idx[j]]
+        edges = np.concatenate([[lo], b, [hi]]) - lo
+        out.append((lo, hi, cls_rows[idx], edges))
     return out
 
 
-def target_frame_classes(phones, start, end, fps: float, classes: tuple) -> np.ndarray:
-    """(N,) int64: the class row of the target phone at each output frame ``n / fps``
-    (N = ``round(end[-1] * fps)``; unknown classes map to the viseme's class or silence)."""
+def frame_classes(units: UnitTable, n_frames: int, classes: tuple) -> np.ndarray:
+    """(F,) int64: the class row of the phone under every corpus frame (the silence row
+    where no unit lies; -1 if no silence row), from :func:`corpus_phones`."""
+    sil = _rows_of(classes, [SILENCE])[0]
+    out = np.full(int(n_frames), sil, dtype=np.int64)
+    for lo, hi, rows, edges in corpus_phones(units, classes):
+        out[lo:hi] = rows[_phone_at(edges, hi - lo)]
+    return out
+
+
+def _phone_at(edges: np.ndarray, n: int) -> np.ndarray:
+    """(n,) int64: the phone under each frame position ``0 .. n - 1``."""
+    return np.clip(np.searchsorted(edges, np.arange(n), side="right") - 1, 0,
+                   len(edges) - 2)
+
+
+def target_phones(phones, start, end, fps: float, classes: tuple):
+    """A target as a phone sequence: ``(rows (P,), edges (P+1,), n_frames)``; a target
+    phone whose class the corpus lacks takes its viseme's class, else silence."""
     inv = inventory()
-    row = {c: i for i, c in enumerate(classes)}
-    sil = row.get(inv.merge_class(SILENCE), -1)
-    rows = []
+    names = []
     for p in phones:
         c = inv.merge_class(str(p))
-        if c not in row:
+        if c not in classes:
             vis = inv.viseme(str(p))
             c = next((o for o in classes if any(inv.viseme(q.symbol) == vis
                                                for q in inv.phones if q.merge_class == o)),
-                     None)
-        rows.append(row.get(c, sil))
-    rows = np.asarray(rows, dtype=np.int64)
-    st = np.asarray(start, np.float64)
-    n = max(int(round(float(np.asarray(end)[-1]) * fps)), 1)
-    t = (np.arange(n) + 0.0) / fps
-    j = np.clip(np.searchsorted(st, t, side="right") - 1, 0, len(rows) - 1)
-    return rows[j]
+                     SILENCE)
+        names.append(c)
+    st, en = np.asarray(start, np.float64), np.asarray(end, np.float64)
+    edges = np.concatenate([st[:1], en]) * fps
+    edges[0] = 0.0
+    n = max(int(round(float(en[-1]) * fps)), 1)
+    return _rows_of(classes, names), edges, n
 
 
-def _design(rows: np.ndarray, segments, n_classes: int, offsets: np.ndarray,
-            pad: int) -> np.ndarray:
-    """(N, len(offsets) * C + 1) float32 one-hot windows of ``rows`` (N,), each segment
-    (lo, hi) padded with ``pad`` beyond its ends (a session or a target), plus a bias."""
-    n = len(rows)
-    x = np.zeros((n, len(offsets) * n_classes + 1), dtype=np.float32)
+def target_frame_classes(phones, start, end, fps: float, classes: tuple) -> np.ndarray:
+    """(N,) int64: the class row of the target phone at each output frame ``n / fps``."""
+    rows, edges, n = target_phones(phones, start, end, fps, classes)
+    return rows[_phone_at(edges, n)]
+
+
+def _features(rows: np.ndarray, edges: np.ndarray, n: int, n_classes: int,
+              params: TrajectoryParams, sil: int) -> np.ndarray:
+    """(n, D) float32 inputs of the frames of one phone sequence (a session or a target).
+
+    Columns, in blocks of ``C`` classes: the class at every frame offset of the window
+    (``-H, -H + s, .., H``; silence beyond the ends); with ``params.phone_terms`` also the
+    current phone's class times its relative position ``p`` in the phone (-1 at its
+    start, 1 at its end) and ``p^2``, the previous phone's class times ``max(0, -p)``
+    and the next one's times ``max(0, p)`` (coarticulation in phone time, whatever the
+    speaking rate); then a bias column.
+    """
+    h, st = params.half_window, params.step
+    offsets = np.arange(-h, h + 1, st)
+    c = n_classes
+    blocks = len(offsets) + (4 if params.phone_terms else 0)
+    x = np.zeros((n, blocks * c + 1), dtype=np.float32)
     x[:, -1] = 1.0
-    for lo, hi in segments:
-        seg = rows[lo:hi]
-        m = hi - lo
-        idx = np.arange(m)
-        for j, off in enumerate(offsets):
-            src = idx + off
-            r = np.where((src >= 0) & (src < m), seg[np.clip(src, 0, m - 1)], pad)
+    j = _phone_at(edges, n)
+    fr = rows[j]
+    idx = np.arange(n)
+    for b, off in enumerate(offsets):
+        src = idx + off
+        r = np.where((src >= 0) & (src < n), fr[np.clip(src, 0, n - 1)], sil)
+        ok = r >= 0
+        x[idx[ok], b * c + r[ok]] = 1.0
+    if params.phone_terms:
+        mid = 0.5 * (edges[j] + edges[j + 1])
+        half = np.maximum(0.5 * (edges[j + 1] - edges[j]), 0.5)
+        pos = np.clip((idx + 0.0 - mid) / half, -1.0, 1.0)
+        prev = np.where(j > 0, rows[np.maximum(j - 1, 0)], sil)
+        nxt = np.where(j + 1 < len(rows), rows[np.minimum(j + 1, len(rows) - 1)], sil)
+        base = len(offsets) * c
+        for b, (r, v) in enumerate(((fr, pos), (fr, pos * pos), (prev, np.maximum(0, -pos)),
+                                    (nxt, np.maximum(0, pos)))):
             ok = r >= 0
-            x[lo + idx[ok], j * n_classes + r[ok]] = 1.0
+            x[idx[ok], base + b * c + r[ok]] = v[ok]
+    return x
+
+
+def design(units: UnitTable, n_frames: int, classes: tuple,
+           params: TrajectoryParams) -> np.ndarray:
+    """(F, D) float32: the inputs of every corpus frame (rows outside any session zero)."""
+    sil = _rows_of(classes, [SILENCE])[0]
+    x = None
+    for lo, hi, rows, edges in corpus_phones(units, classes):
+        f = _features(rows, edges, hi - lo, len(classes), params, sil)
+        if x is None:
+            x = np.zeros((int(n_frames), f.shape[1]), dtype=np.float32)
+        x[lo:hi] = f
     return x
 
 
@@ -130,9 +173,10 @@ class TrajectoryModel:
         Ridge coefficients (``D = n_offsets * C + 1``, the last row the bias).
     resid_var : (K,) float64
         Residual variance of each component on the fitted frames.
-    weight : (K,) float64
-        Per-component weights of the cost (``component_weight`` normalised by
-        ``resid_var`` and scaled so that ``sum(weight * resid_var) == 1``).
+    metric : (K, K) float64
+        The cost's metric: the given one (the mouth region's,
+        :func:`vss_core.graph.mouth.mouth_metric`) or ``diag(1 / resid_var)``, scaled so
+        that the mean of ``r^T metric r`` over the fitted frames' residuals ``r`` is 1.
     params : TrajectoryParams
     n_fit : int
         Frames the regression was fitted on.
@@ -141,18 +185,13 @@ class TrajectoryModel:
     classes: tuple
     coef: np.ndarray
     resid_var: np.ndarray
-    weight: np.ndarray
+    metric: np.ndarray
     params: TrajectoryParams
     n_fit: int
 
-    @property
-    def offsets(self) -> np.ndarray:
-        h, s = self.params.half_window, self.params.step
-        return np.arange(-h, h + 1, s, dtype=np.int64)
-
     @classmethod
     def fit(cls, units: UnitTable, y: np.ndarray, fit_frames: np.ndarray, sessions,
-            params: TrajectoryParams | None = None, component_weight=None) -> TrajectoryModel:
+            params: TrajectoryParams | None = None, metric=None) -> TrajectoryModel:
         """Fit the predictor on the frames ``fit_frames`` selects.
 
         Parameters
@@ -165,19 +204,14 @@ class TrajectoryModel:
         sessions : list of dict
             Session records (``frame_start``, ``n_frames``): windows do not cross them.
         params : TrajectoryParams, optional
-        component_weight : (K,) float, optional
-            What each component is worth to a viewer (default: all alike).
+        metric : (K, K) float, optional
+            What a coordinate difference is worth to a viewer (default: each component
+            over its residual variance).
         """
         params = params or TrajectoryParams()
         y = np.asarray(y, dtype=np.float64)
         classes = tuple(sorted({str(c) for c in units.cls}))
-        rows = frame_classes(units, len(y), classes)
-        sil = classes.index(inventory().merge_class(SILENCE)) \
-            if inventory().merge_class(SILENCE) in classes else -1
-        segs = [(int(s["frame_start"]), int(s["frame_start"]) + int(s["n_frames"]))
-                for s in sessions]
-        h, st = params.half_window, params.step
-        x = _design(rows, segs, len(classes), np.arange(-h, h + 1, st), sil)
+        x = design(units, len(y), classes, params)
         ok = np.asarray(fit_frames, dtype=bool)
         xs, ys = x[ok].astype(np.float64), y[ok]
         gram = xs.T @ xs
@@ -186,24 +220,18 @@ class TrajectoryModel:
         coef = np.linalg.solve(gram, xs.T @ ys)
         resid = ys - xs @ coef
         rv = np.maximum(resid.var(axis=0), 1e-9 * max(float(ys.var(axis=0).sum()), 1e-12))
-        cw = np.ones(y.shape[1]) if component_weight is None else \
-            np.asarray(component_weight, np.float64)
-        w = cw / rv
-        w = w / float(np.sum(w * rv))
-        return cls(classes=classes, coef=coef, resid_var=rv, weight=w, params=params,
+        m = np.diag(1.0 / rv) if metric is None else np.asarray(metric, np.float64)
+        scale = float(np.mean(np.einsum("ik,kl,il->i", resid, m, resid)))
+        m = m / scale if scale > 0 else m
+        return cls(classes=classes, coef=coef, resid_var=rv, metric=m, params=params,
                    n_fit=int(ok.sum()))
-
-    def predict_rows(self, rows: np.ndarray) -> np.ndarray:
-        """(N, K) float64: the predicted coordinates of a frame sequence of class rows."""
-        rows = np.asarray(rows, dtype=np.int64)
-        sil = self.classes.index(inventory().merge_class(SILENCE)) \
-            if inventory().merge_class(SILENCE) in self.classes else -1
-        x = _design(rows, [(0, len(rows))], len(self.classes), self.offsets, sil)
-        return x.astype(np.float64) @ self.coef
 
     def predict(self, phones, start, end, fps: float) -> np.ndarray:
         """(N, K) float64: the predicted trajectory of a target (frame ``n`` at ``n / fps``)."""
-        return self.predict_rows(target_frame_classes(phones, start, end, fps, self.classes))
+        rows, edges, n = target_phones(phones, start, end, fps, self.classes)
+        sil = _rows_of(self.classes, [SILENCE])[0]
+        x = _features(rows, edges, n, len(self.classes), self.params, sil)
+        return x.astype(np.float64) @ self.coef
 
     def costs(self, yhat: np.ndarray, y: np.ndarray, units: UnitTable, cands: list,
               start, end, fps: float, weight: float) -> list:
@@ -252,6 +280,6 @@ class TrajectoryModel:
             f = np.clip(np.round(pos).astype(np.int64), lo[:, None].astype(np.int64),
                         hi[:, None].astype(np.int64))
             d = y[f].astype(np.float64) - pred[None, :, :]  # (k, 2S, K)
-            cost = 0.5 * np.einsum("ijk,k->ij", d * d, self.weight).mean(axis=1)
+            cost = 0.5 * np.einsum("ijk,kl,ijl->ij", d, self.metric, d).mean(axis=1)
             out.append(weight * cost)
         return out

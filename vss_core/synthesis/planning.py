@@ -180,6 +180,8 @@ class Planner:
                  and k not in ("trajectory_weight", "trajectory_weights")}
         self.trajectory_params = SelectionParams.from_dict(
             {k: tuple(v) if isinstance(v, list) else v for k, v in known.items()}).trajectory()
+        mm = sel.get("mouth_metric")
+        self.mouth_metric = None if mm is None else np.asarray(mm, dtype=np.float64)
         self.rest_silence = True
         self._models: dict = {}  # allowed-mask bytes -> (ContextModel, TrajectoryModel)
         self._selection = None
@@ -229,7 +231,7 @@ class Planner:
             else:
                 ctx = ContextModel.fit(self.units, self.y, allowed, frames)
             traj = TrajectoryModel.fit(self.units, self.y, frames, self.attrs["sessions"],
-                                       self.trajectory_params)
+                                       self.trajectory_params, metric=self.mouth_metric)
             self._models[key] = (ctx, traj)
         return self._models[key]
 

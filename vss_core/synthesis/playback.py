@@ -47,11 +47,14 @@ class PlaybackFrames:
     Parameters
     ----------
     corpus : path-like
-    version : str
+    version : str or None
+        None only with ``pose_group``.
     stabilise : bool
         Remove the captured head motion (when the version has poses).
     cache : int
         Zarr chunks kept (see :class:`~vss_core.corpus.frames.FrameFetcher`).
+    pose_group : zarr.Group, optional
+        Head poses from this ``pose`` stage group instead of the version's.
 
     Attributes
     ----------
@@ -61,9 +64,14 @@ class PlaybackFrames:
     track : PoseTrack or None
     """
 
-    def __init__(self, corpus, version: str, *, stabilise: bool = True, cache: int = 3):
+    def __init__(self, corpus, version: str | None, *, stabilise: bool = True, cache: int = 3,
+                 pose_group=None):
         self.fetch = FrameFetcher(corpus, cache=cache)
-        self.reference, self.track, attrs = load_pose(Path(corpus), version)
+        if pose_group is not None:  # a build's staged pose stage (no version yet)
+            self.reference, self.track = read_pose(pose_group)
+            attrs = dict(pose_group.attrs)
+        else:
+            self.reference, self.track, attrs = load_pose(Path(corpus), version)
         self._stab = None
         if stabilise and self.reference is not None:
             params = PoseParams.from_dict(attrs["params"]["pose"]) if "params" in attrs \
