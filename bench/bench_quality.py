@@ -144,7 +144,22 @@ VARIANTS = (
     *(("context", {"context_weight": w}) for w in (0.25, 1.0, 4.0)),
     *(("trajectory", {"trajectory_weight": w}) for w in (0.5, 1.0, 2.0, 4.0, 8.0)),
     *(("trajectory-only", {}),),
+    ("viterbi", {}), ("viterbi", {"rest_silence": False}),
 )
+
+
+def _rest_mask(target, n: int, fps: float) -> np.ndarray:
+    """(n,) bool: output frames in the target's rest silences (as evaluate measures)."""
+    from vss_core.synthesis.planning import REST_PAUSE_S
+
+    t = np.arange(n) / fps
+    j = np.clip(np.searchsorted(np.asarray(target.start), t, side="right") - 1, 0,
+                len(target) - 1)
+    dur = np.asarray(target.end) - np.asarray(target.start)
+    pos = np.arange(len(target))
+    rest = np.array([p == "sil" for p in target.phone]) & (
+        (pos == 0) | (pos == len(target) - 1) | (dur >= REST_PAUSE_S))
+    return rest[j]
 
 
 def part_variants(corpus: Path, k: int, traj_params: dict | None = None) -> dict:
@@ -164,29 +179,42 @@ def part_variants(corpus: Path, k: int, traj_params: dict | None = None) -> dict
     ivs = read_intervals(corpus, snap["n_intervals"])
     split = make_split(snap, ivs, test_every=3)
     truth = load_ground_truth(corpus, snap)
-    ratios = {f"{m} {kw}" if kw else m: [] for m, kw in VARIANTS}
+    names = [f"{m} {kw}" if kw else m for m, kw in VARIANTS]
+    ratios = {name: [] for name in names}
+    rest_err = {name: [] for name in names}
     for sentences, exclude in tuning_folds(split, snap, k):
         for si, s in enumerate(sentences):
             target = sentence_target(s, ivs)
             ref = np.arange(s.frame0, s.frame0 + s.n_frames)
 
-            def err(p):
+            def err(p, s=s, ref=ref):
                 n = min(len(p.source), s.n_frames)
                 return truth.mouth_error(p.source[:n], ref[:n])
             base = np.mean([err(planner.plan(target, "random", seed=1000 * j + si,
                                              exclude_frames=exclude, warn=False))
                             for j in range(5)])
-            for m, kw in VARIANTS:
+            rest = _rest_mask(target, s.n_frames, float(snap["fps"]))
+            for (m, kw), name in zip(VARIANTS, names):
+                kw = dict(kw)
+                planner.rest_silence = kw.pop("rest_silence", True)
                 p = planner.plan(target, m, exclude_frames=exclude, warn=False, **kw)
-                ratios[f"{m} {kw}" if kw else m].append(err(p) / base)
+                planner.rest_silence = True
+                ratios[name].append(err(p) / base)
+                n = min(len(p.source), s.n_frames)
+                e = np.sqrt((((truth.mouth[p.source[:n]] - truth.mouth[ref[:n]])
+                              / truth.scale) ** 2).mean(axis=1))
+                rest_err[name].append(float(e[rest[:n]].mean()) if rest[:n].any()
+                                      else np.nan)
     out = {"trajectory_params": planner.trajectory_params.to_dict(),
            "sentences": len(next(iter(ratios.values()))),
            "ratio": {name: bootstrap_mean(v) for name, v in ratios.items()}}
     g = np.asarray(ratios["greedy"])
     out["diff_greedy"] = {name: bootstrap_mean(np.asarray(v) - g, seed=1)
                           for name, v in ratios.items()}
+    out["rest_silence_mouth"] = {name: float(np.nanmean(v)) for name, v in rest_err.items()}
     for name, v in out["ratio"].items():
-        print(f"  {name:40s} {v['mean']:.3f} [{v['lo']:.3f}, {v['hi']:.3f}]", flush=True)
+        print(f"  {name:48s} {v['mean']:.3f} [{v['lo']:.3f}, {v['hi']:.3f}]  rest silence "
+              f"{out['rest_silence_mouth'][name]:.3f}", flush=True)
     return out
 
 

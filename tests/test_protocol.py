@@ -12,8 +12,13 @@ from vss_core.corpus.versions import version_attrs
 from vss_core.evaluation.protocol import bootstrap_mean, make_split, tuning_folds
 from vss_core.evaluation.sentences import find_sentences, read_intervals, sentence_target
 from vss_core.graph.trajectory import TrajectoryModel, design, frame_classes
-from vss_core.params import BuildParams, PCAParams, SelectionParams, TrajectoryParams, \
-    TransitionParams
+from vss_core.params import (
+    BuildParams,
+    PCAParams,
+    SelectionParams,
+    TrajectoryParams,
+    TransitionParams,
+)
 from vss_core.rig.capture import write_direct_corpus
 from vss_core.rig.params import RigParams
 from vss_core.synthesis.planning import Planner
@@ -134,7 +139,7 @@ def test_frame_classes_follow_the_labels(built):
     inv = inventory()
     fps = snap["fps"]
     agree = total = 0
-    for k, s in enumerate(snap["sessions"]):
+    for s in snap["sessions"]:
         sel = ivs[0] == s["name"]
         st, en, ph = ivs[1][sel], ivs[2][sel], ivs[3][sel]
         for n in range(s["n_frames"]):

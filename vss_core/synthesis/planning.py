@@ -34,8 +34,8 @@ from pathlib import Path
 import numpy as np
 
 from ..capture.labels import PhoneIntervals
-from ..corpus.versions import current_version, open_stage, version_attrs
 from ..capture.phones import SILENCE, inventory
+from ..corpus.versions import current_version, open_stage, version_attrs
 from ..errors import CorpusError, SynthesisInputError
 from ..graph.context import ContextModel
 from ..graph.selection import (
