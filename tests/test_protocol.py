@@ -161,7 +161,15 @@ def test_nothing_from_excluded_frames_reaches_a_plan(built):
     ex = list(sp.test_frames)
     methods = ("context", "trajectory", "trajectory-only", "viterbi")
     before = {m: planner.plan(target, m, exclude_frames=ex, warn=False).path for m in methods}
-    coef_all = planner.models(planner.usable, planner.posed)[1].coef.copy()
+    def fit_all():
+        return TrajectoryModel.fit(planner.units, planner.y, planner.posed, snap["sessions"],
+                                   planner.trajectory_params, metric=planner.mouth_metric).coef
+
+    coef_all = fit_all()
+    # the build recorded the whole corpus's predictor: a synthesis reads it, equal to a fit
+    stored = planner.models(planner.usable, planner.posed)[1]
+    assert "trajectory_model" in snap["selection"]
+    np.testing.assert_allclose(stored.coef, coef_all, rtol=1e-9, atol=1e-9)
     # the test part's frames scrambled: the models fitted without them give the same plans
     mask = sp.is_test_frame(len(planner.y))
     planner.y = planner.y.copy()
@@ -174,5 +182,46 @@ def test_nothing_from_excluded_frames_reaches_a_plan(built):
     for p in before.values():
         assert not any(mask[units.start[u]:units.end[u] + 1].any() for u in p)
     # whereas a predictor allowed to learn from them changes (the check has teeth)
-    coef_now = planner.models(planner.usable, planner.posed)[1].coef
-    assert np.abs(coef_now - coef_all).max() > 1.0
+    assert np.abs(fit_all() - coef_all).max() > 1.0
+
+
+def test_trajectory_cost_is_the_mapped_frames_distance_to_the_prediction(built):
+    """The vectorised cost against a per-candidate loop written from the definition."""
+    planner = Planner(built)
+    snap = planner.attrs
+    ivs = read_intervals(built, snap["n_intervals"])
+    s = find_sentences(snap, ivs)[1]
+    tg = sentence_target(s, ivs)
+    rng = np.random.default_rng(2)
+    k = planner.y.shape[1]
+    a = rng.normal(size=(k, k))
+    metric = a @ a.T + np.eye(k)
+    m = TrajectoryModel.fit(planner.units, planner.y, planner.posed, snap["sessions"],
+                            TrajectoryParams(samples=3), metric=metric)
+    fps = snap["fps"]
+    yhat = m.predict(tg.phone, tg.start, tg.end, fps)
+    units = planner.units
+    cands = [rng.choice(len(units), size=5, replace=False) for _ in range(len(tg))]
+    got = m.costs(yhat, planner.y, units, cands, tg.start, tg.end, fps, 2.0)
+    centre = 0.5 * (tg.start + tg.end)
+    for t, c in enumerate(cands):
+        a_t = tg.start[0] if t == 0 else centre[t - 1]
+        b_t = tg.end[-1] if t == len(tg) - 1 else centre[t + 1]
+        for i, u in enumerate(c):
+            cu = units.centre_pos[u]
+            lo, hi = min(units.start[u], cu), max(units.end[u], cu)
+            total = 0.0
+            for q in range(6):
+                frac = (q % 3 + 0.5) / 3
+                if q < 3:
+                    tau, fpos = a_t + frac * (centre[t] - a_t), lo + frac * (cu - lo)
+                else:
+                    tau, fpos = centre[t] + frac * (b_t - centre[t]), cu + frac * (hi - cu)
+                f = int(np.clip(round(fpos), lo, hi))
+                d = planner.y[f] - yhat[min(int(round(tau * fps)), len(yhat) - 1)]
+                total += 0.5 * d @ m.metric @ d
+            assert got[t][i] == pytest.approx(2.0 * total / 6, rel=1e-6), (t, i)
+    # the metric is scaled so the predictor's own residual costs 0.5 a frame on average
+    x = design(units, len(planner.y), m.classes, m.params)
+    r = planner.y[planner.posed] - x[planner.posed] @ m.coef
+    assert np.mean(np.einsum("ik,kl,il->i", r, m.metric, r)) == pytest.approx(1.0, rel=1e-6)

@@ -592,7 +592,10 @@ def choose_selection(plan: BuildPlan, groups: dict) -> dict:
     if mouth is not None:
         planner.mouth_metric = np.asarray(mouth["mouth_metric"])
     res = tune_selection(planner, sp)
-    return res | (mouth or {}) | {"chosen": "tuning split" if res["sentences"] else "default"}
+    # the predictor of the whole corpus, recorded so that a synthesis reads it, not fits it
+    _, traj = planner.models(planner.usable, planner.posed)
+    return res | (mouth or {}) | {"trajectory_model": traj.to_dict(),
+                                  "chosen": "tuning split" if res["sentences"] else "default"}
 
 
 def _mouth_metric(plan: BuildPlan, planner, pose_group, sp) -> dict | None:

@@ -649,8 +649,8 @@ def demo(
                                  audio=info["path"], progress=show, target_info=prov)
         typer.echo(f"      {res.n_frames} frames ({res.duration:.2f} s) in "
                    f"{res.seconds['total']:.1f} s")
-        typer.echo("[6/6] leave-one-sentence-out evaluation: viterbi vs paper vs greedy vs "
-                   "random")
+        typer.echo("[6/6] held-out evaluation (test split only): default vs context, "
+                   "trajectory, paper, greedy and random")
         ev = run_evaluate(corpus, k=8, out=eval_out, progress=show)
         typer.echo(markdown(ev))
     except (VSSError, FileExistsError) as err:

@@ -20,7 +20,7 @@ that side.  The last term prefers units spoken at the target's pace: ``d_u`` is 
 captured phone's duration, ``d_t`` the target phone's (a phone said fast is
 articulated less than the same phone said slowly; linear timing only rescales it).
 The weight ``w`` is in the units of the join cost ``-ln P``; the build chooses it by
-leave-one-sentence-out resynthesis (:mod:`vss_core.evaluation.tuning`).
+resynthesis of the tuning split (:mod:`vss_core.evaluation.tuning`).
 """
 
 from __future__ import annotations

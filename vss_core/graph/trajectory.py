@@ -226,6 +226,20 @@ class TrajectoryModel:
         return cls(classes=classes, coef=coef, resid_var=rv, metric=m, params=params,
                    n_fit=int(ok.sum()))
 
+    def to_dict(self) -> dict:
+        """JSON record of the fitted model (what :meth:`from_dict` reads back)."""
+        return {"classes": list(self.classes), "coef": self.coef.tolist(),
+                "resid_var": self.resid_var.tolist(), "metric": self.metric.tolist(),
+                "params": self.params.to_dict(), "n_fit": self.n_fit}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> TrajectoryModel:
+        """The model :meth:`to_dict` recorded."""
+        return cls(classes=tuple(d["classes"]), coef=np.asarray(d["coef"], np.float64),
+                   resid_var=np.asarray(d["resid_var"], np.float64),
+                   metric=np.asarray(d["metric"], np.float64),
+                   params=TrajectoryParams.from_dict(d["params"]), n_fit=int(d["n_fit"]))
+
     def predict(self, phones, start, end, fps: float) -> np.ndarray:
         """(N, K) float64: the predicted trajectory of a target (frame ``n`` at ``n / fps``)."""
         rows, edges, n = target_phones(phones, start, end, fps, self.classes)
@@ -255,31 +269,42 @@ class TrajectoryModel:
         list of (k_t,) float64
         """
         st, en = np.asarray(start, np.float64), np.asarray(end, np.float64)
-        centre_t = 0.5 * (st + en)
         n_t = len(cands)
+        lens = np.array([len(c) for c in cands], dtype=np.int64)
+        if weight <= 0 or not lens.sum():
+            return [np.zeros(k) for k in lens]
+        centre_t = 0.5 * (st + en)
+        a = np.r_[st[:1], centre_t[:-1]]  # each position's span: previous centre ..
+        b = np.r_[centre_t[1:], en[-1:]]  # .. next centre (the target's ends at the ends)
         s = self.params.samples
         half = (np.arange(s) + 0.5) / s  # fractions inside each half-span
-        out = []
-        for t, c in enumerate(cands):
-            c = np.asarray(c, dtype=np.int64)
-            if weight <= 0 or not len(c):
-                out.append(np.zeros(len(c)))
-                continue
-            a = st[0] if t == 0 else centre_t[t - 1]
-            b = en[-1] if t == n_t - 1 else centre_t[t + 1]
-            ct = centre_t[t]
-            tau = np.concatenate([a + half * (ct - a), ct + half * (b - ct)])  # (2S,)
-            pred = yhat[np.clip(np.round(tau * fps).astype(np.int64), 0, len(yhat) - 1)]
-            cu = np.asarray(units.centre_pos[c], np.float64)
-            lo = np.asarray(units.start[c], np.float64)
-            hi = np.asarray(units.end[c], np.float64)
-            lo = np.minimum(lo, cu)
-            hi = np.maximum(hi, cu)
-            pos = np.concatenate([lo[:, None] + half[None, :] * (cu - lo)[:, None],
-                                  cu[:, None] + half[None, :] * (hi - cu)[:, None]], axis=1)
-            f = np.clip(np.round(pos).astype(np.int64), lo[:, None].astype(np.int64),
-                        hi[:, None].astype(np.int64))
-            d = y[f].astype(np.float64) - pred[None, :, :]  # (k, 2S, K)
-            cost = 0.5 * np.einsum("ijk,kl,ijl->ij", d, self.metric, d).mean(axis=1)
-            out.append(weight * cost)
-        return out
+        tau = np.concatenate([a[:, None] + half * (centre_t - a)[:, None],
+                              centre_t[:, None] + half * (b - centre_t)[:, None]], axis=1)
+        chol = self._chol()
+        zhat = (yhat @ chol)[np.clip(np.round(tau * fps).astype(np.int64), 0,
+                                     len(yhat) - 1)]  # (T, 2S, K)
+        flat = np.concatenate([np.asarray(c, dtype=np.int64) for c in cands])
+        cu = np.asarray(units.centre_pos, np.float64)[flat]
+        lo = np.minimum(np.asarray(units.start, np.float64)[flat], cu)
+        hi = np.maximum(np.asarray(units.end, np.float64)[flat], cu)
+        pos = np.concatenate([lo[:, None] + half * (cu - lo)[:, None],
+                              cu[:, None] + half * (hi - cu)[:, None]], axis=1)
+        f = np.clip(np.round(pos).astype(np.int64), lo[:, None].astype(np.int64),
+                    hi[:, None].astype(np.int64))
+        d = self._z(y)[f] - zhat[np.repeat(np.arange(n_t), lens)]  # (N, 2S, K)
+        cost = (0.5 * weight) * np.einsum("ijk,ijk->i", d, d) / d.shape[1]
+        return np.split(cost, np.cumsum(lens)[:-1])
+
+    def _chol(self) -> np.ndarray:
+        """(K, K) ``C`` with ``C C^T = metric``: distances become Euclidean after ``@ C``."""
+        if getattr(self, "_c", None) is None:
+            m = self.metric
+            self._c = np.linalg.cholesky(m + 1e-12 * np.trace(m) * np.eye(len(m)))
+        return self._c
+
+    def _z(self, y: np.ndarray) -> np.ndarray:
+        """(F, K) float64: ``y @ C``, kept for the array last given."""
+        cache = getattr(self, "_zc", None)
+        if cache is None or cache[0] is not y:
+            self._zc = (y, np.asarray(y, np.float64) @ self._chol())
+        return self._zc[1]

@@ -230,10 +230,22 @@ class Planner:
                 ctx = self._context_model()
             else:
                 ctx = ContextModel.fit(self.units, self.y, allowed, frames)
-            traj = TrajectoryModel.fit(self.units, self.y, frames, self.attrs["sessions"],
-                                       self.trajectory_params, metric=self.mouth_metric)
+            stored = self.attrs.get("selection", {}).get("trajectory_model")
+            full = (allowed == self.usable).all() and (frames == self.posed).all()
+            if full and stored is not None and self._stored_ok(stored):
+                traj = TrajectoryModel.from_dict(stored)  # the build's fit of these frames
+            else:
+                traj = TrajectoryModel.fit(self.units, self.y, frames, self.attrs["sessions"],
+                                           self.trajectory_params, metric=self.mouth_metric)
             self._models[key] = (ctx, traj)
         return self._models[key]
+
+    def _stored_ok(self, stored: dict) -> bool:
+        """Whether a recorded trajectory model is the one :meth:`models` would fit."""
+        return (stored.get("params") == self.trajectory_params.to_dict()
+                and tuple(stored.get("classes", ())) ==
+                tuple(sorted({str(c) for c in self.units.cls}))
+                and int(stored.get("n_fit", -1)) == int(self.posed.sum()))
 
     def _rest_pools(self, target, pools: list, allowed: np.ndarray) -> list:
         """Pools with the target's rest silences restricted to rest units."""
