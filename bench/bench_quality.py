@@ -25,7 +25,8 @@ fresh process:
                from the resampled stabilised maps (what the EXR frames hold), and
                playback as captured.
 
-Figures are printed and written to ``bench/results/quality.json``; corpora live under
+Figures are printed and written to ``bench/results/quality.json`` (full-resolution rig)
+or ``bench/results/quality_heldout.json`` (``--small``, ``rig2``); corpora live under
 ``--workdir`` (default /tmp/vss-bench), never in git.  The tables of docs/quality.md
 come from::
 
@@ -45,6 +46,9 @@ import numpy as np
 from common import child
 
 RESULTS = Path(__file__).parent / "results" / "quality.json"
+HELD_OUT = Path(__file__).parent / "results" / "quality_heldout.json"
+"""Runs on --small or rig2 corpora (docs/quality.md); full-resolution rig runs stay in
+RESULTS (the README's tables read it)."""
 SMALL = {"depth_shape": (60, 60), "texture_shape": (64, 64)}
 
 
@@ -313,7 +317,8 @@ def main():
                     "as JSON, e.g. '{\"trajectory_half_window\": 6}'")
     args = ap.parse_args()
     args.workdir.mkdir(parents=True, exist_ok=True)
-    res = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+    results = RESULTS if args.generator == "rig" and not args.small else HELD_OUT
+    res = json.loads(results.read_text()) if results.exists() else {}
     corpus = corpus_path(args.workdir, args.frames, args.seed, args.generator, args.small)
     key = f"{args.frames}-s{args.seed}" if args.generator == "rig" and not args.small else \
         f"{args.generator}{'-small' if args.small else ''}-{args.frames}-s{args.seed}"
@@ -337,9 +342,9 @@ def main():
                 part_variants(corpus, args.k, tp)
         elif part == "preview":
             entry["preview"] = part_preview(corpus, args.k_preview)
-        RESULTS.parent.mkdir(parents=True, exist_ok=True)
-        RESULTS.write_text(json.dumps(res, indent=2) + "\n")
-    print(f"results: {RESULTS}")
+        results.parent.mkdir(parents=True, exist_ok=True)
+        results.write_text(json.dumps(res, indent=2) + "\n")
+    print(f"results: {results}")
 
 
 if __name__ == "__main__":
