@@ -225,3 +225,32 @@ def test_trajectory_cost_is_the_mapped_frames_distance_to_the_prediction(built):
     x = design(units, len(planner.y), m.classes, m.params)
     r = planner.y[planner.posed] - x[planner.posed] @ m.coef
     assert np.mean(np.einsum("ik,kl,il->i", r, m.metric, r)) == pytest.approx(1.0, rel=1e-6)
+
+
+def test_rest_silences_take_rest_units(built):
+    """Leading, trailing and long target silences play silences that are long or at a
+    session's end (the mouth at rest); short pauses inside speech may take any."""
+    from vss_core.synthesis.planning import REST_PAUSE_S
+
+    planner = Planner(built)
+    snap = planner.attrs
+    ivs = read_intervals(built, snap["n_intervals"])
+    units = planner.units
+    first = np.r_[True, units.session[1:] != units.session[:-1]]
+    last = np.r_[units.session[1:] != units.session[:-1], True]
+    rest = (units.cls.astype(str) == "sil") & ((units.duration >= REST_PAUSE_S) | first | last)
+    sentences = find_sentences(snap, ivs)
+    checked = 0
+    for s in sentences[:4]:
+        tg = sentence_target(s, ivs)
+        ex = [(s.frame0, s.frame0 + s.n_frames)]
+        for m in ("viterbi", "context", "paper", "greedy"):
+            p = planner.plan(tg, m, exclude_frames=ex, warn=False)
+            dur = tg.end - tg.start
+            for t, u in enumerate(p.path):
+                if tg.phone[t] == "sil" and (t in (0, len(tg) - 1) or dur[t] >= REST_PAUSE_S):
+                    assert rest[u], (m, t, u)
+                    checked += 1
+    assert checked >= 16
+    short = units.cls.astype(str) == "sil"
+    assert (short & ~rest).any()  # the corpus has non-rest silences to avoid
