@@ -18,6 +18,8 @@ fresh process:
                resynthesised without itself and without the test part), on the true
                mouth state: how the defaults were chosen (never on test sentences, never
                on ``rig2``);
+* ``bound``    the lower bound: per target phone the same-class tuning-part segment
+               closest to the truth (looks at the truth), ratio to random;
 * ``preview``  the head jump a viewer sees in the 480x480 preview: the face's centroid
                in rendered frames at joins, against the capture's own frame-to-frame
                motion rendered as captured; stabilised playback drawn as ``vss
@@ -30,8 +32,8 @@ or ``bench/results/quality_heldout.json`` (``--small``, ``rig2``); corpora live 
 ``--workdir`` (default /tmp/vss-bench), never in git.  The tables of docs/quality.md
 come from::
 
-    python bench/bench_quality.py --generator rig --small --frames 5400 --parts loo,variants
-    python bench/bench_quality.py --generator rig2 --frames 5400 --parts loo
+    python bench/bench_quality.py --generator rig --small --frames 5400 --parts loo,variants,bound
+    python bench/bench_quality.py --generator rig2 --frames 5400 --parts loo,variants,bound
 """
 
 from __future__ import annotations
@@ -222,6 +224,65 @@ def part_variants(corpus: Path, k: int, traj_params: dict | None = None) -> dict
     return out
 
 
+def part_bound(corpus: Path) -> dict:
+    """The lower bound on the test split: per target phone the same-class tuning-part
+    segment closest to the truth (time-scaled as playback scales it; looks at the truth),
+    as a per-utterance ratio to random (5 seeds).  ``trajectory-only`` with the true
+    mouth state as the features and the test sentence's own truth as the prediction."""
+    from vss_core.corpus.versions import version_attrs
+    from vss_core.evaluation.protocol import bootstrap_mean, make_split
+    from vss_core.evaluation.sentences import read_intervals, sentence_target
+    from vss_core.evaluation.truth import load_ground_truth
+    from vss_core.graph.trajectory import TrajectoryModel
+    from vss_core.synthesis.planning import Planner
+
+    snap = version_attrs(corpus)
+    truth = load_ground_truth(corpus, snap)
+    planner = Planner(corpus)
+    planner.mouth_metric = None
+    z = ((truth.mouth - np.nanmean(truth.mouth, axis=0)) / truth.scale).astype(np.float32)
+    planner.y = z
+    ivs = read_intervals(corpus, snap["n_intervals"])
+    split = make_split(snap, ivs, test_every=3)
+    exclude = list(split.test_frames)
+    cur: dict = {}
+    fit, predict = TrajectoryModel.fit, TrajectoryModel.predict
+
+    def oracle_predict(self, phones, start, end, fps):
+        n = max(int(round(float(np.asarray(end)[-1]) * fps)), 1)
+        m = min(n, cur["n"])
+        out = np.repeat(z[cur["f0"] + m - 1][None].astype(np.float64), n, axis=0)
+        out[:m] = z[cur["f0"]:cur["f0"] + m]
+        return out
+
+    def identity_fit(cls, *a, **kw):
+        model = fit.__func__(cls, *a, **kw)
+        model.metric = np.eye(z.shape[1])
+        return model
+
+    TrajectoryModel.predict, TrajectoryModel.fit = oracle_predict, classmethod(identity_fit)
+    try:
+        ratios = []
+        for si, s in enumerate(split.test):
+            target = sentence_target(s, ivs)
+            cur.update(f0=s.frame0, n=s.n_frames)
+            ref = np.arange(s.frame0, s.frame0 + s.n_frames)
+
+            def err(p, s=s, ref=ref):
+                n = min(len(p.source), s.n_frames)
+                return truth.mouth_error(p.source[:n], ref[:n])
+            base = np.mean([err(planner.plan(target, "random", seed=1000 * j + si,
+                                             exclude_frames=exclude, warn=False))
+                            for j in range(5)])
+            ratios.append(err(planner.plan(target, "trajectory-only", exclude_frames=exclude,
+                                           warn=False)) / base)
+    finally:
+        TrajectoryModel.predict, TrajectoryModel.fit = predict, fit
+    out = {"ratio": bootstrap_mean(ratios), "sentences": len(ratios)}
+    print(json.dumps(out), flush=True)
+    return out
+
+
 def _centroids(frames) -> np.ndarray:
     """Face-mask centroid (x, y) px of rendered frames (the background is one exact grey:
     every other pixel, the dark mouth included, is face)."""
@@ -336,6 +397,8 @@ def main():
             entry["pose"] = part_pose(corpus, args.seed)
         elif part == "loo":
             entry["loo"] = part_loo(corpus, args.k)
+        elif part == "bound":
+            entry["bound"] = part_bound(corpus)
         elif part == "variants":
             tp = json.loads(args.trajectory) if args.trajectory else None
             entry.setdefault("variants", {})[args.trajectory or "default"] = \
