@@ -641,8 +641,58 @@ def faults() -> str:
         "outside)", "python bench/bench_faults.py")
 
 
+def _heldout(key: str) -> str:
+    """The held-out protocol's table of one corpus (``bench_quality.py --parts loo``)."""
+    run = _load("quality_heldout")[key]
+    loo, proto = run["loo"], run["loo"]["protocol"]
+    sel = loo["selection"]
+    split = loo["split"]
+
+    def iv(d):
+        return f"[{d['lo']:+.3f}, {d['hi']:+.3f}]" if d.get("lo") is not None else ""
+
+    rows = []
+    for m in ("viterbi", "context", "trajectory", "trajectory-only", "paper", "greedy",
+              "random"):
+        if m not in proto:
+            continue
+        r = proto[m]
+        name = {"viterbi": f"viterbi (the default: {sel['target_cost']} cost, weight "
+                           f"{float(sel.get('trajectory_weight', sel['context_weight'])):g})",
+                "context": f"context (weight {float(sel['context_weight']):g})"}.get(m, m)
+        dg = r.get("diff_greedy") or {}
+        rows.append([name, f"{r['ratio']['mean']:.3f}", iv(r["ratio"]).replace("+", ""),
+                     "0" if m == "greedy" else f"{dg.get('mean', float('nan')):+.3f}",
+                     "" if m == "greedy" else iv(dg),
+                     f"{r.get('rest_silence_mouth', float('nan')):.3f}"])
+    b = run.get("bound", {}).get("ratio")
+    tail = (f"\n\nLower bound (per target phone the closest same-class tuning-part segment, "
+            f"looking at the truth): {b['mean']:.3f} [{b['lo']:.3f}, {b['hi']:.3f}].") if b else ""
+    head = (f"{run['generator']} corpus, {run['frames']:,} frames, seed {run['seed']}: test "
+            f"sessions {', '.join(split['test_sessions'])} ({proto['viterbi']['ratio']['n']} "
+            f"test utterances), selection chosen on the {sel['chosen']}; metric "
+            f"{proto['metric'].replace('_', ' ')}, mean ratio to random same-class units, "
+            "bootstrap 95 % intervals, the difference to greedy paired by utterance.\n\n")
+    return head + _table(["method", "mean ratio to random", "95 % interval",
+                          "minus greedy (paired)", "95 % interval", "rest-silence mouth error"],
+                         rows) + tail + _note(
+        "test split only: nothing selection uses was fitted on its sentences",
+        f"python bench/bench_quality.py --generator {run['generator']}"
+        + (" --small" if "small" in key else "") + f" --frames {run['frames']} "
+        "--parts loo,variants,bound")
+
+
+def heldout_rig() -> str:
+    return _heldout("rig-small-5400-s7")
+
+
+def heldout_rig2() -> str:
+    return _heldout("rig2-5400-s7")
+
+
 TABLES = {f.__name__: f for f in (ingest, build, peers, side_by_side, graph, incremental,
-                                  synthesize, quality, speech, warm, viewer, faults)}
+                                  synthesize, quality, speech, warm, viewer, faults,
+                                  heldout_rig, heldout_rig2)}
 
 
 def render(text: str) -> tuple[str, list[str]]:
