@@ -176,7 +176,7 @@ def test_synthesize_flow_writes_outputs_and_names_missing_versions(harness, inbo
     # text is spoken (eSpeak NG), aligned, and heard in the preview
     res = synthesize(str(corpus), str(tmp_path / "o3"), text="Hello there, my friend.")
     info = json.loads(open(os.path.join(res["out"], "synthesis.json")).read())["target_info"]
-    assert info["labels"] == "tts+aligned"
+    assert info["labels"] == "tts"
     assert probe_mp4(res["files"]["preview"])["has_audio"]
 
 

@@ -400,3 +400,116 @@ def test_intervals_cover_exactly_the_audio_whatever_the_engine_rows(raw, duratio
     assert iv.end.max() <= duration
     silent = [p == SILENCE for p in iv.phone]
     assert not any(a and b for a, b in zip(silent, silent[1:]))  # silences merged
+
+
+# -- text -> speech: eSpeak NG's own phone timings ------------------------------------------
+
+
+def _events_ms(speech):
+    """eSpeak NG's phoneme events read straight from the Speech: (sample, name) pairs."""
+    return [(round(t * speech.rate), n) for t, n in speech.phonemes]
+
+
+@pytest.mark.parametrize("text", ["I have 2 cats.", "Please call Stella, and bring the map."])
+def test_a_text_target_is_espeaks_own_phoneme_events_to_the_sample(text):
+    from vss_core.speech.tts import ESPEAK_TO_ARPABET
+    from vss_core.synthesis.targets import tts_target
+
+    target, speech, words = tts_target(text, Lexicon())
+    assert words == [t for t in normalise(text) if t[:1].isalpha()]
+    assert target.phone == spoken_phones(speech).phone
+    np.testing.assert_array_equal(target.start, spoken_phones(speech).start)
+    # independent of spoken_phones: every speech phone starts at the sample of an event,
+    # or (a stop) where the exact digital silence before that event's burst begins
+    events = _events_ms(speech)
+    at = {s for s, _ in events}
+    for k, (t, p) in enumerate(zip(target.start, target.phone)):
+        if p == SILENCE:
+            continue
+        n = round(t * speech.rate)
+        assert abs(t * speech.rate - n) < 1e-6, "a target onset between two samples"
+        if n in at:
+            continue
+        later = [s for s, name in events if s > n and ESPEAK_TO_ARPABET.get(name, "")
+                 .split()[:1] and ESPEAK_TO_ARPABET[name].split()[0] in
+                 ("P", "B", "T", "D", "K", "G", "CH", "JH")]
+        split = [s for s, name in events if len(ESPEAK_TO_ARPABET.get(name, "").split()) == 2]
+        assert later or split, (p, t)
+        if later and not np.any(speech.samples[n:later[0]]):
+            continue  # a stop's closure: silent from here to its burst
+        assert split, (p, t)  # the second half of a two-phone eSpeak phoneme
+
+
+def test_a_user_dictionary_word_is_spoken_with_its_pronunciation(tmp_path):
+    from vss_core.capture.phones import inventory
+    from vss_core.synthesis.targets import tts_target
+
+    d = tmp_path / "mine.dict"
+    d.write_text("zorblax Z AO1 R B L AE2 K S\n")
+    target, _, _ = tts_target("the zorblax", Lexicon.from_file(d))
+    inv = inventory()
+    said = [inv.to_arpabet(p) for p in target.phone if p != SILENCE]
+    assert said[-8:] == ["Z", "AO", "R", "B", "L", "AE", "K", "S"]
+    with pytest.raises(PronunciationError, match="'zorblax' is not in CMUdict"):
+        tts_target("the zorblax", Lexicon())
+
+
+def test_arpabet_spelled_for_espeak_comes_back_as_the_same_phones():
+    """Round trip through eSpeak NG's own phoneme reader, for CMUdict's pronunciations of
+    a spread of words (an independent reference: CMUdict)."""
+    from vss_core.speech.tts import ESPEAK_TO_ARPABET, espeak_spelling
+
+    lex = Lexicon()
+    words = ["nutshell", "anchovy", "butter", "about", "bird", "pleasure", "judge", "thing",
+             "this", "yellow", "choice", "house", "boy", "could", "father", "caught",
+             "measure", "singing", "ahead", "fire", "hour", "world", "zebra", "ouch"]
+    for w in words:
+        pron = lex.pronunciations(w)[0]
+        s = speak(espeak_spelling(pron))
+        got = " ".join(ESPEAK_TO_ARPABET[n] for _, n in s.phonemes).split()
+        assert got == [p.rstrip("012") for p in pron], (w, espeak_spelling(pron))
+
+
+def test_every_phoneme_espeak_says_for_many_words_has_a_corpus_phone():
+    """eSpeak NG's own pronunciations (its dictionary and rules) of 1500 CMUdict words:
+    each phoneme maps, and the mapped phones agree with CMUdict's for most phones."""
+    from vss_core.speech.text import _cmu_bytes
+
+    lines = _cmu_bytes().decode().splitlines()
+    rng = np.random.default_rng(0)
+    picked = [lines[k] for k in rng.choice(len(lines), 1500, replace=False)]
+    words = [ln.split()[0] for ln in picked if "(" not in ln.split()[0]
+             and ln.split()[0].isalpha()]
+    refs = [[p.rstrip("012") for p in ln.split("#")[0].split()[1:]] for ln in picked
+            if "(" not in ln.split()[0] and ln.split()[0].isalpha()]
+    from vss_core.capture.phones import inventory
+    inv = inventory()
+    errors = total = 0
+    for k in range(0, len(words), 60):
+        chunk = words[k:k + 60]
+        s = speak(" , ".join(chunk))
+        got = [inv.to_arpabet(p) for p in spoken_phones(s).phone if p != SILENCE]
+        ref = [inventory().to_internal(a, "arpabet") for r in refs[k:k + 60] for a in r]
+        ref = [inv.to_arpabet(p) for p in ref]
+        from vss_core.capture.labels import PhoneIntervals
+        a = PhoneIntervals(start=np.arange(len(ref)), end=np.arange(len(ref)) + 1.0,
+                           phone=tuple(inv.to_internal(x, "arpabet") for x in ref),
+                           label=tuple(ref))
+        b = PhoneIntervals(start=np.arange(len(got)), end=np.arange(len(got)) + 1.0,
+                           phone=tuple(inv.to_internal(x, "arpabet") for x in got),
+                           label=tuple(got))
+        errors += phone_error_rate(a, b) * len(ref)
+        total += len(ref)
+    assert errors / total < 0.25
+
+
+def test_a_phoneme_with_no_corpus_phone_is_an_error_naming_it_and_its_word():
+    from vss_core.errors import TTSError
+    from vss_core.speech.tts import Speech
+
+    s = speak("the cat")
+    odd = Speech(samples=s.samples, rate=s.rate,
+                 phonemes=s.phonemes[:3] + ((s.phonemes[3][0], "x!"),) + s.phonemes[4:],
+                 words=s.words, voice=s.voice, engine=s.engine, text=s.text)
+    with pytest.raises(TTSError, match=r"phoneme 'x!' \(in 'cat'\) .* no phone of the corpus"):
+        spoken_phones(odd)

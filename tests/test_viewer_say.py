@@ -187,7 +187,7 @@ def test_warm_synthesizer_keeps_the_last_utterances_and_cleans_up(synth, tmp_pat
         with pytest.raises(SynthesisInputError, match=r"utterance 1 is not kept; .*\[2, 3\]"):
             w.utterance(1)
         assert w.utterance(3) is made[2]
-        assert made[2].provenance["labels"] == "tts+aligned"
+        assert made[2].provenance["labels"] == "tts"
         assert made[1].provenance["labels"] == "dictionary"
         for u in made:
             assert u.seconds["plan"] > 0 and u.seconds["target"] > 0
@@ -267,7 +267,7 @@ def test_say_with_speech_serves_the_speech_and_plans_its_alignment(server, synth
     version = current_version(corpus)
     st, _, clip = post(server.url + "api/say", {"text": SENTENCE})
     assert st == 200, clip
-    assert clip["say"]["labels"] == "tts+aligned"
+    assert clip["say"]["labels"] == "tts"
     _, mine, _, _ = prepare_target(corpus, version=version, text=SENTENCE, tts=True,
                                    tts_dir=tmp_path)
     # eSpeak NG carries state from one utterance to the next in a process, so the same

@@ -24,18 +24,21 @@ from ..capture.phones import SILENCE, inventory
 from ..errors import TTSError
 from .intervals import cover
 
-__all__ = ["Speech", "speak", "engine_version", "spoken_phones", "exact_onsets",
-           "ESPEAK_TO_ARPABET"]
+__all__ = ["Speech", "speak", "speak_words", "engine_version", "spoken_phones",
+           "exact_onsets", "espeak_spelling", "ESPEAK_TO_ARPABET", "ARPABET_TO_ESPEAK"]
 
 _LIB = "libespeak-ng.so.1"
 _EVENT_WORD, _EVENT_END, _EVENT_PHONEME = 1, 5, 7
 _SYNCHRONOUS = 2
 _PHONEME_EVENTS = 0x0001
 _CHARS_UTF8 = 1
+_PHONEME_INPUT = 0x100  # espeakPHONEMES: [[...]] in the text is read as phoneme mnemonics
 
 # eSpeak NG's en-us phoneme mnemonics -> ARPAbet (a diphthong or r-coloured vowel is
-# one phone; "_" and "_:" are pauses; "+" joins the previous phone).  Checked against every phoneme the voice
-# produced for the rig's word list and the benchmark's sentences.
+# one phone; "_" and "_:" are pauses; "+" joins the previous phone).  Checked against every
+# phoneme the voice produced for the rig's word list, the benchmark's sentences and
+# 12,000 random CMUdict words (tests/test_speech.py checks 1,500 of them, and CMUdict's
+# ARPAbet spelled back through eSpeak's phoneme input).
 ESPEAK_TO_ARPABET = {
     "_": "", "_:": "", "_!": "", "_|": "", "_^_": "",
     "p": "P", "b": "B", "t": "T", "d": "D", "k": "K", "g": "G", "t#": "T", "d#": "D",
@@ -51,7 +54,21 @@ ESPEAK_TO_ARPABET = {
     "aI": "AY", "aI@": "AY ER", "aI3": "AY ER", "OI": "OY", "oU": "OW", "aU": "AW",
     "aU@": "AW ER", "IR": "IH R", "VR": "AH R", "Ar": "AA R", "ir": "IY R", "O2": "AO",
     ";": "+",  # a linking glide after a word-final vowel: part of that vowel
+    "@-": "AH", "l#": "L", "x": "K",  # rare: "invitational", "mishler", "schiltknecht"
 }
+
+# ARPAbet -> the eSpeak NG en-us mnemonic that maps back to it (a user dictionary's
+# pronunciations are spoken through eSpeak's [[...]] phoneme input).  AH and ER take
+# their reduced forms ("@", "3") when unstressed (stress digit 0), as eSpeak writes them.
+ARPABET_TO_ESPEAK = {
+    "P": "p", "B": "b", "T": "t", "D": "d", "K": "k", "G": "g", "CH": "tS", "JH": "dZ",
+    "F": "f", "V": "v", "TH": "T", "DH": "D", "S": "s", "Z": "z", "SH": "S", "ZH": "Z",
+    "HH": "h", "M": "m", "N": "n", "NG": "N", "L": "l", "R": "r", "W": "w", "Y": "j",
+    "AA": "A:", "AE": "a", "AH": "V", "AO": "O:", "AW": "aU", "AY": "aI", "EH": "E",
+    "ER": "3:", "EY": "eI", "IH": "I", "IY": "i:", "OW": "oU", "OY": "OI", "UH": "U",
+    "UW": "u:",
+}
+_UNSTRESSED = {"AH": "@", "ER": "3"}
 
 _lock = threading.Lock()
 _state: dict = {}
@@ -89,6 +106,8 @@ class Speech:
         Start (s) and 1-based character position in the text of every word.
     voice : str
     engine : str
+    text : str
+        What eSpeak NG was given (word positions index it).
     """
 
     samples: np.ndarray
@@ -97,6 +116,15 @@ class Speech:
     words: tuple
     voice: str
     engine: str
+    text: str = ""
+
+    def word_at(self, t: float) -> str:
+        """The word of :attr:`text` being spoken at ``t`` s ("" before the first)."""
+        pos = [p for s, p in self.words if s <= t + 1e-9]
+        if not pos or not self.text:
+            return ""
+        rest = self.text[pos[-1] - 1:]
+        return rest.split()[0] if rest.split() else ""
 
     @property
     def duration(self) -> float:
@@ -158,7 +186,8 @@ def speak(text: str, *, voice: str = "en-us", words_per_minute: int = 175) -> Sp
     Parameters
     ----------
     text : str
-        Plain text (normalise it first: :func:`vss_core.speech.text.normalise`).
+        Plain text (normalise it first: :func:`vss_core.speech.text.normalise`, or use
+        :func:`speak_words`); ``[[...]]`` holds eSpeak NG phoneme mnemonics.
     voice : str
         eSpeak NG voice name.
     words_per_minute : int
@@ -190,7 +219,8 @@ def speak(text: str, *, voice: str = "en-us", words_per_minute: int = 175) -> Sp
         sink = {"chunks": [], "phonemes": [], "words": []}
         _state["collect"] = sink
         raw = text.encode("utf-8")
-        rv = lib.espeak_Synth(raw, len(raw) + 1, 0, 1, 0, _CHARS_UTF8, None, None)
+        rv = lib.espeak_Synth(raw, len(raw) + 1, 0, 1, 0, _CHARS_UTF8 | _PHONEME_INPUT,
+                              None, None)
         lib.espeak_Synchronize()
         _state["collect"] = None
         if rv != 0:
@@ -201,7 +231,81 @@ def speak(text: str, *, voice: str = "en-us", words_per_minute: int = 175) -> Sp
     return Speech(samples=samples.astype(np.int16), rate=rate,
                   phonemes=tuple((s / rate, name) for s, name in sink["phonemes"]),
                   words=tuple((s / rate, pos) for s, pos in sink["words"]),
-                  voice=voice, engine=f"eSpeak NG {version}")
+                  voice=voice, engine=f"eSpeak NG {version}", text=text)
+
+
+def espeak_spelling(pron) -> str:
+    """An ARPAbet pronunciation as eSpeak NG phoneme input: ``[[h@l'oU]]``.
+
+    Stress digits become eSpeak's stress marks (1 -> ``'``, 2 -> ``,``; unstressed AH
+    and ER are ``@`` and ``3``).  Where two mnemonics written together would read as a
+    third (``t`` + ``S`` is ``tS``), ``%`` (an unstressed-syllable mark) keeps them
+    apart.
+
+    Parameters
+    ----------
+    pron : sequence of str
+        ARPAbet phones, stress digits allowed (``["HH", "AH0", "L", "OW1"]``).
+
+    Raises
+    ------
+    TTSError
+        A phone that is not ARPAbet (named).
+    """
+    parts = []
+    for ph in pron:
+        base, stress = ph.rstrip("012").upper(), ph[len(ph.rstrip("012")):]
+        if base not in ARPABET_TO_ESPEAK:
+            raise TTSError(f"phone {ph!r} of {' '.join(pron)!r} has no eSpeak NG phoneme; "
+                           f"expected ARPAbet ({' '.join(sorted(ARPABET_TO_ESPEAK))})")
+        m = _UNSTRESSED.get(base, ARPABET_TO_ESPEAK[base]) if stress == "0" else \
+            ARPABET_TO_ESPEAK[base]
+        mark = {"1": "'", "2": ","}.get(stress, "")
+        if parts and not mark and any((parts[-1] + m)[:n] in ESPEAK_TO_ARPABET
+                                      for n in range(len(parts[-1]) + 1,
+                                                     len(parts[-1]) + len(m) + 1)):
+            mark = "%"
+        parts.append(mark + m)
+    return "[[" + "".join(parts) + "]]"
+
+
+def speak_words(tokens, *, user: dict | None = None, source: str = "text",
+                voice: str = "en-us", words_per_minute: int = 175) -> Speech:
+    """Speak normalised words (:func:`vss_core.speech.text.normalise`'s tokens).
+
+    eSpeak NG is given exactly these words and pause marks, so its own normaliser has
+    nothing left to decide: the words, the audio and the phone events agree.  A word
+    of ``user`` (a user dictionary) is spoken with its first pronunciation there
+    (:func:`espeak_spelling`); every other word with eSpeak NG's own.
+
+    Parameters
+    ----------
+    tokens : sequence of str
+        Lower-case words and pause marks.
+    user : dict of str to list of list of str, optional
+        Word -> ARPAbet pronunciations (:attr:`vss_core.speech.text.Lexicon.user`).
+    source : str
+        Where the text came from, for messages.
+    voice, words_per_minute
+        As :func:`speak`.
+
+    Returns
+    -------
+    Speech
+
+    Raises
+    ------
+    TTSError
+        eSpeak NG missing or failing, or speech whose words are not the given ones.
+    """
+    user = user or {}
+    spoken = [espeak_spelling(user[t][0]) if t in user else t for t in tokens]
+    speech = speak(" ".join(spoken), voice=voice, words_per_minute=words_per_minute)
+    words = [t for t in tokens if t[:1].isalpha()]
+    if len(speech.words) != len(words) or not speech.phonemes:
+        raise TTSError(f"{source}: eSpeak NG spoke {len(speech.words)} words of "
+                       f"{' '.join(words)!r} ({len(words)} words); expected each word once")
+    return speech
 
 
 _STOPS = frozenset(["P", "B", "T", "D", "K", "G", "CH", "JH"])
@@ -237,8 +341,11 @@ def _rows(speech: Speech, stop_onset: str) -> list[list]:
             continue
         name = name.lstrip("',")  # stress marks, if any
         if name not in ESPEAK_TO_ARPABET:
-            raise TTSError(f"eSpeak NG phoneme {name!r} has no ARPAbet mapping; expected one "
-                           f"of {sorted(ESPEAK_TO_ARPABET)}")
+            word = speech.word_at(t0)
+            raise TTSError(f"eSpeak NG phoneme {name!r}" + (f" (in {word!r})" if word else "")
+                           + f" at {t0:.3f} s has no phone of the corpus's inventory; "
+                           f"expected one of {sorted(ESPEAK_TO_ARPABET)} (add it to "
+                           "vss_core.speech.tts.ESPEAK_TO_ARPABET)")
         if ESPEAK_TO_ARPABET[name] == "+" and rows:
             rows[-1][1] = t1
             continue

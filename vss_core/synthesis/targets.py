@@ -3,8 +3,8 @@
 A target comes from a label file (:func:`read_target`: Praat TextGrid or HTK
 ``.lab``, as written by a forced aligner), from audio and its transcript (forced
 alignment, :mod:`vss_core.speech.align`), from audio alone (phone recognition,
-:mod:`vss_core.speech.recognise`), from text spoken by eSpeak NG and aligned
-(:mod:`vss_core.speech.tts`), or from text with dictionary durations
+:mod:`vss_core.speech.recognise`), from text spoken by eSpeak NG at the phone times
+eSpeak NG reports (:func:`tts_target`, :mod:`vss_core.speech.tts`), or from text with dictionary durations
 (:func:`text_target`: pronunciations from the :class:`~vss_core.speech.text.Lexicon`,
 durations from the corpus's own per-phone statistics, :func:`phone_durations`).
 :func:`check_audio` checks a WAV file against the target: a readable WAV file of any
@@ -25,10 +25,13 @@ from ..corpus.store import no_consolidated_warning
 from ..errors import LabelError, SynthesisInputError
 from ..speech.text import PAUSES, Lexicon, normalise, words_of
 
-__all__ = ["read_target", "text_target", "phone_durations", "audio_info", "check_audio",
+__all__ = ["read_target", "text_target", "tts_target", "phone_durations", "audio_info", "check_audio",
            "prepare_target", "LABEL_SOURCES"]
 
-LABEL_SOURCES = ("file", "aligned", "recognised", "tts+aligned", "dictionary")
+LABEL_SOURCES = ("file", "aligned", "recognised", "tts", "dictionary", "tts+aligned")
+"""How a target's labels were made (``synthesis.json``'s ``target_info.labels``);
+``tts+aligned`` (eSpeak NG speech re-aligned by pocketsphinx) is what earlier releases
+wrote for ``--text``."""
 
 
 def read_target(path, phone_set: str = "arpabet") -> PhoneIntervals:
@@ -197,28 +200,63 @@ def check_audio(path, target: PhoneIntervals, fps: float) -> dict:
     return info
 
 
-def _speech_target(audio, transcript, lexicon, source, tts_dir, text):
-    """Target and provenance from speech: align, recognise, or speak then align."""
-    from ..speech.align import AlignerParams, align
+def tts_target(text: str, lexicon: Lexicon, *, source: str | None = None):
+    """The target of text spoken by eSpeak NG: its phones at eSpeak NG's own times.
+
+    The text is normalised (:func:`vss_core.speech.text.normalise`) and every word
+    must have a pronunciation (CMUdict or the user dictionary: the same words as the
+    aligner accepts); eSpeak NG then speaks exactly those words
+    (:func:`vss_core.speech.tts.speak_words`, a user dictionary's words with their
+    pronunciation there) and its phoneme events are the target
+    (:func:`vss_core.speech.tts.spoken_phones`: each phone starts at the sample eSpeak
+    reports for it, a stop at the start of the silent closure before its burst).
+    Nothing is re-aligned.
+
+    Returns
+    -------
+    target : PhoneIntervals
+    speech : Speech
+    words : list of str
+        The words spoken.
+
+    Raises
+    ------
+    PronunciationError
+        An unspeakable token, or words no dictionary has (all named).
+    TTSError
+        eSpeak NG missing or failing, or a phoneme with no phone of the inventory.
+    """
+    from ..speech.tts import speak_words, spoken_phones
+
+    source = source or f"--text {text!r}"
+    tokens = normalise(text, source=source)
+    words = words_of(tokens)
+    lexicon.require(words, source)  # before speaking it
+    speech = speak_words(tokens, user=lexicon.user, source=source)
+    target = spoken_phones(speech)
+    return PhoneIntervals(start=target.start, end=target.end, phone=target.phone,
+                          label=target.label,
+                          source=f"{source} spoken by {speech.engine}"), speech, words
+
+
+def _speech_target(audio, transcript, lexicon, source, tts_dir, text, keep_audio=True):
+    """Target and provenance from speech: align, recognise, or speak."""
+    from ..speech.align import align
     from ..speech.audio import read_audio, write_wav
-    from ..speech.recognise import recognise, recogniser_name
 
-    if text is not None:  # text -> eSpeak NG -> alignment
-        from ..speech.tts import speak
-
-        tokens = normalise(text, source=f"--text {text!r}")
-        lexicon.require(words_of(tokens), f"--text {text!r}")  # before speaking it
-        speech = speak(" ".join(tokens))
-        wav = write_wav(Path(tts_dir) / "tts.wav", speech.samples, speech.rate)
-        # the speech was made from these very words: no per-word test of the transcript
-        # against its sound (AlignerParams.verify, for recordings someone transcribed)
-        res = align(read_audio(wav), text, lexicon=lexicon, source=f"--text {text!r}",
-                    params=AlignerParams(verify=False))
-        return res.phones, {"labels": "tts+aligned", "aligner": res.aligner,
-                            "tts": {"engine": speech.engine, "voice": speech.voice},
-                            "audio": str(wav), "audio_generated": True}
+    if text is not None:  # text -> eSpeak NG, its own phone timings
+        target, speech, words = tts_target(text, lexicon)
+        prov = {"labels": "tts", "tts": {"engine": speech.engine, "voice": speech.voice},
+                "timings": "eSpeak NG phoneme events", "words": words,
+                "audio_generated": bool(keep_audio)}
+        if keep_audio:
+            prov["audio"] = str(write_wav(Path(tts_dir) / "tts.wav", speech.samples,
+                                          speech.rate))
+        return target, prov
     sound = read_audio(audio)
     if transcript is None:
+        from ..speech.recognise import recognise, recogniser_name
+
         return recognise(sound), {"labels": "recognised", "recogniser": recogniser_name()}
     res = align(sound, transcript, lexicon=lexicon, source=source)
     return res.phones, {"labels": "aligned", "aligner": res.aligner}
@@ -227,7 +265,7 @@ def _speech_target(audio, transcript, lexicon, source, tts_dir, text):
 def prepare_target(corpus, *, version: str | None = None, phones=None, text: str | None = None,
                    transcript: str | None = None, transcript_source: str | None = None,
                    phone_set: str = "arpabet", audio=None, tts: bool = True,
-                   dictionary=None, tts_dir=None) -> tuple:
+                   dictionary=None, tts_dir=None, keep_audio: bool = True) -> tuple:
     """Everything a synthesis request needs before planning, from one corpus version.
 
     Resolves the version once (the current one unless named) and makes the target
@@ -239,7 +277,7 @@ def prepare_target(corpus, *, version: str | None = None, phones=None, text: str
     ``phones`` (+ ``audio``)  the phone file                                 ``file``
     ``audio`` + transcript    transcript force-aligned to the audio          ``aligned``
     ``audio`` alone           phones recognised from the audio               ``recognised``
-    ``text``                  eSpeak NG speaks it, the speech is aligned     ``tts+aligned``
+    ``text``                  eSpeak NG speaks it, its phoneme events        ``tts``
     ``text``, ``tts=False``   dictionary pronunciations, corpus durations    ``dictionary``
     ========================  =============================================  ===============
 
@@ -262,7 +300,11 @@ def prepare_target(corpus, *, version: str | None = None, phones=None, text: str
     dictionary : path-like, optional
         User pronunciations (``WORD PH1 PH2 ...``, ARPAbet), before CMUdict.
     tts_dir : path-like, optional
-        Folder for the generated speech (``tts.wav``); required for ``text`` with ``tts``.
+        Folder for the generated speech (``tts.wav``); required for ``text`` with ``tts``
+        and ``keep_audio``.
+    keep_audio : bool
+        With ``text`` and ``tts``: keep the generated speech (the preview's sound), or
+        only its timings (``vss synthesize --no-tts``).
 
     Returns
     -------
@@ -305,7 +347,7 @@ def prepare_target(corpus, *, version: str | None = None, phones=None, text: str
     if transcript is not None and (audio is None or phones is not None):
         raise SynthesisInputError("--transcript needs --audio (the recording it "
                                   "transcribes), and no --phones")
-    if text is not None and tts and tts_dir is None:
+    if text is not None and tts and keep_audio and tts_dir is None:
         raise SynthesisInputError("text-to-speech needs a folder for the generated audio "
                                   "(tts_dir)")
     version = version or current_version(corpus)
@@ -323,7 +365,8 @@ def prepare_target(corpus, *, version: str | None = None, phones=None, text: str
         prov = {"labels": "dictionary"}
     else:
         target, prov = _speech_target(audio, transcript, lexicon,
-                                      transcript_source or "--transcript", tts_dir, text)
+                                      transcript_source or "--transcript", tts_dir, text,
+                                      keep_audio)
     if dictionary is not None:
         prov["dictionary"] = str(dictionary)
     mux = prov.get("audio", audio)
