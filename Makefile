@@ -12,6 +12,7 @@ NODE_STAMP := node_modules/.installed-stamp
 $(STAMP): pyproject.toml requirements.lock
 	@/sbin/ldconfig -p 2>/dev/null | grep -q libEGL_mesa || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 >/dev/null)
 	@/sbin/ldconfig -p 2>/dev/null | grep -q libespeak-ng.so.1 || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq espeak-ng >/dev/null)
+	@command -v festival >/dev/null 2>&1 && test -d /usr/share/festival/voices/english/kal_diphone || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq festival festvox-kallpc16k >/dev/null)
 	@test -x /usr/bin/chromium || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null)
 	@command -v exrheader >/dev/null 2>&1 && command -v oiiotool >/dev/null 2>&1 || (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq openexr openimageio-tools >/dev/null)
 	$(PY) -m venv $(VENV)

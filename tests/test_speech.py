@@ -513,3 +513,69 @@ def test_a_phoneme_with_no_corpus_phone_is_an_error_naming_it_and_its_word():
                  words=s.words, voice=s.voice, engine=s.engine, text=s.text)
     with pytest.raises(TTSError, match=r"phoneme 'x!' \(in 'cat'\) .* no phone of the corpus"):
         spoken_phones(odd)
+
+
+# -- a second, independent voice: Festival kal_diphone ----------------------------------------
+
+FESTIVAL_SAID = ["please call stella and ask her to bring these things with her from the store",
+                 "the birch canoe slid on the smooth planks"]
+
+
+@pytest.fixture(scope="module")
+def festival():
+    from vss_core.speech.festival import festival_speak
+
+    return festival_speak(FESTIVAL_SAID)
+
+
+def _as_audio(v):
+    return Audio(samples=v.samples.astype(np.float32) / 32768, rate=v.rate, channels=1,
+                 path=f"<festival: {v.text[:20]}>")
+
+
+def test_festival_speech_comes_with_its_segment_times_in_the_inventory(festival):
+    from vss_core.capture.phones import inventory
+
+    inv = inventory()
+    v = festival[1]
+    assert v.rate == 16000 and v.engine == "Festival (kal_diphone)"
+    assert v.phones.start[0] == 0 and v.phones.last_end == pytest.approx(v.duration)
+    said = [inv.to_arpabet(p) for p in v.phones.phone if p != SILENCE]
+    lex = Lexicon()
+    # Festival's own lexicon (CMU) and CMUdict agree on these words
+    assert said == [p.rstrip("012") for w in v.text.split() for p in lex.pronunciations(w)[0]]
+
+
+def test_alignment_of_a_voice_nobody_tuned_on_lands_near_its_own_times(festival):
+    errs = np.concatenate([onset_errors(v.phones, align(_as_audio(v), v.text).phones)
+                           for v in festival])
+    assert len(errs) > 60
+    assert np.median(errs) <= 0.02 and np.mean(errs <= 0.04) >= 0.85
+
+
+def test_audio_alone_is_recognised_through_words_then_aligned(festival):
+    from vss_core.speech.recognise import recognise_words
+
+    pers, wrong, said = [], 0, 0
+    for v in festival:
+        rec = recognise_words(_as_audio(v))
+        assert rec.method == "words" and rec.words and rec.note == ""
+        truth = v.text.split()
+        wrong, said = wrong + pair_phones(truth, list(rec.words))[1], said + len(truth)
+        assert "words recognised" in rec.phones.source
+        assert rec.provenance()["recognised_words"] == list(rec.words)
+        pers.append(phone_error_rate(v.phones, rec.phones))
+        assert pers[-1] < phone_error_rate(v.phones, recognise(_as_audio(v)))  # beats the loop
+    assert np.mean(pers) <= 0.3 and wrong / said <= 0.4
+
+
+def test_recognition_falls_back_to_the_phone_loop_and_says_why(festival, monkeypatch):
+    import vss_core.speech.recognise as R
+
+    monkeypatch.setattr(R, "decode_words", lambda audio: ([], {}))
+    rec = R.recognise_words(_as_audio(festival[1]))
+    assert rec.method == "phone loop" and rec.words == () and "no words" in rec.note
+    assert rec.provenance()["recognition"] == "phone loop"
+    monkeypatch.setattr(R, "decode_words", lambda audio: (["establishment"] * 30, {}))
+    rec = R.recognise_words(_as_audio(festival[1]))
+    assert rec.method == "phone loop" and "did not align" in rec.note

@@ -74,7 +74,15 @@ def test_audio_alone_is_recognised_and_says_so(rig, tmp_path):
     res = synth("--corpus", corpus, "--audio", wav, "--out", out, "--no-frames")
     assert res.exit_code == 0, res.output
     assert "RECOGNISED from the audio alone" in res.output and "not aligned" in res.output
-    assert meta(out)["target_info"]["labels"] == "recognised"
+    info = meta(out)["target_info"]
+    assert info["labels"] == "recognised"
+    assert info["recognition"] in ("words", "phone loop")
+    if info["recognition"] == "words":  # the words are shown, to be corrected
+        assert info["recognised_words"] and "words" in info["recogniser"]
+        assert ("recognised words (correct them and give them as --transcript): "
+                + " ".join(info["recognised_words"])) in res.output
+    else:
+        assert info["recognised_words"] == [] and "phone loop" in res.output
     assert probe_mp4(out / "preview.mp4")["has_audio"]
 
 

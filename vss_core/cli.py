@@ -478,6 +478,15 @@ def synthesize(
             said = _LABELS_SAID[prov["labels"]].format(**prov)
             if prov["labels"] == "recognised":
                 typer.secho(f"note: {said}", fg=typer.colors.YELLOW, err=True)
+                if prov.get("recognition") == "words":
+                    typer.echo("recognised words (correct them and give them as "
+                               f"--transcript): {' '.join(prov['recognised_words'])}")
+                else:
+                    typer.secho("note: no words recognised"
+                                + (f" ({prov['recognition_note']})"
+                                   if prov.get("recognition_note") else "")
+                                + "; phones from the phone loop", fg=typer.colors.YELLOW,
+                                err=True)
             typer.echo(f"labels: {said}")
             res = run_synthesize(corpus, target, out, audio=info["path"] if info else None,
                                  method=method, version=version,

@@ -255,9 +255,10 @@ def _speech_target(audio, transcript, lexicon, source, tts_dir, text, keep_audio
         return target, prov
     sound = read_audio(audio)
     if transcript is None:
-        from ..speech.recognise import recognise, recogniser_name
+        from ..speech.recognise import recognise_words
 
-        return recognise(sound), {"labels": "recognised", "recogniser": recogniser_name()}
+        rec = recognise_words(sound, lexicon=lexicon)
+        return rec.phones, rec.provenance()
     res = align(sound, transcript, lexicon=lexicon, source=source)
     return res.phones, {"labels": "aligned", "aligner": res.aligner}
 
