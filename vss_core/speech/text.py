@@ -23,9 +23,20 @@ from pathlib import Path
 from ..capture.phones import inventory
 from ..errors import PhoneSymbolError, PronunciationError
 
-__all__ = ["PAUSES", "normalise", "words_of", "fold_accents", "Lexicon"]
+__all__ = ["PAUSES", "ACCENTED", "normalise", "words_of", "fold_accents", "Lexicon"]
 
 PAUSES = {",": 0.15, ";": 0.2, ":": 0.2, ".": 0.3, "!": 0.3, "?": 0.3}
+# Words whose accent changes how they are said ("résumé" is not the verb "resume"): kept
+# with their accents by normalise(), pronounced from here (after a user dictionary,
+# before CMUdict).  "ay" is the letter A (as in "a.m." and "221A"), not the article.
+ACCENTED = {
+    "résumé": [["R", "EH1", "Z", "AH0", "M", "EY2"]], "resumé": [["R", "EH1", "Z", "AH0", "M",
+                                                                 "EY2"]],
+    "exposé": [["EH2", "K", "S", "P", "OW0", "Z", "EY1"]], "rosé": [["R", "OW0", "Z", "EY1"]],
+    "pâté": [["P", "AE0", "T", "EY1"]], "lamé": [["L", "AE0", "M", "EY1"]],
+    "saké": [["S", "AA1", "K", "IY0"]], "touché": [["T", "UW0", "SH", "EY1"]],
+    "ay": [["EY1"]],
+}
 _FOLD = {"ß": "ss", "æ": "ae", "Æ": "AE", "œ": "oe", "Œ": "OE", "ø": "o", "Ø": "O",
          "ł": "l", "Ł": "L", "đ": "d", "Đ": "D", "ı": "i"}
 _APOSTROPHES = {"\u2019": "'", "\u2018": "'", "\u02bc": "'", "`": "'"}
@@ -87,8 +98,12 @@ def normalise(text: str, *, source: str = "text") -> list[str]:
     PronunciationError
         A token that cannot be spoken (named), or a text without words.
     """
+    from .spoken import spell_out
+
     text = unicodedata.normalize("NFKC", text)
     text = "".join(_APOSTROPHES.get(c, c) for c in text)
+    written = text
+    text = spell_out(text)
     out: list[str] = []
     bad: list[str] = []
     for m in _TOKEN.finditer(text):
@@ -98,6 +113,9 @@ def normalise(text: str, *, source: str = "text") -> list[str]:
             if m.group("pct"):
                 out.append("percent")
         elif kind == "word":
+            if m.group("word").lower() in ACCENTED:  # the accent says how it is said
+                out.append(m.group("word").lower())
+                continue
             word = fold_accents(m.group("word")).lower().strip("'")
             if not re.fullmatch(r"[a-z]+(?:'[a-z]+)*", word):
                 bad.append(m.group("word"))
@@ -113,9 +131,13 @@ def normalise(text: str, *, source: str = "text") -> list[str]:
             elif c not in _SILENT:
                 bad.append(c)
     if bad:
+        named = []
+        for b in dict.fromkeys(bad):
+            whole = [t for t in written.split() if b in t]
+            named.append(repr(b) + (f" (in {whole[0]!r})" if whole and whole[0] != b else ""))
         raise PronunciationError(
-            f"{source}: cannot speak {', '.join(repr(b) for b in dict.fromkeys(bad))}; "
-            "expected English words, numbers and punctuation (spell symbols out as words)")
+            f"{source}: cannot speak {', '.join(named)}; expected English words, numbers, "
+            "money, times, units and punctuation (spell symbols out as words)")
     if not words_of(out):
         raise PronunciationError(f"{source}: no words to speak (found {text.strip()!r}); "
                                  "expected English words")
@@ -256,6 +278,8 @@ class Lexicon:
         word = word.lower()
         if word in self.user:
             return self.user[word]
+        if word in ACCENTED:
+            return ACCENTED[word]
         return [list(p) for p in cmu_pronunciations(word)]
 
     def missing(self, words) -> list[str]:

@@ -161,7 +161,7 @@ def _library():
             if e.type == _EVENT_PHONEME:
                 sink["phonemes"].append((e.sample, bytes(e.id.string).split(b"\0")[0]
                                          .decode("utf-8", "replace")))
-            elif e.type == _EVENT_WORD:
+            elif e.type == _EVENT_WORD and e.text_position > 0:  # 0: no word of the text
                 sink["words"].append((e.sample, e.text_position))
             k += 1
         if wav and n > 0:

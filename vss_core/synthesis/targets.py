@@ -23,7 +23,7 @@ from ..capture.labels import PhoneIntervals, read_labels
 from ..capture.phones import SILENCE, inventory
 from ..corpus.store import no_consolidated_warning
 from ..errors import LabelError, SynthesisInputError
-from ..speech.text import PAUSES, Lexicon, normalise, words_of
+from ..speech.text import ACCENTED, PAUSES, Lexicon, normalise, words_of
 
 __all__ = ["read_target", "text_target", "tts_target", "phone_durations", "audio_info", "check_audio",
            "prepare_target", "LABEL_SOURCES"]
@@ -232,7 +232,7 @@ def tts_target(text: str, lexicon: Lexicon, *, source: str | None = None):
     tokens = normalise(text, source=source)
     words = words_of(tokens)
     lexicon.require(words, source)  # before speaking it
-    speech = speak_words(tokens, user=lexicon.user, source=source)
+    speech = speak_words(tokens, user={**ACCENTED, **lexicon.user}, source=source)
     target = spoken_phones(speech)
     return PhoneIntervals(start=target.start, end=target.end, phone=target.phone,
                           label=target.label,
