@@ -1,38 +1,42 @@
-"""Speech input: alignment accuracy and speed, transcript-mismatch detection,
-recognised vs aligned labels, and ``vss synthesize --text`` end to end.
+"""Speech input on two voices: alignment accuracy and bias, recognition from audio
+alone, transcript-mismatch detection, the ``--text`` speech stage, and ``vss synthesize
+--text`` end to end.
 
-Known timings come from eSpeak NG itself: it reports every phoneme's start as a
-sample position of the speech it generates (:func:`vss_core.speech.tts.spoken_phones`).
-Three references are scored:
+Two synthetic voices give speech with known phone timings:
 
-* ``closure`` -- eSpeak's events, with each stop's onset moved to the start of the
-  digital silence of its closure (eSpeak reports a stop at its burst; the aligner's
-  model, TIMIT convention, puts the closure inside the stop);
-* ``burst`` -- eSpeak's raw events;
-* ``exact`` -- the ``closure`` onsets where eSpeak's synthesis itself changes segment
-  (:func:`vss_core.speech.tts.exact_onsets`): leaving out a vowel after a liquid or
-  nasal (eSpeak synthesises the start of that vowel before it reports it), a liquid
-  after a vowel (synthesised as the ending of that vowel) and the second half of a
-  phoneme split in two (an equal-halves guess).
+* **eSpeak NG** (the voice of ``vss synthesize --text``; every aligner setting was
+  chosen on it): every phoneme's start is an event at a sample position
+  (:func:`vss_core.speech.tts.spoken_phones`).  Three references: ``closure`` (each
+  stop's onset moved to the start of the digital silence of its closure: the
+  aligner's model, TIMIT convention, puts the closure inside the stop), ``burst``
+  (the raw events) and ``exact`` (the ``closure`` onsets where eSpeak's synthesis
+  itself changes segment, :func:`vss_core.speech.tts.exact_onsets`).
+* **Festival kal_diphone** (:mod:`vss_core.speech.festival`), which nobody tuned
+  anything on: the truth is its ``Segment`` relation (``segments``).
 
-Boundary error = |onset difference| of every reference speech phone paired with an
-aligned one (minimum edit distance pairing, :mod:`vss_core.speech.compare`).
+Boundary error = onset difference (aligned - truth) of every reference speech phone
+paired with an aligned one (minimum edit distance pairing,
+:mod:`vss_core.speech.compare`); the signed mean is the bias.
 
 Two sentence sets, never mixed: the *development* set (``DEV_FIXED`` and random
-rig-word sentences with seed 1, a comma in some) is the one every setting of the
-aligner was chosen on, including the word test's threshold; the *test* set
-(``FIXED`` and random rig-word sentences with seed 0) is held out and gives the
-headline figures.  Each is aligned with today's settings and with the first release's
-(:data:`vss_core.speech.align.FIRST_RELEASE`), side by side.  The obvious alternative
-to alignment is the dictionary timing of ``--no-tts`` (CMUdict phones, each lasting
-its mean duration): given here with per-phone means taken from the test set itself and
-stretched onto each sentence's true speech span, which is more than it can know in use.
+rig-word sentences with seed 1, a comma in some), on which every setting was chosen
+(eSpeak NG only), and the held-out *test* set (``FIXED`` and random rig-word sentences
+with seed 0) that gives the headline figures.  Alignment runs with today's settings and
+the first release's (:data:`vss_core.speech.align.FIRST_RELEASE`), side by side.
 
-Mismatch detection: every sentence's audio is aligned to its own transcript and to
-four wrong ones (one word substituted, one spoken word missing from the transcript,
-one extra word in it, another sentence's transcript); the false-reject rate is the
-share of correct transcripts refused, the false-accept rate the share of wrong ones
-accepted.
+Recognition (audio alone): pocketsphinx word decoding + forced alignment of the words
+(:func:`vss_core.speech.recognise.recognise_words`, today) beside the phone loop
+(:func:`vss_core.speech.recognise.recognise`, the previous way): phone error rate
+against the truth, word error rate against the words said.
+
+Mismatch detection, on each voice: every test sentence's audio aligned to its own
+transcript and to four wrong ones (one word substituted, one spoken word missing, one
+extra word, another sentence's transcript).
+
+Speech stage of ``--text`` (``--parts tts``): a fresh process imports and makes the
+target of ``E2E_TEXT``, today's code (eSpeak NG's own events) beside ``--baseline DIR``
+(a checkout of the previous code: eSpeak NG speech re-aligned by pocketsphinx), run
+alternately; ``--parts e2e`` times whole ``vss synthesize --text`` processes of both.
 
 Prints the figures and writes ``bench/results/speech.json``.
 """
@@ -136,20 +140,62 @@ def dictionary_timing(text: str, ref, means: dict):
     return PhoneIntervals(start=starts, end=ends, phone=tuple(phones), label=tuple(phones))
 
 
-def _audio(speech, name: str):
+VOICES = ("espeak", "festival")
+
+
+def _audio(samples, rate, name: str):
     from vss_core.speech.audio import Audio
 
-    return Audio(samples=speech.samples.astype(np.float32) / 32768.0, rate=speech.rate,
+    return Audio(samples=np.asarray(samples).astype(np.float32) / 32768.0, rate=rate,
                  channels=1, path=name)
 
 
+def _spoken_text(text: str) -> str:
+    """The normalised words of ``text``, punctuation kept on the word before it."""
+    from vss_core.speech.text import PAUSES, normalise
+
+    out = ""
+    for tok in normalise(text):
+        out += tok if tok in PAUSES else (" " if out else "") + tok
+    return out
+
+
+def voice_items(voice: str, sentences: list[str]) -> list[dict]:
+    """Each sentence spoken by ``voice``, with its references (the first is the main one).
+
+    eSpeak NG speaks the normaliser's words (as ``vss synthesize --text`` does);
+    Festival speaks the same words."""
+    items = []
+    if voice == "espeak":
+        from vss_core.speech.text import normalise
+        from vss_core.speech.tts import exact_onsets, speak_words, spoken_phones
+
+        for text in sentences:
+            s = speak_words(normalise(text))
+            closure = spoken_phones(s)
+            items.append({"text": text, "audio": _audio(s.samples, s.rate, "espeak"),
+                          "duration": s.duration, "exact": exact_onsets(s),
+                          "refs": {"closure": closure,
+                                   "burst": spoken_phones(s, stop_onset="burst")}})
+    else:
+        from vss_core.speech.festival import festival_speak
+
+        for text, v in zip(sentences, festival_speak([_spoken_text(t) for t in sentences])):
+            items.append({"text": text, "audio": _audio(v.samples, v.rate, "festival"),
+                          "duration": v.duration, "exact": None,
+                          "refs": {"segments": v.phones}})
+    return items
+
+
 def _stats(deltas) -> dict:
-    e = np.abs(np.concatenate(deltas)) * 1000 if len(deltas) else np.zeros(0)
+    d = np.concatenate(deltas) * 1000 if len(deltas) else np.zeros(0)
+    e = np.abs(d)
     if not len(e):
         return {"boundaries": 0}
     return {"boundaries": int(len(e)), "median_ms": float(np.median(e)),
             "p95_ms": float(np.percentile(e, 95)), "within_20ms": float(np.mean(e <= 20)),
-            "mean_ms": float(np.mean(e))}
+            "within_40ms": float(np.mean(e <= 40)), "mean_ms": float(np.mean(e)),
+            "bias_ms": float(np.mean(d)), "median_signed_ms": float(np.median(d))}
 
 
 def _classes(deltas_by_pair) -> list[dict]:
@@ -177,150 +223,225 @@ def _phone_class(sym: str) -> str:
     return "vowel"
 
 
-def align_set(sentences: list[str], params) -> dict:
-    """Align every sentence's eSpeak NG speech; score against the three references."""
+def align_set(items: list[dict], params) -> dict:
+    """Align every item's speech to its text; score against each reference."""
     from vss_core.speech.align import align
     from vss_core.speech.compare import paired_onsets
-    from vss_core.speech.tts import exact_onsets, speak, spoken_phones
 
-    items, failures = [], []
-    deltas = {"closure": [], "burst": [], "exact": []}
-    by_pair: dict = {}
-    for text in sentences:
-        s = speak(text)
-        audio = _audio(s, f"<{text[:30]}>")
+    done, failures, by_pair = [], [], {}
+    deltas: dict = {name: [] for name in items[0]["refs"]}
+    if items[0]["exact"] is not None:
+        deltas["exact"] = []
+    for it in items:
         w0, c0 = time.perf_counter(), time.process_time()
         try:
-            res = align(audio, text, params=params)
+            res = align(it["audio"], it["text"], params=params)
         except Exception as err:  # counted, never hidden
-            failures.append({"text": text, "error": str(err)})
+            failures.append({"text": it["text"], "error": str(err)})
             continue
         wall, cpu = time.perf_counter() - w0, time.process_time() - c0
-        closure = spoken_phones(s)
-        idx, d = paired_onsets(closure, res.phones)
-        deltas["closure"].append(d)
-        deltas["exact"].append(d[exact_onsets(s)[idx]])
-        deltas["burst"].append(paired_onsets(spoken_phones(s, stop_onset="burst"),
-                                             res.phones)[1])
-        for k, dk in zip(idx, d):
-            key = (_phone_class(closure.phone[k - 1]) if k else "silence",
-                   _phone_class(closure.phone[k]))
-            by_pair.setdefault(key, []).append(float(dk))
-        items.append({"text": text, "speech": s, "closure": closure, "aligned": res,
-                      "wall_s": wall, "cpu_s": cpu, "duration": s.duration})
-    audio_s = float(sum(it["duration"] for it in items))
-    out = {"sentences": len(sentences), "aligned": len(items), "failures": failures,
+        main = next(iter(it["refs"].values()))
+        for name, ref in it["refs"].items():
+            idx, d = paired_onsets(ref, res.phones)
+            deltas[name].append(d)
+            if ref is main:
+                if it["exact"] is not None:
+                    deltas["exact"].append(d[it["exact"][idx]])
+                for k, dk in zip(idx, d):
+                    key = (_phone_class(ref.phone[k - 1]) if k else "silence",
+                           _phone_class(ref.phone[k]))
+                    by_pair.setdefault(key, []).append(float(dk))
+        done.append({**it, "aligned": res, "wall_s": wall, "cpu_s": cpu})
+    audio_s = float(sum(it["duration"] for it in done))
+    out = {"sentences": len(items), "aligned": len(done), "failures": failures,
            "audio_s": audio_s, "params": params.to_dict(),
-           "reference_phones": int(sum(sum(p != "sil" for p in it["closure"].phone)
-                                       for it in items)),
+           "reference_phones": int(sum(sum(p != "sil" for p in next(iter(
+               it["refs"].values())).phone) for it in done)),
            "misses_by_class": _classes(by_pair)[:10]}
     for ref, v in deltas.items():
         out[f"vs_{ref}"] = _stats(v)
     out["speed"] = {
-        "first_call_wall_s": items[0]["wall_s"] if items else None,
-        "decode_x_real_time": audio_s / sum(it["aligned"].seconds for it in items[1:])
-        if len(items) > 1 else None,
-        "align_call_x_real_time_wall": audio_s / sum(it["wall_s"] for it in items),
-        "align_call_x_real_time_cpu": audio_s / sum(it["cpu_s"] for it in items),
-        "align_call_x_real_time_wall_after_first": (audio_s - items[0]["duration"]) / sum(
-            it["wall_s"] for it in items[1:]) if len(items) > 1 else None}
-    out["_items"] = items
+        "align_call_x_real_time_wall": audio_s / sum(it["wall_s"] for it in done),
+        "align_call_x_real_time_cpu": audio_s / sum(it["cpu_s"] for it in done)}
+    out["_items"] = done
     return out
 
 
-def accuracy(dev: list[str], test: list[str]) -> dict:
+def _wer(ref: list[str], hyp: list[str]) -> int:
+    from vss_core.speech.compare import pair_phones
+
+    return pair_phones(ref, hyp)[1]
+
+
+def recognition(items: list[dict]) -> dict:
+    """Audio alone: words + alignment (today) and the phone loop (before), per item."""
+    from vss_core.capture.phones import SILENCE
+    from vss_core.speech.compare import phone_error_rate
+    from vss_core.speech.recognise import recognise, recognise_words
+    from vss_core.speech.text import normalise, words_of
+
+    n_ph = n_w = 0
+    err = {"words": 0.0, "phone_loop": 0.0}
+    wrong_words, methods, secs, worst = 0, [], {"words": 0.0, "phone_loop": 0.0}, []
+    examples = []
+    for it in items:
+        ref = next(iter(it["refs"].values()))
+        k = sum(p != SILENCE for p in ref.phone)
+        t0 = time.perf_counter()
+        rec = recognise_words(it["audio"])
+        t1 = time.perf_counter()
+        loop = recognise(it["audio"])
+        t2 = time.perf_counter()
+        secs["words"] += t1 - t0
+        secs["phone_loop"] += t2 - t1
+        per = phone_error_rate(ref, rec.phones)
+        err["words"] += per * k
+        err["phone_loop"] += phone_error_rate(ref, loop) * k
+        worst.append(per)
+        said = words_of(normalise(it["text"]))
+        wrong_words += _wer(said, list(rec.words)) if rec.words else len(said)
+        n_ph, n_w = n_ph + k, n_w + len(said)
+        methods.append(rec.method)
+        if len(examples) < 5:
+            examples.append({"said": " ".join(said), "recognised": " ".join(rec.words),
+                             "method": rec.method})
+    audio_s = float(sum(it["duration"] for it in items))
+    return {"sentences": len(items), "phones": n_ph, "words": n_w,
+            "per_words_then_aligned": err["words"] / n_ph,
+            "per_phone_loop": err["phone_loop"] / n_ph,
+            "wer_words": wrong_words / n_w, "worst_sentence_per": float(max(worst)),
+            "used_words": methods.count("words"), "used_phone_loop": methods.count("phone loop"),
+            "x_real_time_words": audio_s / secs["words"],
+            "x_real_time_phone_loop": audio_s / secs["phone_loop"], "examples": examples}
+
+
+def accuracy(dev: list[str], test: list[str], voices) -> dict:
     from vss_core.capture.phones import SILENCE
     from vss_core.speech.align import FIRST_RELEASE, AlignerParams
-    from vss_core.speech.compare import onset_errors, phone_error_rate
-    from vss_core.speech.recognise import recognise
+    from vss_core.speech.compare import onset_errors
 
     os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})  # one core
-    out = {}
-    for set_name, sentences in (("development", dev), ("test", test)):
-        for label, params in (("first_release", FIRST_RELEASE), ("now", AlignerParams())):
-            out[f"{set_name}_{label}"] = align_set(sentences, params)
-    items = out["test_now"]["_items"]
-    for it in items:
-        t0 = time.perf_counter()
-        it["recognised"] = recognise(_audio(it["speech"], "rec"))
-        it["recognise_s"] = time.perf_counter() - t0
-    durs: dict = {}
-    for it in items:
-        ref = it["closure"]
-        for p, a, b in zip(ref.phone, ref.start, ref.end):
-            if p != SILENCE:
-                durs.setdefault(p, []).append(b - a)
-    means = {p: float(np.mean(v)) for p, v in durs.items()}
-    means["*"] = float(np.mean([x for v in durs.values() for x in v]))
-    out["dictionary_vs_closure"] = _stats([onset_errors(it["closure"], dictionary_timing(
-        it["text"], it["closure"], means)) for it in items])
-    out["recognised_vs_closure"] = _stats([onset_errors(it["closure"], it["recognised"])
-                                           for it in items])
-    out["recognised_vs_aligned"] = _stats([onset_errors(it["aligned"].phones,
-                                                        it["recognised"]) for it in items])
-
-    def per(pairs):
-        n = sum(sum(p != SILENCE for p in ref.phone) for ref, _ in pairs)
-        return float(sum(phone_error_rate(ref, hyp) * sum(p != SILENCE for p in ref.phone)
-                         for ref, hyp in pairs) / n)
-
-    out["per"] = {
-        "aligned_vs_reference": per([(it["closure"], it["aligned"].phones) for it in items]),
-        "recognised_vs_reference": per([(it["closure"], it["recognised"]) for it in items]),
-        "recognised_vs_aligned": per([(it["aligned"].phones, it["recognised"])
-                                      for it in items])}
-    audio_s = float(sum(it["duration"] for it in items))
-    out["recognise_x_real_time"] = audio_s / sum(it["recognise_s"] for it in items)
-    for v in out.values():
-        if isinstance(v, dict):
-            v.pop("_items", None)
+    out: dict = {}
+    for voice in voices:
+        v: dict = {}
+        for set_name, sentences in (("development", dev), ("test", test)):
+            items = voice_items(voice, sentences)
+            for label, params in (("first_release", FIRST_RELEASE), ("now", AlignerParams())):
+                v[f"{set_name}_{label}"] = align_set(items, params)
+        items = v["test_now"]["_items"]
+        v["recognition"] = recognition(items)
+        if voice == "espeak":  # the dictionary timing of the old --no-tts, for scale
+            durs: dict = {}
+            for it in items:
+                ref = it["refs"]["closure"]
+                for p, a, b in zip(ref.phone, ref.start, ref.end):
+                    if p != SILENCE:
+                        durs.setdefault(p, []).append(b - a)
+            means = {p: float(np.mean(x)) for p, x in durs.items()}
+            means["*"] = float(np.mean([x for y in durs.values() for x in y]))
+            v["dictionary_vs_closure"] = _stats([onset_errors(it["refs"]["closure"],
+                                                              dictionary_timing(
+                it["text"], it["refs"]["closure"], means)) for it in items])
+        for x in v.values():
+            if isinstance(x, dict):
+                x.pop("_items", None)
+        out[voice] = v
     return out
 
 
-def mismatch(dev: list[str], test: list[str], seed: int) -> dict:
-    """False rejects of correct transcripts and false accepts of wrong ones."""
+def mismatch(dev: list[str], test: list[str], seed: int, voices) -> dict:
+    """False rejects of correct transcripts and false accepts of wrong ones, per voice."""
     from vss_core.errors import AlignmentError
     from vss_core.speech.align import FIRST_RELEASE, AlignerParams, align
-    from vss_core.speech.tts import speak
     from vss_core.speech.verify import word_deficits
 
     os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     out: dict = {}
-    # development: the statistic of correct transcripts (where the threshold comes from)
-    collect = AlignerParams(max_word_deficit=1e4)
-    worst = []
-    for text in dev:
-        res = align(_audio(speak(text), "dev"), text, params=collect)
-        worst.append(float(word_deficits(res.word_fit).min()))
+    collect = AlignerParams(max_word_deficit=1e4)  # the threshold's statistic (eSpeak dev)
+    worst = [float(word_deficits(align(it["audio"], it["text"], params=collect).word_fit).min())
+             for it in voice_items("espeak", dev)]
     w = np.array(worst)
     out["development_correct_worst_word_deficit"] = {
         "mean": float(w.mean()), "sd": float(w.std()), "worst": float(w.min()),
         "mean_minus_4sd": float(w.mean() - 4 * w.std()), "sentences": len(w)}
     configs = {"first_release": FIRST_RELEASE,
                "now_without_word_test": AlignerParams(verify=False), "now": AlignerParams()}
-    rng = np.random.default_rng(seed)
-    cases = []
-    for text in test:
-        others = [t for t in test if t != text]
-        cases.append((text, "correct", text))
-        cases += [(text, kind, mismatched(text, kind, others, rng)) for kind in MISMATCHES]
-    for name, params in configs.items():
-        refused: dict = {}
-        examples = []
-        for text, kind, transcript in cases:
-            try:
-                align(_audio(speak(text), "<audio>"), transcript, params=params)
-                ok = False
-            except AlignmentError as err:
-                ok = True
-                if kind == "correct":
-                    examples.append({"text": text, "error": str(err)})
-            refused.setdefault(kind, []).append(ok)
-        out[name] = {"false_reject": float(np.mean(refused["correct"])),
-                     "false_accept": {k: float(1 - np.mean(refused[k])) for k in MISMATCHES},
-                     "false_accept_all_wrong": float(1 - np.mean(
-                         [x for k in MISMATCHES for x in refused[k]])),
-                     "pairs": len(cases), "false_reject_examples": examples}
+    for voice in voices:
+        rng = np.random.default_rng(seed)
+        items = voice_items(voice, test)
+        cases = []
+        for it in items:
+            others = [t for t in test if t != it["text"]]
+            cases.append((it, "correct", it["text"]))
+            cases += [(it, kind, mismatched(it["text"], kind, others, rng))
+                      for kind in MISMATCHES]
+        res: dict = {}
+        for name, params in configs.items():
+            refused: dict = {}
+            examples = []
+            for it, kind, transcript in cases:
+                try:
+                    align(it["audio"], transcript, params=params)
+                    ok = False
+                except AlignmentError as err:
+                    ok = True
+                    if kind == "correct":
+                        examples.append({"text": it["text"], "error": str(err)})
+                refused.setdefault(kind, []).append(ok)
+            res[name] = {"false_reject": float(np.mean(refused["correct"])),
+                         "refused": {k: float(np.mean(refused[k])) for k in MISMATCHES},
+                         "false_accept": {k: float(1 - np.mean(refused[k])) for k in MISMATCHES},
+                         "pairs": len(cases), "false_reject_examples": examples}
+        out[voice] = res
+    return out
+
+
+_STAGE = ("import sys, time, tempfile\n"
+          "t0 = time.perf_counter()\n"
+          "from vss_core.speech.text import Lexicon\n"
+          "from vss_core.synthesis.targets import _speech_target\n"
+          "with tempfile.TemporaryDirectory() as d:\n"
+          "    target, prov = _speech_target(None, None, Lexicon(), '--transcript', d, sys.argv[1])\n"
+          "print('STAGE', time.perf_counter() - t0, len(target), prov['labels'])\n")
+
+
+HERE = Path(__file__).resolve().parent.parent
+"""This checkout: today's code runs from here (``PYTHONPATH``), never from whatever
+``vss_core`` the interpreter has installed."""
+
+
+def _stage(checkout: Path, text: str) -> dict:
+    """A fresh process's ``--text`` speech stage (imports included): wall of the whole
+    process and of the stage from its first import."""
+    t0 = time.perf_counter()
+    res = subprocess.run([sys.executable, "-P", "-c", _STAGE, text], capture_output=True,
+                         text=True, env={**os.environ, "PYTHONPATH": str(checkout)},
+                         cwd=str(checkout))
+    wall = time.perf_counter() - t0
+    if res.returncode:
+        raise RuntimeError(res.stderr[-2000:])
+    stage, n, labels = res.stdout.split("STAGE", 1)[1].split()
+    return {"process_wall_s": wall, "stage_s": float(stage), "phones": int(n), "labels": labels}
+
+
+def tts_stage(baseline: Path | None, repeat: int) -> dict:
+    """Today's --text speech stage beside the baseline's, alternately, cold processes."""
+    from common import baseline_info
+
+    codes = {"now": HERE} | ({"baseline": baseline} if baseline else {})
+    info = baseline_info(baseline) if baseline else None
+    baseline_info(HERE)  # today's runs import this checkout's code
+    runs: dict = {k: [] for k in codes}
+    for _ in range(repeat):
+        for name, code in codes.items():
+            runs[name].append(_stage(code, E2E_TEXT))
+    med = {k: {m: float(np.median([r[m] for r in v])) for m in ("process_wall_s", "stage_s")}
+           for k, v in runs.items()}
+    out = {"text": E2E_TEXT, "runs": runs, "median": med, "baseline": info,
+           "labels": {k: v[0]["labels"] for k, v in runs.items()}}
+    if baseline:
+        out["speedup_stage"] = med["baseline"]["stage_s"] / med["now"]["stage_s"]
+        out["speedup_process"] = med["baseline"]["process_wall_s"] / med["now"]["process_wall_s"]
     return out
 
 
@@ -339,9 +460,9 @@ def cold_align(root: Path) -> dict:
 
     from vss_core.speech.audio import write_wav
     from vss_core.speech.text import normalise
-    from vss_core.speech.tts import speak
+    from vss_core.speech.tts import speak_words
 
-    s = speak(" ".join(normalise(E2E_TEXT)))
+    s = speak_words(normalise(E2E_TEXT))
     wav = write_wav(root / "e2e.wav", s.samples, s.rate)
     runs = []
     for _ in range(3):
@@ -370,60 +491,55 @@ def _corpus(root: Path) -> Path:
     return corpus
 
 
-def end_to_end(root: Path, repeat: int) -> dict:
-    from vss_core.speech.text import normalise
-    from vss_core.speech.tts import speak
+def end_to_end(root: Path, repeat: int, baseline: Path | None) -> dict:
+    """Whole ``vss synthesize --text`` processes: all outputs, and without frames and
+    preview; today's code and the baseline's, alternately."""
+    from common import baseline_info, run_vss
 
     corpus = _corpus(root)
-    vss = str(Path(sys.executable).parent / "vss")
-    spoken = speak(" ".join(normalise(E2E_TEXT))).duration
-    runs = {"tts": [], "no_tts": []}
+    baseline_info(HERE)  # today's runs import this checkout's code
+    codes = {"now": HERE} | ({"baseline": baseline} if baseline else {})
+    modes = {"all_outputs": [], "no_frames_no_preview": ["--no-frames", "--no-preview"]}
+    runs: dict = {f"{c}/{m}": [] for c in codes for m in modes}
     for _ in range(repeat):
-        for kind, extra in (("tts", []), ("no_tts", ["--no-tts"])):
-            out = root / f"synth-{kind}"
-            t0 = time.perf_counter()
-            res = subprocess.run([vss, "synthesize", "--corpus", str(corpus), "--text",
-                                  E2E_TEXT, "--out", str(out), "--overwrite", *extra],
-                                 capture_output=True, text=True)
-            wall = time.perf_counter() - t0
-            if res.returncode:
-                raise RuntimeError(res.stdout + res.stderr)
-            info = json.loads((out / "synthesis.json").read_text())
-            runs[kind].append({"wall_s": wall, "output_s": info["n_frames"] / info["fps"]})
-    med = {k: float(np.median([r["wall_s"] for r in v])) for k, v in runs.items()}
-    return {"text": E2E_TEXT, "spoken_s": spoken, "runs": runs, "median_wall_s": med,
-            "tts_x_real_time": spoken / med["tts"],
-            "no_tts_output_s": runs["no_tts"][0]["output_s"],
-            "tts_output_s": runs["tts"][0]["output_s"]}
+        for m, extra in modes.items():
+            for c, code in codes.items():
+                out = root / f"synth-{c}-{m}"
+                runs[f"{c}/{m}"].append(run_vss(
+                    ["synthesize", "--corpus", str(corpus), "--text", E2E_TEXT, "--out",
+                     str(out), "--overwrite", *extra], code))
+    info = json.loads((root / "synth-now-all_outputs" / "synthesis.json").read_text())
+    med = {k: float(np.median(v)) for k, v in runs.items()}
+    out = {"text": E2E_TEXT, "output_s": info["n_frames"] / info["fps"], "runs": runs,
+           "median_wall_s": med, "baseline": baseline_info(baseline) if baseline else None}
+    if baseline:
+        out["speedup"] = {m: med[f"baseline/{m}"] / med[f"now/{m}"] for m in modes}
+    return out
 
 
 def _print_accuracy(acc: dict) -> None:
-    for key in ("development_first_release", "development_now", "test_first_release",
-                "test_now"):
-        a = acc[key]
-        print(f"{key}: {a['aligned']} of {a['sentences']} sentences aligned, "
-              f"{a['audio_s']:.1f} s of eSpeak NG speech, {a['reference_phones']} phones")
-        for f in a["failures"]:
-            print(f"  alignment failed: {f['text']!r}: {f['error'][:160]}")
-        for ref in ("closure", "burst", "exact"):
-            v = a[f"vs_{ref}"]
-            print(f"  vs {ref:8s} {v['boundaries']:5d} onsets: median {v['median_ms']:5.1f} ms,"
-                  f" p95 {v['p95_ms']:6.1f} ms, within 20 ms {100 * v['within_20ms']:5.1f} %")
-        sp = a["speed"]
-        print(f"  speed, one core: whole align() {sp['align_call_x_real_time_cpu']:.1f}x real "
-              f"time in CPU time, {sp['align_call_x_real_time_wall']:.1f}x in wall time "
-              f"(first call of the set {sp['first_call_wall_s']:.2f} s; after it "
-              f"{sp['align_call_x_real_time_wall_after_first']:.1f}x wall)")
-    print("  test, where the misses are (now, closure reference): " + "; ".join(
-        f"{c['from']}->{c['to']} {c['misses']}/{c['boundaries']}"
-        for c in acc["test_now"]["misses_by_class"][:6]))
-    for key in ("dictionary_vs_closure", "recognised_vs_closure", "recognised_vs_aligned"):
-        v = acc[key]
-        print(f"  {key:22s} {v['boundaries']:5d} onsets: median {v['median_ms']:6.1f} ms, "
-              f"p95 {v['p95_ms']:6.1f} ms, within 20 ms {100 * v['within_20ms']:5.1f} %")
-    print("  phone error rate: " + ", ".join(f"{k} {100 * v:.1f} %"
-                                             for k, v in acc["per"].items()))
-    print(f"  recognition speed, one core: {acc['recognise_x_real_time']:.1f}x real time")
+    for voice, v in acc.items():
+        for key in ("development_first_release", "development_now", "test_first_release",
+                    "test_now"):
+            a = v[key]
+            print(f"{voice} {key}: {a['aligned']} of {a['sentences']} sentences aligned, "
+                  f"{a['audio_s']:.1f} s of speech, {a['reference_phones']} phones")
+            for f in a["failures"]:
+                print(f"  alignment failed: {f['text']!r}: {f['error'][:160]}")
+            for ref in [k[3:] for k in a if k.startswith("vs_")]:
+                x = a[f"vs_{ref}"]
+                print(f"  vs {ref:8s} {x['boundaries']:5d} onsets: within 20 ms "
+                      f"{100 * x['within_20ms']:5.1f} %, 40 ms {100 * x['within_40ms']:5.1f} %,"
+                      f" median {x['median_ms']:5.1f} ms, bias {x['bias_ms']:+5.1f} ms")
+        print(f"  {voice} test, misses by class (now): " + "; ".join(
+            f"{c['from']}->{c['to']} {c['misses']}/{c['boundaries']} "
+            f"({c['median_signed_ms']:+.0f} ms)" for c in v["test_now"]["misses_by_class"][:6]))
+        r = v["recognition"]
+        print(f"  {voice} audio alone: PER words+aligned {100 * r['per_words_then_aligned']:.1f} "
+              f"% (WER {100 * r['wer_words']:.1f} %, worst sentence PER "
+              f"{100 * r['worst_sentence_per']:.1f} %, words used {r['used_words']}/"
+              f"{r['sentences']}); phone loop {100 * r['per_phone_loop']:.1f} %; "
+              f"{r['x_real_time_words']:.1f}x real time")
 
 
 def main():
@@ -431,46 +547,58 @@ def main():
     ap.add_argument("--random", type=int, default=40, help="random rig-word sentences per set")
     ap.add_argument("--seed", type=int, default=0, help="test set seed")
     ap.add_argument("--dev-seed", type=int, default=1, help="development set seed")
-    ap.add_argument("--parts", default="accuracy,mismatch,cold,e2e")
+    ap.add_argument("--parts", default="accuracy,mismatch,tts,cold,e2e")
+    ap.add_argument("--voices", default=",".join(VOICES))
     ap.add_argument("--root", type=Path, default=Path("/tmp/vss-bench/speech"))
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--baseline", type=Path, default=None,
+                    help="a checkout of the previous code, run beside this one (tts, e2e)")
     args = ap.parse_args()
+    voices = [v for v in args.voices.split(",") if v]
     results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
     dev, test = dev_set(args.random, args.dev_seed), test_set(args.random, args.seed)
     args.root.mkdir(parents=True, exist_ok=True)
     results["load_average_at_start"] = os.getloadavg()
+    results["sets"] = {"random": args.random, "seed": args.seed, "dev_seed": args.dev_seed}
     if "accuracy" in args.parts:
-        results["accuracy"] = accuracy(dev, test)
+        results["accuracy"] = accuracy(dev, test, voices)
         _print_accuracy(results["accuracy"])
     if "mismatch" in args.parts:
-        mm = mismatch(dev, test, args.seed)
+        mm = mismatch(dev, test, args.seed, voices)
         results["mismatch"] = mm
         d = mm["development_correct_worst_word_deficit"]
-        print(f"development, correct transcripts' worst word deficit: mean {d['mean']:.1f}, "
-              f"sd {d['sd']:.1f}, worst {d['worst']:.1f} (mean - 4 sd = "
-              f"{d['mean_minus_4sd']:.1f})")
-        for name in ("first_release", "now_without_word_test", "now"):
-            v = mm[name]
-            print(f"  {name:22s} false reject {100 * v['false_reject']:5.1f} %, false accept "
-                  + ", ".join(f"{k} {100 * x:.0f} %" for k, x in v["false_accept"].items())
-                  + f" (all wrong {100 * v['false_accept_all_wrong']:.0f} %)")
-            for ex in v["false_reject_examples"]:
-                print(f"    refused correct: {ex['text']!r}: {ex['error'][-200:]}")
+        print(f"development (eSpeak NG), correct transcripts' worst word deficit: mean "
+              f"{d['mean']:.1f}, sd {d['sd']:.1f}, worst {d['worst']:.1f}")
+        for voice in voices:
+            for name in ("first_release", "now_without_word_test", "now"):
+                x = mm[voice][name]
+                print(f"  {voice:8s} {name:22s} right transcript refused "
+                      f"{100 * x['false_reject']:5.1f} %; wrong refused: "
+                      + ", ".join(f"{k} {100 * y:.0f} %" for k, y in x["refused"].items()))
+                for ex in x["false_reject_examples"][:3]:
+                    print(f"    refused correct: {ex['text']!r}: {ex['error'][-160:]}")
+    if "tts" in args.parts:
+        t = tts_stage(args.baseline, args.repeat)
+        results["tts_stage"] = t
+        for k, m in t["median"].items():
+            print(f"--text speech stage, {k}: {m['stage_s']:.2f} s (whole process "
+                  f"{m['process_wall_s']:.2f} s), median of {args.repeat}")
+        if args.baseline:
+            print(f"  speedup: stage {t['speedup_stage']:.2f}x, process "
+                  f"{t['speedup_process']:.2f}x")
     if "cold" in args.parts:
         c = cold_align(args.root)
         results["cold_align"] = c
         print(f"cold process (python start, imports, model loads, one align() of "
-              f"{c['audio_s']:.2f} s): median {c['median_process_wall_s']:.2f} s = "
-              f"{c['process_x_real_time']:.2f}x real time (align() itself "
-              f"{np.median([r['align_call_s'] for r in c['runs']]):.2f} s)")
+              f"{c['audio_s']:.2f} s): median {c['median_process_wall_s']:.2f} s")
     if "e2e" in args.parts:
-        e2e = end_to_end(args.root, args.repeat)
+        e2e = end_to_end(args.root, args.repeat, args.baseline)
         results["end_to_end"] = e2e
-        print(f"vss synthesize --text (cold process, median of {args.repeat}): "
-              f"{e2e['median_wall_s']['tts']:.2f} s for {e2e['spoken_s']:.2f} s of speech "
-              f"= {e2e['tts_x_real_time']:.2f}x real time; --no-tts "
-              f"{e2e['median_wall_s']['no_tts']:.2f} s ({e2e['no_tts_output_s']:.2f} s of "
-              "output)")
+        for k, v in e2e["median_wall_s"].items():
+            print(f"vss synthesize --text, {k}: {v:.2f} s (median of {args.repeat}; "
+                  f"{e2e['output_s']:.2f} s of output)")
+        if args.baseline:
+            print("  speedup: " + ", ".join(f"{m} {x:.2f}x" for m, x in e2e["speedup"].items()))
     results["load_average_at_end"] = os.getloadavg()
     RESULTS.write_text(json.dumps(results, indent=1))
     print(f"wrote {RESULTS}")

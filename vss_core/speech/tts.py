@@ -296,15 +296,26 @@ def speak_words(tokens, *, user: dict | None = None, source: str = "text",
     Raises
     ------
     TTSError
-        eSpeak NG missing or failing, or speech whose words are not the given ones.
+        eSpeak NG missing or failing, or speech whose words are not the given ones
+        (a word event that starts no given word).
     """
     user = user or {}
     spoken = [espeak_spelling(user[t][0]) if t in user else t for t in tokens]
-    speech = speak(" ".join(spoken), voice=voice, words_per_minute=words_per_minute)
-    words = [t for t in tokens if t[:1].isalpha()]
-    if len(speech.words) != len(words) or not speech.phonemes:
-        raise TTSError(f"{source}: eSpeak NG spoke {len(speech.words)} words of "
-                       f"{' '.join(words)!r} ({len(words)} words); expected each word once")
+    text = " ".join(spoken)
+    starts, pos = {}, 1
+    for tok, said in zip(tokens, spoken):
+        if tok[:1].isalpha():  # [[...]] is reported at its first phoneme
+            starts[pos + 2 if said.startswith("[[") else pos] = tok
+        pos += len(said) + 1
+    speech = speak(text, voice=voice, words_per_minute=words_per_minute)
+    # every word event must start one of the given words (eSpeak NG speaks a few pairs
+    # such as "in the" as one word of its dictionary: one event for both)
+    odd = [p for _, p in speech.words if p not in starts]
+    if odd or not speech.phonemes or not speech.words or speech.words[0][1] != min(starts):
+        raise TTSError(f"{source}: eSpeak NG did not speak the words "
+                       f"{' '.join(starts.values())!r} as given (word events at characters "
+                       f"{[p for _, p in speech.words]}, expected word starts "
+                       f"{sorted(starts)}); expected each word spoken in order")
     return speech
 
 

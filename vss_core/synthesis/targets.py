@@ -17,11 +17,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import zarr
 
 from ..capture.labels import PhoneIntervals, read_labels
 from ..capture.phones import SILENCE, inventory
-from ..corpus.store import no_consolidated_warning
 from ..errors import LabelError, SynthesisInputError
 from ..speech.text import ACCENTED, PAUSES, Lexicon, normalise, words_of
 
@@ -78,6 +76,10 @@ def phone_durations(corpus, n_intervals: int) -> dict:
     dict of str to float
         Phones that occur; ``"*"`` holds the mean over all speech phones.
     """
+    import zarr  # here: making a target from speech or text needs no zarr (1 s to import)
+
+    from ..corpus.store import no_consolidated_warning
+
     with no_consolidated_warning():
         root = zarr.open_group(str(corpus), mode="r", use_consolidated=False)
         phone = np.asarray(root["interval_phone"][:n_intervals], dtype=object)
