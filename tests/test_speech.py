@@ -261,7 +261,8 @@ def test_alignment_is_a_function_of_the_audio_alone(spoken):
 
 def test_aligner_params_are_validated():
     assert AlignerParams().to_dict() == {"frame_s": 0.005, "min_pause_s": 0.1, "dither": True,
-                                         "verify": True, "max_word_deficit": 56.0}
+                                         "verify": True, "max_word_deficit": 56.0,
+                                         "min_mean_fit": -82.0, "max_loud_pause_s": 0.15}
     assert FIRST_RELEASE.frate == 100 and not FIRST_RELEASE.verify
     with pytest.raises(ValueError, match=r"AlignerParams.frame_s is 0.5; expected"):
         AlignerParams(frame_s=0.5)
@@ -579,3 +580,16 @@ def test_recognition_falls_back_to_the_phone_loop_and_says_why(festival, monkeyp
     monkeypatch.setattr(R, "decode_words", lambda audio: (["establishment"] * 30, {}))
     rec = R.recognise_words(_as_audio(festival[1]))
     assert rec.method == "phone loop" and "did not align" in rec.note
+
+
+def test_another_recordings_transcript_and_a_missing_word_are_refused_saying_why(spoken):
+    quick, stella = spoken[0][1], spoken[1][1]
+    with pytest.raises(AlignmentError, match=r"mean fit -\d+, at least -82 is accepted\): is "
+                                             r"it the transcript of another recording"):
+        align(quick, "Glue the sheet to the dark blue background now.")
+    with pytest.raises(AlignmentError, match=r"\d+ ms of speech at [\d.]+ s is left inside a "
+                                             r"pause .*a word is missing"):
+        align(stella, "Please call Stella and ask her to bring these with her.")
+    # the settings without the word test accept both, as the first release did
+    align(stella, "Please call Stella and ask her to bring these with her.",
+          params=AlignerParams(verify=False))

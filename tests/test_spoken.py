@@ -100,21 +100,26 @@ def test_an_unspeakable_token_is_named_whole(text, named):
 
 def test_espeak_says_exactly_the_normalised_words_and_its_phones_follow_them():
     """The words, the audio and the phones agree: eSpeak NG is given the normaliser's
-    words (never the written forms) and speaks them in order -- each of its own word
-    events starts one of those words (a pair such as "in the" is one event of its
-    dictionary) -- and the phones of a word with a fixed pronunciation are those."""
+    words (never the written forms: its own normaliser has nothing to decide) and each
+    of its word events falls on one of them (a pair such as "in the" is one event of
+    its dictionary); a word with a fixed pronunciation is spoken with those phones."""
     from vss_core.capture.phones import SILENCE, inventory
+    from vss_core.speech.text import ACCENTED
+    from vss_core.speech.tts import espeak_spelling
     from vss_core.synthesis.targets import tts_target
 
     inv = inventory()
-    for written, said in TABLE[:12] + [("my résumé", "")]:
+    for written, said in TABLE + [("my résumé", ""), ("sleeps in the warm sun", "")]:
         target, speech, words = tts_target(written, Lexicon())
-        pos, firsts = 1, set()
+        given = [espeak_spelling(ACCENTED[w][0]) if w in ACCENTED else w for w in words]
+        assert [t for t in speech.text.split() if t[:1].isalpha() or t[:2] == "[["] == given
+        spans, pos = [], 1
         for tok in speech.text.split():
-            firsts.add(pos + 2 if tok.startswith("[[") else pos)
+            spans.append((pos - 1, pos + len(tok)))
             pos += len(tok) + 1
-        assert {p for _, p in speech.words} <= firsts and len(speech.words) >= 0.8 * len(words)
+        assert all(any(a <= p <= b for a, b in spans) for _, p in speech.words)
         if said:
             assert " ".join(words) == said
+    target, _, _ = tts_target("my résumé", Lexicon())
     phones = [inv.to_arpabet(p) for p in target.phone if p != SILENCE]
     assert phones[-6:] == ["R", "EH", "Z", "AH", "M", "EY"]  # résumé, the noun

@@ -103,6 +103,20 @@ class AlignerParams(Params):
         sentences (``bench/bench_speech.py``), the worst word of a correct transcript
         falls short by 22.0 on average (standard deviation 8.4, worst 43.0): 56 is that
         mean plus 4 standard deviations (55.5), rounded up.
+    min_mean_fit : float
+        With ``verify``: refuse a transcript whose words fit their sound worse than
+        this on average (all words wrong, e.g. another sentence's transcript, shift
+        every word alike, which the per-word test cannot see).  On the development
+        sentences (eSpeak NG, 40 random + 12 fixed) a correct transcript's mean fit is
+        -62.6 (standard deviation 4.7, worst -72.5): -82 is that mean minus 4
+        standard deviations (-81.4), rounded down; another sentence's transcript
+        scores about -104.
+    max_loud_pause_s : float
+        With ``verify``: refuse an alignment that leaves a run of loud sound (10 ms
+        frames within 35 dB of the loudest) longer than this inside one pause -- the
+        sound of a word missing from the transcript.  On the development sentences a
+        correct transcript leaves at most 140 ms (mean 31 ms); 150 ms is about the
+        shortest word.
     """
 
     frame_s: float = FRAME_S
@@ -110,11 +124,16 @@ class AlignerParams(Params):
     dither: bool = True
     verify: bool = True
     max_word_deficit: float = 56.0
+    min_mean_fit: float = -82.0
+    max_loud_pause_s: float = 0.15
 
     def __post_init__(self):
         vals = check_bounded("AlignerParams", {"frame_s": (0.0025, 0.02, True),
                                                "min_pause_s": (0.0, 1.0, True),
-                                               "max_word_deficit": (0.0, 1e4, False)}, self)
+                                               "max_word_deficit": (0.0, 1e4, False),
+                                               "min_mean_fit": (-1e4, 0.0, True),
+                                               "max_loud_pause_s": (0.0, 60.0, False)},
+                                self)
         for name, val in vals.items():
             object.__setattr__(self, name, val)
         for name in ("dither", "verify"):
@@ -360,6 +379,11 @@ def align(audio, transcript: str, *, lexicon: Lexicon | None = None,
                     f"{'its' if one else 'their'} sound worse than the other words fit "
                     f"theirs (at most {params.max_word_deficit:g} is accepted): the "
                     "transcript is wrong there, or the aligner lost its place"))
+        if fit and float(np.mean(fit)) < params.min_mean_fit:
+            raise AlignmentError(mismatch.format(
+                why=f"its words fit the sound far worse than a right transcript's do (mean "
+                    f"fit {float(np.mean(fit)):.0f}, at least {params.min_mean_fit:g} is "
+                    "accepted): is it the transcript of another recording?"))
     seconds = time.perf_counter() - t0
 
     loud = loud_frames(audio)
@@ -369,6 +393,13 @@ def align(audio, transcript: str, *, lexicon: Lexicon | None = None,
             lo, hi = (int(round(frame_time(f, step) / _LOUD_HOP_S))
                       for f in (start, start + dur))
             silent[max(lo, 0):max(hi, 0)] = True
+    if params.verify:
+        run, at = _longest_loud_pause(loud, phones, step)
+        if run > params.max_loud_pause_s + 1e-9:
+            raise AlignmentError(mismatch.format(
+                why=f"{1000 * run:.0f} ms of speech at {at:.2f} s is left inside a pause "
+                    f"(at most {1000 * params.max_loud_pause_s:.0f} ms is accepted): a word "
+                    "is missing from the transcript there?"))
     left = float(silent[loud].mean()) if loud.any() else 0.0
     speech = [d for n, _, d in phones if n != "SIL"]
     squeezed = (float(np.mean(np.array(speech) * step <= _MIN_PHONE_S + 1e-9))
@@ -386,6 +417,22 @@ def align(audio, transcript: str, *, lexicon: Lexicon | None = None,
                         for (s, d, _), w in zip(word_rows, words))
     return Alignment(phones=target, words=word_tuples, aligner=aligner_name(), seconds=seconds,
                      word_fit=fit)
+
+
+def _longest_loud_pause(loud: np.ndarray, phones, step: float) -> tuple[float, float]:
+    """The longest run of loud 10 ms frames inside one aligned pause: (seconds, start)."""
+    best, at = 0, 0.0
+    for name, start, dur in phones:
+        if name != "SIL":
+            continue
+        lo, hi = (max(int(round(frame_time(f, step) / _LOUD_HOP_S)), 0)
+                  for f in (start, start + dur))
+        run = 0
+        for k, x in enumerate(loud[lo:hi]):
+            run = run + 1 if x else 0
+            if run > best:
+                best, at = run, (lo + k - run + 1) * _LOUD_HOP_S
+    return best * _LOUD_HOP_S, at
 
 
 def frame_time(frame, frame_s: float = FRAME_S) -> float:

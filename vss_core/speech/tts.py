@@ -308,14 +308,16 @@ def speak_words(tokens, *, user: dict | None = None, source: str = "text",
             starts[pos + 2 if said.startswith("[[") else pos] = tok
         pos += len(said) + 1
     speech = speak(text, voice=voice, words_per_minute=words_per_minute)
-    # every word event must start one of the given words (eSpeak NG speaks a few pairs
-    # such as "in the" as one word of its dictionary: one event for both)
-    odd = [p for _, p in speech.words if p not in starts]
-    if odd or not speech.phonemes or not speech.words or speech.words[0][1] != min(starts):
+    # each word event must fall on (or just before) one of the given words (eSpeak NG
+    # speaks a few pairs such as "in the" as one word of its dictionary: one event for
+    # both; it may report an extra event at the space after the last word)
+    first = sorted(starts)
+    odd = [p for _, p in speech.words if not any(s - 1 <= p <= s + len(starts[s]) for s in first)]
+    if odd or not speech.phonemes or not speech.words:
         raise TTSError(f"{source}: eSpeak NG did not speak the words "
                        f"{' '.join(starts.values())!r} as given (word events at characters "
                        f"{[p for _, p in speech.words]}, expected word starts "
-                       f"{sorted(starts)}); expected each word spoken in order")
+                       f"{first}); expected each word spoken in order")
     return speech
 
 
