@@ -583,13 +583,12 @@ def test_recognition_falls_back_to_the_phone_loop_and_says_why(festival, monkeyp
 
 
 def test_another_recordings_transcript_and_a_missing_word_are_refused_saying_why(spoken):
-    quick, stella = spoken[0][1], spoken[1][1]
+    quick = spoken[0][1]
     with pytest.raises(AlignmentError, match=r"mean fit -\d+, at least -82 is accepted\): is "
                                              r"it the transcript of another recording"):
         align(quick, "Glue the sheet to the dark blue background now.")
     with pytest.raises(AlignmentError, match=r"\d+ ms of speech at [\d.]+ s is left inside a "
                                              r"pause .*a word is missing"):
-        align(stella, "Please call Stella and ask her to bring these with her.")
-    # the settings without the word test accept both, as the first release did
-    align(stella, "Please call Stella and ask her to bring these with her.",
-          params=AlignerParams(verify=False))
+        align(quick, "The quick brown fox jumps over the lazy.")
+    # the settings without the word test accept it, as the first release did
+    align(quick, "The quick brown fox jumps over the lazy.", params=AlignerParams(verify=False))
