@@ -46,8 +46,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -396,127 +394,6 @@ def mismatch(dev: list[str], test: list[str], seed: int, voices) -> dict:
     return out
 
 
-_STAGE = ("import sys, time, tempfile\n"
-          "t0 = time.perf_counter()\n"
-          "from vss_core.speech.text import Lexicon\n"
-          "from vss_core.synthesis.targets import _speech_target\n"
-          "with tempfile.TemporaryDirectory() as d:\n"
-          "    target, prov = _speech_target(None, None, Lexicon(), '--transcript', d, sys.argv[1])\n"
-          "print('STAGE', time.perf_counter() - t0, len(target), prov['labels'])\n")
-
-
-HERE = Path(__file__).resolve().parent.parent
-"""This checkout: today's code runs from here (``PYTHONPATH``), never from whatever
-``vss_core`` the interpreter has installed."""
-
-
-def _stage(checkout: Path, text: str) -> dict:
-    """A fresh process's ``--text`` speech stage (imports included): wall of the whole
-    process and of the stage from its first import."""
-    t0 = time.perf_counter()
-    res = subprocess.run([sys.executable, "-P", "-c", _STAGE, text], capture_output=True,
-                         text=True, env={**os.environ, "PYTHONPATH": str(checkout)},
-                         cwd=str(checkout))
-    wall = time.perf_counter() - t0
-    if res.returncode:
-        raise RuntimeError(res.stderr[-2000:])
-    stage, n, labels = res.stdout.split("STAGE", 1)[1].split()
-    return {"process_wall_s": wall, "stage_s": float(stage), "phones": int(n), "labels": labels}
-
-
-def tts_stage(baseline: Path | None, repeat: int) -> dict:
-    """Today's --text speech stage beside the baseline's, alternately, cold processes."""
-    from common import baseline_info
-
-    codes = {"now": HERE} | ({"baseline": baseline} if baseline else {})
-    info = baseline_info(baseline) if baseline else None
-    baseline_info(HERE)  # today's runs import this checkout's code
-    runs: dict = {k: [] for k in codes}
-    for _ in range(repeat):
-        for name, code in codes.items():
-            runs[name].append(_stage(code, E2E_TEXT))
-    med = {k: {m: float(np.median([r[m] for r in v])) for m in ("process_wall_s", "stage_s")}
-           for k, v in runs.items()}
-    out = {"text": E2E_TEXT, "runs": runs, "median": med, "baseline": info,
-           "labels": {k: v[0]["labels"] for k, v in runs.items()}}
-    if baseline:
-        out["speedup_stage"] = med["baseline"]["stage_s"] / med["now"]["stage_s"]
-        out["speedup_process"] = med["baseline"]["process_wall_s"] / med["now"]["process_wall_s"]
-    return out
-
-
-def child_align(wav: str, text: str) -> dict:
-    """A cold process's one alignment (imports and model loads included by the caller)."""
-    from vss_core.speech.align import align
-
-    t0 = time.perf_counter()
-    res = align(wav, text)
-    return {"align_call_s": time.perf_counter() - t0, "phones": len(res.phones.phone)}
-
-
-def cold_align(root: Path) -> dict:
-    """Wall time of a fresh Python process that aligns E2E_TEXT's speech once."""
-    from common import child
-
-    from vss_core.speech.audio import write_wav
-    from vss_core.speech.text import normalise
-    from vss_core.speech.tts import speak_words
-
-    s = speak_words(normalise(E2E_TEXT))
-    wav = write_wav(root / "e2e.wav", s.samples, s.rate)
-    runs = []
-    for _ in range(3):
-        t0 = time.perf_counter()
-        r = child("bench_speech:child_align", wav, E2E_TEXT)
-        runs.append({"process_wall_s": time.perf_counter() - t0, **r})
-    med = float(np.median([r["process_wall_s"] for r in runs]))
-    return {"audio_s": s.duration, "runs": runs, "median_process_wall_s": med,
-            "process_x_real_time": s.duration / med}
-
-
-def _corpus(root: Path) -> Path:
-    """A demo-sized full-resolution rig corpus (4 sessions x 5 sentences), built once."""
-    from vss_core.build import build
-    from vss_core.corpus.ingest import ingest
-    from vss_core.corpus.versions import current_version
-    from vss_core.rig.capture import write_capture_set
-
-    corpus = root / "corpus.zarr"
-    if not corpus.exists() or current_version(corpus) is None:
-        caps = root / "captures"
-        if not caps.exists():
-            write_capture_set(caps, n_sessions=4, sentences_per_session=5, seed=0)
-        ingest(caps, corpus)
-        build(corpus)
-    return corpus
-
-
-def end_to_end(root: Path, repeat: int, baseline: Path | None) -> dict:
-    """Whole ``vss synthesize --text`` processes: all outputs, and without frames and
-    preview; today's code and the baseline's, alternately."""
-    from common import baseline_info, run_vss
-
-    corpus = _corpus(root)
-    baseline_info(HERE)  # today's runs import this checkout's code
-    codes = {"now": HERE} | ({"baseline": baseline} if baseline else {})
-    modes = {"all_outputs": [], "no_frames_no_preview": ["--no-frames", "--no-preview"]}
-    runs: dict = {f"{c}/{m}": [] for c in codes for m in modes}
-    for _ in range(repeat):
-        for m, extra in modes.items():
-            for c, code in codes.items():
-                out = root / f"synth-{c}-{m}"
-                runs[f"{c}/{m}"].append(run_vss(
-                    ["synthesize", "--corpus", str(corpus), "--text", E2E_TEXT, "--out",
-                     str(out), "--overwrite", *extra], code))
-    info = json.loads((root / "synth-now-all_outputs" / "synthesis.json").read_text())
-    med = {k: float(np.median(v)) for k, v in runs.items()}
-    out = {"text": E2E_TEXT, "output_s": info["n_frames"] / info["fps"], "runs": runs,
-           "median_wall_s": med, "baseline": baseline_info(baseline) if baseline else None}
-    if baseline:
-        out["speedup"] = {m: med[f"baseline/{m}"] / med[f"now/{m}"] for m in modes}
-    return out
-
-
 def _print_accuracy(acc: dict) -> None:
     for voice, v in acc.items():
         for key in ("development_first_release", "development_now", "test_first_release",
@@ -577,6 +454,8 @@ def main():
                       + ", ".join(f"{k} {100 * y:.0f} %" for k, y in x["refused"].items()))
                 for ex in x["false_reject_examples"][:3]:
                     print(f"    refused correct: {ex['text']!r}: {ex['error'][-160:]}")
+    from speech_cold import cold_align, end_to_end, tts_stage
+
     if "tts" in args.parts:
         t = tts_stage(args.baseline, args.repeat)
         results["tts_stage"] = t
@@ -595,8 +474,12 @@ def main():
         e2e = end_to_end(args.root, args.repeat, args.baseline)
         results["end_to_end"] = e2e
         for k, v in e2e["median_wall_s"].items():
+            b = e2e["breakdown_median"][k]
             print(f"vss synthesize --text, {k}: {v:.2f} s (median of {args.repeat}; "
-                  f"{e2e['output_s']:.2f} s of output)")
+                  f"{e2e['output_s']:.2f} s of output): imports {b['imports_s']:.2f} s, speech "
+                  + (f"{b['speech_s']:.2f} s" if b["speech_s"] is not None else "(not recorded)")
+                  + f", plan {b['plan_s']:.2f} s, frames+preview "
+                  f"{b['frames_and_preview_s']:.2f} s")
         if args.baseline:
             print("  speedup: " + ", ".join(f"{m} {x:.2f}x" for m, x in e2e["speedup"].items()))
     results["load_average_at_end"] = os.getloadavg()

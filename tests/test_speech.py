@@ -424,7 +424,7 @@ def test_a_text_target_is_espeaks_own_phoneme_events_to_the_sample(text):
     # or (a stop) where the exact digital silence before that event's burst begins
     events = _events_ms(speech)
     at = {s for s, _ in events}
-    for k, (t, p) in enumerate(zip(target.start, target.phone)):
+    for t, p in zip(target.start, target.phone):
         if p == SILENCE:
             continue
         n = round(t * speech.rate)

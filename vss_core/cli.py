@@ -469,10 +469,12 @@ def synthesize(
         # the lease: no cleanup removes the version meanwhile
         with lease_version(corpus, version) as version, \
                 tempfile.TemporaryDirectory(prefix="vss-tts-") as tts_dir:
+            t_target = time.perf_counter()
             version, target, info, prov = prepare_target(
                 corpus, version=version, phones=phones, text=text, transcript=transcript,
                 transcript_source=source, phone_set=phone_set, audio=audio, tts=True,
                 keep_audio=not no_tts, dictionary=dictionary, tts_dir=tts_dir)
+            prov["seconds"] = round(time.perf_counter() - t_target, 4)  # labels, imports in
             typer.echo(f"target: {len(target)} phones, {target.last_end:.2f} s "
                        f"({target.source}); corpus version {version}")
             said = _LABELS_SAID[prov["labels"]].format(**prov)
