@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 from ..capture.labels import PhoneIntervals
 from ..capture.phones import SILENCE, inventory
-from ..errors import AlignmentError, PhoneSymbolError, PronunciationError
+from ..errors import AlignmentError, AudioError, PhoneSymbolError, PronunciationError
 from .align import decoder_pcm, frame_time
 from .audio import Audio, check_speech, read_audio
 from .intervals import cover
@@ -157,7 +157,7 @@ def recognise_words(audio, *, lexicon=None) -> Recognition:
         try:  # the decoder's own words: no test of them against their sound
             res = align(audio, " ".join(words), lexicon=lex, source="recognised words",
                         params=AlignerParams(verify=False))
-        except (AlignmentError, PronunciationError) as err:
+        except (AlignmentError, AudioError, PronunciationError) as err:
             note = f"the recognised words {' '.join(words)!r} did not align ({err})"
         else:
             iv = res.phones
