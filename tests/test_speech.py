@@ -262,7 +262,7 @@ def test_alignment_is_a_function_of_the_audio_alone(spoken):
 def test_aligner_params_are_validated():
     assert AlignerParams().to_dict() == {"frame_s": 0.005, "min_pause_s": 0.1, "dither": True,
                                          "verify": True, "max_word_deficit": 56.0,
-                                         "min_mean_fit": -82.0, "max_loud_pause_s": 0.15}
+                                         "min_mean_fit": -82.0, "min_pause_fit": -44.0}
     assert FIRST_RELEASE.frate == 100 and not FIRST_RELEASE.verify
     with pytest.raises(ValueError, match=r"AlignerParams.frame_s is 0.5; expected"):
         AlignerParams(frame_s=0.5)
@@ -587,8 +587,8 @@ def test_another_recordings_transcript_and_a_missing_word_are_refused_saying_why
     with pytest.raises(AlignmentError, match=r"mean fit -\d+, at least -82 is accepted\): is "
                                              r"it the transcript of another recording"):
         align(quick, "Glue the sheet to the dark blue background now.")
-    with pytest.raises(AlignmentError, match=r"\d+ ms of speech at [\d.]+ s is left inside a "
-                                             r"pause .*a word is missing"):
+    with pytest.raises(AlignmentError, match=r"the pause at [\d.]+ s \(\d+ ms\) sounds like "
+                                             r"speech .*a word is missing"):
         align(quick, "The quick brown fox jumps over the lazy.")
     # the settings without the word test accept it, as the first release did
     align(quick, "The quick brown fox jumps over the lazy.", params=AlignerParams(verify=False))

@@ -56,7 +56,7 @@ from ..params import Params, check_bounded
 from .audio import Audio, check_speech, read_audio, resample, to_pcm16
 from .intervals import cover
 from .text import Lexicon, normalise, words_of
-from .verify import word_deficits, word_fit
+from .verify import fits, word_deficits
 
 __all__ = ["Alignment", "AlignerParams", "FIRST_RELEASE", "align", "aligner_name",
            "label_capture", "decoder_pcm", "loud_frames", "frame_time", "MODEL_RATE",
@@ -111,12 +111,14 @@ class AlignerParams(Params):
         -62.6 (standard deviation 4.7, worst -72.5): -82 is that mean minus 4
         standard deviations (-81.4), rounded down; another sentence's transcript
         scores about -104.
-    max_loud_pause_s : float
-        With ``verify``: refuse an alignment that leaves a run of loud sound (10 ms
-        frames within 35 dB of the loudest) longer than this inside one pause -- the
-        sound of a word missing from the transcript.  On the development sentences a
-        correct transcript leaves at most 140 ms (mean 31 ms); 150 ms is about the
-        shortest word.
+    min_pause_fit : float
+        With ``verify``: refuse an alignment with a pause (100 ms or longer) whose
+        frames fit the silence model worse than this (the same per-frame fit as a
+        word's, :func:`vss_core.speech.verify.fits`) -- the sound of a word missing
+        from the transcript, left to a pause.  On the development sentences the worst
+        pause of a correct transcript fits at -15.5 on average (standard deviation 7.0,
+        worst -36.7): -44 is that mean minus 4 standard deviations (-43.6), rounded
+        down.
     """
 
     frame_s: float = FRAME_S
@@ -125,14 +127,14 @@ class AlignerParams(Params):
     verify: bool = True
     max_word_deficit: float = 56.0
     min_mean_fit: float = -82.0
-    max_loud_pause_s: float = 0.15
+    min_pause_fit: float = -44.0
 
     def __post_init__(self):
         vals = check_bounded("AlignerParams", {"frame_s": (0.0025, 0.02, True),
                                                "min_pause_s": (0.0, 1.0, True),
                                                "max_word_deficit": (0.0, 1e4, False),
                                                "min_mean_fit": (-1e4, 0.0, True),
-                                               "max_loud_pause_s": (0.0, 60.0, False)},
+                                               "min_pause_fit": (-1e4, 0.0, True)},
                                 self)
         for name, val in vals.items():
             object.__setattr__(self, name, val)
@@ -362,11 +364,12 @@ def align(audio, transcript: str, *, lexicon: Lexicon | None = None,
             name not in {_pron_name(p) for p in alts}
             for (_, _, name), alts in zip(word_rows, prons)):
         raise AlignmentError(mismatch.format(why="words are missing from the alignment"))
-    fit = ()
+    fit, pauses = (), []
     if params.verify:
         try:
-            fit = tuple(float(f) for f in word_fit(
-                al, pcm, params.frate, {n: n[4:].replace("_", " ") for _, _, n in word_rows}))
+            fit, pauses = fits(al, pcm, params.frate,
+                               {n: n[4:].replace("_", " ") for _, _, n in word_rows})
+            fit = tuple(float(f) for f in fit)
         except RuntimeError as err:
             raise AlignmentError(mismatch.format(why=f"pocketsphinx: {err}")) from None
         deficit = word_deficits(fit)
@@ -393,13 +396,14 @@ def align(audio, transcript: str, *, lexicon: Lexicon | None = None,
             lo, hi = (int(round(frame_time(f, step) / _LOUD_HOP_S))
                       for f in (start, start + dur))
             silent[max(lo, 0):max(hi, 0)] = True
-    if params.verify:
-        run, at = _longest_loud_pause(loud, phones, step)
-        if run > params.max_loud_pause_s + 1e-9:
-            raise AlignmentError(mismatch.format(
-                why=f"{1000 * run:.0f} ms of speech at {at:.2f} s is left inside a pause "
-                    f"(at most {1000 * params.max_loud_pause_s:.0f} ms is accepted): a word "
-                    "is missing from the transcript there?"))
+    bad_pause = [(s, d, f) for s, d, f in pauses if f < params.min_pause_fit]
+    if bad_pause:
+        s, d, f = min(bad_pause, key=lambda p: p[2])
+        raise AlignmentError(mismatch.format(
+            why=f"the pause at {max(frame_time(s - pad, step), 0.0):.2f} s "
+                f"({1000 * d * step:.0f} ms) sounds like speech (its fit to silence is "
+                f"{f:.0f}, at least {params.min_pause_fit:g} is accepted): a word is "
+                "missing from the transcript there?"))
     left = float(silent[loud].mean()) if loud.any() else 0.0
     speech = [d for n, _, d in phones if n != "SIL"]
     squeezed = (float(np.mean(np.array(speech) * step <= _MIN_PHONE_S + 1e-9))
@@ -417,22 +421,6 @@ def align(audio, transcript: str, *, lexicon: Lexicon | None = None,
                         for (s, d, _), w in zip(word_rows, words))
     return Alignment(phones=target, words=word_tuples, aligner=aligner_name(), seconds=seconds,
                      word_fit=fit)
-
-
-def _longest_loud_pause(loud: np.ndarray, phones, step: float) -> tuple[float, float]:
-    """The longest run of loud 10 ms frames inside one aligned pause: (seconds, start)."""
-    best, at = 0, 0.0
-    for name, start, dur in phones:
-        if name != "SIL":
-            continue
-        lo, hi = (max(int(round(frame_time(f, step) / _LOUD_HOP_S)), 0)
-                  for f in (start, start + dur))
-        run = 0
-        for k, x in enumerate(loud[lo:hi]):
-            run = run + 1 if x else 0
-            if run > best:
-                best, at = run, (lo + k - run + 1) * _LOUD_HOP_S
-    return best * _LOUD_HOP_S, at
 
 
 def frame_time(frame, frame_s: float = FRAME_S) -> float:

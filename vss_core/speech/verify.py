@@ -16,7 +16,10 @@ acoustic model can do on those frames with no transcript at all:
 * a word that does not match the audio fits much worse than the other words of the
   same utterance: the test statistic is each word's fit minus the mean fit of the
   other words (:func:`word_deficits`), which a uniformly noisy or unusual recording
-  shifts for every word alike.
+  shifts for every word alike;
+* a pause is scored the same way (the silence model's fit over its frames,
+  :func:`fits`): a pause that holds the sound of a word missing from the transcript
+  fits silence badly, whatever the recording's background level.
 
 Acoustic scores are computed every second frame (``ds=2``) in this pass: the test
 needs the level of the fit, not its timing, and it costs about half as much.
@@ -28,7 +31,10 @@ import threading
 
 import numpy as np
 
-__all__ = ["word_fit", "word_deficits"]
+__all__ = ["word_fit", "fits", "word_deficits", "MIN_PAUSE_FRAMES"]
+
+MIN_PAUSE_FRAMES = 20
+"""A pause shorter than this many frames gets no fit of its own (:func:`fits`)."""
 
 _local = threading.local()
 
@@ -47,8 +53,8 @@ def _verifier(frate: int):
     return cache[frate]
 
 
-def word_fit(alignment, pcm: bytes, frate: int, pronunciations: dict) -> np.ndarray:
-    """Fit of every non-silence word of a pocketsphinx word alignment.
+def fits(alignment, pcm: bytes, frate: int, pronunciations: dict) -> tuple:
+    """Fit of every non-silence word, and of every pause, of a pocketsphinx alignment.
 
     Parameters
     ----------
@@ -63,9 +69,12 @@ def word_fit(alignment, pcm: bytes, frate: int, pronunciations: dict) -> np.ndar
 
     Returns
     -------
-    (n_words,) float64
+    words : (n_words,) float64
         Path score per frame of each word, normalised by the best senone of every frame
         (<= 0, higher is better), in transcript order.
+    pauses : list of (int, int, float)
+        Start frame, frames and fit of every pause (silence) of at least
+        :data:`MIN_PAUSE_FRAMES` frames, in time order.
 
     Raises
     ------
@@ -85,8 +94,23 @@ def word_fit(alignment, pcm: bytes, frate: int, pronunciations: dict) -> np.ndar
     except RuntimeError:
         _local.decoders.pop(frate, None)  # its state is unknown: the next call makes anew
         raise
-    return np.array([w.score / max(w.duration, 1) for w in dec.get_alignment().words()
-                     if w.name != "<sil>"], dtype=np.float64)
+    al = dec.get_alignment()
+    words = np.array([w.score / max(w.duration, 1) for w in al.words() if w.name != "<sil>"],
+                     dtype=np.float64)
+    pauses = [(p.start, p.duration, p.score / max(p.duration, 1)) for p in al.phones()
+              if p.name == "SIL" and p.duration >= MIN_PAUSE_FRAMES]
+    return words, pauses
+
+
+def word_fit(alignment, pcm: bytes, frate: int, pronunciations: dict) -> np.ndarray:
+    """Fit of every non-silence word of a pocketsphinx word alignment (the first half
+    of :func:`fits`).
+
+    Returns
+    -------
+    (n_words,) float64
+    """
+    return fits(alignment, pcm, frate, pronunciations)[0]
 
 
 def word_deficits(fit: np.ndarray) -> np.ndarray:
