@@ -363,7 +363,9 @@ def mismatch(dev: list[str], test: list[str], seed: int, voices) -> dict:
         "mean": float(w.mean()), "sd": float(w.std()), "worst": float(w.min()),
         "mean_minus_4sd": float(w.mean() - 4 * w.std()), "sentences": len(w)}
     configs = {"first_release": FIRST_RELEASE,
-               "now_without_word_test": AlignerParams(verify=False), "now": AlignerParams()}
+               "now_without_word_test": AlignerParams(verify=False),
+               "now_without_pause_test": AlignerParams(min_pause_fit=-1e4),
+               "now": AlignerParams()}
     for voice in voices:
         rng = np.random.default_rng(seed)
         items = voice_items(voice, test)
@@ -447,7 +449,7 @@ def main():
         print(f"development (eSpeak NG), correct transcripts' worst word deficit: mean "
               f"{d['mean']:.1f}, sd {d['sd']:.1f}, worst {d['worst']:.1f}")
         for voice in voices:
-            for name in ("first_release", "now_without_word_test", "now"):
+            for name in mm[voice]:
                 x = mm[voice][name]
                 print(f"  {voice:8s} {name:22s} right transcript refused "
                       f"{100 * x['false_reject']:5.1f} %; wrong refused: "

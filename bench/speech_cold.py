@@ -148,8 +148,7 @@ def end_to_end(root: Path, repeat: int, baseline: Path | None) -> dict:
                 parts[f"{c}/{m}"].append({
                     "whole_process_s": wall, "imports_s": _import_s(code),
                     "speech_s": info["target_info"].get("seconds"), "plan_s": sec["plan"],
-                    "frames_and_preview_s": sec.get("frames", 0.0),
-                    "synthesize_call_s": sec["total"]})
+                    "frames_and_preview_s": sec.get("frames", 0.0)})
     info = json.loads((root / "synth-now-all_outputs" / "synthesis.json").read_text())
     med = {k: float(np.median(v)) for k, v in runs.items()}
     breakdown = {k: {f: float(np.median([r[f] for r in v])) if v[0][f] is not None else None
