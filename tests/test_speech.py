@@ -261,7 +261,8 @@ def test_alignment_is_a_function_of_the_audio_alone(spoken):
 
 def test_aligner_params_are_validated():
     assert AlignerParams().to_dict() == {"frame_s": 0.005, "min_pause_s": 0.1, "dither": True,
-                                         "verify": True, "max_word_deficit": 56.0}
+                                         "verify": True, "max_word_deficit": 56.0,
+                                         "min_mean_fit": -82.0, "min_pause_fit": -44.0}
     assert FIRST_RELEASE.frate == 100 and not FIRST_RELEASE.verify
     with pytest.raises(ValueError, match=r"AlignerParams.frame_s is 0.5; expected"):
         AlignerParams(frame_s=0.5)
@@ -400,3 +401,194 @@ def test_intervals_cover_exactly_the_audio_whatever_the_engine_rows(raw, duratio
     assert iv.end.max() <= duration
     silent = [p == SILENCE for p in iv.phone]
     assert not any(a and b for a, b in zip(silent, silent[1:]))  # silences merged
+
+
+# -- text -> speech: eSpeak NG's own phone timings ------------------------------------------
+
+
+def _events_ms(speech):
+    """eSpeak NG's phoneme events read straight from the Speech: (sample, name) pairs."""
+    return [(round(t * speech.rate), n) for t, n in speech.phonemes]
+
+
+@pytest.mark.parametrize("text", ["I have 2 cats.", "Please call Stella, and bring the map."])
+def test_a_text_target_is_espeaks_own_phoneme_events_to_the_sample(text):
+    from vss_core.speech.tts import ESPEAK_TO_ARPABET
+    from vss_core.synthesis.targets import tts_target
+
+    target, speech, words = tts_target(text, Lexicon())
+    assert words == [t for t in normalise(text) if t[:1].isalpha()]
+    assert target.phone == spoken_phones(speech).phone
+    np.testing.assert_array_equal(target.start, spoken_phones(speech).start)
+    # independent of spoken_phones: every speech phone starts at the sample of an event,
+    # or (a stop) where the exact digital silence before that event's burst begins
+    events = _events_ms(speech)
+    at = {s for s, _ in events}
+    for t, p in zip(target.start, target.phone):
+        if p == SILENCE:
+            continue
+        n = round(t * speech.rate)
+        assert abs(t * speech.rate - n) < 1e-6, "a target onset between two samples"
+        if n in at:
+            continue
+        later = [s for s, name in events if s > n and ESPEAK_TO_ARPABET.get(name, "")
+                 .split()[:1] and ESPEAK_TO_ARPABET[name].split()[0] in
+                 ("P", "B", "T", "D", "K", "G", "CH", "JH")]
+        split = [s for s, name in events if len(ESPEAK_TO_ARPABET.get(name, "").split()) == 2]
+        assert later or split, (p, t)
+        if later and not np.any(speech.samples[n:later[0]]):
+            continue  # a stop's closure: silent from here to its burst
+        assert split, (p, t)  # the second half of a two-phone eSpeak phoneme
+
+
+def test_a_user_dictionary_word_is_spoken_with_its_pronunciation(tmp_path):
+    from vss_core.capture.phones import inventory
+    from vss_core.synthesis.targets import tts_target
+
+    d = tmp_path / "mine.dict"
+    d.write_text("zorblax Z AO1 R B L AE2 K S\n")
+    target, _, _ = tts_target("the zorblax", Lexicon.from_file(d))
+    inv = inventory()
+    said = [inv.to_arpabet(p) for p in target.phone if p != SILENCE]
+    assert said[-8:] == ["Z", "AO", "R", "B", "L", "AE", "K", "S"]
+    with pytest.raises(PronunciationError, match="'zorblax' is not in CMUdict"):
+        tts_target("the zorblax", Lexicon())
+
+
+def test_arpabet_spelled_for_espeak_comes_back_as_the_same_phones():
+    """Round trip through eSpeak NG's own phoneme reader, for CMUdict's pronunciations of
+    a spread of words (an independent reference: CMUdict)."""
+    from vss_core.speech.tts import ESPEAK_TO_ARPABET, espeak_spelling
+
+    lex = Lexicon()
+    words = ["nutshell", "anchovy", "butter", "about", "bird", "pleasure", "judge", "thing",
+             "this", "yellow", "choice", "house", "boy", "could", "father", "caught",
+             "measure", "singing", "ahead", "fire", "hour", "world", "zebra", "ouch"]
+    for w in words:
+        pron = lex.pronunciations(w)[0]
+        s = speak(espeak_spelling(pron))
+        got = " ".join(ESPEAK_TO_ARPABET[n] for _, n in s.phonemes).split()
+        assert got == [p.rstrip("012") for p in pron], (w, espeak_spelling(pron))
+
+
+def test_every_phoneme_espeak_says_for_many_words_has_a_corpus_phone():
+    """eSpeak NG's own pronunciations (its dictionary and rules) of 1500 CMUdict words:
+    each phoneme maps, and the mapped phones agree with CMUdict's for most phones."""
+    from vss_core.speech.text import _cmu_bytes
+
+    lines = _cmu_bytes().decode().splitlines()
+    rng = np.random.default_rng(0)
+    picked = [lines[k] for k in rng.choice(len(lines), 1500, replace=False)]
+    words = [ln.split()[0] for ln in picked if "(" not in ln.split()[0]
+             and ln.split()[0].isalpha()]
+    refs = [[p.rstrip("012") for p in ln.split("#")[0].split()[1:]] for ln in picked
+            if "(" not in ln.split()[0] and ln.split()[0].isalpha()]
+    from vss_core.capture.phones import inventory
+    inv = inventory()
+    errors = total = 0
+    for k in range(0, len(words), 60):
+        chunk = words[k:k + 60]
+        s = speak(" , ".join(chunk))
+        got = [inv.to_arpabet(p) for p in spoken_phones(s).phone if p != SILENCE]
+        ref = [inventory().to_internal(a, "arpabet") for r in refs[k:k + 60] for a in r]
+        ref = [inv.to_arpabet(p) for p in ref]
+        from vss_core.capture.labels import PhoneIntervals
+        a = PhoneIntervals(start=np.arange(len(ref)), end=np.arange(len(ref)) + 1.0,
+                           phone=tuple(inv.to_internal(x, "arpabet") for x in ref),
+                           label=tuple(ref))
+        b = PhoneIntervals(start=np.arange(len(got)), end=np.arange(len(got)) + 1.0,
+                           phone=tuple(inv.to_internal(x, "arpabet") for x in got),
+                           label=tuple(got))
+        errors += phone_error_rate(a, b) * len(ref)
+        total += len(ref)
+    assert errors / total < 0.25
+
+
+def test_a_phoneme_with_no_corpus_phone_is_an_error_naming_it_and_its_word():
+    from vss_core.errors import TTSError
+    from vss_core.speech.tts import Speech
+
+    s = speak("the cat")
+    odd = Speech(samples=s.samples, rate=s.rate,
+                 phonemes=s.phonemes[:3] + ((s.phonemes[3][0], "x!"),) + s.phonemes[4:],
+                 words=s.words, voice=s.voice, engine=s.engine, text=s.text)
+    with pytest.raises(TTSError, match=r"phoneme 'x!' \(in 'cat'\) .* no phone of the corpus"):
+        spoken_phones(odd)
+
+
+# -- a second, independent voice: Festival kal_diphone ----------------------------------------
+
+FESTIVAL_SAID = ["please call stella and ask her to bring these things with her from the store",
+                 "the birch canoe slid on the smooth planks"]
+
+
+@pytest.fixture(scope="module")
+def festival():
+    from vss_core.speech.festival import festival_speak
+
+    return festival_speak(FESTIVAL_SAID)
+
+
+def _as_audio(v):
+    return Audio(samples=v.samples.astype(np.float32) / 32768, rate=v.rate, channels=1,
+                 path=f"<festival: {v.text[:20]}>")
+
+
+def test_festival_speech_comes_with_its_segment_times_in_the_inventory(festival):
+    from vss_core.capture.phones import inventory
+
+    inv = inventory()
+    v = festival[1]
+    assert v.rate == 16000 and v.engine == "Festival (kal_diphone)"
+    assert v.phones.start[0] == 0 and v.phones.last_end == pytest.approx(v.duration)
+    said = [inv.to_arpabet(p) for p in v.phones.phone if p != SILENCE]
+    lex = Lexicon()
+    # Festival's own lexicon (CMU) and CMUdict agree on these words
+    assert said == [p.rstrip("012") for w in v.text.split() for p in lex.pronunciations(w)[0]]
+
+
+def test_alignment_of_a_voice_nobody_tuned_on_lands_near_its_own_times(festival):
+    errs = np.concatenate([onset_errors(v.phones, align(_as_audio(v), v.text).phones)
+                           for v in festival])
+    assert len(errs) > 60
+    assert np.median(errs) <= 0.02 and np.mean(errs <= 0.04) >= 0.85
+
+
+def test_audio_alone_is_recognised_through_words_then_aligned(festival):
+    from vss_core.speech.recognise import recognise_words
+
+    pers, wrong, said = [], 0, 0
+    for v in festival:
+        rec = recognise_words(_as_audio(v))
+        assert rec.method == "words" and rec.words and rec.note == ""
+        truth = v.text.split()
+        wrong, said = wrong + pair_phones(truth, list(rec.words))[1], said + len(truth)
+        assert "words recognised" in rec.phones.source
+        assert rec.provenance()["recognised_words"] == list(rec.words)
+        pers.append(phone_error_rate(v.phones, rec.phones))
+        assert pers[-1] < phone_error_rate(v.phones, recognise(_as_audio(v)))  # beats the loop
+    assert np.mean(pers) <= 0.3 and wrong / said <= 0.4
+
+
+def test_recognition_falls_back_to_the_phone_loop_and_says_why(festival, monkeypatch):
+    import vss_core.speech.recognise as R
+
+    monkeypatch.setattr(R, "decode_words", lambda audio: ([], {}))
+    rec = R.recognise_words(_as_audio(festival[1]))
+    assert rec.method == "phone loop" and rec.words == () and "no words" in rec.note
+    assert rec.provenance()["recognition"] == "phone loop"
+    monkeypatch.setattr(R, "decode_words", lambda audio: (["establishment"] * 30, {}))
+    rec = R.recognise_words(_as_audio(festival[1]))
+    assert rec.method == "phone loop" and "did not align" in rec.note
+
+
+def test_another_recordings_transcript_and_a_missing_word_are_refused_saying_why(spoken):
+    quick = spoken[0][1]
+    with pytest.raises(AlignmentError, match=r"mean fit -\d+, at least -82 is accepted\): is "
+                                             r"it the transcript of another recording"):
+        align(quick, "Glue the sheet to the dark blue background now.")
+    with pytest.raises(AlignmentError, match=r"the pause at [\d.]+ s \(\d+ ms\) sounds like "
+                                             r"speech .*a word is missing"):
+        align(quick, "The quick brown fox jumps over the lazy.")
+    # the settings without the word test accept it, as the first release did
+    align(quick, "The quick brown fox jumps over the lazy.", params=AlignerParams(verify=False))

@@ -56,7 +56,7 @@ from ..params import Params, check_bounded
 from .audio import Audio, check_speech, read_audio, resample, to_pcm16
 from .intervals import cover
 from .text import Lexicon, normalise, words_of
-from .verify import word_deficits, word_fit
+from .verify import fits, word_deficits
 
 __all__ = ["Alignment", "AlignerParams", "FIRST_RELEASE", "align", "aligner_name",
            "label_capture", "decoder_pcm", "loud_frames", "frame_time", "MODEL_RATE",
@@ -103,6 +103,22 @@ class AlignerParams(Params):
         sentences (``bench/bench_speech.py``), the worst word of a correct transcript
         falls short by 22.0 on average (standard deviation 8.4, worst 43.0): 56 is that
         mean plus 4 standard deviations (55.5), rounded up.
+    min_mean_fit : float
+        With ``verify``: refuse a transcript whose words fit their sound worse than
+        this on average (all words wrong, e.g. another sentence's transcript, shift
+        every word alike, which the per-word test cannot see).  On the development
+        sentences (eSpeak NG, 40 random + 12 fixed) a correct transcript's mean fit is
+        -62.6 (standard deviation 4.7, worst -72.5): -82 is that mean minus 4
+        standard deviations (-81.4), rounded down; another sentence's transcript
+        scores about -104.
+    min_pause_fit : float
+        With ``verify``: refuse an alignment with a pause (100 ms or longer) whose
+        frames fit the silence model worse than this (the same per-frame fit as a
+        word's, :func:`vss_core.speech.verify.fits`) -- the sound of a word missing
+        from the transcript, left to a pause.  On the development sentences the worst
+        pause of a correct transcript fits at -15.5 on average (standard deviation 7.0,
+        worst -36.7): -44 is that mean minus 4 standard deviations (-43.6), rounded
+        down.
     """
 
     frame_s: float = FRAME_S
@@ -110,11 +126,16 @@ class AlignerParams(Params):
     dither: bool = True
     verify: bool = True
     max_word_deficit: float = 56.0
+    min_mean_fit: float = -82.0
+    min_pause_fit: float = -44.0
 
     def __post_init__(self):
         vals = check_bounded("AlignerParams", {"frame_s": (0.0025, 0.02, True),
                                                "min_pause_s": (0.0, 1.0, True),
-                                               "max_word_deficit": (0.0, 1e4, False)}, self)
+                                               "max_word_deficit": (0.0, 1e4, False),
+                                               "min_mean_fit": (-1e4, 0.0, True),
+                                               "min_pause_fit": (-1e4, 0.0, True)},
+                                self)
         for name, val in vals.items():
             object.__setattr__(self, name, val)
         for name in ("dither", "verify"):
@@ -343,11 +364,12 @@ def align(audio, transcript: str, *, lexicon: Lexicon | None = None,
             name not in {_pron_name(p) for p in alts}
             for (_, _, name), alts in zip(word_rows, prons)):
         raise AlignmentError(mismatch.format(why="words are missing from the alignment"))
-    fit = ()
+    fit, pauses = (), []
     if params.verify:
         try:
-            fit = tuple(float(f) for f in word_fit(
-                al, pcm, params.frate, {n: n[4:].replace("_", " ") for _, _, n in word_rows}))
+            fit, pauses = fits(al, pcm, params.frate,
+                               {n: n[4:].replace("_", " ") for _, _, n in word_rows})
+            fit = tuple(float(f) for f in fit)
         except RuntimeError as err:
             raise AlignmentError(mismatch.format(why=f"pocketsphinx: {err}")) from None
         deficit = word_deficits(fit)
@@ -360,6 +382,11 @@ def align(audio, transcript: str, *, lexicon: Lexicon | None = None,
                     f"{'its' if one else 'their'} sound worse than the other words fit "
                     f"theirs (at most {params.max_word_deficit:g} is accepted): the "
                     "transcript is wrong there, or the aligner lost its place"))
+        if fit and float(np.mean(fit)) < params.min_mean_fit:
+            raise AlignmentError(mismatch.format(
+                why=f"its words fit the sound far worse than a right transcript's do (mean "
+                    f"fit {float(np.mean(fit)):.0f}, at least {params.min_mean_fit:g} is "
+                    "accepted): is it the transcript of another recording?"))
     seconds = time.perf_counter() - t0
 
     loud = loud_frames(audio)
@@ -369,6 +396,14 @@ def align(audio, transcript: str, *, lexicon: Lexicon | None = None,
             lo, hi = (int(round(frame_time(f, step) / _LOUD_HOP_S))
                       for f in (start, start + dur))
             silent[max(lo, 0):max(hi, 0)] = True
+    bad_pause = [(s, d, f) for s, d, f in pauses if f < params.min_pause_fit]
+    if bad_pause:
+        s, d, f = min(bad_pause, key=lambda p: p[2])
+        raise AlignmentError(mismatch.format(
+            why=f"the pause at {max(frame_time(s - pad, step), 0.0):.2f} s "
+                f"({1000 * d * step:.0f} ms) sounds like speech (its fit to silence is "
+                f"{f:.0f}, at least {params.min_pause_fit:g} is accepted): a word is "
+                "missing from the transcript there?"))
     left = float(silent[loud].mean()) if loud.any() else 0.0
     speech = [d for n, _, d in phones if n != "SIL"]
     squeezed = (float(np.mean(np.array(speech) * step <= _MIN_PHONE_S + 1e-9))
