@@ -407,55 +407,50 @@ def quality() -> str:
 
 
 def speech() -> str:
+    """Alignment, recognition and wrong-transcript refusal on both voices (eSpeak NG,
+    the development voice; Festival kal_diphone, never tuned on), held-out test set."""
     d = _load("speech")
-    a = d["accuracy"]
+    a, m = d["accuracy"], d["mismatch"]
     rows = []
-    for key, label in (("test_now", "aligned (now)"), ("test_first_release", "aligned (first release)")):
-        r = a[key]
-        for ref in ("exact", "closure", "burst"):
-            v = r[f"vs_{ref}"]
-            rows.append([label, f"`{ref}`", _n(v["boundaries"], 0), _n(v["median_ms"]),
-                         _n(v["p95_ms"]), f"**{100 * v['within_20ms']:.1f} %**" if
-                         (key, ref) == ("test_now", "exact") else f"{100 * v['within_20ms']:.1f} %"])
-    for key, label in (("dictionary_vs_closure", "dictionary durations (`--no-tts`)"),
-                       ("recognised_vs_closure", "recognised (no transcript)")):
-        v = a[key]
-        rows.append([label, "`closure`", _n(v["boundaries"], 0), _n(v["median_ms"]),
-                     _n(v["p95_ms"]), f"{100 * v['within_20ms']:.1f} %"])
-    now, first = a["test_now"], a["test_first_release"]
-    out = _table(["phone onsets (held-out test set)", "reference", "boundaries", "median ms",
-                  "95th pct ms", "within 20 ms"], rows)
-    m = d["mismatch"]
-    fig = [["sentences aligned (test set)", f"{now['aligned']} of {now['sentences']} "
-            f"({now['audio_s']:.0f} s of speech)", f"first release {first['aligned']} of "
-            f"{first['sentences']}"],
-           ["phone error rate, aligned / recognised vs reference",
-            f"{100 * a['per']['aligned_vs_reference']:.1f} % / "
-            f"{100 * a['per']['recognised_vs_reference']:.1f} %", ""],
-           ["wrong transcript accepted (substituted / missing / extra word)",
-            f"{100 * m['now']['false_accept']['substituted']:.0f} % / "
-            f"{100 * m['now']['false_accept']['missing']:.0f} % / "
-            f"{100 * m['now']['false_accept']['extra']:.0f} %",
-            f"first release {100 * m['first_release']['false_accept']['substituted']:.0f} % / "
-            f"{100 * m['first_release']['false_accept']['missing']:.0f} % / "
-            f"{100 * m['first_release']['false_accept']['extra']:.0f} %"],
-           ["right transcript refused", f"{100 * m['now']['false_reject']:.0f} %",
-            f"first release {100 * m['first_release']['false_reject']:.0f} %"],
-           ["alignment speed (in-process, after the first call)",
-            f"{now['speed']['align_call_x_real_time_wall_after_first']:.1f}× real time",
-            f"first release {first['speed']['align_call_x_real_time_wall_after_first']:.1f}×"],
-           ["recognition speed (in-process)", f"{a['recognise_x_real_time']:.1f}× real time", ""],
-           ["cold process: python + align one sentence",
-            f"{d['cold_align']['median_process_wall_s']:.2f} s for "
-            f"{d['cold_align']['audio_s']:.2f} s of speech "
-            f"({d['cold_align']['process_x_real_time']:.2f}× real time)", "whole process"]]
+    for voice, label, ref in (("espeak", "eSpeak NG", "vs_exact"),
+                              ("festival", "Festival kal_diphone", "vs_segments")):
+        if voice not in a:
+            continue
+        for key, when in (("test_now", "now"), ("test_first_release", "first release")):
+            r = a[voice][key]
+            v = r[ref]
+            bias = v.get("bias_ms")
+            rows.append([label, when, f"{r['aligned']} of {r['sentences']}",
+                         _n(v["boundaries"], 0), _n(v["median_ms"]),
+                         f"{100 * v['within_20ms']:.1f} %",
+                         f"{100 * v['within_40ms']:.1f} %" if "within_40ms" in v else "",
+                         "" if bias is None else f"{bias:+.1f}"])
+    out = _table(["voice", "aligner", "sentences aligned", "phone onsets", "median ms",
+                  "within 20 ms", "within 40 ms", "mean bias ms"], rows)
+    rec = []
+    for voice, label in (("espeak", "eSpeak NG"), ("festival", "Festival kal_diphone")):
+        r = a.get(voice, {}).get("recognition")
+        mm = m.get(voice, {}).get("now")
+        if r is None or mm is None:
+            continue
+        rf = mm["refused"]
+        rec.append([label, f"{100 * r['per_words_then_aligned']:.1f} %",
+                    f"{100 * r['per_phone_loop']:.1f} %", f"{100 * r['wer_words']:.1f} %",
+                    f"{r['used_words']} / {r['used_phone_loop']}",
+                    f"{100 * mm['false_reject']:.1f} %", f"{100 * rf['other']:.0f} %",
+                    f"{100 * rf['substituted']:.0f} / {100 * rf['missing']:.0f} / "
+                    f"{100 * rf['extra']:.0f} %"])
+    out += "\n\n" + _table(["voice", "audio alone: PER, words then aligned",
+                             "PER, phone loop", "WER", "used words / phone loop",
+                             "right transcript refused", "another sentence's refused",
+                             "one word substituted / missing / extra: refused"], rec)
     load = d.get("load_average_at_start")
-    out += "\n\n" + _table(["figure", "value", "beside"], fig)
     if load:
         out += (f"\n\nLoad average when the run started: {load[0]:.1f} (2 cores): speed "
                 "figures are from a shared, busy machine.")
-    return out + _note("in-process unless marked (alignment and recognition timed around the "
-                       "call)", "python bench/bench_speech.py")
+    return out + _note("in-process (alignment and recognition timed around the call); "
+                       "truth: eSpeak NG's phoneme events, Festival's segment times",
+                       "python bench/bench_speech.py --parts accuracy,mismatch,tts --random 20")
 
 
 def warm() -> str:
