@@ -29,7 +29,7 @@ from vss_core.cli import app as cli
 from vss_core.corpus.store import open_corpus
 from vss_core.corpus.versions import open_stage, version_attrs
 from vss_core.errors import ViewerInputError, ViewerServerError
-from vss_core.evaluation.evaluate import find_sentences
+from vss_core.evaluation.sentences import find_sentences
 from vss_core.graph.store import read_graph, read_units
 from vss_core.params import RenderParams
 from vss_core.render.headmotion import head_motion

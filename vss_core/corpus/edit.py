@@ -1,6 +1,6 @@
 """Changing sessions already in a corpus: new labels, removal, re-ingest.
 
-Each change is one :class:`~vss_core.corpus.store.CorpusTransaction`: it lands whole
+Each change is one :class:`~vss_core.corpus.journal.CorpusTransaction`: it lands whole
 or not at all, and a kill leaves the corpus as it was (rolled back by the next
 writer).
 

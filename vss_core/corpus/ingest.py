@@ -6,7 +6,7 @@ alignment, :func:`vss_core.speech.align.label_capture`), then its
 frames are decoded by dask tasks, one task per zarr chunk of frames, each writing
 its own chunk region (tasks never share a chunk, so parallel writes are safe), so no
 more than ``workers x frames_per_chunk`` frames are in memory at once.  Every
-session is one :class:`~vss_core.corpus.store.CorpusTransaction`: it lands whole or not at
+session is one :class:`~vss_core.corpus.journal.CorpusTransaction`: it lands whole or not at
 all.
 """
 

@@ -7,7 +7,7 @@ CRC-32C, in a manifest:
 
 * frame arrays (``depth``, ``texture``, the frame coordinates, the interval table):
   ``<corpus>/.vss-manifest/frames-<generation>.json``, written by each corpus
-  transaction just before its commit point (:class:`~vss_core.corpus.store.CorpusTransaction`;
+  transaction just before its commit point (:class:`~vss_core.corpus.journal.CorpusTransaction`;
   ``generation`` is the root attribute it bumps), older generations pruned after;
 * every stage of a version: ``<stage>/.vss-manifest.json``, written when the stage is
   finished (:func:`vss_core.corpus.versions.finish_stage`), so a stage hard-linked

@@ -28,7 +28,8 @@ import numpy as np
 
 from ..capture.exr import write_depth, write_texture
 from ..capture.labels import PhoneIntervals
-from ..corpus.store import CorpusTransaction, read_corpus_attrs
+from ..corpus.journal import CorpusTransaction
+from ..corpus.store import read_corpus_attrs
 from ..errors import CorpusError
 from ..params import IngestParams
 from .face import AnalyticFace

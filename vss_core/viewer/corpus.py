@@ -25,7 +25,7 @@ from ..corpus.frames import FrameFetcher
 from ..corpus.store import no_consolidated_warning, read_corpus_attrs
 from ..corpus.versions import current_version, open_stage, version_attrs
 from ..errors import ViewerInputError
-from ..evaluation.evaluate import find_sentences
+from ..evaluation.sentences import find_sentences
 from ..graph.store import read_units
 from ..params import RenderParams
 from .synthesis import geometry
