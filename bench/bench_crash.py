@@ -92,7 +92,8 @@ def main(argv=None) -> dict:
         rep = sweep(ops[name], prep["base"], work / f"sweep-{name}", every=args.every,
                     double_every=args.double_every,
                     progress=lambda s: print("  " + s, flush=True))
-        rows[name] = {"writer_steps": rep.writer_steps, "single_crash_points": rep.single,
+        rows[name] = {"commit": _commit(), "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+                      "writer_steps": rep.writer_steps, "single_crash_points": rep.single,
                       "distinct_crash_states": rep.states, "double_crash_points": rep.double,
                       "failures": rep.failures, "seconds": round(time.perf_counter() - t, 1)}
         print(f"{name:8s} writer steps {rep.writer_steps:4d}  single {rep.single:4d}  "
@@ -106,17 +107,25 @@ def main(argv=None) -> dict:
     return out
 
 
-def _write(rows: dict, args, t0: float) -> dict:
-    """The results so far, with the commit, date and machine that produced them."""
+def _commit() -> str:
     try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                                cwd=Path(__file__).parent).stdout.strip()
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                              cwd=Path(__file__).parent).stdout.strip()
     except OSError:
-        commit = ""
-    out = {"commit": commit, "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+        return ""
+
+
+def _write(rows: dict, args, t0: float) -> dict:
+    """The results so far, with the commit, date and machine that produced them; the
+    operations of an earlier run that this one did not sweep are kept (each row has its
+    own commit and date)."""
+    old = json.loads(RESULTS.read_text()).get("operations", {}) if RESULTS.exists() else {}
+    if old and json.loads(RESULTS.read_text()).get("every") != args.every:
+        old = {}
+    out = {"commit": _commit(), "date": time.strftime("%Y-%m-%d %H:%M:%S"),
            "machine": f"{platform.machine()}, {os.cpu_count()} cores",
-           "every": args.every, "double_every": args.double_every, "operations": rows,
-           "seconds": round(time.perf_counter() - t0, 1)}
+           "every": args.every, "double_every": args.double_every,
+           "operations": old | rows, "seconds": round(time.perf_counter() - t0, 1)}
     RESULTS.parent.mkdir(exist_ok=True)
     RESULTS.write_text(json.dumps(out, indent=1) + "\n")
     return out
