@@ -195,6 +195,13 @@ def _tree_key(path: Path) -> str:
     return h.hexdigest()
 
 
+def _copy(src: Path, dst: Path) -> Path:
+    """A fresh copy of the corpus ``src`` at ``dst`` (whatever was there removed)."""
+    shutil.rmtree(dst, ignore_errors=True)
+    shutil.copytree(src, dst)
+    return dst
+
+
 @dataclass
 class SweepReport:
     """What :func:`sweep` covered and found.
@@ -282,9 +289,7 @@ def sweep(op: Operation, base: Path, work: Path, *, every: int = 1, double_every
     recover = Operation("recover")
     seen: set[str] = set()
     for n in range(1, len(steps) + 1, every):
-        run = work / "run"
-        shutil.rmtree(run, ignore_errors=True)
-        shutil.copytree(base, run)
+        run = _copy(base, work / "run")
         if not run_killed(op, run, n):
             continue
         report.single += 1
@@ -295,9 +300,7 @@ def sweep(op: Operation, base: Path, work: Path, *, every: int = 1, double_every
         fresh = key not in seen
         seen.add(key)
         if fresh:  # the recovery of this state, killed at each of its steps
-            probe = work / "probe"
-            shutil.rmtree(probe, ignore_errors=True)
-            shutil.copytree(run, probe)
+            probe = _copy(run, work / "probe")
             try:
                 rsteps = count_steps(recover, probe, work / "rsteps.log")
             except RuntimeError as err:
@@ -305,9 +308,7 @@ def sweep(op: Operation, base: Path, work: Path, *, every: int = 1, double_every
                 continue
             _check(where + ", recovered", probe, ok_states, report, True)
             for m in range(1, len(rsteps) + 1, double_every):
-                twice = work / "twice"
-                shutil.rmtree(twice, ignore_errors=True)
-                shutil.copytree(run, twice)
+                twice = _copy(run, work / "twice")
                 if not run_killed(recover, twice, m):
                     continue
                 report.double += 1
