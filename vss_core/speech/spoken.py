@@ -1,30 +1,26 @@
 """Written forms to the words a person says: numbers, money, times, units, abbreviations.
 
 :func:`spell_out` rewrites the tokens of written English that are not plain words
-into words, before :func:`vss_core.speech.text.normalise` splits the text:
+into words, before :func:`vss_core.speech.text.normalise` splits the text::
 
-=====================  ==============================================================
-written                said
-=====================  ==============================================================
-``1234 apples``        one thousand two hundred thirty four apples (a cardinal)
-``in 1999``            nineteen ninety nine (a year after in/since/by/of/from/until/
-                       a month..., or before BC/AD; otherwise a cardinal)
-``1990s``, ``'80s``    nineteen nineties, eighties
-``21st``               twenty first
-``5.50``, ``0.25``     five point five zero, zero point two five (every digit read)
-``2-3``, ``1990–95``   two to three (a range of numbers)
-``-5``                 minus five
-``$5.50``, ``£1``      five dollars and fifty cents, one pound
-``$2.5 million``       two point five million dollars
-``3:30``, ``7pm``      three thirty, seven p m (``3:00`` is three o'clock, ``3:05``
-                       three oh five)
-``3.5 kg``, ``60 mph`` three point five kilograms, sixty miles per hour
-``50%``, ``1/2``       fifty percent, one half
-``221B``               two twenty one b (a house number: the hundreds, then the rest)
-``Dr. Smith``,         doctor smith; mulholland drive (after a capitalised word the
-``Mulholland Dr.``     street sense: St., Dr.)
-``e.g.``, ``etc.``     for example, et cetera; ``No. 5`` number five
-=====================  ==============================================================
+    written         said
+    1234 apples     one thousand two hundred thirty four apples (a cardinal)
+    in 1999         nineteen ninety nine (a year after in/since/by/of/from/until/ a
+                    month..., or before BC/AD; otherwise a cardinal)
+    1990s, '80s     nineteen nineties, eighties
+    21st            twenty first
+    5.50, 0.25      five point five zero, zero point two five (every digit read)
+    2-3, 1990–95    two to three (a range of numbers)
+    -5              minus five
+    $5.50, £1       five dollars and fifty cents, one pound
+    $2.5 million    two point five million dollars
+    3:30, 7pm       three thirty, seven p m (3:00 is three o'clock, 3:05 three oh five)
+    3.5 kg, 60 mph  three point five kilograms, sixty miles per hour
+    50%, 1/2        fifty percent, one half
+    221B            two twenty one b (a house number: the hundreds, then the rest)
+    Dr. Smith,      doctor smith; mulholland drive (after a capitalised word the
+    Mulholland Dr.  street sense: St., Dr.)
+    e.g., etc.      for example, et cetera; No. 5 number five
 
 Numbers are read in American English (no "and" inside a number: the voice is en-us).
 """
