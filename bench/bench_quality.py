@@ -154,6 +154,20 @@ VARIANTS = (
 )
 
 
+def _scorer(planner, truth, target, s, si: int, exclude):
+    """The true mouth error of a plan against sentence ``s``'s own frames, and random
+    selection's mean error over 5 seeds (the ratio's denominator)."""
+    ref = np.arange(s.frame0, s.frame0 + s.n_frames)
+
+    def err(p):
+        n = min(len(p.source), s.n_frames)
+        return truth.mouth_error(p.source[:n], ref[:n])
+    base = np.mean([err(planner.plan(target, "random", seed=1000 * j + si,
+                                     exclude_frames=exclude, warn=False))
+                    for j in range(5)])
+    return err, base
+
+
 def _rest_mask(target, n: int, fps: float) -> np.ndarray:
     """(n,) bool: output frames in the target's rest silences (as evaluate measures)."""
     from vss_core.synthesis.planning import REST_PAUSE_S
@@ -191,14 +205,7 @@ def part_variants(corpus: Path, k: int, traj_params: dict | None = None) -> dict
     for sentences, exclude in tuning_folds(split, snap, k):
         for si, s in enumerate(sentences):
             target = sentence_target(s, ivs)
-            ref = np.arange(s.frame0, s.frame0 + s.n_frames)
-
-            def err(p, s=s, ref=ref):
-                n = min(len(p.source), s.n_frames)
-                return truth.mouth_error(p.source[:n], ref[:n])
-            base = np.mean([err(planner.plan(target, "random", seed=1000 * j + si,
-                                             exclude_frames=exclude, warn=False))
-                            for j in range(5)])
+            err, base = _scorer(planner, truth, target, s, si, exclude)
             rest = _rest_mask(target, s.n_frames, float(snap["fps"]))
             for (m, kw), name in zip(VARIANTS, names):
                 kw = dict(kw)
@@ -207,7 +214,7 @@ def part_variants(corpus: Path, k: int, traj_params: dict | None = None) -> dict
                 planner.rest_silence = True
                 ratios[name].append(err(p) / base)
                 n = min(len(p.source), s.n_frames)
-                e = np.sqrt((((truth.mouth[p.source[:n]] - truth.mouth[ref[:n]])
+                e = np.sqrt((((truth.mouth[p.source[:n]] - truth.mouth[s.frame0:s.frame0 + n])
                               / truth.scale) ** 2).mean(axis=1))
                 rest_err[name].append(float(e[rest[:n]].mean()) if rest[:n].any()
                                       else np.nan)
@@ -266,14 +273,7 @@ def part_bound(corpus: Path) -> dict:
         for si, s in enumerate(split.test):
             target = sentence_target(s, ivs)
             cur.update(f0=s.frame0, n=s.n_frames)
-            ref = np.arange(s.frame0, s.frame0 + s.n_frames)
-
-            def err(p, s=s, ref=ref):
-                n = min(len(p.source), s.n_frames)
-                return truth.mouth_error(p.source[:n], ref[:n])
-            base = np.mean([err(planner.plan(target, "random", seed=1000 * j + si,
-                                             exclude_frames=exclude, warn=False))
-                            for j in range(5)])
+            err, base = _scorer(planner, truth, target, s, si, exclude)
             ratios.append(err(planner.plan(target, "trajectory-only", exclude_frames=exclude,
                                            warn=False)) / base)
     finally:
