@@ -254,3 +254,66 @@ def test_rest_silences_take_rest_units(built):
     assert checked >= 16
     short = units.cls.astype(str) == "sil"
     assert (short & ~rest).any()  # the corpus has non-rest silences to avoid
+
+
+def _face(open_mouth: bool):
+    """A stabilised frame of a face whose opening jaw moves its chin's outline down over
+    the background: depth (60, 60) NaN outside the face, texture (64, 64, 3)."""
+    th = tw = 64
+    r, c = np.mgrid[0:th, 0:tw] + 0.5
+    chin = 58.0 if open_mouth else 50.0  # the face's lower edge, texture rows
+    face_t = ((c - 32) / 22) ** 2 + ((r - 30) / np.where(r > 30, chin - 30, 28)) ** 2 <= 1
+    tex = np.zeros((th, tw, 3), np.float32)
+    tex[face_t] = 0.6
+    lips = (np.abs(c - 32) < 8) & (np.abs(r - 40) < (3 if open_mouth else 1))
+    tex[lips] = 0.3 if open_mouth else 0.5  # the open mouth is darker inside
+    rd, cd = np.mgrid[0:60, 0:60]
+    depth = np.where(face_t[rd * th // 60, cd * tw // 60], 500.0, np.nan)
+    return depth, tex
+
+
+def test_mouth_box_is_on_the_lips_not_the_chin_outline():
+    """The chin's silhouette moving over the background differs most between open vowels
+    and closures; the box must still be the lips (found on rig2, whose jaw moves the
+    outline: the box had covered the chin)."""
+    from types import SimpleNamespace
+
+    from vss_core.evaluation.evaluate import mouth_box
+
+    phones = np.array(["æ", "p", "ɑː", "b", "m", "ʌ"] * 4, dtype=object)
+    units = SimpleNamespace(phone=phones, centre=np.arange(len(phones)))
+    r0, r1, c0, c1 = mouth_box(lambda f: _face(phones[f] in ("æ", "ɑː", "ʌ")), units)
+    assert 34 <= r0 and r1 <= 46, (r0, r1)  # the lips' rows 37..43, not the chin's 50..58
+    assert 20 <= c0 and c1 <= 44, (c0, c1)
+
+
+def test_mouth_metric_depth_share_against_sklearn():
+    """The mouth metric is B B^T of the least-squares map from coordinates to the mouth's
+    pixels (scikit-learn's linear regression as the oracle); depth's share means the
+    same whatever its units, and share 0 / 1 ignores depth / texture."""
+    from sklearn.linear_model import LinearRegression
+
+    from vss_core.graph.mouth import mouth_metric
+
+    rng = np.random.default_rng(3)
+    n, k = 200, 5
+    y = rng.normal(size=(n, k)).astype(np.float32)
+    tex = (y @ rng.normal(size=(k, 8 * 8 * 3))).reshape(n, 8, 8, 3) + 0.1 * rng.normal(
+        size=(n, 8, 8, 3))
+    depth = (y[:, ::-1] @ rng.normal(size=(k, 8 * 8))).reshape(n, 8, 8)
+
+    def play(scale, tex_on=1.0):
+        return lambda f: (scale * depth[f], tex_on * tex[f])
+
+    box, frames = (0, 8, 0, 8), np.ones(n, bool)
+    ref = LinearRegression().fit(y.astype(np.float64), tex.reshape(n, -1)).coef_.T  # (k, px)
+    ref_m = ref @ ref.T
+    np.testing.assert_allclose(mouth_metric(play(1.0), y, box, frames, depth_share=0.0),
+                               ref_m / np.trace(ref_m), rtol=1e-6, atol=1e-9)
+    half = mouth_metric(play(1.0), y, box, frames, depth_share=0.5)
+    np.testing.assert_allclose(mouth_metric(play(1000.0), y, box, frames, depth_share=0.5),
+                               half, rtol=1e-6, atol=1e-9)
+    assert not np.allclose(half, ref_m / np.trace(ref_m), atol=1e-3)
+    only_depth = mouth_metric(play(1.0), y, box, frames, depth_share=1.0)
+    np.testing.assert_allclose(mouth_metric(play(1.0, 0.0), y, box, frames, depth_share=1.0),
+                               only_depth, rtol=1e-6, atol=1e-9)

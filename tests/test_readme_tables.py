@@ -51,3 +51,17 @@ def test_an_unknown_table_or_missing_results_are_problems(tmp_path, monkeypatch)
     assert out == text
     assert any(p.startswith("nosuch: no such table") for p in problems)
     assert any(p.startswith("build:") and "missing" in p for p in problems)
+
+
+def test_every_marker_on_the_pages_is_a_block_that_is_filled():
+    """No ``bench:`` marker escapes the block pattern (a name with a digit once did, and
+    its table stayed empty while the check passed), and no block is left empty."""
+    import re
+
+    rt = _tables()
+    text = _pages_text()
+    opened = re.findall(r"<!-- bench:(\S+) -->", text)
+    blocks = list(rt._BLOCK.finditer(text))
+    assert sorted(m.group("name") for m in blocks) == sorted(opened)
+    empty = [m.group("name") for m in blocks if not m.group("body").strip()]
+    assert not empty, empty

@@ -633,7 +633,7 @@ def _mouth_metric(plan: BuildPlan, planner, pose_group, sp) -> dict | None:
     split = make_split(snap, read_intervals(plan.corpus, snap["n_intervals"]),
                        test_every=sp.test_every)
     frames = planner.posed & ~split.is_test_frame(len(planner.y))
-    m = mouth_metric(play, planner.y, box, frames)
+    m = mouth_metric(play, planner.y, box, frames, depth_share=sp.mouth_depth_share)
     return {"mouth_metric": [[float(v) for v in row] for row in m], "mouth_box": list(box)}
 
 

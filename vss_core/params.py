@@ -388,6 +388,11 @@ class SelectionParams(Params):
     trajectory_half_window, trajectory_step, trajectory_ridge, trajectory_samples, \
     trajectory_phone_terms
         :class:`TrajectoryParams`.
+    mouth_depth_share : float
+        Share of the mouth region's depth against its texture in the mouth-region
+        metric, 0..1 (:func:`vss_core.graph.mouth.mouth_metric`; 0: texture only,
+        0.5: the two alike).  On the rig's tuning split 0, 0.1, 0.25 and 0.5 scored
+        alike (0.483-0.496 of random), so the neutral 0.5 is the default.
     """
 
     context_weight: float | None = None
@@ -402,8 +407,13 @@ class SelectionParams(Params):
     trajectory_ridge: float = 1.0
     trajectory_samples: int = 4
     trajectory_phone_terms: bool = True
+    mouth_depth_share: float = 0.5
 
     def __post_init__(self):
+        d = self.mouth_depth_share
+        if isinstance(d, bool) or not isinstance(d, int | float) or not 0 <= d <= 1:
+            raise ValueError(f"SelectionParams.mouth_depth_share is {d!r}; expected a "
+                             "number from 0 to 1")
         for name in ("context_weight", "trajectory_weight"):
             w = getattr(self, name)
             if w is not None and (isinstance(w, bool) or not isinstance(w, int | float)

@@ -80,7 +80,10 @@ def mouth_box(fetch, units, max_frames: int = 150, level: float = 0.3) -> tuple:
 
     Frames at the centres of units of viseme ``open`` and of viseme ``bilabial`` are
     averaged (up to ``max_frames`` each, evenly spread); head motion averages out (and
-    is removed first when ``fetch`` stabilises), the jaw and lips do not.
+    is removed first when ``fetch`` stabilises), the jaw and lips do not.  Only pixels
+    that are face in every frame read count (depth finite there): where an opening jaw
+    moves the chin's outline across the background, the luminance changes most of all,
+    but that is the face's silhouette, not its mouth.
 
     Parameters
     ----------
@@ -101,13 +104,14 @@ def mouth_box(fetch, units, max_frames: int = 150, level: float = 0.3) -> tuple:
     CorpusError
         The corpus has no open-vowel or no bilabial units.
     """
-    from scipy.ndimage import uniform_filter
+    from scipy.ndimage import binary_erosion, uniform_filter
 
     from ..capture.phones import inventory
 
     inv = inventory()
     vis = np.array([inv.viseme(p) for p in units.phone], dtype=object)
     means = []
+    face = None  # (H, W) bool: depth finite in every frame read
     for v in ("open", "bilabial"):
         centres = units.centre[vis == v]
         if not len(centres):
@@ -116,10 +120,21 @@ def mouth_box(fetch, units, max_frames: int = 150, level: float = 0.3) -> tuple:
                                  .round().astype(int)])
         acc = None
         for f in np.sort(pick):
-            lum = np.asarray(fetch(int(f))[1], dtype=np.float32).mean(axis=-1)
+            depth, tex = fetch(int(f))
+            lum = np.asarray(tex, dtype=np.float32).mean(axis=-1)
             acc = lum if acc is None else acc + lum
+            ok = np.isfinite(np.asarray(depth))
+            face = ok if face is None else face & ok
         means.append(acc / len(pick))
-    diff = uniform_filter(np.abs(means[0] - means[1]), size=5)
+    diff = np.abs(means[0] - means[1])
+    th, tw = diff.shape
+    h, w = face.shape
+    inside = face[(np.arange(th) * h // th)[:, None], (np.arange(tw) * w // tw)[None, :]]
+    # away from the outline by two depth pixels: depth and texture sample it differently
+    inside = binary_erosion(inside, iterations=2 * -(-tw // w))
+    if inside.any():
+        diff = np.where(inside, diff, 0.0)
+    diff = uniform_filter(diff, size=5)
     rows, cols = np.nonzero(diff >= level * diff.max())
     return int(rows.min()), int(rows.max()) + 1, int(cols.min()), int(cols.max()) + 1
 

@@ -25,7 +25,7 @@ _MAX_PIXELS = 900  # texture pixels of the box kept (evenly subsampled)
 
 
 def mouth_metric(play, y: np.ndarray, box: tuple, frames: np.ndarray, *,
-                 n_sample: int = 600, depth_scale: float = 0.05) -> np.ndarray:
+                 n_sample: int = 600, depth_share: float = 0.5) -> np.ndarray:
     """The mouth-region metric of a corpus.
 
     Parameters
@@ -41,8 +41,11 @@ def mouth_metric(play, y: np.ndarray, box: tuple, frames: np.ndarray, *,
         Frames the sample may come from (the tuning part).
     n_sample : int
         Frames read (evenly spread over ``frames``).
-    depth_scale : float
-        Texture units per mm of depth (depth pixels count with this weight; NaN: 0).
+    depth_share : float
+        Share of the mouth region's depth in the metric, 0..1: the texture and the
+        depth pixels (each centred) are scaled so that depth holds this fraction of
+        their total variance (0: the texture alone; 0.5: the two alike), so the
+        weight means the same on corpora whose depth noise or units differ.
 
     Returns
     -------
@@ -63,15 +66,30 @@ def mouth_metric(play, y: np.ndarray, box: tuple, frames: np.ndarray, *,
         h, w = d.shape
         dd = np.asarray(d[r0 * h // th:max(r1 * h // th, r0 * h // th + 1),
                           c0 * w // tw:max(c1 * w // tw, c0 * w // tw + 1)], np.float64)
-        rows.append(np.concatenate([tex, depth_scale * np.nan_to_num(dd.reshape(-1))]))
-    p = np.asarray(rows)
-    if p.shape[1] > _MAX_PIXELS:
-        p = p[:, np.linspace(0, p.shape[1] - 1, _MAX_PIXELS).round().astype(int)]
+        rows.append((tex, np.nan_to_num(dd.reshape(-1))))
+    p = _blocks([r[0] for r in rows], [r[1] for r in rows], depth_share)
     yc = np.asarray(y[pick], np.float64)
     yc = yc - yc.mean(axis=0)
-    pc = p - p.mean(axis=0)
-    b, *_ = np.linalg.lstsq(yc, pc, rcond=None)
+    b, *_ = np.linalg.lstsq(yc, p, rcond=None)
     m = b @ b.T
     m = 0.5 * (m + m.T)
     tr = float(np.trace(m))
     return m / tr if tr > 0 else np.eye(y.shape[1]) / y.shape[1]
+
+
+def _blocks(tex: list, depth: list, share: float) -> np.ndarray:
+    """(N, P) centred texture and depth pixels, depth holding ``share`` of the variance
+    (at most :data:`_MAX_PIXELS` columns of each block, evenly subsampled)."""
+    out = []
+    for block, w in ((np.asarray(tex, np.float64), 1.0 - share),
+                     (np.asarray(depth, np.float64), share)):
+        if w <= 0 or block.size == 0:
+            continue
+        if block.shape[1] > _MAX_PIXELS:
+            block = block[:, np.linspace(0, block.shape[1] - 1, _MAX_PIXELS).round()
+                          .astype(int)]
+        block = block - block.mean(axis=0)
+        var = float((block * block).sum())
+        if var > 0:
+            out.append(block * np.sqrt(w / var))
+    return np.concatenate(out, axis=1) if out else np.zeros((len(tex), 1))

@@ -1,0 +1,114 @@
+"""Planning time of one synthesis per selection method, on a built corpus (in-process).
+
+What ``vss synthesize`` runs between reading the target and reading frames: a
+:class:`~vss_core.synthesis.planning.Planner` on the corpus's current version and its
+``plan`` of a 100-phone target (phones drawn from the corpus's units with a seed,
+100-150 ms each), for every method -- the default (the version's target cost: the
+trajectory cost where the build chose it), the context cost, the trajectory cost alone
+(no joins), the paper's transition-only Viterbi, greedy tiles.  The first plan of each
+method pays the one-off loads (selection graph, models) and is reported apart; then the
+median and maximum of ``--repeat`` plans.  Prints the figures and writes
+``bench/results/plan.json`` (one entry per corpus size).
+
+    python bench/bench_plan.py --frames 18000      # writes the corpus if missing
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+from common import checkout_commit
+
+RESULTS = Path(__file__).parent / "results" / "plan.json"
+METHODS = ("viterbi", "context", "trajectory-only", "paper", "greedy")
+
+
+def corpus_path(workdir: Path, frames: int, seed: int) -> Path:
+    from vss_core.build import build
+    from vss_core.rig.capture import write_direct_corpus
+    from vss_core.rig.params import RigParams
+
+    path = workdir / f"corpus-plan-small-{frames}-s{seed}"
+    if not (path / "zarr.json").exists():
+        t = time.perf_counter()
+        write_direct_corpus(path, frames, seed=seed,
+                            params=RigParams(depth_shape=(60, 60), texture_shape=(64, 64)),
+                            sentences_per_session=10)
+        print(f"  wrote a {frames}-frame corpus in {time.perf_counter() - t:.0f} s", flush=True)
+        t = time.perf_counter()
+        build(path)
+        print(f"  built it in {time.perf_counter() - t:.0f} s", flush=True)
+    return path
+
+
+def measure(corpus: Path, n_phones: int, repeat: int, seed: int) -> dict:
+    from vss_core.capture.labels import PhoneIntervals
+    from vss_core.synthesis.planning import Planner
+
+    t0 = time.perf_counter()
+    planner = Planner(corpus)
+    load_s = time.perf_counter() - t0
+    rng = np.random.default_rng(seed)
+    phones = tuple(str(p) for p in rng.choice(planner.units.phone, size=n_phones))
+    dur = rng.uniform(0.10, 0.15, size=n_phones)
+    end = np.cumsum(dur)
+    target = PhoneIntervals(start=end - dur, end=end, phone=phones, label=phones,
+                            source="bench_plan")
+    out = {"frames": int(planner.attrs["n_frames"]), "units": int(len(planner.units)),
+           "phones": n_phones, "target_s": round(float(end[-1]), 3),
+           "target_cost": planner.target_cost, "planner_load_s": round(load_s, 4)}
+    for m in METHODS:
+        t0 = time.perf_counter()
+        planner.plan(target, m, warn=False)
+        first = time.perf_counter() - t0
+        times = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            planner.plan(target, m, warn=False)
+            times.append(time.perf_counter() - t0)
+        out[m] = {"first_ms": round(1000 * first, 2),
+                  "median_ms": round(1000 * float(np.median(times)), 2),
+                  "max_ms": round(1000 * float(np.max(times)), 2)}
+        print(f"  {m:16s} first {out[m]['first_ms']:8.1f} ms   median "
+              f"{out[m]['median_ms']:7.1f} ms   max {out[m]['max_ms']:7.1f} ms", flush=True)
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--frames", type=int, default=18000)
+    ap.add_argument("--corpus", type=Path, help="a built corpus (default: generated)")
+    ap.add_argument("--workdir", type=Path, default=Path("/tmp/vss-bench"))
+    ap.add_argument("--phones", type=int, default=100)
+    ap.add_argument("--repeat", type=int, default=20)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=RESULTS)
+    args = ap.parse_args()
+    from vss_core.compute import one_blas_thread
+
+    args.workdir.mkdir(parents=True, exist_ok=True)
+    corpus = args.corpus or corpus_path(args.workdir, args.frames, 7)
+    with one_blas_thread():
+        res = measure(corpus, args.phones, args.repeat, args.seed)
+    res["load_average"] = round(os.getloadavg()[0], 2)
+    print(f"  planner load {res['planner_load_s']:.2f} s; {res['units']} units, "
+          f"default target cost {res['target_cost']} (in-process)")
+    out = json.loads(args.out.read_text()) if args.out.exists() else {}
+    out = {k: v for k, v in out.items() if k not in ("commit", "date", "machine")}
+    out[str(res["frames"])] = res
+    out |= {"commit": checkout_commit(Path(__file__).resolve().parents[1]),
+            "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+            "machine": f"{platform.machine()}, {os.cpu_count()} cores"}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(out, indent=2) + "\n")
+    print(f"results: {args.out}")
+
+
+if __name__ == "__main__":
+    main()
