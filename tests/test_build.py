@@ -10,6 +10,7 @@ import xarray as xr
 from conftest import LowRankSource, tree_digest, write_sources
 
 import vss_core.build as build_mod
+import vss_core.build.transitions as transitions_stage
 from vss_core.build import build
 from vss_core.corpus.store import corpus_lock, report_dir
 from vss_core.corpus.versions import current_version, list_versions, version_path
@@ -109,7 +110,7 @@ def test_interrupted_build_keeps_last_result_and_resumes(corpus, monkeypatch):
         group.create_array("P", shape=(3, 3), dtype="float32")  # half-written output
         raise KeyboardInterrupt("killed")
 
-    monkeypatch.setattr(build_mod, "write_transitions", boom)
+    monkeypatch.setattr(transitions_stage, "write_transitions", boom)
     with pytest.raises(KeyboardInterrupt):
         build(corpus, other, num_workers=2)
     assert tree_digest(corpus / "versions") == before  # last complete version serves
@@ -119,6 +120,12 @@ def test_interrupted_build_keeps_last_result_and_resumes(corpus, monkeypatch):
     assert rep.stages == {"pose": "unchanged", "similarity": "unchanged", "transitions": "built", "graph": "built"}
     assert not (corpus / ".vss-build").exists()
     assert current_version(corpus) == "v0002"
+
+
+def test_the_stage_list_is_the_stored_stages():
+    from vss_core.corpus.versions import STAGES
+
+    assert tuple(name for name, _ in build_mod.STAGES) == STAGES
 
 
 def test_build_refuses_locked_corpus(corpus):
