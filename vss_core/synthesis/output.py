@@ -19,6 +19,13 @@ and writes (the synthesis output format, ``docs/architecture.md``)::
 Everything is written into a hidden staging folder beside ``out`` and renamed into
 place at the end, so a failed synthesis leaves no half-written output (and, with
 ``overwrite``, the previous output untouched).
+
+:func:`synthesize` is four steps, each taking and giving small frozen records: the
+*target* (the output folder checked, the version pinned and found intact), the *plan*
+(units and one source frame per output frame, the version's geometry, a resynthesised
+session checked), the *frames* (manifest, TextGrid, EXR frames and the preview video,
+streamed) and the *outputs* (contact sheet, ``synthesis.json``, the audio copy), then
+the staging folder is published.
 """
 
 from __future__ import annotations
@@ -42,8 +49,8 @@ from ..progress import Progress
 from ..render.headmotion import head_motion
 from ..render.renderer import FaceRenderer
 from ..render.video import encode_mp4
+from .planning import Plan, write_manifest
 from .planning import plan as make_plan
-from .planning import write_manifest
 from .playback import HEAD_POSES, PlaybackFrames, captured_motion
 
 __all__ = ["SynthesisResult", "check_out_dir", "synthesize"]
@@ -268,138 +275,300 @@ def synthesize(corpus, target: PhoneIntervals, out, *, audio=None, method: str =
     CorpusError
         Unbuilt corpus or unknown version (from planning).
     """
-    from ..corpus.store import pixel_mm
-    from ..corpus.verify import require_intact
-    from ..corpus.versions import current_version, version_attrs
-    from ..geometry import field_mm
+    opts = _Options.checked(audio=audio, method=method, render=render or RenderParams(),
+                            seed=seed, overwrite=overwrite, frames=frames, preview=preview,
+                            stabilise=stabilise, head_pose=head_pose,
+                            exclude_sessions=exclude_sessions, sheet_frames=sheet_frames,
+                            target_info=target_info, reference=reference,
+                            exr_compression=exr_compression)
+    job = _target(corpus, target, out, version, opts)
+    planned = _plan(job, opts)
+    stage = _staging(job.out, opts.frames)
+    try:
+        played = _frames(job, planned, opts, stage, progress)
+        files = _outputs(job, planned, played, opts, stage)
+        _publish(stage, job.out, opts.overwrite)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    files = {k: job.out / Path(v).name for k, v in files.items()}
+    if opts.frames:
+        files["frames"] = job.out / "frames"
+    p = planned.plan
+    seconds = {"plan": planned.seconds, "frames": played.seconds,
+               "total": time.perf_counter() - job.started}
+    return SynthesisResult(out=job.out, n_frames=planned.n, duration=planned.n / p.fps,
+                           files=files, seconds=seconds, substitutions=p.substitutions, plan=p)
 
-    if head_pose not in HEAD_POSES:
-        raise SynthesisInputError(f"head pose is {head_pose!r}; expected one of {HEAD_POSES}")
-    if exr_compression not in FRAME_COMPRESSIONS:
-        raise SynthesisInputError(f"EXR compression is {exr_compression!r}; expected one of "
-                                  f"{sorted(FRAME_COMPRESSIONS)}")
-    render = render or RenderParams()
+
+# -- the steps: target -> plan -> frames -> outputs ----------------------------------
+
+@dataclass(frozen=True)
+class _Options:
+    """The choices of one synthesis: :func:`synthesize`'s keyword arguments, checked
+    (see there); ``render`` is the one asked for, before the corpus's geometry."""
+
+    audio: str | os.PathLike | None
+    method: str
+    render: RenderParams
+    seed: int
+    overwrite: bool
+    frames: bool
+    preview: bool
+    stabilise: bool
+    head_pose: str
+    exclude_sessions: object
+    sheet_frames: int
+    target_info: dict | None
+    reference: str | None
+    exr_compression: str
+
+    @classmethod
+    def checked(cls, **kw) -> _Options:
+        """Raises SynthesisInputError for an unknown head pose or EXR compression."""
+        if kw["head_pose"] not in HEAD_POSES:
+            raise SynthesisInputError(f"head pose is {kw['head_pose']!r}; expected one of "
+                                      f"{HEAD_POSES}")
+        if kw["exr_compression"] not in FRAME_COMPRESSIONS:
+            raise SynthesisInputError(f"EXR compression is {kw['exr_compression']!r}; expected "
+                                      f"one of {sorted(FRAME_COMPRESSIONS)}")
+        return cls(**kw)
+
+
+@dataclass(frozen=True)
+class _Target:
+    """What is synthesised, from what, into where.
+
+    Attributes
+    ----------
+    corpus : Path
+    phones : PhoneIntervals
+    out : Path
+        Checked (:func:`check_out_dir`), resolved.
+    version : str
+        The one corpus version everything reads.
+    started : float
+        ``time.perf_counter()`` when the synthesis started (after the output check).
+    """
+
+    corpus: Path
+    phones: PhoneIntervals
+    out: Path
+    version: str
+    started: float
+
+
+@dataclass(frozen=True)
+class _Planned:
+    """The plan and what the output needs of the version.
+
+    Attributes
+    ----------
+    plan : vss_core.synthesis.planning.Plan
+    n : int
+        Output frames.
+    snapshot : dict
+        The version's attributes.
+    render : RenderParams
+        The one asked for, with the corpus's capture geometry.
+    reference : dict or None
+        ``{"session", "source_frames": [0, n]}`` of a resynthesised session.
+    seconds : float
+        From the start to the plan.
+    """
+
+    plan: Plan
+    n: int
+    snapshot: dict
+    render: RenderParams
+    reference: dict | None
+    seconds: float
+
+
+@dataclass(frozen=True)
+class _Played:
+    """What writing the frames gave.
+
+    Attributes
+    ----------
+    files : dict of str to Path
+        ``manifest`` and (with a preview) ``preview``, in the staging folder.
+    motion : (N, 6) float64
+        The preview's head motion per output frame: rotation (degrees), translation (mm).
+    shown : dict of int to (H, W, 3) uint8
+        The rendered frames picked for the contact sheet, by output frame.
+    stabilised, has_track : bool
+        Whether the frames were played head-stabilised; whether the version has a pose
+        track.
+    seconds : float
+    """
+
+    files: dict
+    motion: np.ndarray
+    shown: dict
+    stabilised: bool
+    has_track: bool
+    seconds: float
+
+
+def _target(corpus, phones: PhoneIntervals, out, version: str | None,
+            opts: _Options) -> _Target:
+    """Check the output folder and pin the version (refusing missing chunks)."""
+    from ..corpus.verify import require_intact
+    from ..corpus.versions import current_version
+
     corpus = Path(corpus)
-    out = check_out_dir(out, corpus, overwrite)
-    t0 = time.perf_counter()
-    seconds = {}
+    out = check_out_dir(out, corpus, opts.overwrite)
+    started = time.perf_counter()
     version = version or current_version(corpus)  # one version for everything below
     require_intact(corpus, version)  # no black frames from missing chunks
-    p = make_plan(corpus, target, method, seed=seed, exclude_sessions=exclude_sessions,
-                  version=version)
-    seconds["plan"] = time.perf_counter() - t0
+    return _Target(corpus, phones, out, version, started)
+
+
+def _plan(job: _Target, opts: _Options) -> _Planned:
+    """Plan the synthesis (:func:`vss_core.synthesis.planning.plan`) and check the
+    resynthesised session."""
+    from ..corpus.store import pixel_mm
+    from ..corpus.versions import version_attrs
+    from ..geometry import field_mm
+
+    p = make_plan(job.corpus, job.phones, opts.method, seed=opts.seed,
+                  exclude_sessions=opts.exclude_sessions, version=job.version)
+    seconds = time.perf_counter() - job.started
     n = len(p.source)
-    snap = version_attrs(corpus, version)
-    render = replace(render, field_mm=field_mm(snap["depth_shape"], pixel_mm(snap)))
+    snap = version_attrs(job.corpus, job.version)
+    render = replace(opts.render, field_mm=field_mm(snap["depth_shape"], pixel_mm(snap)))
     ref_info = None
-    if reference is not None:
-        rec = {r["name"]: r for r in snap["sessions"]}.get(reference)
+    if opts.reference is not None:
+        rec = {r["name"]: r for r in snap["sessions"]}.get(opts.reference)
         if rec is None:
-            raise SynthesisInputError(f"--leave-out {reference!r}: no such session in "
-                                      f"{corpus} version {version}; expected one of "
+            raise SynthesisInputError(f"--leave-out {opts.reference!r}: no such session in "
+                                      f"{job.corpus} version {job.version}; expected one of "
                                       f"{sorted(r['name'] for r in snap['sessions'])[:10]}")
-        ref_info = {"session": reference, "source_frames": [0, min(int(rec["n_frames"]), n)]}
+        ref_info = {"session": opts.reference,
+                    "source_frames": [0, min(int(rec["n_frames"]), n)]}
+    return _Planned(p, n, snap, render, ref_info, seconds)
+
+
+def _staging(out: Path, frames: bool) -> Path:
+    """A fresh staging folder beside ``out`` (after sweeping killed syntheses' ones)."""
     _sweep(out)
     stage = out.parent / f".{out.name}.partial-{os.getpid()}"
     shutil.rmtree(stage, ignore_errors=True)
     stage.mkdir(parents=True)
     if frames:
         (stage / "frames").mkdir()
-    files = {}
-    try:
-        t1 = time.perf_counter()
-        files["manifest"] = write_manifest(p.rows, stage / "manifest.csv")
-        write_textgrid(stage / "target.TextGrid",
-                       list(zip(target.start, target.end, target.phone)))
-        fetch = PlaybackFrames(corpus, version, stabilise=stabilise)
-        motion = np.zeros((n, 6))
-        if head_pose == "noise":
-            motion[:, :3] = head_motion(n, p.fps, seed, render.head_motion_deg)
-        elif head_pose == "captured" and fetch.track is not None:
-            motion = captured_motion(fetch.track, snap["sessions"], n, p.fps, seed)
-        picks = set(np.linspace(0, n - 1, min(sheet_frames, n)).round().astype(int).tolist())
-        shown = {}
-        width = len(str(max(n - 1, 0)))
-        renderer = FaceRenderer(fetch.depth.shape[1:], fetch.texture.shape[1:3], render) \
-            if preview else None
-        pivot = None  # one rotation centre for the whole clip (from the first frame)
-        with ThreadPoolExecutor(2, thread_name_prefix="vss-exr") as pool:
-            pending = []
+    return stage
 
-            def exr(path: Path, f: int, d, t):
-                d, t = fetch.stabilise(f, d, t)
-                return write_frame(path, d, t, compression=exr_compression)
 
-            # frames are read (and their surfaces prepared for drawing) ahead, in order,
-            # by two threads (PlaybackFrames.stream); the EXR threads stabilise the maps
-            # they write, while this one draws (the stabilisation as a rigid map of the
-            # mesh: nothing resampled) and ffmpeg encodes
-            def frames_out():
-                nonlocal pivot
-                ahead = fetch.stream(p.source, stabilise=False,
-                                     prepare=None if renderer is None else renderer.prepare)
-                for k, (d, t, *ready) in enumerate(ahead):
-                    f = int(p.source[k])
-                    if frames:
-                        pending.append(pool.submit(exr, stage / "frames" / f"{k:0{width}d}.exr",
-                                                   f, d, t))
-                        while len(pending) > 8:
-                            pending.pop(0).result()
-                    if renderer is not None:
-                        smap = fetch.surface_map(f)
-                        if pivot is None and np.isfinite(d).any():  # first frame with a surface
-                            pivot = _stable_depth(float(np.nanmedian(d)), smap)
-                        img = renderer.render(d, t, motion[k, :3], pivot_depth_mm=pivot,
-                                              translation_mm=motion[k, 3:], surface_map=smap,
-                                              prepared=ready[0])
-                        if k in picks:
-                            shown[k] = img
-                        yield img
-                    if progress is not None:
-                        progress(Progress("synthesize", k + 1, n, time.perf_counter() - t1))
+def _motion(opts: _Options, planned: _Planned, fetch: PlaybackFrames) -> np.ndarray:
+    """The preview's head motion ``(N, 6) float64``: rotation (degrees), translation (mm)."""
+    n, fps = planned.n, planned.plan.fps
+    motion = np.zeros((n, 6))
+    if opts.head_pose == "noise":
+        motion[:, :3] = head_motion(n, fps, opts.seed, planned.render.head_motion_deg)
+    elif opts.head_pose == "captured" and fetch.track is not None:
+        motion = captured_motion(fetch.track, planned.snapshot["sessions"], n, fps, opts.seed)
+    return motion
 
-            try:
+
+def _frames(job: _Target, planned: _Planned, opts: _Options, stage: Path,
+            progress: Callable[[Progress], None] | None) -> _Played:
+    """Write the manifest, the target's TextGrid, the EXR frames and the preview video
+    into ``stage``."""
+    t1 = time.perf_counter()
+    p, n, render = planned.plan, planned.n, planned.render
+    files = {"manifest": write_manifest(p.rows, stage / "manifest.csv")}
+    write_textgrid(stage / "target.TextGrid",
+                   list(zip(job.phones.start, job.phones.end, job.phones.phone)))
+    fetch = PlaybackFrames(job.corpus, job.version, stabilise=opts.stabilise)
+    motion = _motion(opts, planned, fetch)
+    picks = set(np.linspace(0, n - 1, min(opts.sheet_frames, n)).round().astype(int).tolist())
+    shown = {}
+    width = len(str(max(n - 1, 0)))
+    renderer = FaceRenderer(fetch.depth.shape[1:], fetch.texture.shape[1:3], render) \
+        if opts.preview else None
+    with ThreadPoolExecutor(2, thread_name_prefix="vss-exr") as pool:
+        pending = []
+
+        def exr(path: Path, f: int, d, t):
+            d, t = fetch.stabilise(f, d, t)
+            return write_frame(path, d, t, compression=opts.exr_compression)
+
+        # frames are read (and their surfaces prepared for drawing) ahead, in order,
+        # by two threads (PlaybackFrames.stream); the EXR threads stabilise the maps
+        # they write, while this one draws (the stabilisation as a rigid map of the
+        # mesh: nothing resampled) and ffmpeg encodes
+        def frames_out():
+            pivot = None  # one rotation centre for the whole clip (from the first frame)
+            ahead = fetch.stream(p.source, stabilise=False,
+                                 prepare=None if renderer is None else renderer.prepare)
+            for k, (d, t, *ready) in enumerate(ahead):
+                f = int(p.source[k])
+                if opts.frames:
+                    pending.append(pool.submit(exr, stage / "frames" / f"{k:0{width}d}.exr",
+                                               f, d, t))
+                    while len(pending) > 8:
+                        pending.pop(0).result()
                 if renderer is not None:
-                    files["preview"] = encode_mp4(frames_out(), stage / "preview.mp4", p.fps,
-                                                  audio=audio, duration=n / p.fps,
-                                                  size=(render.width, render.height))
-                elif frames:  # (neither frames nor preview: no frame is read)
-                    for _ in frames_out():
-                        pass
-                for fut in pending:
-                    fut.result()
-            finally:
-                if renderer is not None:
-                    renderer.close()
-        seconds["frames"] = time.perf_counter() - t1
-        if preview and shown:
-            files["contact_sheet"] = _sheet({k: shown[k] for k in sorted(shown)}, p.rows, p.fps,
-                                            stage / "contact_sheet.png")
-        info = {"corpus": str(corpus.resolve()), "version": version, "method": method,
-                "seed": seed, "target": target.source, "audio": str(audio) if audio else None,
-                "n_frames": n, "fps": p.fps, "units": [int(u) for u in p.path],
-                "joins": int(sum(r["jump"] for r in p.rows)),
-                "substitutions": [list(s) for s in p.substitutions],
-                "frames_hold": "head-stabilised" if fetch.stabilised else "as captured",
-                "head_motion_kind": head_pose if head_pose != "captured" or
-                fetch.track is not None else "none",
-                "head_motion": [[float(v) for v in r[:3]] for r in motion],
-                "head_translation_mm": [[float(v) for v in r[3:]] for r in motion],
-                "exr_compression": exr_compression if frames else None,
-                "render": render.to_dict(), "seconds": seconds, "target_info": target_info}
-        if ref_info is not None:
-            info["reference"] = ref_info
-        (stage / "synthesis.json").write_text(json.dumps(info, indent=1))
-        if audio:  # the viewer plays it from here, wherever the input lives
-            files["audio"] = Path(shutil.copyfile(audio, stage / "audio.wav"))
-        _publish(stage, out, overwrite)
-    except BaseException:
-        shutil.rmtree(stage, ignore_errors=True)
-        raise
-    files = {k: out / Path(v).name for k, v in files.items()}
-    if frames:
-        files["frames"] = out / "frames"
-    seconds["total"] = time.perf_counter() - t0
-    return SynthesisResult(out=out, n_frames=n, duration=n / p.fps, files=files,
-                           seconds=seconds, substitutions=p.substitutions, plan=p)
+                    smap = fetch.surface_map(f)
+                    if pivot is None and np.isfinite(d).any():  # first frame with a surface
+                        pivot = _stable_depth(float(np.nanmedian(d)), smap)
+                    img = renderer.render(d, t, motion[k, :3], pivot_depth_mm=pivot,
+                                          translation_mm=motion[k, 3:], surface_map=smap,
+                                          prepared=ready[0])
+                    if k in picks:
+                        shown[k] = img
+                    yield img
+                if progress is not None:
+                    progress(Progress("synthesize", k + 1, n, time.perf_counter() - t1))
 
+        try:
+            if renderer is not None:
+                files["preview"] = encode_mp4(frames_out(), stage / "preview.mp4", p.fps,
+                                              audio=opts.audio, duration=n / p.fps,
+                                              size=(render.width, render.height))
+            elif opts.frames:  # (neither frames nor preview: no frame is read)
+                for _ in frames_out():
+                    pass
+            for fut in pending:
+                fut.result()
+        finally:
+            if renderer is not None:
+                renderer.close()
+    return _Played(files, motion, shown, fetch.stabilised, fetch.track is not None,
+                   time.perf_counter() - t1)
+
+
+def _outputs(job: _Target, planned: _Planned, played: _Played, opts: _Options,
+             stage: Path) -> dict:
+    """Write the contact sheet, ``synthesis.json`` and the audio copy into ``stage``;
+    every file written so far by name (``manifest``, ``preview``, ``contact_sheet``,
+    ``audio``)."""
+    p = planned.plan
+    files = dict(played.files)
+    if opts.preview and played.shown:
+        files["contact_sheet"] = _sheet({k: played.shown[k] for k in sorted(played.shown)},
+                                        p.rows, p.fps, stage / "contact_sheet.png")
+    motion, head_pose = played.motion, opts.head_pose
+    info = {"corpus": str(job.corpus.resolve()), "version": job.version,
+            "method": opts.method, "seed": opts.seed, "target": job.phones.source,
+            "audio": str(opts.audio) if opts.audio else None,
+            "n_frames": planned.n, "fps": p.fps, "units": [int(u) for u in p.path],
+            "joins": int(sum(r["jump"] for r in p.rows)),
+            "substitutions": [list(s) for s in p.substitutions],
+            "frames_hold": "head-stabilised" if played.stabilised else "as captured",
+            "head_motion_kind": head_pose if head_pose != "captured" or played.has_track
+            else "none",
+            "head_motion": [[float(v) for v in r[:3]] for r in motion],
+            "head_translation_mm": [[float(v) for v in r[3:]] for r in motion],
+            "exr_compression": opts.exr_compression if opts.frames else None,
+            "render": planned.render.to_dict(),
+            "seconds": {"plan": planned.seconds, "frames": played.seconds},
+            "target_info": opts.target_info}
+    if planned.reference is not None:
+        info["reference"] = planned.reference
+    (stage / "synthesis.json").write_text(json.dumps(info, indent=1))
+    if opts.audio:  # the viewer plays it from here, wherever the input lives
+        files["audio"] = Path(shutil.copyfile(opts.audio, stage / "audio.wav"))
+    return files
