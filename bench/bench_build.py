@@ -27,16 +27,13 @@ Figures are printed and written to ``bench/results/build.json``.
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 import time
 from pathlib import Path
 
 import numpy as np
-from common import baseline_info, checkout_commit, child
-
-RESULTS = Path(__file__).parent / "results" / "build.json"
+from common import Bench, baseline_info, checkout_commit, child
 
 
 def direct_corpus(workdir: Path, frames: int) -> Path:
@@ -346,7 +343,8 @@ def child_sklearn_randomized(corpus: str) -> dict:
             "explained": float(pca.explained_variance_.sum() / total)}
 
 
-def part_peers(workdir: Path, res: dict, sizes=(2000, 18000)):
+def part_peers(workdir: Path, res: dict, sizes=(2000, 18000), save=None):
+    """``save``: called after each size (its figures written as soon as they are done)."""
     out = res.setdefault("peers", {})
     for n in sizes:
         corpus = direct_corpus(workdir, n)
@@ -367,33 +365,23 @@ def part_peers(workdir: Path, res: dict, sizes=(2000, 18000)):
                                    "PCA), whole build's peak RSS"}
         out[str(n)] = row
         print(n, json.dumps(row, indent=1), flush=True)
-        RESULTS.write_text(json.dumps(res, indent=2) + "\n")  # each size as it is done
+        if save is not None:
+            save()
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--parts", default="scale,peers,pca,transitions")
-    ap.add_argument("--workdir", type=Path, default=Path("/tmp/vss-bench"))
-    ap.add_argument("--sizes", default="2000,18000")
-    ap.add_argument("--baseline", type=Path, default=None,
-                    help="another checkout: its build runs beside ours (scale part)")
-    args = ap.parse_args()
-    args.workdir.mkdir(parents=True, exist_ok=True)
-    res = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
-    for part in args.parts.split(","):
-        print(f"== {part}", flush=True)
-        if part == "scale":
-            part_scale(args.workdir, res, tuple(int(s) for s in args.sizes.split(",")),
-                       args.baseline)
-        elif part == "pca":
-            part_pca(args.workdir, res)
-        elif part == "peers":
-            part_peers(args.workdir, res, tuple(int(s) for s in args.sizes.split(",")))
-        else:
-            part_transitions(args.workdir, res)
-        RESULTS.parent.mkdir(parents=True, exist_ok=True)
-        RESULTS.write_text(json.dumps(res, indent=2) + "\n")
-    print(f"results: {RESULTS}")
+def main(argv=None):
+    bench = Bench(__doc__, "build.json", parts="scale,peers,pca,transitions",
+                  workdir="/tmp/vss-bench",
+                  baseline="another checkout: its build runs beside ours (scale part)",
+                  quick={"parts": "scale", "sizes": "200"})
+    bench.add("--sizes", default="2000,18000")
+    args = bench.parse(argv)
+    res, sizes = bench.results, tuple(int(s) for s in args.sizes.split(","))
+    bench.run_parts({
+        "scale": lambda: part_scale(args.workdir, res, sizes, args.baseline),
+        "pca": lambda: part_pca(args.workdir, res),
+        "peers": lambda: part_peers(args.workdir, res, sizes, bench.save),
+        "transitions": lambda: part_transitions(args.workdir, res)})
 
 
 if __name__ == "__main__":

@@ -18,16 +18,11 @@ Prints a table and writes ``bench/results/crash.json``.
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
-import platform
 import shutil
-import subprocess
 import time
 from pathlib import Path
 
-RESULTS = Path(__file__).parent / "results" / "crash.json"
+from common import Bench
 
 
 def prepare(work: Path) -> dict:
@@ -69,13 +64,17 @@ def prepare(work: Path) -> dict:
 def main(argv=None) -> dict:
     from vss_core.corpus.crashtest import Operation, sweep
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--workdir", type=Path, default=Path("work/bench-crash"))
-    ap.add_argument("--every", type=int, default=1, help="every n-th writer crash point")
-    ap.add_argument("--double-every", type=int, default=1,
-                    help="every n-th crash point of each recovery")
-    ap.add_argument("--ops", default="remove,ingest,replace,build")
-    args = ap.parse_args(argv)
+    bench = Bench(__doc__, "crash.json", workdir="work/bench-crash", indent=1,
+                  quick={"ops": "remove", "every": 1000, "double_every": 1000})
+    bench.add("--every", type=int, default=1, help="every n-th writer crash point")
+    bench.add("--double-every", type=int, default=1,
+              help="every n-th crash point of each recovery")
+    bench.add("--ops", default="remove,ingest,replace,build")
+    args = bench.parse(argv)
+    # the operations of an earlier run that this one does not sweep are kept (each row
+    # has its own commit and date), unless that run sampled other crash points
+    old = bench.results.get("operations", {}) if bench.results.get("every") == args.every \
+        else {}
     work = args.workdir.absolute()
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir(parents=True)
@@ -87,12 +86,20 @@ def main(argv=None) -> dict:
            "replace": Operation("replace", (str(prep["changed"]), names[1])),
            "build": Operation("build", (prep["build"], True))}
     rows = {}
+
+    def write() -> dict:
+        out = {"every": args.every, "double_every": args.double_every,
+               "operations": old | rows, "seconds": round(time.perf_counter() - t0, 1)}
+        bench.save(out)
+        return out
+
     for name in args.ops.split(","):
         t = time.perf_counter()
         rep = sweep(ops[name], prep["base"], work / f"sweep-{name}", every=args.every,
                     double_every=args.double_every,
                     progress=lambda s: print("  " + s, flush=True))
-        rows[name] = {"commit": _commit(), "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+        rows[name] = {"commit": bench.provenance()["commit"],
+                      "date": time.strftime("%Y-%m-%d %H:%M:%S"),
                       "writer_steps": rep.writer_steps, "single_crash_points": rep.single,
                       "distinct_crash_states": rep.states, "double_crash_points": rep.double,
                       "failures": rep.failures, "seconds": round(time.perf_counter() - t, 1)}
@@ -101,33 +108,9 @@ def main(argv=None) -> dict:
               f"{len(rep.failures)}  ({rows[name]['seconds']} s)", flush=True)
         for f in rep.failures[:10]:
             print("    FAIL " + f)
-        _write(rows, args, t0)
-    out = _write(rows, args, t0)
-    print(f"wrote {RESULTS}")
-    return out
-
-
-def _commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                              cwd=Path(__file__).parent).stdout.strip()
-    except OSError:
-        return ""
-
-
-def _write(rows: dict, args, t0: float) -> dict:
-    """The results so far, with the commit, date and machine that produced them; the
-    operations of an earlier run that this one did not sweep are kept (each row has its
-    own commit and date)."""
-    old = json.loads(RESULTS.read_text()).get("operations", {}) if RESULTS.exists() else {}
-    if old and json.loads(RESULTS.read_text()).get("every") != args.every:
-        old = {}
-    out = {"commit": _commit(), "date": time.strftime("%Y-%m-%d %H:%M:%S"),
-           "machine": f"{platform.machine()}, {os.cpu_count()} cores",
-           "every": args.every, "double_every": args.double_every,
-           "operations": old | rows, "seconds": round(time.perf_counter() - t0, 1)}
-    RESULTS.parent.mkdir(exist_ok=True)
-    RESULTS.write_text(json.dumps(out, indent=1) + "\n")
+        write()
+    out = write()
+    print(f"wrote {bench.out}")
     return out
 
 

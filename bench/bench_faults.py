@@ -31,9 +31,7 @@ Prints what each experiment saw and writes ``bench/results/faults.json``.
 
 from __future__ import annotations
 
-import argparse
 import hashlib
-import json
 import os
 import shutil
 import signal
@@ -43,7 +41,8 @@ import time
 import warnings
 from pathlib import Path
 
-RESULTS = Path(__file__).parent / "results" / "faults.json"
+from common import Bench
+
 STAGES = ("pose", "similarity", "transitions", "graph")
 VSS = str(Path(sys.executable).parent / "vss")
 
@@ -313,30 +312,30 @@ def part_loaded(work: Path, paths: dict, builds: int = 3, hogs: int = 2) -> dict
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--parts", default="build,ingest,concurrent,loaded")
-    ap.add_argument("--workdir", type=Path, default=Path("work/bench-faults"))
-    ap.add_argument("--build-points", type=int, default=41)
-    ap.add_argument("--ingest-points", type=int, default=19)
-    a = ap.parse_args(argv)
-    parts = a.parts.split(",")
-    a.workdir.mkdir(parents=True, exist_ok=True)
-    paths = setup(a.workdir.resolve())
-    res = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
-    if "build" in parts:
-        r = res["build"] = part_build(a.workdir.resolve(), paths, a.build_points)
+    bench = Bench(__doc__, "faults.json", parts="build,ingest,concurrent,loaded",
+                  workdir="work/bench-faults", indent=1,
+                  quick={"parts": "build,ingest", "build_points": 2, "ingest_points": 2})
+    bench.add("--build-points", type=int, default=41)
+    bench.add("--ingest-points", type=int, default=19)
+    a = bench.parse(argv)
+    work = a.workdir.resolve()
+    paths = setup(work)
+
+    def build():
+        r = part_build(work, paths, a.build_points)
         print(f"build: {r['killed']} of {r['points']} kill points hit a running build "
               f"(clean rebuild {r['clean_rebuild_s']:.1f} s); {r['failed']} failed")
-    if "ingest" in parts:
-        r = res["ingest"] = part_ingest(a.workdir.resolve(), paths, a.ingest_points)
+        return r
+
+    def ingest():
+        r = part_ingest(work, paths, a.ingest_points)
         print(f"ingest: {r['killed']} of {r['points']} kill points hit a running ingest "
               f"(clean ingest {r['clean_ingest_s']:.1f} s); {r['failed']} failed")
-    if "concurrent" in parts:
-        res["concurrent"] = part_concurrent(a.workdir.resolve(), paths)
-    if "loaded" in parts:
-        res["loaded"] = part_loaded(a.workdir.resolve(), paths)
-    RESULTS.parent.mkdir(exist_ok=True)
-    RESULTS.write_text(json.dumps(res, indent=1))
+        return r
+
+    bench.run_parts({"build": build, "ingest": ingest,
+                     "concurrent": lambda: part_concurrent(work, paths),
+                     "loaded": lambda: part_loaded(work, paths)})
 
 
 if __name__ == "__main__":

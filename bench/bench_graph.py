@@ -12,14 +12,12 @@ bench/results/graph.json.
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from pathlib import Path
 
 import numpy as np
-
-RESULTS = Path(__file__).parent / "results" / "graph.json"
+from common import RESULTS_DIR, Bench, child
 
 
 def child_graph_stage(corpus: str) -> dict:
@@ -49,15 +47,13 @@ def child_graph_stage(corpus: str) -> dict:
             "held_with_int64_stitches_mb": (gr.prob.nbytes + 2 * 8 * n * n) / 1e6}
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--corpus", type=Path, default=Path("/tmp/vss-bench/corpus-direct-18k"))
-    ap.add_argument("--stage-only", action="store_true",
-                    help="Only the graph stage in a fresh process (time, memory held, peak "
-                    "RSS), merged into the results.")
-    args = ap.parse_args()
-    from common import child
-
+def main(argv=None):
+    bench = Bench(__doc__, "graph.json")
+    bench.add("--corpus", type=Path, default=Path("/tmp/vss-bench/corpus-direct-18k"))
+    bench.add("--stage-only", action="store_true",
+              help="Only the graph stage in a fresh process (time, memory held, peak "
+              "RSS), merged into the results.")
+    args = bench.parse(argv)
     stage = child("bench_graph:child_graph_stage", args.corpus.resolve())
     print(f"graph stage alone, fresh process: {stage['seconds']:.1f} s, peak RSS "
           f"{stage['peak_rss_mib']:.0f} MiB; the graph holds {stage['held_mb']:.0f} MB "
@@ -65,8 +61,8 @@ def main():
           f"{stage['held_with_int64_stitches_mb']:.0f} MB with int64 stitch frames "
           f"({stage['held_with_int64_stitches_mb'] / stage['held_mb']:.2f}x)", flush=True)
     if args.stage_only:
-        out = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
-        RESULTS.write_text(json.dumps(out | {"graph_stage_child": stage}, indent=2) + "\n")
+        bench.results["graph_stage_child"] = stage
+        bench.save()
         return
     from vss_core.build import build
     from vss_core.corpus.versions import open_stage, version_attrs
@@ -141,7 +137,7 @@ def main():
         ctx_times.append(time.perf_counter() - t0)
         cost_times.append(t1 - t0)
     graph_s = float(g.attrs.get("build_seconds", rep.seconds["graph"]))
-    build_json = Path(__file__).parent / "results" / "build.json"
+    build_json = RESULTS_DIR / "build.json"
     sim_s = None
     if build_json.exists():
         sim_s = json.loads(build_json.read_text()).get("scale", {}).get("18000", {}) \
@@ -165,8 +161,7 @@ def main():
            "mean_candidates_per_phone": float(np.mean([len(c) for c in cands])),
            "graph_stage_child": stage}
     print(json.dumps(out, indent=1))
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(out, indent=2) + "\n")
+    bench.save(out)  # afresh: every figure is of this run
 
 
 if __name__ == "__main__":

@@ -44,6 +44,7 @@ from pathlib import Path
 
 import numpy as np
 import zarr
+from common import Bench
 
 from vss_core.corpus import store as vstore
 from vss_core.corpus import versions as vversions
@@ -52,7 +53,6 @@ from vss_core.corpus.journal import CorpusTransaction
 from vss_core.corpus.store import open_corpus, read_corpus_attrs
 from vss_core.params import IngestParams
 
-RESULTS = Path(__file__).parent / "results" / "icechunk.json"
 CHUNK = 16
 _MARK = "@@ "
 
@@ -529,42 +529,34 @@ def part_code(res: dict):
     print(json.dumps(res["code"], indent=2), flush=True)
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--parts", default="throughput,kill,damage,code")
-    ap.add_argument("--workdir", type=Path, default=Path("/tmp/vss-bench/icechunk"))
-    ap.add_argument("--sessions", type=int, default=2)
-    ap.add_argument("--frames", type=int, default=160, help="frames per session")
-    ap.add_argument("--runs", type=int, default=5, help="throughput runs (median reported)")
-    ap.add_argument("--label", default="current", help="key of this run in the results "
-                    "(e.g. 'before' for a run with PYTHONPATH pointing at an older vss)")
-    ap.add_argument("--child", nargs=2, metavar=("KIND", "PATH"), help=argparse.SUPPRESS)
-    ap.add_argument("--pause", type=float, default=0.0, help=argparse.SUPPRESS)
-    args = ap.parse_args()
+def main(argv=None):
+    bench = Bench(__doc__, "icechunk.json", parts="throughput,kill,damage,code",
+                  workdir="/tmp/vss-bench/icechunk", stamp=False, quick={"parts": "code"})
+    bench.add("--sessions", type=int, default=2)
+    bench.add("--frames", type=int, default=160, help="frames per session")
+    bench.add("--runs", type=int, default=5, help="throughput runs (median reported)")
+    bench.add("--label", default="current", help="key of this run in the results "
+              "(e.g. 'before' for a run with PYTHONPATH pointing at an older vss)")
+    bench.add("--child", nargs=2, metavar=("KIND", "PATH"), help=argparse.SUPPRESS)
+    bench.add("--pause", type=float, default=0.0, help=argparse.SUPPRESS)
+    args = bench.parse(argv)
     if args.child:
         _child(args.child[0], args.child[1], args.frames, args.pause)
         return
     import icechunk
 
-    args.workdir.mkdir(parents=True, exist_ok=True)
-    everything = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
-    res = everything.setdefault(args.label, {})
     import vss_core
 
+    res = bench.results.setdefault(args.label, {})
     res["vss_core"] = str(Path(vss_core.__file__).parent)
     res["versions"] = {"icechunk": icechunk.__version__, "zarr": zarr.__version__}
-    parts = args.parts.split(",")
-    if "throughput" in parts:
-        part_throughput(args.workdir, res, args.sessions, args.frames, args.runs)
-    if "kill" in parts:
-        part_kill(args.workdir, res, min(args.frames, 40))
-    if "damage" in parts:
-        part_damage(args.workdir, res)
-    if "code" in parts:
-        part_code(res)
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(everything, indent=2) + "\n")
-    print(f"results: {RESULTS}")
+    res.update(bench.provenance())
+    bench.run_parts({
+        "throughput": lambda: part_throughput(args.workdir, res, args.sessions, args.frames,
+                                              args.runs),
+        "kill": lambda: part_kill(args.workdir, res, min(args.frames, 40)),
+        "damage": lambda: part_damage(args.workdir, res),
+        "code": lambda: part_code(res)}, into=res)
 
 
 if __name__ == "__main__":

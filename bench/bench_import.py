@@ -17,11 +17,8 @@ Generated data lives under ``--workdir`` (default /tmp/vss-bench-import), never 
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import shutil
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -31,7 +28,7 @@ ROOT = BENCH.parent
 sys.path.insert(0, str(BENCH))
 sys.path.insert(0, str(ROOT))
 
-from common import child  # noqa: E402
+from common import Bench, print_table, timed_child  # noqa: E402
 
 RIG_SEED, SESSION_SEED = 0, 1
 
@@ -123,32 +120,21 @@ def child_rig(n_frames: str, workers: str, out: str) -> dict:
     return {"n_frames": n, "seconds_in": time.perf_counter() - t0}
 
 
-def _cpu() -> float:
-    """CPU seconds (user + system) of this process and its finished children."""
-    import resource
-    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
-
-
 def _timed(target: str, *args) -> dict:
     """Wall seconds and CPU seconds of a whole fresh process running ``target``."""
-    env = {"PYTHONPATH": str(ROOT)}
-    c0, t0 = _cpu(), time.perf_counter()
-    res = child(target, *args, env=env)
-    return res | {"seconds": time.perf_counter() - t0, "cpu_seconds": _cpu() - c0}
+    res, wall, cpu = timed_child(target, *args, env={"PYTHONPATH": str(ROOT)})
+    return res | {"seconds": wall, "cpu_seconds": cpu}
 
 
 def main(argv=None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", default="120,480", help="Source frame counts at 60 fps.")
-    ap.add_argument("--grid", type=int, default=96, help="Depth grid of the exported face "
-                    "(96: ~5,000 vertices).")
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--workdir", type=Path, default=Path("/tmp/vss-bench-import"))
-    ap.add_argument("--out", type=Path, default=BENCH / "results" / "import.json")
-    a = ap.parse_args(argv)
+    bench = Bench(__doc__, "import.json", workdir="/tmp/vss-bench-import", keep=False,
+                  quick={"frames": "10,20", "grid": 24})
+    bench.add("--frames", default="120,480", help="Source frame counts at 60 fps.")
+    bench.add("--grid", type=int, default=96, help="Depth grid of the exported face "
+              "(96: ~5,000 vertices).")
+    bench.add("--workers", type=int, default=2)
+    a = bench.parse(argv)
     lengths = sorted(int(x) for x in a.frames.split(","))
-    a.workdir.mkdir(parents=True, exist_ok=True)
     prep = prepare(a.workdir, a.grid, lengths)
     rows = []
     for route in ("scans", "registered"):
@@ -169,28 +155,23 @@ def main(argv=None) -> dict:
         shutil.rmtree(out, ignore_errors=True)
     res = {"vertices": prep["vertices"], "texture_image": [512, 512], "session": [200, 512],
            "workers": a.workers, "cpus": os.cpu_count(), "load_average": os.getloadavg(),
-           "commit": subprocess.run(["git", "-C", str(ROOT), "log", "-1", "--format=%h"],
-                                    capture_output=True, text=True).stdout.strip(),
            "rows": rows}
     print(f"{prep['vertices']} vertices per frame, 512x512 texture images, 60 -> 25 fps, "
           f"{a.workers} workers, load average {res['load_average'][0]:.1f} on "
           f"{os.cpu_count()} CPUs")
-    print(f"{'what':28s} {'source':>6s} {'frames':>6s} {'wall s':>7s} {'frames/s':>8s} "
-          f"{'in-call/s':>9s} {'CPU ms/frame':>12s} {'2 idle cores/s':>14s} "
-          f"{'peak RSS MiB':>12s}")
     for r in rows:
         r["cpu_ms_per_frame"] = 1000 * r["cpu_seconds"] / r["n_frames"]
         # what 2 idle cores would give if the work spread over both (an upper bound)
         r["frames_per_s_2_idle_cores"] = 2 * r["n_frames"] / r["cpu_seconds"]
-        print(f"{r['what']:28s} {r['source_frames']:6d} {r['n_frames']:6d} {r['seconds']:7.1f} "
-              f"{r['frames_per_s']:8.1f} {r['n_frames'] / r['seconds_in']:9.1f} "
-              f"{r['cpu_ms_per_frame']:12.1f} {r['frames_per_s_2_idle_cores']:14.1f} "
-              f"{r['peak_rss_mib']:12.0f}")
+    print_table(["what", "source", "frames", "wall s", "frames/s", "in-call/s",
+                 "CPU ms/frame", "2 idle cores/s", "peak RSS MiB"],
+                [[r["what"], r["source_frames"], r["n_frames"], r["seconds"],
+                  r["frames_per_s"], r["n_frames"] / r["seconds_in"], r["cpu_ms_per_frame"],
+                  r["frames_per_s_2_idle_cores"], r["peak_rss_mib"]] for r in rows])
     res["note"] = ("frames/s: whole processes (wall clock) on this machine as loaded at the "
                    "time (load_average); '2 idle cores': 2 x frames per CPU-second of the "
                    "whole process, the rate if both cores were free and busy")
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text(json.dumps(res, indent=2))
+    bench.save(res)
     return res
 
 

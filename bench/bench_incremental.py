@@ -23,7 +23,6 @@ under ``--workdir`` (default /tmp/vss-bench), never in git.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import shutil
@@ -31,9 +30,8 @@ import time
 from pathlib import Path
 
 from bench_build import direct_corpus
-from common import child  # the same 18k corpus as bench_build.py
+from common import Bench, child  # the same 18k corpus as bench_build.py
 
-RESULTS = Path(__file__).parent / "results" / "incremental.json"
 
 def child_build(corpus: str, kw: str) -> dict:
     """One build in a fresh process (run by :func:`common.child`); ``kw`` as JSON."""
@@ -108,20 +106,18 @@ def clone_frames(base: Path, dst: Path) -> None:
     consolidate(dst)
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--frames", type=int, default=18000)
-    ap.add_argument("--add", type=int, default=1000)
-    ap.add_argument("--workdir", type=Path, default=Path("/tmp/vss-bench"))
-    ap.add_argument("--full-after", action="store_true",
-                    help="also time a full rebuild of the grown corpus")
-    ap.add_argument("--check", action="store_true",
-                    help="compare with a rebuild on the same metric (small corpora)")
-    ap.add_argument("--drift-threshold", type=float, default=None,
-                    help="IncrementalParams.drift_threshold (default: its default)")
-    ap.add_argument("--results", type=Path, default=RESULTS)
-    args = ap.parse_args()
-    args.workdir.mkdir(parents=True, exist_ok=True)
+def main(argv=None):
+    bench = Bench(__doc__, "incremental.json", workdir="/tmp/vss-bench", keep=False,
+                  quick={"frames": 200, "add": 50, "check": True})
+    bench.add("--frames", type=int, default=18000)
+    bench.add("--add", type=int, default=1000)
+    bench.add("--full-after", action="store_true",
+              help="also time a full rebuild of the grown corpus")
+    bench.add("--check", action="store_true",
+              help="compare with a rebuild on the same metric (small corpora)")
+    bench.add("--drift-threshold", type=float, default=None,
+              help="IncrementalParams.drift_threshold (default: its default)")
+    args = bench.parse(argv)
     print(f"== base corpus ({args.frames} frames)", flush=True)
     base = direct_corpus(args.workdir, args.frames)
     clone = args.workdir / f"corpus-incr-{args.frames}"
@@ -160,9 +156,7 @@ def main():
     print(f"incremental {inc['seconds']:.1f} s vs full {full['seconds']:.1f} s: "
           f"{100 * res['incremental_over_full']:.1f} % (target <= 15 %); "
           f"nothing new: {same['seconds']:.1f} s ({same['mode']})")
-    args.results.parent.mkdir(parents=True, exist_ok=True)
-    args.results.write_text(json.dumps(res, indent=2) + "\n")
-    print(f"results: {args.results}")
+    print(f"results: {bench.save(res)}")
 
 
 if __name__ == "__main__":

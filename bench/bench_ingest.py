@@ -26,7 +26,6 @@ never in git.  Figures are printed and written to ``bench/results/ingest.json``
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 import sys
@@ -36,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 import OpenEXR
-from common import baseline_info, child, run_vss
+from common import Bench, baseline_info, child, run_vss
 
 from vss_core.compute import local_workers
 from vss_core.corpus.ingest import ingest
@@ -44,8 +43,6 @@ from vss_core.evaluation.report import store_bytes
 from vss_core.params import IngestParams
 from vss_core.rig.capture import write_capture_set, write_direct_corpus
 from vss_core.rig.params import RigParams
-
-RESULTS = Path(__file__).parent / "results" / "ingest.json"
 
 
 def captures(workdir: Path, n_frames: int) -> Path:
@@ -236,32 +233,22 @@ def part_direct(workdir: Path, res: dict, frames: int):
     print(json.dumps(res["direct"], indent=2), flush=True)
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--parts", default="cli,decode,rss,chunks")
-    ap.add_argument("--workdir", type=Path, default=Path("/tmp/vss-bench"))
-    ap.add_argument("--frames", type=int, default=18000, help="frames for the direct part")
-    ap.add_argument("--sessions", type=int, default=3,
-                    help="sessions of the rss part's many-session ingest")
-    ap.add_argument("--repeat", type=int, default=3, help="runs of each code in the cli part")
-    ap.add_argument("--baseline", type=Path, help="another vss checkout, for the cli part")
-    args = ap.parse_args()
-    args.workdir.mkdir(parents=True, exist_ok=True)
-    res = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
-    res["machine"] = {"cores": local_workers(), "python": sys.version.split()[0]}
-    for part in args.parts.split(","):
-        print(f"== {part}", flush=True)
-        if part == "direct":
-            part_direct(args.workdir, res, args.frames)
-        elif part == "cli":
-            part_cli(args.workdir, res, args.repeat, args.baseline)
-        elif part == "rss":
-            part_rss(args.workdir, res, args.sessions)
-        else:
-            {"decode": part_decode, "chunks": part_chunks}[part](args.workdir, res)
-        RESULTS.parent.mkdir(parents=True, exist_ok=True)
-        RESULTS.write_text(json.dumps(res, indent=2) + "\n")
-    print(f"results: {RESULTS}")
+def main(argv=None):
+    bench = Bench(__doc__, "ingest.json", parts="cli,decode,rss,chunks",
+                  workdir="/tmp/vss-bench", baseline="another vss checkout, for the cli part")
+    bench.add("--frames", type=int, default=18000, help="frames for the direct part")
+    bench.add("--sessions", type=int, default=3,
+              help="sessions of the rss part's many-session ingest")
+    bench.add("--repeat", type=int, default=3, help="runs of each code in the cli part")
+    args = bench.parse(argv)
+    res, work = bench.results, args.workdir
+    res.pop("machine", None)  # once a dict of its own; now the run's provenance says it
+    res["environment"] = {"cores": local_workers(), "python": sys.version.split()[0]}
+    bench.run_parts({"direct": lambda: part_direct(work, res, args.frames),
+                     "cli": lambda: part_cli(work, res, args.repeat, args.baseline),
+                     "rss": lambda: part_rss(work, res, args.sessions),
+                     "decode": lambda: part_decode(work, res),
+                     "chunks": lambda: part_chunks(work, res)})
 
 
 if __name__ == "__main__":

@@ -15,21 +15,17 @@ may load the on-disk cache) is reported beside it.  Figures are printed and writ
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import platform
 import sys
 import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 import scipy
 import scipy.ndimage as ndi
-from common import child
+from common import Bench, child
 
-RESULTS = Path(__file__).parent / "results" / "median.json"
 
 def child_cold() -> dict:
     """Import and first-call seconds of the median (run in a fresh process)."""
@@ -62,13 +58,14 @@ def parse_shape(text: str) -> tuple[int, int, int]:
 
 
 def main(argv=None) -> dict:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--shapes", nargs="+", type=parse_shape,
-                    default=[(64, 200, 200), (32, 256, 256)], help="TxHxW, e.g. 64x200x200")
-    ap.add_argument("--repeat", type=int, default=5, help="timed runs of median3 (best of)")
-    ap.add_argument("--scipy-repeat", type=int, default=2, help="timed runs of scipy")
-    ap.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args(argv)
+    bench = Bench(__doc__, "median.json", keep=False,
+                  quick={"shapes": [(8, 20, 20)], "repeat": 1, "scipy_repeat": 1})
+    bench.add("--shapes", nargs="+", type=parse_shape,
+              default=[(64, 200, 200), (32, 256, 256)], help="TxHxW, e.g. 64x200x200")
+    bench.add("--repeat", type=int, default=5, help="timed runs of median3 (best of)")
+    bench.add("--scipy-repeat", type=int, default=2, help="timed runs of scipy")
+    bench.add("--seed", type=int, default=0)
+    args = bench.parse(argv)
 
     print("cold compile (fresh process, empty numba cache) ...", flush=True)
     cold_import, cold_first = cold_compile_seconds()
@@ -125,15 +122,12 @@ def main(argv=None) -> dict:
         "repeat": args.repeat,
         "scipy_repeat": args.scipy_repeat,
         "shapes": rows,
-        "machine": {"processor": platform.processor() or platform.machine(),
-                    "cpu_count": os.cpu_count(), "python": platform.python_version(),
-                    "numpy": np.__version__, "scipy": scipy.__version__,
-                    "numba": numba.__version__},
-        "when": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "environment": {"processor": platform.processor() or platform.machine(),
+                        "cpu_count": os.cpu_count(), "python": platform.python_version(),
+                        "numpy": np.__version__, "scipy": scipy.__version__,
+                        "numba": numba.__version__},
     }
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"written {RESULTS}")
+    print(f"written {bench.save(result)}")
     if not all(r["identical"] for r in rows):
         raise SystemExit(1)
     return result

@@ -15,17 +15,13 @@ median and maximum of ``--repeat`` plans.  Prints the figures and writes
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
-import platform
 import time
 from pathlib import Path
 
 import numpy as np
-from common import checkout_commit
+from common import Bench
 
-RESULTS = Path(__file__).parent / "results" / "plan.json"
 METHODS = ("viterbi", "context", "trajectory-only", "paper", "greedy")
 
 
@@ -80,34 +76,25 @@ def measure(corpus: Path, n_phones: int, repeat: int, seed: int) -> dict:
     return out
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--frames", type=int, default=18000)
-    ap.add_argument("--corpus", type=Path, help="a built corpus (default: generated)")
-    ap.add_argument("--workdir", type=Path, default=Path("/tmp/vss-bench"))
-    ap.add_argument("--phones", type=int, default=100)
-    ap.add_argument("--repeat", type=int, default=20)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", type=Path, default=RESULTS)
-    args = ap.parse_args()
+def main(argv=None):
+    bench = Bench(__doc__, "plan.json", workdir="/tmp/vss-bench",
+                  quick={"frames": 400, "phones": 10, "repeat": 2})
+    bench.add("--frames", type=int, default=18000)
+    bench.add("--corpus", type=Path, help="a built corpus (default: generated)")
+    bench.add("--phones", type=int, default=100)
+    bench.add("--repeat", type=int, default=20)
+    bench.add("--seed", type=int, default=0)
+    args = bench.parse(argv)
     from vss_core.compute import one_blas_thread
 
-    args.workdir.mkdir(parents=True, exist_ok=True)
     corpus = args.corpus or corpus_path(args.workdir, args.frames, 7)
     with one_blas_thread():
         res = measure(corpus, args.phones, args.repeat, args.seed)
     res["load_average"] = round(os.getloadavg()[0], 2)
     print(f"  planner load {res['planner_load_s']:.2f} s; {res['units']} units, "
           f"default target cost {res['target_cost']} (in-process)")
-    out = json.loads(args.out.read_text()) if args.out.exists() else {}
-    out = {k: v for k, v in out.items() if k not in ("commit", "date", "machine")}
-    out[str(res["frames"])] = res
-    out |= {"commit": checkout_commit(Path(__file__).resolve().parents[1]),
-            "date": time.strftime("%Y-%m-%d %H:%M:%S"),
-            "machine": f"{platform.machine()}, {os.cpu_count()} cores"}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(out, indent=2) + "\n")
-    print(f"results: {args.out}")
+    bench.results[str(res["frames"])] = res  # one entry per corpus size
+    print(f"results: {bench.save()}")
 
 
 if __name__ == "__main__":

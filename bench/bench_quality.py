@@ -38,17 +38,16 @@ come from::
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import time
 from pathlib import Path
 
 import numpy as np
-from common import child
+from common import RESULTS_DIR, Bench, child
 
-RESULTS = Path(__file__).parent / "results" / "quality.json"
-HELD_OUT = Path(__file__).parent / "results" / "quality_heldout.json"
+RESULTS = RESULTS_DIR / "quality.json"
+HELD_OUT = RESULTS_DIR / "quality_heldout.json"
 """Runs on --small or rig2 corpora (docs/quality.md); full-resolution rig runs stay in
 RESULTS (the README's tables read it)."""
 SMALL = {"depth_shape": (60, 60), "texture_shape": (64, 64)}
@@ -362,52 +361,47 @@ def _draw(r, play, f: int, pivot: float, mode: str):
     return r.render(*play(f), (0, 0, 0), pivot_depth_mm=pivot)
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--parts", default="pose,loo,preview")
-    ap.add_argument("--workdir", type=Path, default=Path("/tmp/vss-bench"))
-    ap.add_argument("--frames", type=int, default=3000)
-    ap.add_argument("--seed", type=int, default=7)
-    ap.add_argument("--k", type=int, default=40, help="sentences left out (loo)")
-    ap.add_argument("--k-preview", type=int, default=6, help="sentences rendered (preview)")
-    ap.add_argument("--no-build", action="store_true", help="reuse the corpus's current version")
-    ap.add_argument("--generator", choices=("rig", "rig2"), default="rig")
-    ap.add_argument("--small", action="store_true", help="60x60 depth, 64x64 texture (rig2 "
-                    "always is)")
-    ap.add_argument("--trajectory", default="", help="variants: trajectory predictor fields "
-                    "as JSON, e.g. '{\"trajectory_half_window\": 6}'")
-    args = ap.parse_args()
-    args.workdir.mkdir(parents=True, exist_ok=True)
-    results = RESULTS if args.generator == "rig" and not args.small else HELD_OUT
-    res = json.loads(results.read_text()) if results.exists() else {}
+def main(argv=None):
+    bench = Bench(__doc__, RESULTS.name, parts="pose,loo,preview", workdir="/tmp/vss-bench",
+                  stamp=False, quick={"frames": 400, "small": True, "k": 2, "parts": "loo"})
+    bench.add("--frames", type=int, default=3000)
+    bench.add("--seed", type=int, default=7)
+    bench.add("--k", type=int, default=40, help="sentences left out (loo)")
+    bench.add("--k-preview", type=int, default=6, help="sentences rendered (preview)")
+    bench.add("--no-build", action="store_true", help="reuse the corpus's current version")
+    bench.add("--generator", choices=("rig", "rig2"), default="rig")
+    bench.add("--small", action="store_true", help="60x60 depth, 64x64 texture (rig2 "
+              "always is)")
+    bench.add("--trajectory", default="", help="variants: trajectory predictor fields "
+              "as JSON, e.g. '{\"trajectory_half_window\": 6}'")
+    args = bench.parse(argv)
+    full_rig = args.generator == "rig" and not args.small
+    if not full_rig and args.out == RESULTS:  # held-out corpora have a file of their own
+        args.out = HELD_OUT
+        bench.results = bench.load()
     corpus = corpus_path(args.workdir, args.frames, args.seed, args.generator, args.small)
-    key = f"{args.frames}-s{args.seed}" if args.generator == "rig" and not args.small else \
+    key = f"{args.frames}-s{args.seed}" if full_rig else \
         f"{args.generator}{'-small' if args.small else ''}-{args.frames}-s{args.seed}"
-    entry = res.setdefault(key, {"frames": args.frames, "seed": args.seed,
-                                 "generator": args.generator})
+    entry = bench.results.setdefault(key, {"frames": args.frames, "seed": args.seed,
+                                           "generator": args.generator})
+    entry.update(bench.provenance())
     if not args.no_build:
         entry["build"] = child("bench_quality:child_build", corpus)
         print(json.dumps(entry["build"], indent=1), flush=True)
-    for part in args.parts.split(","):
-        print(f"== {part}", flush=True)
-        if part == "pose":
-            if args.generator != "rig" or args.small:
-                print("  (pose: full-resolution rig only; skipped)")
-                continue
-            entry["pose"] = part_pose(corpus, args.seed)
-        elif part == "loo":
-            entry["loo"] = part_loo(corpus, args.k)
-        elif part == "bound":
-            entry["bound"] = part_bound(corpus)
-        elif part == "variants":
-            tp = json.loads(args.trajectory) if args.trajectory else None
-            entry.setdefault("variants", {})[args.trajectory or "default"] = \
-                part_variants(corpus, args.k, tp)
-        elif part == "preview":
-            entry["preview"] = part_preview(corpus, args.k_preview)
-        results.parent.mkdir(parents=True, exist_ok=True)
-        results.write_text(json.dumps(res, indent=2) + "\n")
-    print(f"results: {results}")
+    if "pose" in bench.parts and not full_rig:
+        print("  (pose: full-resolution rig only; skipped)")
+        args.parts = ",".join(p for p in bench.parts if p != "pose")
+
+    def variants():
+        tp = json.loads(args.trajectory) if args.trajectory else None
+        entry.setdefault("variants", {})[args.trajectory or "default"] = \
+            part_variants(corpus, args.k, tp)
+
+    bench.run_parts({"pose": lambda: part_pose(corpus, args.seed),
+                     "loo": lambda: part_loo(corpus, args.k),
+                     "bound": lambda: part_bound(corpus),
+                     "variants": variants,
+                     "preview": lambda: part_preview(corpus, args.k_preview)}, into=entry)
 
 
 if __name__ == "__main__":

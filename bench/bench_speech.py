@@ -43,15 +43,13 @@ Prints the figures and writes ``bench/results/speech.json``.
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import time
 from pathlib import Path
 
 import numpy as np
+from common import Bench
 
-RESULTS = Path(__file__).parent / "results" / "speech.json"
 FIXED = ["The quick brown fox jumps over the lazy dog.",
          "She sells sea shells by the sea shore.",
          "Thank you for the warm welcome, my friends. Shall we begin?",
@@ -421,28 +419,28 @@ def _print_accuracy(acc: dict) -> None:
               f"{r['x_real_time_words']:.1f}x real time")
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--random", type=int, default=40, help="random rig-word sentences per set")
-    ap.add_argument("--seed", type=int, default=0, help="test set seed")
-    ap.add_argument("--dev-seed", type=int, default=1, help="development set seed")
-    ap.add_argument("--parts", default="accuracy,mismatch,tts,cold,e2e")
-    ap.add_argument("--voices", default=",".join(VOICES))
-    ap.add_argument("--root", type=Path, default=Path("/tmp/vss-bench/speech"))
-    ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--baseline", type=Path, default=None,
-                    help="a checkout of the previous code, run beside this one (tts, e2e)")
-    args = ap.parse_args()
+def main(argv=None):
+    bench = Bench(__doc__, "speech.json", parts="accuracy,mismatch,tts,cold,e2e", indent=1,
+                  baseline="a checkout of the previous code, run beside this one (tts, e2e)")
+    bench.add("--random", type=int, default=40, help="random rig-word sentences per set")
+    bench.add("--seed", type=int, default=0, help="test set seed")
+    bench.add("--dev-seed", type=int, default=1, help="development set seed")
+    bench.add("--voices", default=",".join(VOICES))
+    bench.add("--root", type=Path, default=Path("/tmp/vss-bench/speech"))
+    bench.add("--repeat", type=int, default=3)
+    args = bench.parse(argv)
     voices = [v for v in args.voices.split(",") if v]
-    results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+    results = bench.results
     dev, test = dev_set(args.random, args.dev_seed), test_set(args.random, args.seed)
     args.root.mkdir(parents=True, exist_ok=True)
     results["load_average_at_start"] = os.getloadavg()
     results["sets"] = {"random": args.random, "seed": args.seed, "dev_seed": args.dev_seed}
-    if "accuracy" in args.parts:
+
+    def part_accuracy():
         results["accuracy"] = accuracy(dev, test, voices)
         _print_accuracy(results["accuracy"])
-    if "mismatch" in args.parts:
+
+    def part_mismatch():
         mm = mismatch(dev, test, args.seed, voices)
         results["mismatch"] = mm
         d = mm["development_correct_worst_word_deficit"]
@@ -456,9 +454,10 @@ def main():
                       + ", ".join(f"{k} {100 * y:.0f} %" for k, y in x["refused"].items()))
                 for ex in x["false_reject_examples"][:3]:
                     print(f"    refused correct: {ex['text']!r}: {ex['error'][-160:]}")
+
     from speech_cold import cold_align, end_to_end, tts_stage
 
-    if "tts" in args.parts:
+    def part_tts():
         t = tts_stage(args.baseline, args.repeat)
         results["tts_stage"] = t
         for k, m in t["median"].items():
@@ -467,12 +466,14 @@ def main():
         if args.baseline:
             print(f"  speedup: stage {t['speedup_stage']:.2f}x, process "
                   f"{t['speedup_process']:.2f}x")
-    if "cold" in args.parts:
+
+    def part_cold():
         c = cold_align(args.root)
         results["cold_align"] = c
         print(f"cold process (python start, imports, model loads, one align() of "
               f"{c['audio_s']:.2f} s): median {c['median_process_wall_s']:.2f} s")
-    if "e2e" in args.parts:
+
+    def part_e2e():
         e2e = end_to_end(args.root, args.repeat, args.baseline)
         results["end_to_end"] = e2e
         for k, v in e2e["median_wall_s"].items():
@@ -484,10 +485,11 @@ def main():
                   f"{b['frames_and_preview_s']:.2f} s")
         if args.baseline:
             print("  speedup: " + ", ".join(f"{m} {x:.2f}x" for m, x in e2e["speedup"].items()))
-    results["load_average_at_end"] = os.getloadavg()
-    RESULTS.write_text(json.dumps(results, indent=1))
-    print(f"wrote {RESULTS}")
 
+    bench.run_parts({"accuracy": part_accuracy, "mismatch": part_mismatch, "tts": part_tts,
+                     "cold": part_cold, "e2e": part_e2e})
+    results["load_average_at_end"] = os.getloadavg()
+    bench.save()
 
 if __name__ == "__main__":
     main()

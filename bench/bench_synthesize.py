@@ -26,7 +26,6 @@ Prints the figures and writes ``bench/results/synthesize.json``.
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 import subprocess
@@ -35,9 +34,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-from common import baseline_info, run_vss
+from common import Bench, baseline_info, run_vss
 
-RESULTS = Path(__file__).parent / "results" / "synthesize.json"
 # the "5-second sentence" of the targets: 5.14 s spoken by eSpeak NG (and bench_speech's)
 TEXT = ("The quick brown fox jumps over the lazy dog, then sleeps in the warm sun until the "
         "evening.")
@@ -195,40 +193,30 @@ def part_pipeline(corpus: Path, out: Path, repeat: int) -> dict:
             "naive_s": float(np.median(theirs)), "speedup_vs_naive": float(np.median(theirs)) / tot}
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--corpus", type=Path, default=Path("/tmp/vss-bench/corpus-direct-18k"))
-    ap.add_argument("--out", type=Path, default=Path("/tmp/vss-bench/synth"))
-    ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--parts", default="cold,plan,exr,pipeline")
-    ap.add_argument("--baseline", type=Path, default=None,
-                    help="another vss checkout (e.g. 'git worktree add /tmp/base <commit>'): "
-                         "part cold runs its code alternately with ours")
-    args = ap.parse_args()
+def main(argv=None):
+    bench = Bench(__doc__, "synthesize.json", parts="cold,plan,exr,pipeline", indent=1,
+                  baseline="another vss checkout (e.g. 'git worktree add /tmp/base <commit>'): "
+                           "part cold runs its code alternately with ours")
+    bench.add("--corpus", type=Path, default=Path("/tmp/vss-bench/corpus-direct-18k"))
+    bench.add("--synth-dir", type=Path, default=Path("/tmp/vss-bench/synth"),
+              help="where the syntheses are written (default: %(default)s)")
+    bench.add("--repeat", type=int, default=3)
+    args = bench.parse(argv)
     from vss_core.corpus.versions import current_version, version_attrs
 
-    res = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+    res = bench.results
     if "variants" not in res.get("cold", {"variants": 0}):  # a file of the older layout
-        res = {}
+        res.clear()
     version = current_version(args.corpus)
     res |= {"corpus": str(args.corpus), "version": version,
             "frames": int(version_attrs(args.corpus, version)["n_frames"])}
-    for part in args.parts.split(","):
-        print(f"== {part}", flush=True)
-        if part == "cold":
-            res["cold"] = part_cold(args.corpus, args.out / "cold", args.repeat,
-                                    args.baseline)
-        elif part == "plan":
-            res["plan"] = part_plan(args.corpus, 10 * args.repeat)
-        elif part == "exr":
-            res["exr"] = part_exr(args.corpus, args.out / "exr")
-        else:
-            res["pipeline"] = part_pipeline(args.corpus, args.out / "pipeline", args.repeat)
-        print(json.dumps(res[part], indent=1), flush=True)
-        RESULTS.parent.mkdir(parents=True, exist_ok=True)
-        RESULTS.write_text(json.dumps(res, indent=1) + "\n")
-    print(f"results: {RESULTS}")
-
+    corpus, synth = args.corpus, args.synth_dir
+    bench.run_parts({
+        "cold": lambda: part_cold(corpus, synth / "cold", args.repeat, args.baseline),
+        "plan": lambda: part_plan(corpus, 10 * args.repeat),
+        "exr": lambda: part_exr(corpus, synth / "exr"),
+        "pipeline": lambda: part_pipeline(corpus, synth / "pipeline", args.repeat)},
+        show=True)
 
 if __name__ == "__main__":
     main()

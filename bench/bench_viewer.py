@@ -25,8 +25,6 @@ average is recorded with each part (the machine may be shared).
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import re
 import statistics
@@ -35,9 +33,8 @@ import time
 import urllib.request
 from pathlib import Path
 
-from common import baseline_info, vss_command
+from common import Bench, baseline_info, vss_command
 
-RESULTS = Path(__file__).parent / "results" / "viewer.json"
 CORPUS_18K = Path("/work/bench-data/corpus-18k")
 STREAMED_MB = 16  # the page buffer of the streamed rows: 12 frames of the rig
 
@@ -226,34 +223,35 @@ def memory(corpus: Path, random_frames: int, sequential: int) -> dict:
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--parts", default="first,playback,memory")
-    ap.add_argument("--synthesis", type=Path, help="a synthesis folder with audio "
-                    "(default: one made in --workdir)")
-    ap.add_argument("--workdir", type=Path, default=Path("work/bench-viewer"))
-    ap.add_argument("--corpus", type=Path, default=CORPUS_18K,
-                    help="corpus for the memory part (default: the 18,000-frame one)")
-    ap.add_argument("--trials", type=int, default=5)
-    ap.add_argument("--random", type=int, default=1500)
-    ap.add_argument("--sequential", type=int, default=500)
-    ap.add_argument("--canvas", default="480x480,240x240",
-                    help="canvas sizes (CSS pixels) to play on, comma-separated")
-    ap.add_argument("--baseline", type=Path, help="another vss checkout (with its "
-                    "node_modules): its page and server played the same way, after ours, "
-                    "with its own default buffering")
-    a = ap.parse_args(argv)
-    parts = a.parts.split(",")
+    bench = Bench(__doc__, "viewer.json", parts="first,playback,memory",
+                  workdir="work/bench-viewer", indent=1,
+                  baseline="another vss checkout (with its node_modules): its page and "
+                           "server played the same way, after ours, with its own default "
+                           "buffering")
+    bench.add("--synthesis", type=Path, help="a synthesis folder with audio "
+              "(default: one made in --workdir)")
+    bench.add("--corpus", type=Path, default=CORPUS_18K,
+              help="corpus for the memory part (default: the 18,000-frame one)")
+    bench.add("--trials", type=int, default=5)
+    bench.add("--random", type=int, default=1500)
+    bench.add("--sequential", type=int, default=500)
+    bench.add("--canvas", default="480x480,240x240",
+              help="canvas sizes (CSS pixels) to play on, comma-separated")
+    a = bench.parse(argv)
+    parts = bench.parts
     base = None
     if a.baseline and "playback" in parts:  # checked before anything is timed
         base = baseline_info(a.baseline)
         if not (a.baseline / "node_modules/three/build/three.module.js").exists():
             raise SystemExit(f"{a.baseline}: no node_modules/three (run 'npm ci' there, "
                              "or link this checkout's node_modules)")
-    res = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+    res = bench.results
+    syn = None
     if "first" in parts or "playback" in parts:
         syn = a.synthesis or make_synthesis(a.workdir)
         res["synthesis"] = str(syn)
-    if "first" in parts:
+
+    def part_first():
         r = res["first_frame"] = first_frame(syn, a.trials)
         print(f"first frame after the page opens: median {r['first_frame_ms_median']:.0f} ms, "
               f"max {r['first_frame_ms_max']:.0f} ms over {a.trials} fresh servers + browsers "
@@ -261,7 +259,8 @@ def main(argv=None):
               f"{r['load_all_first_ms_median']:.0f} ms "
               f"({r['ratio_load_all_vs_streamed']:.1f}x later), "
               f"{r['load_all_cached_ms_median']:.0f} ms from the server's cache")
-    if "playback" in parts:
+
+    def part_playback():
         res["playback"] = []
         # the page's default buffer (the whole clip loaded before it plays) against a
         # 16 MiB one (streamed as it plays), at full and at auto resolution, played twice
@@ -290,20 +289,20 @@ def main(argv=None):
                           f"{r['drawn_fps']:.2f} frames/s drawn, drawn at "
                           f"{r['scale_at_end']:g}x resolution at the end; load average "
                           f"{r['load_avg_1min_before']:.1f} -> {r['load_avg_1min_after']:.1f}")
-    if "memory" in parts:
+
+    def part_memory():
         if not (a.corpus / "zarr.json").exists():
             print(f"memory: {a.corpus} does not exist; make it with 'vss synth-captures "
                   f"--corpus {a.corpus} --frames 18000'")
-        else:
-            r = res["memory"] = memory(a.corpus, a.random, a.sequential)
-            print(f"server RSS scrubbing {r['corpus_frames']} frames ({r['corpus_gb_on_disk']} GB): "
-                  f"{r['rss_first_mib']:.0f} MiB after the first frame, max "
-                  f"{r['rss_max_first_half_mib']:.0f} / {r['rss_max_second_half_mib']:.0f} MiB "
-                  f"in the first / second half of {r['requests']} requests, "
-                  f"{r['frames_per_s']:.1f} frames/s")
-    RESULTS.parent.mkdir(exist_ok=True)
-    RESULTS.write_text(json.dumps(res, indent=1))
+            return
+        r = res["memory"] = memory(a.corpus, a.random, a.sequential)
+        print(f"server RSS scrubbing {r['corpus_frames']} frames ({r['corpus_gb_on_disk']} GB): "
+              f"{r['rss_first_mib']:.0f} MiB after the first frame, max "
+              f"{r['rss_max_first_half_mib']:.0f} / {r['rss_max_second_half_mib']:.0f} MiB "
+              f"in the first / second half of {r['requests']} requests, "
+              f"{r['frames_per_s']:.1f} frames/s")
 
+    bench.run_parts({"first": part_first, "playback": part_playback, "memory": part_memory})
 
 if __name__ == "__main__":
     main()

@@ -26,12 +26,10 @@ machine's load average is recorded with each part (the machine may be shared).
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import shutil
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -39,9 +37,9 @@ import urllib.request
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_viewer import VSS, Viewer  # noqa: E402
+from bench_viewer import Viewer  # noqa: E402
+from common import Bench, run_vss_output  # noqa: E402
 
-RESULTS = Path(__file__).parent / "results" / "warm.json"
 SENTENCE = "The quick brown fox jumps over the lazy dog, then sleeps in the warm afternoon sun."
 
 
@@ -136,16 +134,13 @@ def cold(corpus: Path, repeat: int, text: str) -> dict:
         for tts in (True, False):
             times = []
             for _ in range(repeat):
-                cmd = [VSS, "synthesize", "--corpus", str(corpus), "--out", str(work / "out"),
-                       "--text", text, "--no-preview", "--overwrite"] + ([] if tts else
-                                                                          ["--no-tts"])
-                t0 = time.perf_counter()
-                res = subprocess.run(cmd, capture_output=True, text=True)
-                times.append(time.perf_counter() - t0)
-                if res.returncode:
-                    raise RuntimeError(f"{' '.join(cmd)} failed:\n{res.stderr[-2000:]}")
+                wall, stdout = run_vss_output(
+                    ["synthesize", "--corpus", str(corpus), "--out", str(work / "out"),
+                     "--text", text, "--no-preview", "--overwrite"] + ([] if tts else
+                                                                        ["--no-tts"]))
+                times.append(wall)
             out["tts" if tts else "dictionary"] = {"whole_process_s": _stats(times),
-                                                   "last_stdout": res.stdout[-600:]}
+                                                   "last_stdout": stdout[-600:]}
         out["load_avg_1min"] = os.getloadavg()[0]
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -153,16 +148,14 @@ def cold(corpus: Path, repeat: int, text: str) -> dict:
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("corpora", nargs="+", type=Path, help="built corpora to measure on")
-    ap.add_argument("--parts", default="warm,first,cold")
-    ap.add_argument("--requests", type=int, default=12, help="requests after the first")
-    ap.add_argument("--trials", type=int, default=5, help="Say clicks after the first")
-    ap.add_argument("--repeat", type=int, default=3, help="cold processes per mode")
-    ap.add_argument("--text", default=SENTENCE)
-    a = ap.parse_args(argv)
-    parts = a.parts.split(",")
-    res = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+    bench = Bench(__doc__, "warm.json", parts="warm,first,cold", indent=1, stamp=False)
+    bench.add("corpora", nargs="+", type=Path, help="built corpora to measure on")
+    bench.add("--requests", type=int, default=12, help="requests after the first")
+    bench.add("--trials", type=int, default=5, help="Say clicks after the first")
+    bench.add("--repeat", type=int, default=3, help="cold processes per mode")
+    bench.add("--text", default=SENTENCE)
+    a = bench.parse(argv)
+    parts, res = bench.parts, bench.results
     for corpus in a.corpora:
         from vss_core.corpus.versions import current_version, version_attrs
 
@@ -170,7 +163,7 @@ def main(argv=None):
         r = res.setdefault(corpus.name, {})
         r.update({"corpus": str(corpus), "frames": snap["n_frames"],
                   "depth_shape": snap["depth_shape"], "texture_shape": snap["texture_shape"],
-                  "text": a.text})
+                  "text": a.text} | bench.provenance())
         name = f"{corpus.name} ({snap['n_frames']} frames, depth {snap['depth_shape']})"
         if "warm" in parts:
             w = r["warm"] = warm(corpus, a.requests, a.text)
@@ -206,8 +199,8 @@ def main(argv=None):
                     r["cold"][mode]["ratio_cold_vs_warm_request"] = t / warm_s
                     line += f" = {t / warm_s:.1f}x the warm request"
                 print(line)
-    RESULTS.parent.mkdir(exist_ok=True)
-    RESULTS.write_text(json.dumps(res, indent=1))
+        bench.save()  # each corpus as it is done
+    print(f"results: {bench.out}")
 
 
 if __name__ == "__main__":

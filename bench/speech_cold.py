@@ -81,7 +81,7 @@ def child_align(wav: str, text: str) -> dict:
 
 def cold_align(root: Path) -> dict:
     """Wall time of a fresh Python process that aligns E2E_TEXT's speech once."""
-    from common import child
+    from common import timed_child
 
     from vss_core.speech.audio import write_wav
     from vss_core.speech.text import normalise
@@ -91,9 +91,8 @@ def cold_align(root: Path) -> dict:
     wav = write_wav(root / "e2e.wav", s.samples, s.rate)
     runs = []
     for _ in range(3):
-        t0 = time.perf_counter()
-        r = child("speech_cold:child_align", wav, E2E_TEXT)
-        runs.append({"process_wall_s": time.perf_counter() - t0, **r})
+        r, wall, _ = timed_child("speech_cold:child_align", wav, E2E_TEXT)
+        runs.append({"process_wall_s": wall, **r})
     med = float(np.median([r["process_wall_s"] for r in runs]))
     return {"audio_s": s.duration, "runs": runs, "median_process_wall_s": med,
             "process_x_real_time": s.duration / med}

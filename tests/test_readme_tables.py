@@ -65,3 +65,43 @@ def test_every_marker_on_the_pages_is_a_block_that_is_filled():
     assert sorted(m.group("name") for m in blocks) == sorted(opened)
     empty = [m.group("name") for m in blocks if not m.group("body").strip()]
     assert not empty, empty
+
+
+def test_results_as_the_bench_harness_stamps_them_still_give_every_table(tmp_path, monkeypatch):
+    """bench/common.py's Bench adds the run's provenance: at the top and per part of the
+    files keyed by part, inside each entry of those keyed by run (quality, warm,
+    icechunk); every table still renders from such files, its figures unchanged."""
+    import json
+    import re
+    import sys
+
+    rt = _tables()
+    sys.path.insert(0, str(ROOT / "bench"))
+    try:
+        from common import provenance
+    finally:
+        sys.path.remove(str(ROOT / "bench"))
+    prov = provenance()
+    assert set(prov) == {"commit", "date", "machine"}
+    keyed_by_run = {"quality", "quality_heldout", "warm", "icechunk"}
+    for src in (ROOT / "bench" / "results").glob("*.json"):
+        d = json.loads(src.read_text())
+        if src.stem in keyed_by_run:
+            for entry in d.values():
+                entry.update(prov)
+                entry.setdefault("provenance", {})["loo"] = prov
+        else:
+            d.update(prov)
+            d.setdefault("provenance", {})["some_part"] = prov
+        (tmp_path / src.name).write_text(json.dumps(d))
+    text = _pages_text()
+    before, problems = rt.render(text)
+    assert not problems
+    monkeypatch.setattr(rt, "RESULTS", tmp_path)
+    after, problems = rt.render(text)
+    assert not problems
+
+    def figures(t):  # the tables without their source lines (hash, commit, date)
+        return re.sub(r"\n\*Source: .*\*\n", "\n", t)
+
+    assert figures(after) == figures(before)
