@@ -677,6 +677,32 @@ def _heldout(key: str) -> str:
         "--parts loo,variants,bound")
 
 
+def heldout_summary() -> str:
+    """The README's view of the held-out tables: per generator the default, greedy and
+    the paper's Viterbi, their paired difference, and the lower bound."""
+    rows = []
+    for key, name in (("rig-small-5400-s7", "the rig (tuned on its tuning split)"),
+                      ("rig2-5400-s7", "rig2 (a second generator, never tuned on)")):
+        run = _load("quality_heldout")[key]
+        proto = run["loo"]["protocol"]
+        n = proto["viterbi"]["ratio"]["n"]
+
+        def r(m):
+            d = proto[m]["ratio"]
+            return f"{d['mean']:.3f} [{d['lo']:.3f}, {d['hi']:.3f}]"
+        dg = proto["viterbi"]["diff_greedy"]
+        bound = run.get("bound", {}).get("ratio", {}).get("mean")
+        rows.append([name, str(n), r("viterbi"), r("greedy"), r("paper"),
+                     f"{dg['mean']:+.3f} [{dg['lo']:+.3f}, {dg['hi']:+.3f}]",
+                     "" if bound is None else f"{bound:.3f}"])
+    return _table(["test split of", "utterances", "vss default", "greedy tiles",
+                   "paper's Viterbi", "default - greedy (paired)", "lower bound"], rows) + _note(
+        "true mouth error of the frames played, as a ratio to random same-class units "
+        "(1 = random, lower is better), mean with a bootstrap 95 % interval",
+        "python bench/bench_quality.py --generator rig --small --frames 5400 --parts "
+        "loo,variants,bound; the same with --generator rig2")
+
+
 def heldout_rig() -> str:
     return _heldout("rig-small-5400-s7")
 
@@ -687,7 +713,7 @@ def heldout_rig2() -> str:
 
 TABLES = {f.__name__: f for f in (ingest, build, peers, side_by_side, graph, incremental,
                                   synthesize, quality, speech, warm, viewer, faults,
-                                  heldout_rig, heldout_rig2)}
+                                  heldout_rig, heldout_rig2, heldout_summary)}
 
 
 def render(text: str) -> tuple[str, list[str]]:
