@@ -74,8 +74,8 @@ from .corpus.store import (
     report_dir,
 )
 from .evaluation.report import build_markdown
-from .graph.edges import build_graph, extend_graph
-from .graph.store import read_graph, read_units, write_graph
+from .graph.sparse import build_sparse_graph, extend_sparse_graph
+from .graph.store import read_sparse_graph, read_units, write_graph
 from .graph.units import load_units
 from .params import BuildParams, PCAParams
 from .progress import Progress
@@ -97,6 +97,7 @@ from .similarity.store import (
     write_similarity,
 )
 from .similarity.transitions import extend_transitions, write_transitions
+from .similarity.windows import transition_source
 
 log = logging.getLogger(__name__)
 
@@ -562,11 +563,16 @@ def build_transitions(plan: BuildPlan, report: BuildReport, y: np.ndarray,
 
 def build_graph_stage(plan: BuildPlan, report: BuildReport, tr: zarr.Group,
                       **kw) -> zarr.Group:
-    """The ``graph`` stage: units and the pruned unit graph from ``tr["P"]``, extended
-    from the current version's when only units were appended."""
+    """The ``graph`` stage: units and the pruned, sparse unit graph from P where its
+    stitches read it (``tr["P"]`` when stored, else computed from the projections),
+    extended from the current version's when only units were appended."""
 
     def compute(path: Path) -> str:
         units = load_units(plan.corpus, plan.attrs)
+        taps = plan.params.transitions.diagonal_taps
+        p = transition_source(tr, _open(plan.staging / "similarity")["projections"][:],
+                              plan.attrs["sessions"], taps)
+        meta = {"sigma": float(tr.attrs["sigma"]), "diagonal_taps": list(taps)}
         gr = None
         if plan.extends("graph"):
             old_g = _open(plan.current_path / "graph")
@@ -574,10 +580,11 @@ def build_graph_stage(plan: BuildPlan, report: BuildReport, tr: zarr.Group,
             n0 = len(old_units)
             if n0 <= len(units) and all(np.array_equal(v, getattr(units, k)[:n0])
                                         for k, v in old_units.to_dict().items()):
-                gr = extend_graph(tr["P"], units, read_graph(old_g), plan.params.graph, **kw)
+                gr = extend_sparse_graph(p, units, read_sparse_graph(old_g, old_units),
+                                         plan.params.graph, meta=meta, **kw)
         status = "incremental" if gr is not None else "built"
         if gr is None:
-            gr = build_graph(tr["P"], units, plan.params.graph, **kw)
+            gr = build_sparse_graph(p, units, plan.params.graph, meta=meta, **kw)
         g = zarr.open_group(str(path), mode="w", zarr_format=3)
         write_graph(g, units, gr)
         return status

@@ -147,5 +147,9 @@ def build_markdown(rep, pose: dict, sim: dict, tr: dict, gr: dict) -> str:
               f"{c['after_threshold'] - c['after_phonotactics']} |",
               f"| a unit to itself | {c['after_self']} | "
               f"{c['after_phonotactics'] - c['after_self']} |",
-              f"| of which playing on | {c['play_on']} | |", ""]
+              f"| of which playing on | {c['play_on']} | |"]
+    if c.get("top_k"):  # the sparse graph: the best few per unit and class
+        lines.append(f"| the {c['top_k']} best per unit and class, each way | {c['kept']} | "
+                     f"{c['after_self'] - c['kept']} |")
+    lines.append("")
     return "\n".join(lines)
