@@ -38,7 +38,7 @@ from ..jit import njit
 from ..params import GraphParams
 from ..progress import Progress
 from .csr import SparseGraph
-from .edges import _prune, best_stitches, stitch_offsets
+from .edges import _narrowest, _prune, best_stitches, stitch_offsets
 from .units import UnitTable
 
 __all__ = ["build_sparse_graph", "extend_sparse_graph", "pair_stitches"]
@@ -125,7 +125,7 @@ def _rectangle(p_arr, units: UnitTable, us: list[int], cols: np.ndarray | None,
     cols : (N,) int64
     prob : (R, N) float32
         Pruned weights (0: no edge).
-    from_off, to_off : (R, N) int32
+    from_off, to_off : (R, N) int8 (wider where needed)
     counts : dict
     """
     n = len(units)
@@ -134,19 +134,19 @@ def _rectangle(p_arr, units: UnitTable, us: list[int], cols: np.ndarray | None,
     lo = int(units.centre[us_a].min())
     hi = int(units.end[us_a].max()) + 1
     gap = params.continuation_frames
-    prob = np.zeros((len(us_a), len(cols)), np.float32)
-    fo = np.zeros((len(us_a), len(cols)), np.int32)
-    to = np.zeros((len(us_a), len(cols)), np.int32)
-    k0 = 0
+    parts = []
     for piece in _col_pieces(units, cols, _COL_FRAMES):
         c0 = int(units.start[piece].min())
         c1 = int(units.centre[piece].max()) + 1
         p, a, b = best_stitches(np.asarray(p_arr[lo:hi, c0:c1]), lo, units, us_a, piece, c0,
                                 continuation_frames=gap)
-        da, db = stitch_offsets(units.centre, units.start, us_a, piece, a, b)
-        sl = slice(k0, k0 + len(piece))
-        prob[:, sl], fo[:, sl], to[:, sl] = p, da, db
-        k0 += len(piece)
+        parts.append((p, *stitch_offsets(units.centre, units.start, us_a, piece, a, b)))
+    prob = np.concatenate([q[0] for q in parts], axis=1) if parts else \
+        np.zeros((len(us_a), 0), np.float32)
+    # offsets in the narrowest type that holds them (a byte: 6 bytes a pair travel back)
+    fo, to = (np.concatenate([q[k] for q in parts], axis=1).astype(
+        np.result_type(np.int8, *[q[k].dtype for q in parts])) if parts else
+        np.zeros((len(us_a), 0), np.int8) for k in (1, 2))
     # playing on: the next unit of the same session, through the next captured frame
     nxt = us_a + 1
     pos = np.searchsorted(cols, nxt)
@@ -158,8 +158,10 @@ def _rectangle(p_arr, units: UnitTable, us: list[int], cols: np.ndarray | None,
         i, j, c = int(us_a[r]), int(nxt[r]), int(pos[r])
         m = max(int(units.centre[i]), (int(units.centre[i]) + int(units.centre[j]) - 1) // 2)
         prob[r, c] = 1.0
-        fo[r, c] = m - int(units.centre[i])
-        to[r, c] = min(m + 1, int(units.end[j])) - int(units.start[j])
+        da, db = m - int(units.centre[i]), min(m + 1, int(units.end[j])) - int(units.start[j])
+        fo, to = (v if _narrowest(d, d, v.dtype) == v.dtype else v.astype(_narrowest(d, d, v.dtype))
+                  for v, d in ((fo, da), (to, db)))
+        fo[r, c], to[r, c] = da, db
         playon[r, c] = True
     rr, cc = np.nonzero(us_a[:, None] == cols[None, :])
     pruned, counts = _prune(prob, units.cls[us_a], units.cls[cols], playon, params, (rr, cc))
