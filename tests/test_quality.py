@@ -162,8 +162,9 @@ def test_incremental_with_stabilisation_equals_a_rebuild_on_the_same_metric(tmp_
     ref = build(path, params, basis_from="v0001", force=True, num_workers=2)
     assert ref.mode == "full"
     for stage, name in (("pose", "translation"), ("pose", "rotation"), ("pose", "valid"),
-                        ("similarity", "projections"), ("transitions", "P"),
-                        ("graph", "prob"), ("graph", "stitch_from"), ("graph", "stitch_to")):
+                        ("similarity", "projections"), ("graph", "edges/indptr"),
+                        ("graph", "edges/successor"), ("graph", "edges/prob"),
+                        ("graph", "edges/from_off"), ("graph", "edges/to_off")):
         a = open_stage(path, stage, inc.version)[name][:]
         b = open_stage(path, stage, ref.version)[name][:]
         np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6, err_msg=f"{stage}/{name}")
