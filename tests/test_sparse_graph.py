@@ -387,3 +387,16 @@ def test_sparse_viterbi_equals_brute_force_and_the_dense_search(g):
     assert np.isclose(got, best, rtol=1e-12, atol=1e-9)
     assert all(u in cc for u, cc in zip(path, cands))
     assert (path, score) == SelectionGraph(prob, units).viterbi(cands, costs)
+
+
+def test_sparsify_a_fuller_graph_equals_building_with_that_k(rig):
+    from vss_core.graph.sparse import sparsify
+
+    _, p, _, units = rig
+    full = build_sparse_graph(p, units, DENSE, num_workers=2)
+    four = build_sparse_graph(p, units, GraphParams(top_k=4), num_workers=2)
+    for k in (1, 2):
+        want = build_sparse_graph(p, units, GraphParams(top_k=k), num_workers=2)
+        _same_graph(sparsify(full, units, k), want)
+        _same_graph(sparsify(four, units, k), want)
+        assert sparsify(four, units, k).counts == want.counts

@@ -41,7 +41,7 @@ from .csr import SparseGraph
 from .edges import _narrowest, _prune, best_stitches, stitch_offsets
 from .units import UnitTable
 
-__all__ = ["build_sparse_graph", "extend_sparse_graph", "pair_stitches"]
+__all__ = ["build_sparse_graph", "extend_sparse_graph", "sparsify", "pair_stitches"]
 
 _COL_FRAMES = 4096  # columns of P read (or computed) at a time
 
@@ -364,6 +364,38 @@ def extend_sparse_graph(p_arr, units: UnitTable, old: SparseGraph,
     run_tasks(_rectangle, jobs, [len(j[2]) for j in jobs], stage="graph", progress=progress,
               num_workers=num_workers, combine=put)
     return sel.graph(old.meta | _meta(p_arr, params) | dict(meta or {}))
+
+
+def sparsify(graph: SparseGraph, units: UnitTable, top_k: int) -> SparseGraph:
+    """The graph with ``top_k`` (> 0) made from a graph holding more edges.
+
+    Equals :func:`build_sparse_graph` with that ``top_k`` when ``graph`` was built with
+    the same rules and ``top_k = 0`` or a larger one (it holds the K best of every row
+    and column, and K best of its edges are the K best of all pairs).
+
+    Parameters
+    ----------
+    graph : SparseGraph
+    units : UnitTable
+    top_k : int
+
+    Returns
+    -------
+    SparseGraph
+    """
+    if top_k < 1:
+        raise ValueError(f"sparsify: top_k is {top_k!r}; expected >= 1")
+    sel = _Selector(units, GraphParams(top_k=top_k))
+    sel.add_counts({k: v for k, v in graph.counts.items()
+                    if k not in ("units", "ordered_pairs", "top_k", "kept")})
+    n, step = graph.n_units, 1024
+    for r0 in range(0, n, step):
+        r1 = min(r0 + step, n)
+        a, b = graph.indptr[r0], graph.indptr[r1]
+        sel.add(np.arange(r0, r1), graph.indptr[r0:r1 + 1] - a,
+                graph.indices[a:b].astype(np.int64), graph.prob[a:b],
+                graph.from_off[a:b].astype(np.int32), graph.to_off[a:b].astype(np.int32))
+    return sel.graph(dict(graph.meta))
 
 
 def pair_stitches(y: np.ndarray, sessions, sigma: float, taps, units: UnitTable, a, b,
