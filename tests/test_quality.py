@@ -63,8 +63,11 @@ def test_within_class_joins_keep_their_stitch_quality(built):
     units, graph = read_units(g), read_graph(g)
     same_cls = (units.cls[:, None] == units.cls[None, :]) & ~np.eye(len(units), dtype=bool)
     kept = graph.prob[same_cls]
-    # real, varied weights (they used to be all pruned to the floor)
-    assert (kept > 0).mean() > 0.5 and len(np.unique(kept[kept > 0])) > 50
+    # real, varied weights (they used to be all pruned to the floor); the sparse graph
+    # keeps the best few of each unit into its own class
+    assert len(np.unique(kept[kept > 0])) > 50
+    has_peer = same_cls.any(axis=1)
+    assert ((graph.prob > 0) & same_cls).any(axis=1)[has_peer].mean() > 0.9
 
 
 def test_played_frames_never_run_on_between_non_consecutive_units(built):

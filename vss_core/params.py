@@ -313,7 +313,10 @@ class GraphParams(Params):
         edge stays when it is among the ``top_k`` best out of its unit into its
         successor's class, or among the ``top_k`` best into its successor from its
         unit's class (ties: the lower unit index); playing on always stays.  The rest
-        are removed, not kept as floors.  0: keep every edge the rules above keep.
+        are removed, not kept as floors.  0: keep every edge the rules above keep.  At
+        18,000 frames (6,244 units) K = 3 keeps 163 edges a unit, 1/23 of the dense
+        graph's bytes (``bench/bench_graph_sparse.py``, which also measures how often a
+        search picks the dense graph's units for each K).
     """
 
     min_prob: float = 0.1
@@ -321,7 +324,7 @@ class GraphParams(Params):
     within_class_weight: float = 1.0
     continuation_frames: int = 2
     block_units: int = 64
-    top_k: int = 4
+    top_k: int = 3
 
     def __post_init__(self):
         if not 0.0 <= self.min_prob < 1.0:

@@ -56,7 +56,7 @@ def graph_format(group) -> str:
         return GRAPH_FORMAT
     if "prob" in group and "stitch_from" in group:
         return "dense"
-    raise CorpusError(f"graph group {getattr(group, 'path', group)!r} holds no unit graph "
+    raise CorpusError(f"graph group {str(getattr(group, 'store_path', group))!r} holds no unit graph "
                       f"(graph_format {group.attrs.get('graph_format')!r}; expected "
                       f"{GRAPH_FORMAT!r} edges or a dense 'prob'); rebuild it with 'vss build "
                       "--force'")
@@ -118,7 +118,8 @@ def read_sparse_graph(group, units: UnitTable | None = None) -> SparseGraph:
                            counts=dict(group.attrs.get("counts", {})),
                            meta=dict(group.attrs.get("graph_meta", {})), **arrays)
     log.warning("graph %s was made before the sparse graph: reading its dense (U, U) arrays "
-                "(%d units); 'vss build' replaces it by a sparse one", group.path, len(units))
+                "(%d units); 'vss build' replaces it by a sparse one",
+                getattr(group, "store_path", group.path), len(units))
     n = len(units)
     parts = []
     for r0 in range(0, n, _ROWS):
