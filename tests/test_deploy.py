@@ -73,6 +73,23 @@ def _pids(env) -> list[int]:
     return [int(x) for x in Path(env["PREFECT_HOME"], "pids").read_text().split()]
 
 
+def _flow_run_pids(env) -> list[int]:
+    """Processes of flow runs started by this test's worker (their environment names the
+    flow run and this test's PREFECT_HOME)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            environ = (d / "environ").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if any(e.startswith(b"PREFECT__FLOW_RUN_ID=") for e in environ) and \
+                f"PREFECT_HOME={env['PREFECT_HOME']}".encode() in environ:
+            out.append(int(d.name))
+    return out
+
+
 def test_killed_worker_leaves_the_version_serving_and_the_next_run_resumes(served):
     root, staged, inbox, env = served
     corpus = root / "corpus.zarr"
@@ -90,7 +107,11 @@ def test_killed_worker_leaves_the_version_serving_and_the_next_run_resumes(serve
         assert time.monotonic() < deadline, "the build never finished its first stage"
         time.sleep(0.005)
     worker = _pids(env)[-1]
-    os.killpg(worker, signal.SIGKILL)  # the worker and the flow run it started
+    runs = _flow_run_pids(env)
+    assert runs, "no flow-run process found"
+    os.killpg(worker, signal.SIGKILL)  # the worker, and the flow run it started (a
+    for pid in runs:                   # session of its own: the worker's group misses it)
+        os.kill(pid, signal.SIGKILL)
     time.sleep(1)
     assert current_version(corpus) == "v0001" and list_versions(corpus) == before
     with corpus_lock(corpus):  # nobody writes any more: the kill reached the build
@@ -100,6 +121,8 @@ def test_killed_worker_leaves_the_version_serving_and_the_next_run_resumes(serve
     res = subprocess.run([str(ROOT / "deploy" / "serve"), "--detach"], cwd=ROOT, env=env2,
                          capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stdout + res.stderr
+    # the killed run was left RUNNING on the server; the new worker's start crashed it
+    assert "is gone; marked Crashed" in res.stdout, res.stdout + res.stderr
     res = _sh("prefect deployment run build-corpus/default --param full=true --watch "
               "--watch-timeout 600", env)
     assert res.returncode == 0 and "Completed" in res.stdout, res.stdout + res.stderr
