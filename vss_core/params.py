@@ -313,10 +313,13 @@ class GraphParams(Params):
         edge stays when it is among the ``top_k`` best out of its unit into its
         successor's class, or among the ``top_k`` best into its successor from its
         unit's class (ties: the lower unit index); playing on always stays.  The rest
-        are removed, not kept as floors.  0: keep every edge the rules above keep.  At
-        18,000 frames (6,244 units) K = 3 keeps 163 edges a unit, 1/23 of the dense
-        graph's bytes (``bench/bench_graph_sparse.py``, which also measures how often a
-        search picks the dense graph's units for each K).
+        are removed, not kept as floors.  0 (the default): keep every edge the rules
+        above keep -- the dense graph's selections exactly.  At 18,000 frames (6,244
+        units) K = 3 keeps 163 edges a unit, 1/23 of the dense graph's bytes
+        (``bench/bench_graph_sparse.py``), but an unlisted pair then costs the floor and
+        the target cost loses its choices: on the held-out test split K = 3 took the
+        default from 0.493 to 0.580 of random on the rig and from 0.555 to 0.627 on
+        rig2 (no longer below greedy), so it is not the default.
     """
 
     min_prob: float = 0.1
@@ -324,7 +327,7 @@ class GraphParams(Params):
     within_class_weight: float = 1.0
     continuation_frames: int = 2
     block_units: int = 64
-    top_k: int = 3
+    top_k: int = 0
 
     def __post_init__(self):
         if not 0.0 <= self.min_prob < 1.0:
