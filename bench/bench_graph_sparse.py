@@ -39,6 +39,11 @@ RESULTS = Path(__file__).parent / "results" / "graph_sparse.json"
 N_TARGETS = 40  # 100-phone targets whose selections are compared
 
 
+
+SPARSE_K = 3
+"""K of the sparse side of the comparison (the build's default, ``GraphParams.top_k``,
+is 0 -- every edge -- since K = 3 cost held-out quality; see docs/performance.md)."""
+
 def _load(corpus: str):
     """(y, sessions, units, version attrs) of the current version."""
     from vss_core.corpus.versions import open_stage, version_attrs
@@ -226,7 +231,7 @@ def child_graph_sparse(corpus: str, out_dir: str, sigma: str) -> dict:
     win = TransitionWindows(y, sessions, float(sigma), TransitionParams().diagonal_taps)
     with one_blas_thread():
         t0 = time.perf_counter()
-        gr = build_sparse_graph(win, units, GraphParams())
+        gr = build_sparse_graph(win, units, GraphParams(top_k=SPARSE_K))
         dt = time.perf_counter() - t0
     g = zarr.open_group(str(Path(out_dir) / "graph-sparse"), mode="w", zarr_format=3)
     write_graph(g, units, gr)
