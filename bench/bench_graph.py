@@ -21,27 +21,23 @@ from common import RESULTS_DIR, Bench, child
 
 
 def child_graph_stage(corpus: str) -> dict:
-    """The dense graph (``build_graph`` on the current version's P, its params),
+    """The graph stage alone (``build_graph`` on the current version's P, its params),
     in a fresh process (:func:`common.child` adds the peak RSS): seconds, and the bytes
     the graph holds against the same graph with int64 stitch frames (what it held
     before the stitches became byte offsets)."""
+    import zarr
 
-    from vss_core.corpus.versions import current_version, open_stage, version_attrs
+    from vss_core.corpus.versions import current_version, open_stage
     from vss_core.graph.edges import build_graph
     from vss_core.graph.store import read_units
     from vss_core.params import GraphParams
-    from vss_core.similarity.windows import transition_source
 
     v = current_version(corpus)
     g = open_stage(corpus, "graph", v)
     units = read_units(g)
     params = GraphParams.from_dict(g.attrs["params"]["graph"]) \
         if "graph" in g.attrs.get("params", {}) else GraphParams()
-    # the stored P (a --full-matrix build), or P computed where the graph reads it
-    p_arr = transition_source(open_stage(corpus, "transitions", v),
-                              open_stage(corpus, "similarity", v)["projections"][:],
-                              version_attrs(corpus, v)["sessions"],
-                              g.attrs["params"]["transitions"]["diagonal_taps"])
+    p_arr = zarr.open_array(str(Path(corpus) / "versions" / v / "transitions" / "P"), mode="r")
     t0 = time.perf_counter()
     gr = build_graph(p_arr, units, params)
     n = len(units)
@@ -82,9 +78,7 @@ def main(argv=None):
     rep = build(args.corpus)
     g = open_stage(args.corpus, "graph", rep.version)  # one version throughout
     snap = version_attrs(args.corpus, rep.version)
-    from vss_core.graph.store import read_graph
-
-    prob = read_graph(g).prob  # the dense (U, U) weights of the kept edges
+    prob = g["prob"][:]
     units = load_units(args.corpus, snap)
     rng = np.random.default_rng(0)
     target = [str(p) for p in rng.choice(units.phone, size=100)]

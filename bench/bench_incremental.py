@@ -56,13 +56,9 @@ def child_check(corpus: str) -> dict:
     from vss_core.corpus.versions import open_stage
 
     out = {}
-    for st, var in (("similarity", "projections"), ("graph", "edges/indptr"),
-                    ("graph", "edges/successor"), ("graph", "edges/prob"),
-                    ("graph", "edges/from_off"), ("graph", "edges/to_off")):
+    for st, var in (("similarity", "projections"), ("transitions", "P"), ("graph", "prob"),
+                    ("graph", "stitch_from"), ("graph", "stitch_to")):
         a, b = open_stage(corpus, st, "v0002")[var][:], open_stage(corpus, st, "v0003")[var][:]
-        if a.shape != b.shape:
-            out[f"{st}/{var}"] = {"shapes": [list(a.shape), list(b.shape)], "equal": False}
-            continue
         out[f"{st}/{var}"] = {"max_abs_diff": float(np.abs(a.astype(float) - b).max()),
                               "equal": bool(np.array_equal(a, b))}
     return out

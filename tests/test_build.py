@@ -19,8 +19,7 @@ from vss_core.params import BuildParams, PCAParams, TransitionParams, WaveletPar
 from vss_core.similarity.pca import fit_hierarchical_pca
 
 PARAMS = BuildParams(wavelet=WaveletParams(texture_levels=None),
-                     pca=PCAParams(n_components=6),
-                     transitions=TransitionParams(block=32, matrix=True))
+                     pca=PCAParams(n_components=6), transitions=TransitionParams(block=32))
 
 
 @pytest.fixture
@@ -52,12 +51,10 @@ def test_build_stages_and_outputs(corpus):
         assert pic.read_bytes()[:4] == b"\x89PNG" and pic.parent == report_dir(corpus)
     assert "Similarity basis: 6 components" in (report_dir(corpus) / "build_report.md").read_text()
     g = xr.open_zarr(corpus, group="versions/v0001/graph")
-    e = xr.open_zarr(corpus, group="versions/v0001/graph/edges")  # the sparse graph's rows
     n_units = 20  # 10 intervals in each of the two sessions
-    assert e.indptr.shape == (n_units + 1,) and e.prob.shape == e.successor.shape
-    first = slice(int(e.indptr.values[0]), int(e.indptr.values[1]))
-    assert e.prob.values[first][list(e.successor.values[first]).index(1)] == 1.0  # playing on
-    assert g.attrs["counts"]["units"] == n_units and g.attrs["graph_format"] == "csr"
+    assert g.prob.shape == (n_units, n_units)
+    assert g.prob.values[0, 1] == 1.0  # playing on
+    assert g.attrs["counts"]["units"] == n_units
     assert "Unit graph: 20 units" in (report_dir(corpus) / "build_report.md").read_text()
     # the frames view is unchanged by the build
     assert xr.open_zarr(corpus).sizes["frame"] == 71

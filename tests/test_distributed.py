@@ -225,33 +225,29 @@ def test_build_on_cluster_equals_local(tmp_path, lowrank_corpus, cluster):
 
 def test_graph_rows_come_back_from_the_workers_at_six_bytes_a_pair(tmp_path, lowrank_corpus,
                                                                   cluster):
-    """The graph stage's tasks, run on the cluster with P computed there from the
-    projections (no (F, F) matrix stored): what each sends back is the float32 weights and
-    a byte per stitch end of its rows (not 8-byte frames), the rows' pruned rectangle."""
-    from vss_core.corpus.versions import open_stage, version_attrs
-    from vss_core.graph.sparse import _rectangle
+    """The graph stage's tasks, run on the cluster on the P of a real build: what each
+    sends back is the float32 weights and a byte per stitch end (not 8-byte frames)."""
+    import zarr
+
+    from vss_core.corpus.versions import open_stage
+    from vss_core.graph.edges import _rows_task
     from vss_core.graph.store import read_units
-    from vss_core.similarity.windows import TransitionWindows
 
     corpus = tmp_path / "c"
     shutil.copytree(lowrank_corpus[0], corpus)
     build(corpus, PARAMS, num_workers=2)
     v = current_version(corpus)
     units = read_units(open_stage(corpus, "graph", v))
-    assert "P" not in open_stage(corpus, "transitions", v)
-    win = TransitionWindows(open_stage(corpus, "similarity", v)["projections"][:],
-                            version_attrs(corpus, v)["sessions"],
-                            open_stage(corpus, "transitions", v).attrs["sigma"],
-                            PARAMS.transitions.diagonal_taps)
+    p_arr = zarr.open_array(str(corpus / "versions" / v / "transitions" / "P"), mode="r")
     n = len(units)
     blocks = [list(range(i, min(i + 4, n))) for i in range(0, n, 4)]
     got = []
     with connect(cluster) as client, distributed.get_task_stream(client) as ts:
-        run_tasks(_rectangle, [(win, units, us, None, PARAMS.graph) for us in blocks],
-                  [len(b) for b in blocks], stage="graph", combine=lambda i, r: got.append(r))
+        run_tasks(_rows_task, [(p_arr, units, us, 2) for us in blocks], [len(b) for b in blocks],
+                  stage="graph", combine=lambda i, r: got.append(r))
     assert {t["worker"] for t in ts.data}, "nothing ran on the workers"
     assert len(got) == len(blocks) and n > 4
-    for us, _, prob, a, b, _ in got:
+    for us, (prob, a, b) in got:
         assert prob.dtype == np.float32 and a.dtype == b.dtype == np.int8
         assert prob.nbytes + a.nbytes + b.nbytes == 6 * len(us) * n
 
@@ -270,8 +266,7 @@ def test_incremental_build_on_cluster_equals_local(tmp_path, lowrank_corpus, clu
     assert rep.mode == rep_remote.mode == "incremental"
     assert rep_remote.stages == {"pose": "incremental", "similarity": "incremental", "transitions": "incremental",
                                  "graph": "incremental"}
-    for group, var in (("similarity", "projections"), ("graph/edges", "successor"),
-                       ("graph/edges", "prob")):
+    for group, var in (("similarity", "projections"), ("transitions", "P"), ("graph", "prob")):
         a = xr.open_zarr(local, group=f"versions/{current_version(local)}/{group}")[var].values
         b = xr.open_zarr(remote, group=f"versions/{current_version(remote)}/{group}")[var].values
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6, err_msg=group)

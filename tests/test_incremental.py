@@ -38,7 +38,7 @@ from vss_core.params import (
 from vss_core.synthesis.planning import plan
 
 PARAMS = BuildParams(wavelet=WaveletParams(texture_levels=None), pca=PCAParams(n_components=6),
-                     transitions=TransitionParams(block=32, matrix=True))
+                     transitions=TransitionParams(block=32))
 ARRAYS = (("similarity", "projections"), ("transitions", "P"), ("graph", "prob"),
           ("graph", "stitch_from"), ("graph", "stitch_to"))
 
@@ -53,14 +53,7 @@ def corpus(tmp_path, lowrank_corpus):
 
 
 def arrays(corpus, version=None) -> dict:
-    """The stages' arrays; the graph's as dense (U, U) arrays (its kept edges)."""
-    from vss_core.graph.store import read_graph
-
-    out = {(s, v): open_stage(corpus, s, version)[v][:] for s, v in ARRAYS[:2]
-           if v in open_stage(corpus, s, version)}
-    g = read_graph(open_stage(corpus, "graph", version))
-    return out | {("graph", "prob"): g.prob, ("graph", "stitch_from"): g.stitch_from,
-                  ("graph", "stitch_to"): g.stitch_to}
+    return {(s, v): open_stage(corpus, s, version)[v][:] for s, v in ARRAYS}
 
 
 def target_of(corpus, name) -> PhoneIntervals:
@@ -82,15 +75,12 @@ def test_incremental_equals_full_rebuild_on_the_same_metric(corpus):
     md = (report_dir(corpus) / "build_report.md").read_text()
     assert "mode **incremental**" in md and "25 frames added" in md and "drift" in md
     inc = arrays(corpus)
-    # the old frames' rows and the old block of P are untouched; the old units' edges
-    # too, but for those the new units displace from the K best of a unit and class
+    # the old frames' rows, the old block of P and the old units' edges are untouched
     np.testing.assert_array_equal(inc["similarity", "projections"][:71],
                                   v1["similarity", "projections"])
     np.testing.assert_array_equal(inc["transitions", "P"][:71, :71], v1["transitions", "P"])
-    kept = inc["graph", "prob"][:20, :20] > 0
-    assert (v1["graph", "prob"][kept] > 0).all()
     for key in ARRAYS[2:]:
-        np.testing.assert_array_equal(inc[key][:20, :20][kept], v1[key][kept])
+        np.testing.assert_array_equal(inc[key][:20, :20], v1[key])
     # chunks of P inside the old block and the basis are the old version's files
     old, new = version_path(corpus, "v0001"), version_path(corpus, "v0002")
     for rel in ("transitions/P/c/0/0", "transitions/P/c/1/1",
@@ -119,28 +109,6 @@ def test_incremental_equals_full_rebuild_on_the_same_metric(corpus):
     assert list_versions(corpus) == ["v0002", "v0003"]  # the newest two are kept
     for v in ("v0002", "v0003"):
         assert open_stage(corpus, "transitions", v).attrs["sigma"] == sigma
-
-
-def test_incremental_without_the_matrix_equals_full_rebuild(tmp_path, lowrank_corpus):
-    """The default build (no (F, F) matrix stored): the sparse graph extended from the
-    new units' windows equals a full rebuild on the same metric."""
-    from vss_core.graph.store import read_sparse_graph
-
-    path = tmp_path / "corpus"
-    shutil.copytree(lowrank_corpus[0], path)
-    params = BuildParams(wavelet=PARAMS.wavelet, pca=PARAMS.pca,
-                         transitions=TransitionParams(block=32))
-    build(path, params, num_workers=2)
-    write_sources(path, [LowRankSource("c", 25, 7)])
-    rep = build(path, params, num_workers=2)
-    assert rep.mode == "incremental" and rep.stages["graph"] == "incremental"
-    assert "P" not in open_stage(path, "transitions")
-    ref = build(path, params, basis_from="v0001", force=True, num_workers=2)
-    assert ref.stages["graph"] == "built"
-    inc, full = (read_sparse_graph(open_stage(path, "graph", v)) for v in ("v0002", "v0003"))
-    for name in ("indptr", "indices", "prob", "from_off", "to_off"):
-        np.testing.assert_array_equal(getattr(inc, name), getattr(full, name), err_msg=name)
-    assert inc.counts == full.counts
 
 
 def test_projection_on_the_kept_basis_reproduces_the_fit(corpus):
@@ -260,7 +228,7 @@ from vss_core.build import build
 from vss_core.params import BuildParams
 from vss_core.params import PCAParams, TransitionParams, WaveletParams
 params = BuildParams(wavelet=WaveletParams(texture_levels=None), pca=PCAParams(n_components=6),
-                     transitions=TransitionParams(block=32, matrix=True))
+                     transitions=TransitionParams(block=32))
 marker = Path(sys.argv[2])
 def progress(p):
     if p.stage == "transitions" and p.done > 0:  # some chunks of P written: get killed here

@@ -111,13 +111,13 @@ def test_a_truncated_or_altered_chunk_names_the_file_not_the_codec(corpus):
 
 def test_a_damaged_version_is_refused_and_force_rebuilds_it(corpus, tmp_path):
     v = vs.current_version(corpus)
-    prob = next(p for p in (vs.version_path(corpus, v) / "graph" / "edges" / "prob" / "c"
-                            ).rglob("*") if p.is_file())
+    prob = next(p for p in (vs.version_path(corpus, v) / "graph" / "prob" / "c").rglob("*")
+                if p.is_file())
     prob.unlink()
     rep = verify(corpus, v, frames=False)
     assert rep.damaged_versions == {v}
     with pytest.raises(CorpusIntegrityError, match="graph"):
-        vs.open_stage(corpus, "graph", v)["edges"]["prob"][:]
+        vs.open_stage(corpus, "graph", v)["prob"][:]
     res = runner.invoke(app, ["synthesize", "--corpus", str(corpus), "--text", "hello",
                               "--out", str(tmp_path / "out"), "--no-preview"])
     assert res.exit_code == 1 and str(prob) in res.output
@@ -257,7 +257,7 @@ def test_a_version_being_read_is_not_collected(corpus):
                             transitions=TransitionParams(block=64, sigma_scale=sigma))
             build(corpus, p, num_workers=2)
         assert first in vs.list_versions(corpus)  # kept although older than the newest 2
-        np.asarray(vs.open_stage(corpus, "graph", first)["edges"]["prob"][:])
+        np.asarray(vs.open_stage(corpus, "graph", first)["prob"][:])
     p = BuildParams(wavelet=PARAMS.wavelet, pca=PARAMS.pca,
                     transitions=TransitionParams(block=64, sigma_scale=0.45))
     build(corpus, p, num_workers=2)

@@ -63,11 +63,8 @@ def test_within_class_joins_keep_their_stitch_quality(built):
     units, graph = read_units(g), read_graph(g)
     same_cls = (units.cls[:, None] == units.cls[None, :]) & ~np.eye(len(units), dtype=bool)
     kept = graph.prob[same_cls]
-    # real, varied weights (they used to be all pruned to the floor); the sparse graph
-    # keeps the best few of each unit into its own class
-    assert len(np.unique(kept[kept > 0])) > 50
-    has_peer = same_cls.any(axis=1)
-    assert ((graph.prob > 0) & same_cls).any(axis=1)[has_peer].mean() > 0.9
+    # real, varied weights (they used to be all pruned to the floor)
+    assert (kept > 0).mean() > 0.5 and len(np.unique(kept[kept > 0])) > 50
 
 
 def test_played_frames_never_run_on_between_non_consecutive_units(built):
@@ -165,9 +162,8 @@ def test_incremental_with_stabilisation_equals_a_rebuild_on_the_same_metric(tmp_
     ref = build(path, params, basis_from="v0001", force=True, num_workers=2)
     assert ref.mode == "full"
     for stage, name in (("pose", "translation"), ("pose", "rotation"), ("pose", "valid"),
-                        ("similarity", "projections"), ("graph", "edges/indptr"),
-                        ("graph", "edges/successor"), ("graph", "edges/prob"),
-                        ("graph", "edges/from_off"), ("graph", "edges/to_off")):
+                        ("similarity", "projections"), ("transitions", "P"),
+                        ("graph", "prob"), ("graph", "stitch_from"), ("graph", "stitch_to")):
         a = open_stage(path, stage, inc.version)[name][:]
         b = open_stage(path, stage, ref.version)[name][:]
         np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6, err_msg=f"{stage}/{name}")

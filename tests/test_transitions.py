@@ -60,8 +60,8 @@ def test_mean_distance(y):
 def test_blockwise_matrix_equals_brute_force(tmp_path, y, block):
     ref, sigma = reference(y, SESSIONS)
     g = zarr.open_group(str(tmp_path / "t.zarr"), mode="w")
-    info = write_transitions(g, y, SESSIONS, TransitionParams(block=block, matrix=True),
-                             num_workers=2, thumb_size=8)
+    info = write_transitions(g, y, SESSIONS, TransitionParams(block=block), num_workers=2,
+                             thumb_size=8)
     assert info["sigma"] == pytest.approx(sigma, rel=1e-9)
     np.testing.assert_allclose(g["P"][:], ref, rtol=1e-5, atol=1e-7)
     assert g["P"].chunks == (info["pool"] * (block // info["pool"]),) * 2 or block < info["pool"]
@@ -80,23 +80,8 @@ def test_playing_on_is_one_and_session_ends_are_zero(y):
 
 def test_thumbnail_is_mean_pooled(tmp_path, y):
     g = zarr.open_group(str(tmp_path / "t.zarr"), mode="w")
-    info = write_transitions(g, y, SESSIONS, TransitionParams(block=16, matrix=True),
-                             num_workers=1, thumb_size=10)
+    info = write_transitions(g, y, SESSIONS, TransitionParams(block=16), num_workers=1,
+                             thumb_size=10)
     pool, p = info["pool"], g["P"][:]
     assert pool == 5
     np.testing.assert_allclose(info["thumbnail"][1, 2], p[5:10, 10:15].mean(), rtol=1e-5)
-    assert g.attrs["thumbnail_sampling"] == "mean"
-
-
-def test_without_the_matrix_only_sigma_and_a_point_sampled_thumbnail(tmp_path, y):
-    """By default P is not stored (the graph computes the blocks it reads); sigma is the
-    same, and the thumbnail samples P at each pixel's middle frame."""
-    ref, sigma = reference(y, SESSIONS)
-    g = zarr.open_group(str(tmp_path / "t.zarr"), mode="w")
-    info = write_transitions(g, y, SESSIONS, TransitionParams(block=16), num_workers=1,
-                             thumb_size=10)
-    assert "P" not in g and g.attrs["thumbnail_sampling"] == "point"
-    assert info["sigma"] == pytest.approx(sigma, rel=1e-9)
-    assert g.attrs["sigma_estimate"]["estimate"] == "exact"  # 41 frames: fewer pairs than asked
-    mid = np.minimum(np.arange(0, 41, 5) + 2, 40)
-    np.testing.assert_allclose(info["thumbnail"], ref[np.ix_(mid, mid)], rtol=1e-5, atol=1e-7)

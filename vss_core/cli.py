@@ -342,10 +342,6 @@ def build(
     force: bool = typer.Option(False, help="Recompute every stage from scratch."),
     full: bool = typer.Option(False, "--full", help="Refit the metric (basis and sigma) "
                               "instead of adding new sessions incrementally."),
-    full_matrix: bool = typer.Option(False, "--full-matrix", help="Also store the whole "
-                                     "(F, F) transition matrix P, for inspection (by default "
-                                     "P is computed where the unit graph reads it and not "
-                                     "stored)."),
     drift_threshold: float = typer.Option(2.0, help="Refit when the new frames' drift "
                                           "against the kept basis exceeds this."),
     stabilise: bool = typer.Option(True, help="Remove the rigid head motion (head pose per "
@@ -378,14 +374,7 @@ def build(
     from .build import build as run_build
     from .cluster import connect, describe
     from .evaluation.report import pose_line
-    from .params import (
-        BuildParams,
-        IncrementalParams,
-        PCAParams,
-        PoseParams,
-        SelectionParams,
-        TransitionParams,
-    )
+    from .params import BuildParams, IncrementalParams, PCAParams, PoseParams, SelectionParams
 
     try:
         params = BuildParams(pose=PoseParams(enabled=stabilise),
@@ -395,7 +384,6 @@ def build(
                              pca=PCAParams(n_components=components, depth_weight=depth_weight,
                                            texture_weight=texture_weight,
                                            power_iterations=power_iterations),
-                             transitions=TransitionParams(matrix=full_matrix),
                              incremental=IncrementalParams(drift_threshold=drift_threshold))
         corpus = _abs(corpus)
         with connect(scheduler, corpus=corpus) as client:
@@ -423,7 +411,7 @@ def build(
     typer.echo(f"basis: {rep.figures['n_components']} components explain "
                f"{100 * rep.figures['explained']:.1f} % of the weighted variance")
     c = rep.figures["graph"]
-    typer.echo(f"graph: {c['units']} units, {c.get('kept', c['after_self'])} edges after pruning "
+    typer.echo(f"graph: {c['units']} units, {c['after_self']} edges after pruning "
                f"(of {c['ordered_pairs']} ordered pairs)")
     typer.echo("pictures: " + ", ".join(str(p) for p in rep.pictures))
     for w in rep.warnings:

@@ -245,25 +245,11 @@ class TransitionParams(Params):
         dropped and the rest renormalised.
     block : int
         Rows and columns per block (and zarr chunk) of the F x F matrix.
-    sigma_pairs : int
-        Ordered frame pairs ``(i, j), i != j`` drawn (uniformly, with replacement) to
-        estimate the mean distance sigma is made of (:mod:`vss_core.similarity.sigma`);
-        0, or at least every pair of the corpus: the exact mean over all pairs.
-    sigma_seed : int
-        Seed of that sample (``numpy.random.default_rng``).
-    matrix : bool
-        Store the whole ``(F, F)`` matrix ``P`` in the ``transitions`` stage, for
-        inspection and the paper-faithful picture (``vss build --full-matrix``).  By
-        default ``P`` is not stored: the graph stage computes it blockwise where the
-        unit stitching reads it (:mod:`vss_core.similarity.windows`), the same values.
     """
 
     sigma_scale: float = 0.5
     diagonal_taps: tuple = (0.25, 0.5, 0.25)
     block: int = 2048
-    sigma_pairs: int = 200_000
-    sigma_seed: int = 0
-    matrix: bool = False
 
     def __post_init__(self):
         if not self.sigma_scale > 0:
@@ -275,12 +261,6 @@ class TransitionParams(Params):
         object.__setattr__(self, "diagonal_taps", taps)
         if not isinstance(self.block, int) or self.block < 16:
             raise ValueError(f"block is {self.block!r}; expected an integer >= 16")
-        for name in ("sigma_pairs", "sigma_seed"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                raise ValueError(f"TransitionParams.{name} is {v!r}; expected an integer >= 0")
-        if not isinstance(self.matrix, bool):
-            raise ValueError(f"TransitionParams.matrix is {self.matrix!r}; expected a bool")
 
 
 @dataclass(frozen=True)
@@ -308,18 +288,6 @@ class GraphParams(Params):
         play the capture on through the units in between as if it were a join.
     block_units : int
         Units whose rows of the transition matrix are read per task.
-    top_k : int
-        Sparsity (:mod:`vss_core.graph.sparse`): of the edges the rules above keep, an
-        edge stays when it is among the ``top_k`` best out of its unit into its
-        successor's class, or among the ``top_k`` best into its successor from its
-        unit's class (ties: the lower unit index); playing on always stays.  The rest
-        are removed, not kept as floors.  0 (the default): keep every edge the rules
-        above keep -- the dense graph's selections exactly.  At 18,000 frames (6,244
-        units) K = 3 keeps 163 edges a unit, 1/23 of the dense graph's bytes
-        (``bench/bench_graph_sparse.py``), but an unlisted pair then costs the floor and
-        the target cost loses its choices: on the held-out test split K = 3 took the
-        default from 0.493 to 0.580 of random on the rig and from 0.555 to 0.627 on
-        rig2 (no longer below greedy), so it is not the default.
     """
 
     min_prob: float = 0.1
@@ -327,7 +295,6 @@ class GraphParams(Params):
     within_class_weight: float = 1.0
     continuation_frames: int = 2
     block_units: int = 64
-    top_k: int = 0
 
     def __post_init__(self):
         if not 0.0 <= self.min_prob < 1.0:
@@ -342,10 +309,6 @@ class GraphParams(Params):
         if isinstance(v, bool) or not isinstance(v, int) or v < -1:
             raise ValueError(f"GraphParams.continuation_frames is {v!r}; expected an integer "
                              ">= -1 (-1: no masking)")
-        v = self.top_k
-        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-            raise ValueError(f"GraphParams.top_k is {v!r}; expected an integer >= 0 "
-                             "(0: every edge above the threshold)")
 
 
 @dataclass(frozen=True)
@@ -549,22 +512,17 @@ class BuildParams:
     def metric_dict(self) -> dict:
         """The parameters that define the metric (pose reference, basis and sigma)."""
         return {"pose": self.pose.to_dict(), "wavelet": self.wavelet.to_dict(),
-                "pca": self.pca.to_dict(), "sigma_scale": self.transitions.sigma_scale,
-                "sigma_pairs": self.transitions.sigma_pairs,
-                "sigma_seed": self.transitions.sigma_seed}
+                "pca": self.pca.to_dict(), "sigma_scale": self.transitions.sigma_scale}
 
     def with_metric(self, metric_params: dict) -> BuildParams:
-        """These parameters with the metric's (pose, wavelet, PCA, sigma scale and sample)
-        replaced (a metric made before sigma was sampled: the exact mean, 0 pairs)."""
+        """These parameters with the metric's (pose, wavelet, PCA, sigma scale) replaced."""
         pose = PoseParams.from_dict(metric_params["pose"]) if "pose" in metric_params \
             else PoseParams(enabled=False)  # a metric made before stabilisation existed
         return replace(self, pose=pose,
                        wavelet=WaveletParams.from_dict(metric_params["wavelet"]),
                        pca=PCAParams.from_dict(metric_params["pca"]),
                        transitions=replace(self.transitions,
-                                           sigma_scale=metric_params["sigma_scale"],
-                                           sigma_pairs=metric_params.get("sigma_pairs", 0),
-                                           sigma_seed=metric_params.get("sigma_seed", 0)))
+                                           sigma_scale=metric_params["sigma_scale"]))
 
 
 @dataclass(frozen=True)

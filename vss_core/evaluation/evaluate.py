@@ -200,7 +200,7 @@ class _Scorer:
             rest, sil = self.silence_masks(n)
             out["rest_silence_mouth"] = float(err[rest].mean()) if rest.any() else math.nan
             out["silence_mouth"] = float(err[sil].mean()) if sil.any() else math.nan
-        joins = _joins(p.path, ev.planner.units, ev.planner.graph)
+        joins = _joins(p.path, ev.planner.units, ev.planner.prob)
         out["joins_per_s"] = len(joins) / (n / ev.fps)
         out["join_cost"] = float(np.mean([-math.log(max(q, 1e-12)) for q in joins])) \
             if joins else 0.0

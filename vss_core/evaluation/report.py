@@ -135,14 +135,8 @@ def build_markdown(rep, pose: dict, sim: dict, tr: dict, gr: dict) -> str:
     for name, b in sim["blocks"].items():
         share = sim["modality_scale"][name.split("/")[0]] * b["total_variance"] / total
         lines.append(f"| {name} | {100 * share:.2f} % | {100 * b['explained_within_block']:.1f} % |")
-    est = tr.get("sigma_estimate") or {}
-    how = (f", estimated from {est['pairs']} sampled pairs, seed {est['seed']}, standard "
-           f"error {est['stderr']:.2g}" if est.get("estimate") == "sample" else "")
-    stored = {"mean": "; P stored whole",
-              "point": "; P computed where the unit graph reads it, not stored"}.get(
-        tr.get("thumbnail_sampling"), "")
     lines += ["", f"Transitions: sigma = {tr['sigma']:.4g} (half the mean distance "
-              f"{tr['mean_distance']:.4g}{how}){stored}.", ""]
+              f"{tr['mean_distance']:.4g}).", ""]
     c = gr["counts"]
     lines += [f"Unit graph: {c['units']} units, {c['ordered_pairs']} ordered pairs.", "",
               "| step | edges | removed |", "|---|---|---|",
@@ -153,9 +147,5 @@ def build_markdown(rep, pose: dict, sim: dict, tr: dict, gr: dict) -> str:
               f"{c['after_threshold'] - c['after_phonotactics']} |",
               f"| a unit to itself | {c['after_self']} | "
               f"{c['after_phonotactics'] - c['after_self']} |",
-              f"| of which playing on | {c['play_on']} | |"]
-    if c.get("top_k"):  # the sparse graph: the best few per unit and class
-        lines.append(f"| the {c['top_k']} best per unit and class, each way | {c['kept']} | "
-                     f"{c['after_self'] - c['kept']} |")
-    lines.append("")
+              f"| of which playing on | {c['play_on']} | |", ""]
     return "\n".join(lines)

@@ -45,11 +45,10 @@ __all__ = ["UnitGraph", "Stitches", "build_graph", "extend_graph", "phonotactic_
 
 @dataclass
 class UnitGraph:
-    """Edges between units, dense: every pair (for inspection, and the reference the
-    sparse graph is tested against; builds store :class:`~vss_core.graph.csr.SparseGraph`).
+    """Edges between units.
 
     The pruned graph keeps almost every pair (95 % of the 39 million ordered pairs of an
-    18,000-frame corpus); held dense, it is held compactly: the stitch frames as
+    18,000-frame corpus), so it is held dense, but compactly: the stitch frames as
     offsets into their units (:class:`Stitches`, a byte per pair and end where they fit)
     beside the float32 weights -- 6 bytes per pair instead of 20, on the client and in
     every task result that travels from a worker.

@@ -255,10 +255,10 @@ class SelectionGraph:
 
     Units are renumbered class by class, so that every candidate set (a whole class)
     is a contiguous run of rows and columns of the log-weight matrix; the search then
-    reads memory in order.  Dense, ``4 U^2`` bytes: synthesis searches the sparse graph
-    instead (:class:`vss_core.graph.search.SparseSelectionGraph`, the same arithmetic and
-    tie rules); versions made before the sparse graph stored this matrix
-    (:meth:`from_stored`).
+    reads memory in order.  The build stores this matrix in the version
+    (:func:`class_order`, :func:`vss_core.graph.store.write_graph`), so a synthesis only
+    reads it (:meth:`from_stored`); made from the edge weights it costs about 1.5 s at
+    6,000 units.
 
     Parameters
     ----------

@@ -8,7 +8,5 @@ Modules, in dataflow order: :mod:`~vss_core.similarity.wavelets` (non-standard H
 :mod:`~vss_core.similarity.features` (per-frame wavelet blocks),
 :mod:`~vss_core.similarity.pca` (hierarchical streaming PCA and the global basis),
 :mod:`~vss_core.similarity.transitions` (the blockwise F x F matrix),
-:mod:`~vss_core.similarity.sigma` (sigma: the mean distance, from a seeded sample),
-:mod:`~vss_core.similarity.windows` (P computed where the unit graph reads it),
 :mod:`~vss_core.similarity.store` (how the ``similarity`` stage is stored).
 """

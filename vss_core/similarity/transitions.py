@@ -4,7 +4,6 @@ With ``y`` the (F, K) weighted coordinates of every frame in the similarity basi
 (:mod:`vss_core.similarity.pca`) and ``dist`` the L2 distance there:
 
 * ``sigma = sigma_scale * mean_{i != j} dist(i, j)``  (paper: half the mean distance),
-  estimated from a seeded sample of pairs (:mod:`vss_core.similarity.sigma`), or exact:
   a streaming reduction over row blocks;
 * ``P0(a -> b) = exp(-dist(y[a + 1], y[b]) / sigma)`` (the Video Textures convention:
   a jump from a to b is smooth when a's successor resembles b, so playing on,
@@ -17,9 +16,6 @@ With ``y`` the (F, K) weighted coordinates of every frame in the similarity basi
 
 Each block of rows x columns is one dask task computing from ``y`` alone (K = 10, so
 ``y`` is tiny) and writing its own zarr chunk, so the matrix is never in memory whole.
-The whole matrix is stored only on request (``TransitionParams.matrix``, for
-inspection); otherwise the graph stage computes the blocks it reads
-(:mod:`vss_core.similarity.windows`).
 
 Incremental builds (:func:`extend_transitions`): with sigma and the old frames'
 coordinates unchanged, and the diagonal filter never crossing sessions, the old
@@ -170,9 +166,7 @@ def write_transitions(group, y: np.ndarray, sessions, params: TransitionParams |
                       *, sigma: float | None = None,
                       progress: Callable[[Progress], None] | None = None,
                       num_workers: int | None = None, thumb_size: int = 768) -> dict:
-    """Sigma, and the transition matrix into ``group["P"]`` (F x F float32, chunked)
-    when ``params.matrix`` asks for it (else only a point-sampled thumbnail: the graph
-    computes the blocks it reads, :mod:`vss_core.similarity.windows`).
+    """Compute the transition matrix into ``group["P"]`` (F x F float32, chunked).
 
     Parameters
     ----------
@@ -183,9 +177,7 @@ def write_transitions(group, y: np.ndarray, sessions, params: TransitionParams |
         Corpus session records (``frame_start``, ``n_frames``).
     params : TransitionParams, optional
     sigma : float, optional
-        Use this sigma (a kept metric's) instead of estimating it from ``y``
-        (:func:`vss_core.similarity.sigma.estimate_sigma`: sampled or exact, recorded in
-        the group's attribute ``sigma_estimate``).
+        Use this sigma (a kept metric's) instead of computing it from ``y``.
     thumb_size : int
         Side of the mean-pooled thumbnail returned for pictures (at most).
 
@@ -193,28 +185,16 @@ def write_transitions(group, y: np.ndarray, sessions, params: TransitionParams |
     -------
     dict
         ``sigma``, ``mean_distance`` (None when ``sigma`` was given), ``thumbnail``
-        ((t, t) float32: mean-pooled P, or sampled at each pixel's middle frame when P
-        is not stored) and ``pool`` (frames per thumbnail pixel).
+        ((t, t) float32, mean-pooled P) and ``pool`` (frames per thumbnail pixel).
     """
-    from .sigma import estimate_sigma
-    from .windows import point_thumbnail
-
     params = params or TransitionParams()
     n = len(y)
     pool = max(1, -(-n // thumb_size))
     block = max(pool, (params.block // pool) * pool)
     mean = None
     if sigma is None:
-        est = estimate_sigma(y, params, block=block, num_workers=num_workers,
-                             progress=progress)
-        sigma, mean = est["sigma"], est["mean_distance"]
-        group.attrs["sigma_estimate"] = {k: est[k] for k in ("estimate", "pairs", "seed",
-                                                             "stderr")}
-    if not params.matrix:  # P is computed where the graph reads it (similarity.windows)
-        thumb, pool = point_thumbnail(y, sessions, sigma, params.diagonal_taps, thumb_size)
-        group.attrs["thumbnail_sampling"] = "point"
-        return {"sigma": sigma, "mean_distance": mean, "thumbnail": thumb, "pool": pool}
-    group.attrs["thumbnail_sampling"] = "mean"
+        mean = mean_distance(y, block, num_workers=num_workers, progress=progress)
+        sigma = params.sigma_scale * mean if mean > 0 else 1.0
     sess = session_ids(sessions, n)
     arr = _create_p(group, n, block, sigma)
     spans = [(r, min(r + block, n)) for r in range(0, n, block)]
@@ -290,13 +270,6 @@ def extend_transitions(group, old, y: np.ndarray, sessions, n_old: int, sigma: f
     """
     params = params or TransitionParams()
     n = len(y)
-    if not params.matrix:  # nothing stored to extend: the graph computes its windows
-        from .windows import point_thumbnail
-
-        thumb, pool = point_thumbnail(y, sessions, sigma, params.diagonal_taps)
-        group.attrs["thumbnail_sampling"] = "point"
-        return {"sigma": sigma, "mean_distance": None, "thumbnail": thumb, "pool": pool,
-                "linked_chunks": 0, "written_chunks": 0}
     old_p = old["P"]
     block = int(old_p.chunks[0])
     pool = int(old["thumbnail"].attrs["frames_per_pixel"])

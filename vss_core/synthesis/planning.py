@@ -39,12 +39,14 @@ from ..corpus.versions import current_version, open_stage, version_attrs
 from ..errors import CorpusError, SynthesisInputError
 from ..graph.context import ContextModel
 from ..graph.selection import (
+    FLOOR,
+    SelectionGraph,
     candidate_index,
     candidates,
     greedy_tiles,
     random_units,
 )
-from ..graph.store import read_selection, read_sparse_graph, read_units, stored_stitches
+from ..graph.store import read_selection, read_stitch_offsets, read_units
 from ..graph.trajectory import TrajectoryModel
 from ..params import SelectionParams
 from .timing import frame_plan, unit_spans
@@ -105,20 +107,18 @@ class Planner:
         numbers and sessions are those of that version's snapshot.
     hold : bool
         Load everything a plan reads now and keep it (a long-lived planner): the
-        sparse graph (:class:`~vss_core.graph.csr.SparseGraph`, its edges' weights and
-        stitch frames, ``O(E)`` bytes), the selection graph and the context model -- a
-        plan then reads nothing from disk.  Default: load on first use.
+        selection graph, the context model and the stitch frames of every unit pair
+        (:class:`~vss_core.graph.edges.Stitches`, ``2 U^2`` bytes) -- a plan then
+        reads nothing from disk.  Default: load on first use, and read only the stitch
+        entries a plan needs (one plan per process).
 
     Attributes
     ----------
     version : str
     attrs : dict
         The version's snapshot (``sessions``, ``n_frames``, ``fps`` ...).
-    graph : SparseGraph
-        The unit graph's kept edges (``graph[a, b]``: a pair's weight, 0 if not kept).
     prob : (U, U) float32
-        The same weights as a dense matrix (``4 U^2`` bytes, made on first use: for
-        inspection only; plans never make it).
+        Edge weights of the unit graph.
     units : UnitTable
 
     Raises
@@ -158,7 +158,6 @@ class Planner:
         self.corpus = Path(corpus)
         self.version, self.attrs, self._g = version, attrs, g
         self._prob = None
-        self._graph = None
         self.units = read_units(self._g)
         self.names = [s["name"] for s in self.attrs["sessions"]]
         n = int(self.attrs["n_frames"])
@@ -187,26 +186,21 @@ class Planner:
         self._models: dict = {}  # allowed-mask bytes -> (ContextModel, TrajectoryModel)
         self._selection = None
         self._context = None
+        self._stitches = None
         self._index: dict = {}  # allowed-mask bytes -> candidate_index
 
     def hold(self) -> None:
-        """Load what plans read and keep it: the sparse graph, the selection graph and
-        the context model (see the ``hold`` parameter)."""
+        """Load what plans read and keep it: the selection graph, the context model and
+        the stitch frames of every pair (see the ``hold`` parameter)."""
         self._selection_graph()
         self._context_model()
         self.models(self.usable, self.posed)
+        if self._stitches is None:
+            self._stitches = read_stitch_offsets(self._g, self.units)
 
-    @property
-    def graph(self):
-        """The unit graph's kept edges (:class:`~vss_core.graph.csr.SparseGraph`; read on
-        first use, either storage format)."""
-        if self._graph is None:
-            self._graph = read_sparse_graph(self._g, self.units)
-        return self._graph
-
-    def _selection_graph(self):
+    def _selection_graph(self) -> SelectionGraph:
         if self._selection is None:
-            self._selection = read_selection(self._g, self.units, self.graph)
+            self._selection = read_selection(self._g) or SelectionGraph(self.prob, self.units)
         return self._selection
 
     def _context_model(self) -> ContextModel:
@@ -277,40 +271,23 @@ class Planner:
 
     def _stitch(self, path) -> dict:
         """``stitch_from`` / ``stitch_to`` of the consecutive units of a path:
-        {name: {(a, b): frame}}.  A pair the graph does not list (a last-resort join
-        across a pruned pair) gets its best stitch computed from the frames'
-        coordinates, as the build would have (an old dense version: its stored one)."""
+        {name: {(a, b): frame}} (only those entries are read)."""
+        pairs = (np.asarray(path[:-1], dtype=np.int64), np.asarray(path[1:], dtype=np.int64))
         if len(path) < 2:
             return {}
-        a, b = np.asarray(path[:-1], dtype=np.int64), np.asarray(path[1:], dtype=np.int64)
-        fr, to, ok = self.graph.stitch_frames(a, b)
-        if not ok.all():
-            miss = ~ok
-            old = stored_stitches(self._g, a[miss], b[miss])
-            if old is None:
-                from ..graph.sparse import pair_stitches
-
-                meta = self.graph.meta
-                sigma = meta.get("sigma", self.attrs.get("metric", {}).get("sigma"))
-                taps = meta.get("diagonal_taps", self.attrs.get("params", {}).get(
-                    "transitions", {}).get("diagonal_taps", (0.25, 0.5, 0.25)))
-                if sigma is None:
-                    raise CorpusError(f"{self.corpus}: graph of version {self.version} records "
-                                      "no sigma for the stitches of pruned pairs; rebuild it "
-                                      "with 'vss build --force'")
-                old = pair_stitches(self.y, self.attrs["sessions"], float(sigma), taps,
-                                    self.units, a[miss], b[miss],
-                                    int(meta.get("continuation_frames", 2)))[1:]
-            fr[miss], to[miss] = old
-        return {name: {(int(x), int(y)): int(v) for x, y, v in zip(a, b, vals)}
-                for name, vals in (("stitch_from", fr), ("stitch_to", to))}
+        if self._stitches is not None:
+            vals = dict(zip(("stitch_from", "stitch_to"), self._stitches.lookup(*pairs)))
+        else:
+            vals = {name: self._g[name].get_coordinate_selection(pairs)
+                    for name in ("stitch_from", "stitch_to")}
+        return {name: {(int(a), int(b)): int(v) for a, b, v in zip(*pairs, v_)}
+                for name, v_ in vals.items()}
 
     @property
     def prob(self) -> np.ndarray:
-        """(U, U) float32 edge weights of the unit graph, dense (made on first use:
-        ``4 U^2`` bytes, for inspection; plans read :attr:`graph`)."""
+        """(U, U) float32 edge weights of the unit graph (read on first use)."""
         if self._prob is None:
-            self._prob = self.graph.to_dense().prob
+            self._prob = self._g["prob"][:]
         return self._prob
 
     def prob_at(self, a, b) -> np.ndarray:
@@ -326,9 +303,15 @@ class Planner:
         (J,) float64
         """
         a, b = np.asarray(a, dtype=np.int64), np.asarray(b, dtype=np.int64)
+        if self._prob is not None:
+            return self._prob[a, b].astype(np.float64)
+        if self._stitches is not None:  # held: from the selection's log-weights (P to
+            sel = self._selection       # float32 rounding; 0 where it holds the floor)
+            lw = sel.logw[sel.inv[a], sel.inv[b]].astype(np.float64)
+            return np.where(lw > np.log(np.float32(FLOOR)) + 1e-3, np.exp(lw), 0.0)
         if not len(a):
             return np.zeros(0)
-        return self.graph.weights(a, b).astype(np.float64)
+        return np.asarray(self._g["prob"].get_coordinate_selection((a, b)), dtype=np.float64)
 
     def plan(self, target: PhoneIntervals, method: str = "viterbi", *, seed: int = 0,
              exclude_sessions=(), exclude_frames=(), context_weight: float | None = None,
@@ -414,9 +397,11 @@ class Planner:
             path, _ = self._selection_graph().viterbi(pools,
                                                       None if method == "paper" else costs)
         elif method == "greedy":
-            path = greedy_tiles(self.graph, pools, units)
+            path = greedy_tiles(self.prob, pools, units)
         else:
             path = random_units(pools, seed)
+        # only the stitches of consecutive units are needed: read those entries, not the
+        # (U, U) arrays (or take them from the held offsets)
         stitch = self._stitch(path)
         spans = unit_spans(path, units, stitch.get("stitch_from", {}),
                            stitch.get("stitch_to", {}))

@@ -346,12 +346,12 @@ class SynthesisSource:
         unit, jump = self.manifest["unit"], self.manifest["jump"]
         try:
             from ..corpus.versions import open_stage
-            from ..graph.store import edge_weights, read_units
+            from ..graph.store import read_units
 
             corpus, attrs = self._version()
             g = open_stage(corpus, "graph", attrs["version"])
             found = joins(unit, jump, read_units(g).session,
-                          lambda a, b: edge_weights(g, a, b))
+                          lambda a, b: g["prob"].get_coordinate_selection((a, b)))
         except (CorpusError, OSError, KeyError, IndexError, ValueError) as err:
             return [k for k in range(1, self.n_frames) if unit[k] != unit[k - 1] and jump[k]], \
                 {}, f"join costs unavailable: {err}"
