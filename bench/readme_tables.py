@@ -38,20 +38,44 @@ def _load(name: str) -> dict:
     return json.loads((RESULTS / f"{name}.json").read_text())
 
 
+def _records(data) -> list[str]:
+    """Every distinct run recorded anywhere in a results document: ``"<hash>, <date>,
+    <machine>"`` for each dict holding a ``commit`` (or a ``when``), in document order."""
+    found: list[str] = []
+
+    def walk(node) -> None:
+        if isinstance(node, dict):
+            commit, when = node.get("commit"), node.get("date") or node.get("when")
+            if isinstance(commit, str) or isinstance(when, str):
+                parts = [commit.split()[0] if isinstance(commit, str) and commit else None,
+                         when if isinstance(when, str) else None,
+                         node.get("machine") if isinstance(node.get("machine"), str) else None]
+                rec = ", ".join(p for p in parts if p)
+                if rec and rec not in found:
+                    found.append(rec)
+            for v in node.values():
+                walk(v)
+        elif isinstance(node, list):
+            for v in node:
+                walk(v)
+
+    walk(data)
+    return found
+
+
 def _source() -> str:
-    """Where the figures of the table just made come from."""
+    """Where the figures of the table just made come from: each JSON file's hash and the
+    commit, date and machine of every run recorded in it."""
     import hashlib
 
     out = []
     for name in _READ:
         path = RESULTS / f"{name}.json"
         raw = path.read_bytes()
-        data = json.loads(raw)
-        meta = data if isinstance(data, dict) else {}
-        rec = [f"{k} {meta[k]}" for k in ("commit", "date", "when", "machine")
-               if isinstance(meta.get(k), str) and meta[k]]
+        rec = _records(json.loads(raw))
+        shown = "; ".join(rec[:3]) + (f"; and {len(rec) - 3} more runs" if len(rec) > 3 else "")
         out.append(f"`bench/results/{name}.json` (sha256 {hashlib.sha256(raw).hexdigest()[:12]}"
-                   + (f"; {', '.join(rec)}" if rec else "; no commit, date or machine recorded "
+                   + (f"; runs recorded in it: {shown}" if rec else "; no commit, date or machine recorded "
                       "in it: see `git log` of the file") + ")")
     return "\n*Source: " + "; ".join(out) + ".*\n" if out else ""
 

@@ -105,3 +105,17 @@ def test_results_as_the_bench_harness_stamps_them_still_give_every_table(tmp_pat
         return re.sub(r"\n\*Source: .*\*\n", "\n", t)
 
     assert figures(after) == figures(before)
+
+
+def test_the_source_line_names_every_run_recorded_in_the_json_nested_ones_too():
+    rt = _tables()
+    doc = {"rig": {"commit": "abc1234 a subject", "date": "2026-12-22 09:17:15",
+                   "machine": "x86_64, 2 cores", "provenance": {"loo": {"commit": "abc1234 a subject",
+                   "date": "2026-12-22 09:17:15", "machine": "x86_64, 2 cores"}}},
+           "rig2": {"commit": "def5678 another", "date": "2026-12-22 09:18:40"},
+           "baseline": [{"when": "2026-12-15T08:19:21+0000"}]}
+    assert rt._records(doc) == ["abc1234, 2026-12-22 09:17:15, x86_64, 2 cores",
+                                "def5678, 2026-12-22 09:18:40", "2026-12-15T08:19:21+0000"]
+    assert rt._records({"figures": {"a": 1.0}}) == []
+    text = (ROOT / "README.md").read_text()
+    assert "quality_heldout.json` (sha256" in text and "runs recorded in it:" in text
