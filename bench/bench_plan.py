@@ -7,8 +7,12 @@ What ``vss synthesize`` runs between reading the target and reading frames: a
 trajectory cost where the build chose it), the context cost, the trajectory cost alone
 (no joins), the paper's transition-only Viterbi, greedy tiles.  The first plan of each
 method pays the one-off loads (selection graph, models) and is reported apart; then the
-median and maximum of ``--repeat`` plans.  Prints the figures and writes
-``bench/results/plan.json`` (one entry per corpus size).
+median and maximum of ``--repeat`` plans.  Twice: as ``vss synthesize`` plans (one plan
+per process: the stitch frames of the chosen path's pairs are read from the store), and
+as a long-lived planner plans (``Planner(hold=True)``, as the warm synthesizer and the
+viewer's service hold it: everything loaded once, a plan reads nothing from disk), with
+the held planner's load time.  Prints the figures and writes ``bench/results/plan.json``
+(one entry per corpus size).
 
     python bench/bench_plan.py --frames 18000      # writes the corpus if missing
 """
@@ -43,6 +47,25 @@ def corpus_path(workdir: Path, frames: int, seed: int) -> Path:
     return path
 
 
+def _time_methods(planner, target, repeat: int, label: str) -> dict:
+    out = {}
+    for m in METHODS:
+        t0 = time.perf_counter()
+        planner.plan(target, m, warn=False)
+        first = time.perf_counter() - t0
+        times = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            planner.plan(target, m, warn=False)
+            times.append(time.perf_counter() - t0)
+        out[m] = {"first_ms": round(1000 * first, 2),
+                  "median_ms": round(1000 * float(np.median(times)), 2),
+                  "max_ms": round(1000 * float(np.max(times)), 2)}
+        print(f"  {label:6s} {m:16s} first {out[m]['first_ms']:8.1f} ms   median "
+              f"{out[m]['median_ms']:7.1f} ms   max {out[m]['max_ms']:7.1f} ms", flush=True)
+    return out
+
+
 def measure(corpus: Path, n_phones: int, repeat: int, seed: int) -> dict:
     from vss_core.capture.labels import PhoneIntervals
     from vss_core.synthesis.planning import Planner
@@ -59,20 +82,18 @@ def measure(corpus: Path, n_phones: int, repeat: int, seed: int) -> dict:
     out = {"frames": int(planner.attrs["n_frames"]), "units": int(len(planner.units)),
            "phones": n_phones, "target_s": round(float(end[-1]), 3),
            "target_cost": planner.target_cost, "planner_load_s": round(load_s, 4)}
-    for m in METHODS:
-        t0 = time.perf_counter()
-        planner.plan(target, m, warn=False)
-        first = time.perf_counter() - t0
-        times = []
-        for _ in range(repeat):
-            t0 = time.perf_counter()
-            planner.plan(target, m, warn=False)
-            times.append(time.perf_counter() - t0)
-        out[m] = {"first_ms": round(1000 * first, 2),
-                  "median_ms": round(1000 * float(np.median(times)), 2),
-                  "max_ms": round(1000 * float(np.max(times)), 2)}
-        print(f"  {m:16s} first {out[m]['first_ms']:8.1f} ms   median "
-              f"{out[m]['median_ms']:7.1f} ms   max {out[m]['max_ms']:7.1f} ms", flush=True)
+    out.update(_time_methods(planner, target, repeat, "cold"))
+    plans = {m: planner.plan(target, m, warn=False, seed=0) for m in METHODS}
+    del planner
+    t0 = time.perf_counter()
+    held = Planner(corpus, hold=True)
+    out["held_load_s"] = round(time.perf_counter() - t0, 4)
+    out["held"] = _time_methods(held, target, repeat, "held")
+    # held or not, the same planner: the same units and the same frames played
+    again = {m: held.plan(target, m, warn=False, seed=0) for m in METHODS}
+    out["held_same_plan"] = {m: bool(list(again[m].path) == list(plans[m].path)
+                                     and np.array_equal(again[m].source, plans[m].source))
+                             for m in METHODS}
     return out
 
 
@@ -91,7 +112,8 @@ def main(argv=None):
     with one_blas_thread():
         res = measure(corpus, args.phones, args.repeat, args.seed)
     res["load_average"] = round(os.getloadavg()[0], 2)
-    print(f"  planner load {res['planner_load_s']:.2f} s; {res['units']} units, "
+    print(f"  planner load {res['planner_load_s']:.2f} s, held {res['held_load_s']:.2f} s; "
+          f"{res['units']} units, "
           f"default target cost {res['target_cost']} (in-process)")
     bench.results[str(res["frames"])] = res  # one entry per corpus size
     print(f"results: {bench.save()}")

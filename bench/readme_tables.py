@@ -711,7 +711,7 @@ def heldout_summary() -> str:
         proto = run["loo"]["protocol"]
         n = proto["viterbi"]["ratio"]["n"]
 
-        def r(m):
+        def r(m, proto=proto):
             d = proto[m]["ratio"]
             return f"{d['mean']:.3f} [{d['lo']:.3f}, {d['hi']:.3f}]"
         dg = proto["viterbi"]["diff_greedy"]

@@ -10,10 +10,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 import zarr
 
+from ..corpus.layout import open_group
 from ..graph.edges import build_graph, extend_graph
 from ..graph.store import read_graph, read_units, write_graph
 from ..graph.units import load_units
-from .stage import open_group, run_stage
+from .stage import run_stage
 
 if TYPE_CHECKING:
     from .plan import BuildPlan

@@ -22,6 +22,7 @@ import numpy as np
 import zarr
 
 from ..corpus import versions as vs
+from ..corpus.layout import open_group
 from ..params import BuildParams
 from ..progress import Progress
 from ..similarity.pca import project_frames
@@ -34,7 +35,6 @@ from ..similarity.pose import (
     track_stabiliser,
 )
 from ..similarity.store import read_basis, read_pose
-from .stage import open_group
 
 if TYPE_CHECKING:
     from .report import BuildReport

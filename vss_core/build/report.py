@@ -14,10 +14,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..corpus import versions as vs
+from ..corpus.layout import open_group
 from ..corpus.store import report_dir
 from ..evaluation.report import build_markdown
 from ..params import PCAParams
-from .stage import open_group
 
 __all__ = ["BuildReport", "figures", "draw_pictures", "write_report"]
 

@@ -14,11 +14,12 @@ import numpy as np
 import zarr
 
 from ..corpus import versions as vs
+from ..corpus.layout import open_group
 from ..corpus.store import no_consolidated_warning
 from ..similarity.pca import fit_hierarchical_pca, project_frames
 from ..similarity.pose import track_stabiliser
 from ..similarity.store import read_basis, read_pose, write_projections, write_similarity
-from .stage import open_group, run_stage
+from .stage import run_stage
 
 if TYPE_CHECKING:
     from .plan import BuildPlan

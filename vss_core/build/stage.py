@@ -20,19 +20,13 @@ import zarr
 
 from ..corpus import durable
 from ..corpus import versions as vs
-from ..corpus.store import no_consolidated_warning
+from ..corpus.layout import open_group
 
 if TYPE_CHECKING:
     from .plan import BuildPlan
     from .report import BuildReport
 
-__all__ = ["open_group", "reuse_stage", "run_stage"]
-
-
-def open_group(path: Path) -> zarr.Group:
-    """The zarr group at ``path``, read-only (no warning for unconsolidated metadata)."""
-    with no_consolidated_warning():
-        return zarr.open_group(str(path), mode="r")
+__all__ = ["reuse_stage", "run_stage"]
 
 
 def reuse_stage(plan: BuildPlan, stage: str, report: BuildReport) -> str | None:

@@ -10,8 +10,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 import zarr
 
+from ..corpus.layout import open_group
 from ..similarity.transitions import extend_transitions, write_transitions
-from .stage import open_group, run_stage
+from .stage import run_stage
 
 if TYPE_CHECKING:
     from .plan import BuildPlan

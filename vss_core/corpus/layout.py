@@ -33,7 +33,7 @@ from ..errors import CorpusLockedError
 __all__ = [
     "JOURNAL", "JOURNAL_FILES", "LOCK", "MANIFEST_DIR", "STAGE_MANIFEST", "VERSION_MANIFEST",
     "VERSIONS", "POINTER", "STAGING", "NEXT", "VERSION_ID",
-    "no_consolidated_warning", "corpus_lock", "report_dir", "root_document", "root_attrs",
+    "no_consolidated_warning", "open_group", "corpus_lock", "report_dir", "root_document", "root_attrs",
     "chunk_entries", "metadata_files", "version_ids", "read_pointer",
 ]
 
@@ -59,6 +59,15 @@ def no_consolidated_warning():
         warnings.filterwarnings("ignore", message="Object at .vss-")
         warnings.filterwarnings("ignore", message="Object at (versions/)?[.]?CURRENT")
         yield
+
+
+def open_group(path):
+    """The zarr group at ``path``, read-only, without the warnings of
+    :func:`no_consolidated_warning` (a build stage, a version, a corpus's root)."""
+    import zarr  # here, so that the bottom of the package stays free of zarr at import
+
+    with no_consolidated_warning():
+        return zarr.open_group(str(path), mode="r")
 
 
 @contextmanager
