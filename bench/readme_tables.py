@@ -477,6 +477,27 @@ def speech() -> str:
                        "python bench/bench_speech.py --parts accuracy,mismatch,tts --random 20")
 
 
+def speech_checks() -> str:
+    """Wrong-transcript refusal with the pause test off, and with every acoustic test off, on
+    both voices (what each test finds, and what it costs in right transcripts)."""
+    m = _load("speech")["mismatch"]
+    rows = []
+    for voice, label in (("espeak", "eSpeak NG"), ("festival", "Festival kal_diphone")):
+        for key, what in (("now", "every test"), ("now_without_pause_test", "without the pause test"),
+                          ("now_without_word_test", "without any acoustic test (verify=False)")):
+            mm = m.get(voice, {}).get(key)
+            if mm is None:
+                continue
+            rf = mm["refused"]
+            rows.append([label, what, f"{100 * mm['false_reject']:.1f} %",
+                         f"{100 * rf['other']:.0f} %", f"{100 * rf['substituted']:.0f} %",
+                         f"{100 * rf['missing']:.0f} %", f"{100 * rf['extra']:.0f} %"])
+    return _table(["voice", "aligner", "right refused", "another sentence's refused",
+                   "one substituted", "one missing", "one extra"], rows) + _note(
+        "share of the test sentences' transcripts refused (same runs as above)",
+        "python bench/bench_speech.py --parts mismatch --random 20")
+
+
 def warm() -> str:
     d = _load("warm")
     out = []
@@ -736,7 +757,7 @@ def heldout_rig2() -> str:
 
 
 TABLES = {f.__name__: f for f in (ingest, build, peers, side_by_side, graph, incremental,
-                                  synthesize, quality, speech, warm, viewer, faults,
+                                  synthesize, quality, speech, speech_checks, warm, viewer, faults,
                                   heldout_rig, heldout_rig2, heldout_summary)}
 
 
