@@ -498,6 +498,36 @@ def speech_checks() -> str:
         "python bench/bench_speech.py --parts mismatch --random 20")
 
 
+def plan() -> str:
+    """Planning time per method at each corpus size: one plan per process (as ``vss
+    synthesize`` plans) and with a held planner (as the warm synthesizer holds it)."""
+    d = _load("plan")
+    rows = []
+    for size in sorted((k for k in d if k.isdigit()), key=int):
+        e = d[size]
+        for m in ("viterbi", "context", "trajectory-only", "paper", "greedy"):
+            if m not in e:
+                continue
+            name = f"{m} (the default: {e['target_cost']} cost)" if m == "viterbi" else m
+            held = e.get("held", {}).get(m)
+            same = e.get("held_same_plan", {}).get(m)
+            rows.append([f"{int(size):,} frames, {e['units']:,} units", name,
+                         f"{e[m]['median_ms']:.1f} ms", f"{e[m]['max_ms']:.1f} ms",
+                         "" if held is None else f"**{held['median_ms']:.1f} ms**",
+                         "" if held is None else f"{held['max_ms']:.1f} ms",
+                         "" if same is None else ("yes" if same else "**no**")])
+    loads = ", ".join(f"{int(k):,}: planner {d[k]['planner_load_s']:.2f} s, held planner "
+                      f"{d[k]['held_load_s']:.2f} s, load average {d[k]['load_average']}"
+                      for k in d if k.isdigit() and "held_load_s" in d[k])
+    return _table(["corpus", "method", "one plan per process: median", "max",
+                   "held planner: median", "max", "same plan"], rows) + (
+        f"\n\nLoading ({loads})." if loads else "") + _note(
+        f"in-process, a {d[next(k for k in d if k.isdigit())]['phones']}-phone target drawn "
+        "from the corpus's units with a seed; a plan per process reads the stitch frames of "
+        "its path's pairs from the store, a held planner reads nothing",
+        "python bench/bench_plan.py --frames 18000")
+
+
 def warm() -> str:
     d = _load("warm")
     out = []
@@ -757,7 +787,7 @@ def heldout_rig2() -> str:
 
 
 TABLES = {f.__name__: f for f in (ingest, build, peers, side_by_side, graph, incremental,
-                                  synthesize, quality, speech, speech_checks, warm, viewer, faults,
+                                  synthesize, plan, quality, speech, speech_checks, warm, viewer, faults,
                                   heldout_rig, heldout_rig2, heldout_summary)}
 
 
