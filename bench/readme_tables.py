@@ -711,9 +711,92 @@ def heldout_rig2() -> str:
     return _heldout("rig2-5400-s7")
 
 
+def _mib(x) -> str:
+    return f"{_n(x, 0)} MiB"
+
+
+def _bytes(x) -> str:
+    return f"{x / 1e9:,.2f} GB" if x >= 1e8 else f"{x / 1e6:,.1f} MB"
+
+
+def cluster() -> str:
+    d = _load("cluster")
+    stages = ("pose", "similarity", "transitions", "graph", "selection")
+    rows = []
+    for n, r in sorted(d.get("builds", {}).items(), key=lambda kv: int(kv[0])):
+        for label, key in (("`vss build --scheduler`", "vss_build"),
+                           ("Prefect flow, `scheduler=`", "flow")):
+            b = r.get(key)
+            if not b:
+                continue
+            c, st = b["cluster"], b["stages"]
+            workers = sorted(k for k in c if k.startswith("worker-"))
+            rows.append([_n(int(n), 0), label] + [_n(st[s]) if s in st else "—" for s in stages]
+                        + [f"**{_n(b['client']['wall_s'])}**", _mib(b["client"]["peak_rss_mib"]),
+                           _mib(c["scheduler"]["peak_rss_mib"]),
+                           " / ".join(_n(c[w]["worker_peak_rss_mib"], 0) for w in workers)
+                           + " MiB",
+                           _bytes(b["disk_bytes"].get("transitions", 0)),
+                           _bytes(b["disk_bytes"].get("graph", 0))])
+    out = _table(["frames", "run", *(f"{s} s" for s in stages), "whole process s",
+                  "client peak RSS", "scheduler", "workers", "P on disk", "graph on disk"],
+                 rows)
+    g, ex = d.get("growth"), d.get("extrapolated")
+    if g and ex:
+        n1, n2, n3 = g["from_frames"], g["to_frames"], ex["frames"]
+        key = f"at_{n3}_extrapolated"
+        grow = []
+        for part, fmt in (("stages", lambda v: f"{_n(v)} s"),
+                          ("peak_rss_mib", _mib), ("disk_bytes", _bytes)):
+            for k, r in g[part].items():
+                if part == "stages" and k == "total":
+                    k = "total (the version's stages)"
+                if part == "disk_bytes" and k not in ("transitions", "graph"):
+                    continue
+                if part == "peak_rss_mib" and k.endswith("nanny"):
+                    continue
+                label = {"stages": "", "peak_rss_mib": "peak RSS, ",
+                         "disk_bytes": "on disk, "}[part] + k
+                e = r["exponent"]
+                grow.append([label, fmt(r["small"]), fmt(r["large"]), _x(r["ratio"]),
+                             "—" if e is None else f"{e:.2f}",
+                             "—" if r.get(key) is None else fmt(r[key])])
+        out += "\n\n" + _table(["figure", f"{_n(n1, 0)}", f"{_n(n2, 0)}", "ratio",
+                                 f"exponent log(ratio)/log({n2 // 1000}/{n1 // 1000})",
+                                 f"{_n(n3, 0)}: *extrapolated, not measured*"], grow)
+        out += (f"\n\nA dense float32 (F, F) transition matrix at {_n(n3, 0)} frames is "
+                f"{_bytes(ex['dense_P_float32_bytes'])} (*not built*).")
+        full = ex.get("full_resolution", {}).get("stages", {})
+        if full:
+            out += "\n\n" + _table(
+                ["stage, full resolution", "18,000 measured (build.json, local)",
+                 "60,000 by the exponent", "180,000 by the exponent", "60,000 per frame",
+                 "180,000 per frame"],
+                [[s, f"{_n(r['full_res_18000_measured_s'])} s",
+                  f"{_n(r['full_res_60000_extrapolated_s'], 0)} s",
+                  f"{_n(r[f'full_res_{n3}_extrapolated_s'], 0)} s",
+                  f"{_n(r['full_res_60000_linear_s'], 0)} s",
+                  f"{_n(r[f'full_res_{n3}_linear_s'], 0)} s"]
+                 for s, r in full.items()])
+            out += ("\n\nThe last four columns are *extrapolated, not measured*: the "
+                    "full-resolution 18,000-frame stage time of `bench/results/build.json` "
+                    "(a local build, no cluster) times (n / 18,000) to the exponent measured "
+                    "here, or times n / 18,000.")
+            _load("build")
+    la = d.get("load_average_at_start")
+    busy = f"; load average at the start {la[0]:.1f} (1 min) on a machine shared with " \
+        "another test suite" if la else ""
+    return out + _note("whole process (`vss build` and the flow's child process timed from "
+                       "outside; stage seconds as the version records them; peak RSS "
+                       "`VmHWM` of each process, the client's from `wait4`), a fresh cluster "
+                       f"of a `dask scheduler` and {d['cluster_setup']['workers']} single-thread "
+                       "`dask worker` processes for each build, 40×40 depth, 64×64 texture"
+                       + busy, "python bench/bench_cluster.py")
+
+
 TABLES = {f.__name__: f for f in (ingest, build, peers, side_by_side, graph, incremental,
                                   synthesize, quality, speech, warm, viewer, faults,
-                                  heldout_rig, heldout_rig2, heldout_summary)}
+                                  heldout_rig, heldout_rig2, heldout_summary, cluster)}
 
 
 def render(text: str) -> tuple[str, list[str]]:
