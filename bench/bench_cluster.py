@@ -30,6 +30,10 @@ and written to ``bench/results/cluster.json``::
 
     python bench/bench_cluster.py                 # 18,000 and 60,000 frames
     python bench/bench_cluster.py --quick         # 2,000 and 6,000, to check the script
+    python bench/bench_cluster.py --parts extrapolate   # again from the builds kept
+
+Parts (``--parts``, default both): ``builds`` (the measurements), ``extrapolate`` (growth
+and extrapolations from the smallest and largest builds in the results file).
 """
 
 from __future__ import annotations
@@ -307,7 +311,7 @@ def version_figures(corpus: Path) -> dict:
     fig = a.get("figures", {})
     return {"version": v, "stages": {k: float(s) for k, s in a["build_seconds"].items()},
             "stage_status": a.get("stages", {}), "n_frames": int(a.get("n_frames", 0)),
-            "units": fig.get("units"), "disk_bytes": disk, "figures": fig}
+            "units": fig.get("graph", {}).get("units"), "disk_bytes": disk, "figures": fig}
 
 
 # -- the builds ---------------------------------------------------------------------------
@@ -429,6 +433,13 @@ def extrapolations(g: dict, build_json: Path) -> dict:
            "note": "not built: the dense (F, F) float32 transition matrix alone is "
                    f"{4 * n * n / 1e9:.0f} GB at {n:,} frames, more than this machine's free "
                    "disk, and the unit graph is a dense (U, U) matrix"}
+    parts = [s for s in STAGES[:5] if out["stage_seconds"].get(s) is not None]
+    if "total" in g["stages"]:  # the sum of the stages, each by its own exponent
+        rest = g["stages"]["total"]["large"] - sum(g["stages"][s]["large"] for s in parts)
+        out["stage_seconds"]["total"] = sum(out["stage_seconds"][s] for s in parts) + rest
+        out["total_how"] = ("total: the sum of the stages' extrapolations, plus the measured "
+                            f"rest at {g['to_frames']} (unscaled); the total's own exponent "
+                            f"would give {g['stages']['total'][key]:.0f} s")
     if build_json.exists():
         scale = json.loads(build_json.read_text()).get("scale", {})
         if "18000" in scale:
@@ -448,6 +459,13 @@ def extrapolations(g: dict, build_json: Path) -> dict:
                     r[f"full_res_{m}_extrapolated_s"] = t18 * (m / 18000) ** e
                     r[f"full_res_{m}_linear_s"] = t18 * m / 18000
                 rows[s] = r
+            if "total" in rows:  # the sum of the stages, each by its own exponent
+                parts = [s for s in STAGES[:5] if s in rows]
+                rest = full["total"] - sum(full[s] for s in parts)
+                for m in (60000, n):
+                    rows["total"][f"full_res_{m}_extrapolated_s"] = rest + sum(
+                        rows[s][f"full_res_{m}_extrapolated_s"] for s in parts)
+                rows["total"]["cluster_exponent_used"] = "sum of the stages"
             out["full_resolution"] = {
                 "label": "extrapolated, not measured",
                 "how": "bench/results/build.json's full-resolution 18,000-frame stage time "
@@ -541,16 +559,33 @@ def part_builds(args, res: dict, save) -> None:
             shutil.rmtree(corpus, ignore_errors=True)
             shutil.rmtree(corpus.parent / (corpus.name + ".ground_truth"), ignore_errors=True)
             shutil.rmtree(corpus.parent / (corpus.name + ".report"), ignore_errors=True)
-    done = [out[str(n)]["vss_build"] for n in sizes if str(n) in out]
-    if len(done) >= 2:
-        res["growth"] = growth(done[0], done[-1])
-        res["extrapolated"] = extrapolations(res["growth"], RESULTS_DIR / "build.json")
-        print_growth(res["growth"], res["extrapolated"])
-        save()
+
+
+def part_extrapolate(res: dict) -> None:
+    """Growth from the smallest to the largest build in the results, and the
+    extrapolations (``--parts extrapolate`` re-derives them from the builds kept)."""
+    builds = res.get("builds", {})
+    done = [builds[n]["vss_build"] for n in sorted(builds, key=int)
+            if "vss_build" in builds[n]]
+    if len(done) < 2:
+        print("  fewer than two builds: nothing to extrapolate from")
+        return
+    g = res["growth"] = growth(done[0], done[-1])
+    ex = res["extrapolated"] = extrapolations(g, RESULTS_DIR / "build.json")
+    key = f"at_{EXTRAPOLATE_TO}_extrapolated"
+    if "total" in g["stages"]:  # the total and the wall as the sum of the stages
+        tot, wall = g["stages"]["total"], g["stages"]["wall (whole vss build process)"]
+        for r in (tot, wall):
+            r["by_own_exponent"] = r[key]
+        tot[key] = ex["stage_seconds"]["total"]
+        wall[key] = tot[key] + wall["large"] - tot["large"]
+        ex["stage_seconds"]["wall (whole vss build process)"] = wall[key]
+        tot["how"] = wall["how"] = ex["total_how"]
+    print_growth(res["growth"], res["extrapolated"])
 
 
 def main(argv=None):
-    bench = Bench(__doc__, "cluster.json", parts="builds", workdir="/tmp/vss-cluster",
+    bench = Bench(__doc__, "cluster.json", parts="builds,extrapolate", workdir="/tmp/vss-cluster",
                   quick={"sizes": "2000,6000"})
     bench.add("--sizes", default="18000,60000", help="corpus sizes, smallest first "
               "(the flow runs at the first)")
@@ -559,7 +594,8 @@ def main(argv=None):
     bench.add("--no-flow", action="store_true", help="skip the Prefect flow build")
     bench.add("--keep", action="store_true", help="keep the corpora afterwards")
     args = bench.parse(argv)
-    bench.run_parts({"builds": lambda: part_builds(args, bench.results, bench.save)})
+    bench.run_parts({"builds": lambda: part_builds(args, bench.results, bench.save),
+                     "extrapolate": lambda: part_extrapolate(bench.results)})
 
 
 if __name__ == "__main__":

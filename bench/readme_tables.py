@@ -731,14 +731,16 @@ def cluster() -> str:
                 continue
             c, st = b["cluster"], b["stages"]
             workers = sorted(k for k in c if k.startswith("worker-"))
-            rows.append([_n(int(n), 0), label] + [_n(st[s]) if s in st else "—" for s in stages]
+            units = b["figures"].get("graph", {}).get("units")
+            rows.append([_n(int(n), 0), "—" if units is None else _n(units, 0), label]
+                        + [_n(st[s]) if s in st else "—" for s in stages]
                         + [f"**{_n(b['client']['wall_s'])}**", _mib(b["client"]["peak_rss_mib"]),
                            _mib(c["scheduler"]["peak_rss_mib"]),
                            " / ".join(_n(c[w]["worker_peak_rss_mib"], 0) for w in workers)
                            + " MiB",
                            _bytes(b["disk_bytes"].get("transitions", 0)),
                            _bytes(b["disk_bytes"].get("graph", 0))])
-    out = _table(["frames", "run", *(f"{s} s" for s in stages), "whole process s",
+    out = _table(["frames", "units", "run", *(f"{s} s" for s in stages), "whole process s",
                   "client peak RSS", "scheduler", "workers", "P on disk", "graph on disk"],
                  rows)
     g, ex = d.get("growth"), d.get("extrapolated")
@@ -764,7 +766,10 @@ def cluster() -> str:
         out += "\n\n" + _table(["figure", f"{_n(n1, 0)}", f"{_n(n2, 0)}", "ratio",
                                  f"exponent log(ratio)/log({n2 // 1000}/{n1 // 1000})",
                                  f"{_n(n3, 0)}: *extrapolated, not measured*"], grow)
-        out += (f"\n\nA dense float32 (F, F) transition matrix at {_n(n3, 0)} frames is "
+        out += (f"\n\nThe {_n(n3, 0)}-frame total and wall are the sums of the stages' "
+                "extrapolations (the total's own exponent would give "
+                f"{_n(g['stages']['total'].get('by_own_exponent', 0), 0)} s).  A dense float32 "
+                f"(F, F) transition matrix at {_n(n3, 0)} frames is "
                 f"{_bytes(ex['dense_P_float32_bytes'])} (*not built*).")
         full = ex.get("full_resolution", {}).get("stages", {})
         if full:
@@ -786,6 +791,9 @@ def cluster() -> str:
     la = d.get("load_average_at_start")
     busy = f"; load average at the start {la[0]:.1f} (1 min) on a machine shared with " \
         "another test suite" if la else ""
+    made = d.get("provenance", {}).get("builds", {}).get("commit", "")
+    if made:
+        busy += f"; the builds measured with commit {made.split()[0]}"
     return out + _note("whole process (`vss build` and the flow's child process timed from "
                        "outside; stage seconds as the version records them; peak RSS "
                        "`VmHWM` of each process, the client's from `wait4`), a fresh cluster "
