@@ -445,3 +445,53 @@ def test_bad_registered_sequences_are_refused(rig, tmp_path, case):
         import_meshes(src, tmp_path / "out", params=KEEP)
     assert expected in str(info.value), str(info.value)
     assert [p.name for p in tmp_path.iterdir()] == ["src"]
+
+
+def _write_textured_ply(path, vertices, faces, uv, image_name):
+    """A binary little-endian PLY with per-vertex texture coordinates (``s``, ``t``) and
+    ``comment TextureFile``, written by hand (not by trimesh: an independent writer)."""
+    head = ("ply\nformat binary_little_endian 1.0\n"
+            f"comment TextureFile {image_name}\n"
+            f"element vertex {len(vertices)}\n"
+            "property float x\nproperty float y\nproperty float z\n"
+            "property float s\nproperty float t\n"
+            f"element face {len(faces)}\n"
+            "property list uchar int vertex_indices\nend_header\n").encode()
+    vert = np.zeros(len(vertices), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"),
+                                          ("s", "<f4"), ("t", "<f4")])
+    vert["x"], vert["y"], vert["z"] = np.asarray(vertices, dtype=np.float32).T
+    vert["s"], vert["t"] = np.asarray(uv, dtype=np.float32).T
+    face = np.zeros(len(faces), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    face["n"], face["i"] = 3, faces
+    path.write_bytes(head + vert.tobytes() + face.tobytes())
+
+
+def test_ply_scans_with_a_texture_file_import_as_the_same_obj_scans_do(small_scans, tmp_path):
+    """PLY scans naming their texture image (``comment TextureFile``, per-vertex ``s t``)
+    give the session their OBJ originals give, texture included; a PLY naming an image
+    that is not there is refused, naming both."""
+    import trimesh
+
+    src = tmp_path / "ply"
+    src.mkdir()
+    for p in sorted(small_scans.glob("frame_*.obj")):
+        m = trimesh.load(p, force="mesh", process=False)
+        shutil.copy(p.with_suffix(".png"), src / p.with_suffix(".png").name)
+        _write_textured_ply(src / p.with_suffix(".ply").name, m.vertices, m.faces,
+                            m.visual.uv, p.with_suffix(".png").name)
+    for extra in small_scans.iterdir():  # audio and labels as they are
+        if extra.suffix not in (".obj", ".mtl", ".png"):
+            shutil.copy(extra, src / extra.name)
+    rep_obj = import_meshes(small_scans, tmp_path / "obj", params=KEEP)
+    rep_ply = import_meshes(src, tmp_path / "out", params=KEEP)
+    assert rep_ply.textured and rep_ply.n_frames == rep_obj.n_frames
+    d_obj, t_obj = open_session(tmp_path / "obj").read_frames(0, rep_obj.n_frames, "float32")
+    d_ply, t_ply = open_session(tmp_path / "out").read_frames(0, rep_ply.n_frames, "float32")
+    np.testing.assert_allclose(d_ply, d_obj, atol=1e-3, equal_nan=True)
+    assert np.isfinite(t_ply).all() and t_ply.std() > 0.01  # a texture, not a shade
+    np.testing.assert_allclose(t_ply, t_obj, atol=1e-3)
+
+    (src / "frame_00000.png").unlink()  # a frame the retiming uses (the first)
+    with pytest.raises(MeshFormatError, match=r"frame_00000\.ply.*frame_00000\.png.*not there"):
+        import_meshes(src, tmp_path / "missing", params=KEEP)
+    assert not (tmp_path / "missing").exists()
