@@ -47,12 +47,16 @@ def write_graph(group, units: UnitTable, gr: UnitGraph) -> None:
     sel.create_array("order", data=perm.astype(np.int64), dimension_names=("rank",),
                      attributes={"long_name": "units sorted by class"})
     u_n = len(perm)
-    logw = log_weights(np.ascontiguousarray(gr.prob[np.ix_(perm, perm)]))
-    sel.create_array("logw", data=logw, chunks=(max(1, min(u_n, 1024)), max(1, u_n)),
-                     compressors=(zarr.codecs.BloscCodec(cname="lz4", clevel=1,
-                                                         shuffle="shuffle"),),
-                     dimension_names=("from_rank", "to_rank"),
-                     attributes={"long_name": "log edge weight, class order"})
+    rows = max(1, min(u_n, 1024))
+    logw = sel.create_array("logw", shape=(u_n, u_n), dtype=np.float32,
+                            chunks=(rows, max(1, u_n)),
+                            compressors=(zarr.codecs.BloscCodec(cname="lz4", clevel=1,
+                                                                shuffle="shuffle"),),
+                            dimension_names=("from_rank", "to_rank"),
+                            attributes={"long_name": "log edge weight, class order"})
+    for r0 in range(0, u_n, rows):  # a chunk row at a time: never a second (U, U) copy
+        r = perm[r0:r0 + rows]
+        logw[r0:r0 + len(r)] = log_weights(gr.prob[r][:, perm])
     group.attrs.update({"counts": gr.counts})
 
 
