@@ -136,3 +136,49 @@ def test_stitch_offsets_widen_where_a_unit_is_too_long_for_a_byte():
     bigger = s.extended(np.array([10, 400, 900, 2000]), np.array([0, 300, 700, 1900]))
     assert bigger.from_off.shape == (4, 4) and bigger.from_off.dtype == np.int16
     assert tuple(x[0] for x in bigger.lookup([1], [2])) == (700, 899)
+
+
+def test_pruning_row_block_by_row_block_in_place_equals_the_whole_rectangle_rule():
+    """The graph is pruned in place a block of rows at a time (no temporary as large as
+    the graph): the same weights and counts as the rule applied to the whole rectangle
+    at once, also on the rectangles an incremental build prunes (views into the graph)."""
+    from vss_core.graph.edges import _prune
+
+    u = units()
+    n = len(u)
+    rng = np.random.default_rng(3)
+    raw = rng.random((n, n)).astype(np.float32)
+    raw[rng.random((n, n)) < 0.2] = 0.0
+    playon = np.zeros((n, n), dtype=bool)
+    playon[[0, 1, 5, 4], [1, 2, 6, 5]] = True  # 4 -> 5: sil -> sil, kept at full weight
+    params = GraphParams(min_prob=0.3, within_class_weight=0.5)
+    allowed = phonotactic_pairs()
+
+    def rule(p, cr, cc, po, selves=None):  # the whole-rectangle rule, written out
+        keep = (p > 0) & ((p >= 0.3) | po)
+        ok = np.array([[(a, b) in allowed for b in cc] for a in cr])
+        keep &= ok | po
+        if selves is not None:
+            keep[selves] = False
+        out = np.where(keep, p, 0.0).astype(np.float32)
+        out[(cr[:, None] == cc[None, :]) & ~po] *= np.float32(0.5)
+        return out, int(keep.sum())
+
+    idx = np.arange(n)
+    want, kept = rule(raw, u.cls, u.cls, playon, (idx, idx))
+    assert 0 < kept < n * n and (want != raw).any()
+    for block in (1, 2, 3, n, 1024):
+        got, counts = _prune(raw.copy(), u.cls, u.cls, playon, params, (idx, idx), block)
+        np.testing.assert_array_equal(got, want)
+        assert counts["after_self"] == kept and counts["play_on"] == 4
+    n0 = 4  # an incremental build: the new rows, then the old rows' new columns, in place
+    whole = raw.copy()
+    new = np.arange(n - n0)
+    _, c_rows = _prune(whole[n0:], u.cls[n0:], u.cls, playon[n0:], params, (new, new + n0), 2)
+    _prune(whole[:n0, n0:], u.cls[:n0], u.cls[n0:], np.zeros((n0, n - n0), bool), params,
+           block_rows=3)
+    np.testing.assert_array_equal(whole[n0:], rule(raw[n0:], u.cls[n0:], u.cls, playon[n0:],
+                                                   (new, new + n0))[0])
+    np.testing.assert_array_equal(whole[:n0, n0:], rule(raw[:n0, n0:], u.cls[:n0], u.cls[n0:],
+                                                        np.zeros((n0, n - n0), bool))[0])
+    np.testing.assert_array_equal(whole[:n0, :n0], raw[:n0, :n0])  # untouched

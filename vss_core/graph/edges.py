@@ -310,31 +310,44 @@ def _play_on(units: UnitTable, prob, stitches: Stitches, pairs):
 
 
 def _prune(prob: np.ndarray, cls_rows, cls_cols, playon: np.ndarray,
-           params: GraphParams, selves=None) -> tuple[np.ndarray, dict]:
-    """Prune a rectangle of raw edge weights; returns the kept weights and the counts.
+           params: GraphParams, selves=None, block_rows: int = 1024) -> tuple[np.ndarray, dict]:
+    """Prune a rectangle of raw edge weights in place; returns it and the counts.
 
-    ``selves``: index (rows, cols) of the pairs that join a unit to itself."""
-    counts = {"edges": int((prob > 0).sum())}
-    keep = prob > 0
-    keep &= (prob >= params.min_prob) | playon
-    counts["after_threshold"] = int(keep.sum())
+    ``prob`` (R, C) float32 (a view is pruned where it lies), ``playon`` (R, C) bool;
+    ``selves``: index (rows, cols) of the pairs that join a unit to itself.  The rectangle
+    is pruned ``block_rows`` rows at a time, so no temporary is as large as it (at 60,000
+    frames a whole-rectangle float64 temporary was 3.5 GB)."""
+    cls_rows, cls_cols = np.asarray(cls_rows), np.asarray(cls_cols)
+    names = ("edges", "after_threshold", "after_phonotactics", "after_self")
+    counts = dict.fromkeys(names, 0)
     if params.phonotactic:
         allowed = phonotactic_pairs()
         classes = sorted(set(cls_rows) | set(cls_cols))
         ok = np.array([[(a, b) in allowed for b in classes] for a in classes])
-        ri = np.searchsorted(classes, np.asarray(cls_rows).astype(str))
-        ci = np.searchsorted(classes, np.asarray(cls_cols).astype(str))
-        keep &= ok[ri[:, None], ci[None, :]] | playon
-    counts["after_phonotactics"] = int(keep.sum())
+        ri = np.searchsorted(classes, cls_rows.astype(str))
+        ci = np.searchsorted(classes, cls_cols.astype(str))
     if selves is not None:
-        keep[selves] = False
-    counts["after_self"] = int(keep.sum())
+        s_rows, s_cols = (np.asarray(x) for x in selves)
+    w = np.float32(params.within_class_weight)
+    for r0 in range(0, prob.shape[0], max(1, int(block_rows))):
+        rows = slice(r0, r0 + max(1, int(block_rows)))
+        p, po = prob[rows], playon[rows]
+        keep = p > 0
+        counts["edges"] += int(keep.sum())
+        keep &= (p >= params.min_prob) | po
+        counts["after_threshold"] += int(keep.sum())
+        if params.phonotactic:
+            keep &= ok[ri[rows, None], ci[None, :]] | po
+        counts["after_phonotactics"] += int(keep.sum())
+        if selves is not None:
+            mine = (s_rows >= r0) & (s_rows < r0 + p.shape[0])
+            keep[s_rows[mine] - r0, s_cols[mine]] = False
+        counts["after_self"] += int(keep.sum())
+        p[~keep] = 0.0
+        if params.within_class_weight != 1.0:
+            p[(cls_rows[rows, None] == cls_cols[None, :]) & ~po] *= w
     counts["play_on"] = int(playon.sum())
-    out = np.where(keep, prob, 0.0).astype(np.float32)
-    if params.within_class_weight != 1.0:
-        same = (np.asarray(cls_rows)[:, None] == np.asarray(cls_cols)[None, :]) & ~playon
-        out[same] *= np.float32(params.within_class_weight)
-    return out, counts
+    return prob, counts
 
 
 def build_graph(p_arr, units: UnitTable, params: GraphParams | None = None, *,
