@@ -148,6 +148,7 @@ class Bench:
         res = self.results if results is None else results
         if self.stamp:
             res.update(self.provenance())
+            res.pop("_committed_in", None)  # git's record for a file that had none: now it has
         self.out.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.out.with_name(f".{self.out.name}.{os.getpid()}.tmp")
         tmp.write_text(json.dumps(res, indent=self.indent) + "\n")

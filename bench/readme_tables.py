@@ -35,12 +35,16 @@ _BLOCK = re.compile(r"(<!-- bench:(?P<name>[a-z0-9_]+) -->\n)(?P<body>.*?)(<!-- 
 def _load(name: str) -> dict:
     if name not in _READ:
         _READ.append(name)
-    return json.loads((RESULTS / f"{name}.json").read_text())
+    data = json.loads((RESULTS / f"{name}.json").read_text())
+    if isinstance(data, dict):  # "_..." keys are about the file (its provenance), not figures
+        data = {k: v for k, v in data.items() if not k.startswith("_")}
+    return data
 
 
 def _records(data) -> list[str]:
     """Every distinct run recorded anywhere in a results document: ``"<hash>, <date>,
-    <machine>"`` for each dict holding a ``commit`` (or a ``when``), in document order."""
+    <machine>"`` for each dict holding a ``commit`` (or a ``when``), in document order;
+    where the run recorded none, the ``_committed_in`` git gave afterwards, said so."""
     found: list[str] = []
 
     def walk(node) -> None:
@@ -53,7 +57,12 @@ def _records(data) -> list[str]:
                 rec = ", ".join(p for p in parts if p)
                 if rec and rec not in found:
                     found.append(rec)
-            for v in node.values():
+            for k, v in node.items():
+                if k == "_committed_in" and isinstance(v, dict):  # no run record: git's
+                    rec = f"committed in {v.get('commit')}, {v.get('date')} (from git log)"
+                    if rec not in found:
+                        found.append(rec)
+                    continue
                 walk(v)
         elif isinstance(node, list):
             for v in node:

@@ -117,5 +117,8 @@ def test_the_source_line_names_every_run_recorded_in_the_json_nested_ones_too():
     assert rt._records(doc) == ["abc1234, 2026-12-22 09:17:15, x86_64, 2 cores",
                                 "def5678, 2026-12-22 09:18:40", "2026-12-15T08:19:21+0000"]
     assert rt._records({"figures": {"a": 1.0}}) == []
+    assert rt._records({"figures": {"a": 1.0}, "_committed_in": {
+        "commit": "88f7e69", "date": "2026-12-17 16:44:48", "note": "from git log"}}) == [
+        "committed in 88f7e69, 2026-12-17 16:44:48 (from git log)"]
     text = (ROOT / "README.md").read_text()
     assert "quality_heldout.json` (sha256" in text and "runs recorded in it:" in text
