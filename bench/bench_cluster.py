@@ -353,7 +353,12 @@ def flow_build(copy: Path, memory_limit: str, workers: int, work: Path) -> dict:
     (inbox / read_corpus_attrs(copy)["sessions"][0]["name"]).mkdir()
     home = Path(tempfile.mkdtemp(prefix="vss-prefect-home-"))
     env = {k: v for k, v in os.environ.items() if k != "PREFECT_API_URL"}
-    env |= {"PREFECT_HOME": str(home), "PREFECT_SERVER_ALLOW_EPHEMERAL_MODE": "true"}
+    # no telemetry row in the ephemeral server's SQLite at start (as deploy/env.sh sets it):
+    # under load that insert met "database is locked" and failed the run before it built
+    env |= {"PREFECT_HOME": str(home), "PREFECT_SERVER_ALLOW_EPHEMERAL_MODE": "true",
+            "PREFECT_SERVER_ANALYTICS_ENABLED": "false",
+            # the ephemeral server's 20 s default start-up wait timed out at load 4-6
+            "PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS": "120"}
     try:
         with PeakWatch() as watch, Cluster(workers, memory_limit, watch) as cluster:
             cmd = [sys.executable, str(Path(__file__).resolve().parent / "common.py"),
