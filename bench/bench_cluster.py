@@ -525,8 +525,9 @@ def part_builds(args, res: dict, save) -> None:
                                       "--no-dashboard",
                             "cwd": "each process a fresh temporary folder"}
     res["load_average_at_start"] = [round(x, 2) for x in os.getloadavg()]
-    res["note"] = ("a busy machine: another test suite ran beside this benchmark; the load "
-                   "averages (1, 5, 15 min) before and after each build are recorded")
+    res["note"] = ("the load averages (1, 5, 15 min) before and after each build are "
+                   "recorded; the build's own processes (client, scheduler, 2 workers) load "
+                   "the 2 cores too")
     for i, n in enumerate(sizes):
         corpus, write_s = corpus_path(args.workdir, n)
         row = {"frames": n, "load_average_before": [round(x, 2) for x in os.getloadavg()]}

@@ -873,8 +873,7 @@ def cluster() -> str:
                     "here, or times n / 18,000.")
             _load("build")
     la = d.get("load_average_at_start")
-    busy = f"; load average at the start {la[0]:.1f} (1 min) on a machine shared with " \
-        "another test suite" if la else ""
+    busy = f"; 1-minute load average at the start {la[0]:.1f}" if la else ""
     made = d.get("provenance", {}).get("builds", {}).get("commit", "")
     if made:
         busy += f"; the builds measured with commit {made.split()[0]}"
