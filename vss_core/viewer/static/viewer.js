@@ -342,7 +342,11 @@ class Viewer {
     this.advances = [];
     $("play").innerHTML = "&#10074;&#10074;";
     document.body.dataset.state = "playing";
-    await this.clock.play(k / this.clip.fps);
+    const started = this.clock.play(k / this.clip.fps);
+    // the clock counts as playing from here (audio.play() unpauses at once; its promise
+    // resolves later): the playing scale applies now, not some frames into the play
+    this.applyScale();
+    await started;
     this.applyScale();
   }
 
