@@ -20,6 +20,12 @@ Parts (``--parts``, default all):
                ``PCA(svd_solver="randomized")``; time, peak RSS and explained variance
                beside our PCA stage (the ``scale`` build's similarity stage).
 
+* ``sigma``    the transition sigma's mean distance on a built 18,000-frame corpus's
+               projections (reduced resolution: sigma reads only the F x 10
+               coordinates): the exact all-pairs mean (blockwise, dask) beside the
+               seeded sample the build takes (``TransitionParams.sigma_pairs``), time
+               and relative error, in-process;
+
 The median filter's side-by-side (vs scipy) is ``bench/bench_median.py``.
 Corpora are generated under ``--workdir`` (default /tmp/vss-bench), never in git.
 Figures are printed and written to ``bench/results/build.json``.
@@ -369,8 +375,36 @@ def part_peers(workdir: Path, res: dict, sizes=(2000, 18000), save=None):
             save()
 
 
+def part_sigma(workdir: Path, res: dict, frames: int = 18000):
+    from bench_plan import corpus_path
+
+    from vss_core.corpus.versions import open_stage
+    from vss_core.params import TransitionParams
+    from vss_core.similarity.transitions import mean_distance, sampled_mean_distance
+
+    corpus = corpus_path(workdir, frames, 7)
+    y = np.asarray(open_stage(corpus, "similarity")["projections"][:])
+    tp = TransitionParams()
+    t = time.perf_counter()
+    exact = mean_distance(y, tp.block)
+    t_exact = time.perf_counter() - t
+    rows = {}
+    for pairs in (tp.sigma_pairs // 4, tp.sigma_pairs, tp.sigma_pairs * 4):
+        t = time.perf_counter()
+        est = sampled_mean_distance(y, pairs)
+        dt = time.perf_counter() - t
+        rows[str(pairs)] = {"mean": est, "seconds": dt,
+                            "relative_error": abs(est - exact) / exact,
+                            "speedup": t_exact / dt}
+    res["sigma"] = {"frames": len(y), "corpus": str(corpus), "exact_mean": exact,
+                    "exact_seconds": t_exact, "default_pairs": tp.sigma_pairs,
+                    "sampled": rows, "note": "in-process; the exact mean is a dask pass "
+                    "over all F (F - 1) pairs, the sample's cost does not grow with F"}
+    print(json.dumps(res["sigma"], indent=1), flush=True)
+
+
 def main(argv=None):
-    bench = Bench(__doc__, "build.json", parts="scale,peers,pca,transitions",
+    bench = Bench(__doc__, "build.json", parts="scale,peers,pca,transitions,sigma",
                   workdir="/tmp/vss-bench",
                   baseline="another checkout: its build runs beside ours (scale part)",
                   quick={"parts": "scale", "sizes": "200"})
@@ -381,7 +415,8 @@ def main(argv=None):
         "scale": lambda: part_scale(args.workdir, res, sizes, args.baseline),
         "pca": lambda: part_pca(args.workdir, res),
         "peers": lambda: part_peers(args.workdir, res, sizes, bench.save),
-        "transitions": lambda: part_transitions(args.workdir, res)})
+        "transitions": lambda: part_transitions(args.workdir, res),
+        "sigma": lambda: part_sigma(args.workdir, res)})
 
 
 if __name__ == "__main__":

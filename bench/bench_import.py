@@ -7,7 +7,8 @@ then imported into 200x200 / 512x512 capture sessions at 25 fps, each as a whole
 process (imports, GL context, reading, rendering, EXR writing, the final session check).
 Beside it the rig's direct render of the same number of 25 fps frames into a capture
 session (``write_capture_set``'s render and EXR writes, same threads).  Peak RSS at both
-lengths shows whether memory stays flat.
+lengths shows whether memory stays flat.  Scans are imported as by default (the source
+frames that 25 fps skips read and checked too) and with ``--used-only``.
 
     python bench/bench_import.py                     # figures, bench/results/import.json
     python bench/bench_import.py --frames 120,480 --grid 96 --workers 2
@@ -90,12 +91,14 @@ def prepare(work: Path, grid: int, lengths: list[int]) -> dict:
     return {"srcs": srcs, "vertices": int(len(grid_mesh(d)[0]))}
 
 
-def child_import(src: str, out: str, workers: str) -> dict:
-    """In a fresh process: ``import_meshes`` as ``vss import-meshes`` runs it."""
+def child_import(src: str, out: str, workers: str, check_unused: str = "1") -> dict:
+    """In a fresh process: ``import_meshes`` as ``vss import-meshes`` runs it (with
+    ``check_unused="0"``, as ``--used-only`` does)."""
     from vss_core.capture.meshimport import import_meshes
 
-    rep = import_meshes(src, out, num_workers=int(workers))
-    return {"n_frames": rep.n_frames, "n_source": rep.n_source, "seconds_in": rep.seconds}
+    rep = import_meshes(src, out, num_workers=int(workers), check_unused=check_unused == "1")
+    return {"n_frames": rep.n_frames, "n_source": rep.n_source, "seconds_in": rep.seconds,
+            "n_unused": rep.n_unused, "unused_checked": rep.unused_checked}
 
 
 def child_rig(n_frames: str, workers: str, out: str) -> dict:
@@ -137,12 +140,14 @@ def main(argv=None) -> dict:
     lengths = sorted(int(x) for x in a.frames.split(","))
     prep = prepare(a.workdir, a.grid, lengths)
     rows = []
-    for route in ("scans", "registered"):
+    for route, check in (("scans", "1"), ("scans", "0"), ("registered", "1")):
         for m in lengths:
             out = a.workdir / f"out-{route}-{m}"
             shutil.rmtree(out, ignore_errors=True)
-            r = _timed("bench_import:child_import", prep["srcs"][(route, m)], out, a.workers)
-            rows.append({"what": f"import-meshes {route}", "source_frames": m} | r
+            r = _timed("bench_import:child_import", prep["srcs"][(route, m)], out, a.workers,
+                       check)
+            what = f"import-meshes {route}" + (" --used-only" if check == "0" else "")
+            rows.append({"what": what, "source_frames": m} | r
                         | {"frames_per_s": r["n_frames"] / r["seconds"]})
             shutil.rmtree(out, ignore_errors=True)
     for m in lengths:

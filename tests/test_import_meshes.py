@@ -403,6 +403,71 @@ def test_bad_scans_are_refused_naming_file_and_value(small_scans, tmp_path, case
     assert not out.exists() and [p.name for p in tmp_path.iterdir()] == ["src"]
 
 
+def _skipped_frame(n_source: int, kind: str) -> int:
+    """A source frame that 25 fps retiming of a 60 fps sequence does not read."""
+    from vss_core.capture.meshimport import _unused
+    unused = _unused(n_source, *[retime(n_source, 60.0, 25.0, kind)[i] for i in (0, 1, 3)])
+    assert len(unused) > 0
+    return int(unused[len(unused) // 2])
+
+
+def _skip_unreadable(src, n):
+    (src / f"frame_{n:05d}.obj").write_bytes(b"\x00\x01garbage\xff" * 10)
+    return f"frame_{n:05d}.obj: "
+
+
+def _skip_nan(src, n):
+    p = src / f"frame_{n:05d}.obj"
+    lines = p.read_text().splitlines()
+    i = next(k for k, line in enumerate(lines) if line.startswith("v "))
+    lines[i + 3] = "v 1.0 inf 2.0"
+    p.write_text("\n".join(lines) + "\n")
+    return f"frame_{n:05d}.obj: 1 vertex(s) not finite, the first is vertex 3 = [1.0, inf, 2.0]"
+
+
+def _skip_texture(src, n):
+    (src / f"frame_{n:05d}.png").unlink()
+    return f"frame_{n:05d}.obj: the texture image"
+
+
+@pytest.mark.parametrize("damage", [_skip_unreadable, _skip_nan, _skip_texture],
+                         ids=["unreadable", "nan", "texture-missing"])
+def test_damage_in_a_frame_that_retiming_skips_is_refused(small_scans, tmp_path, damage):
+    """Scans at 60 fps imported at 25 fps use 5 of 12 files; a damaged unused one is
+    refused by name as a used one is (and nothing is written), unless the import is
+    told to read only what it uses."""
+    n = _skipped_frame(12, "scans")
+    src = tmp_path / "src"
+    shutil.copytree(small_scans, src)
+    expected = damage(src, n)
+    with pytest.raises(CaptureFormatError) as info:
+        import_meshes(src, tmp_path / "out", params=KEEP)
+    assert expected in str(info.value), str(info.value)
+    assert [p.name for p in tmp_path.iterdir()] == ["src"]
+    rep = import_meshes(src, tmp_path / "out", params=KEEP, check_unused=False)
+    assert rep.n_frames == 5 and rep.n_unused == 7 and not rep.unused_checked
+
+
+def test_clean_scans_report_their_unused_frames_checked(small_scans, tmp_path):
+    rep = import_meshes(small_scans, tmp_path / "out", params=KEEP)
+    assert rep.n_unused == 7 and rep.unused_checked
+
+
+def test_an_infinite_vertex_in_an_array_row_between_the_instants_is_refused(rig, tmp_path):
+    root, _, _ = rig
+    n = _skipped_frame(N_SOURCE, "registered")
+    src = tmp_path / "src"
+    shutil.copytree(root / "registered", src)
+    v = np.load(src / "vertices.npy")
+    v[n, 4, 0] = np.inf
+    np.save(src / "vertices.npy", v)
+    with pytest.raises(MeshFormatError) as info:
+        import_meshes(src, tmp_path / "out", params=KEEP)
+    assert f"vertices.npy frame {n}: 1 vertex(s) not finite, the first is vertex 4" in \
+        str(info.value), str(info.value)
+    assert [p.name for p in tmp_path.iterdir()] == ["src"]
+
+
 def _reg_nan(src):
     v = np.load(src / "vertices.npy")
     v[7, 12, 1] = np.inf

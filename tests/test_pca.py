@@ -108,6 +108,24 @@ def test_pca_matches_sklearn(lowrank_corpus):
                                    atol=1e-3 * np.abs(proj).max())
 
 
+def test_a_span_with_no_fit_frame_adds_nothing(lowrank_corpus):
+    """Frames without a head pose are left out of the fit; a whole span of them (here
+    session b, one span) once turned the approximations' sums of squares into NaN
+    (0 frames x a 0/0 mean) and the build into "the corpus has no variance"."""
+    path, sources = lowrank_corpus
+    ref = reference_features(sources)
+    mask = np.zeros(71, bool)
+    mask[:41] = True
+    res = fit_hierarchical_pca(path, WP, PCAParams(per_level=4, oversample=8, n_components=4),
+                               fit_mask=mask, num_workers=2)
+    assert res.n_used == 41 and res.projections.shape == (71, 4)
+    assert np.isfinite(res.projections).all()
+    for bp in res.blocks:
+        x = ref[bp.block.name][:41]
+        np.testing.assert_allclose(bp.mean, x.mean(axis=0), rtol=1e-4, atol=1e-4)
+        np.testing.assert_allclose(bp.total_variance, x.var(axis=0, ddof=1).sum(), rtol=1e-4)
+
+
 def weighted_matrix(ref, depth_weight=1.0, texture_weight=1.0):
     """All blocks side by side, each modality scaled to total variance = its weight."""
     out = []

@@ -8,6 +8,7 @@ from scipy.spatial.distance import cdist
 from vss_core.params import TransitionParams
 from vss_core.similarity.transitions import (
     mean_distance,
+    sampled_mean_distance,
     session_ids,
     transition_block,
     write_transitions,
@@ -54,6 +55,30 @@ def y():
 def test_mean_distance(y):
     d = cdist(y, y)
     assert mean_distance(y, 7, num_workers=2) == pytest.approx(d.sum() / (41 * 40), rel=1e-9)
+
+
+def test_sampled_mean_distance_is_within_its_standard_error_of_the_exact_mean():
+    """A trajectory like frames' (a slow random walk, so most pairs are far apart and
+    neighbours are close): the seeded sample's mean lies within 4 standard errors of
+    the exact all-pairs mean, the same value every call, and the exact mean is used
+    when the sample would not be smaller than the pairs."""
+    rng = np.random.default_rng(11)
+    walk = np.cumsum(rng.normal(size=(400, 10)), axis=0).astype(np.float32)
+    d = cdist(walk.astype(np.float64), walk.astype(np.float64))[~np.eye(400, dtype=bool)]
+    pairs = 20_000
+    est = mean_distance(walk, 64, pairs=pairs)
+    assert est == sampled_mean_distance(walk, pairs) == mean_distance(walk, 64, pairs=pairs)
+    se = d.std() / np.sqrt(pairs)
+    assert abs(est - d.mean()) <= 4 * se, (est, d.mean(), se)
+    assert est != pytest.approx(d.mean(), rel=1e-9)  # it is a sample, not the sum
+    assert mean_distance(walk, 64, pairs=400 * 399) == pytest.approx(d.mean(), rel=1e-9)
+    assert sampled_mean_distance(walk, pairs, seed=1) != est
+
+
+def test_sigma_pairs_is_validated():
+    for bad in (-1, 2.5, True):
+        with pytest.raises(ValueError, match="sigma_pairs"):
+            TransitionParams(sigma_pairs=bad)
 
 
 @pytest.mark.parametrize("block", [16, 29, 64])

@@ -232,6 +232,9 @@ def import_meshes(
     field: float = typer.Option(200.0, help="Field of view of both maps, mm."),
     workers: int = typer.Option(None, help="Threads reading meshes and writing EXR files "
                                 "(default: all CPUs)."),
+    check_unused: bool = typer.Option(True, "--check-unused/--used-only", help="Also read "
+                                      "the source frames that retiming skips and refuse a "
+                                      "damaged one; --used-only reads only those used."),
 ):
     """Turn a mesh sequence with its audio and labels into a capture session for 'vss ingest'.
 
@@ -254,13 +257,17 @@ def import_meshes(
         _fail(err, 2)
     rep = run_import(_abs(src), _abs(out), fps=fps, template=_abs(template),
                      registered=registered, params=params, progress=_progress(),
-                     num_workers=_workers(workers))
+                     num_workers=_workers(workers), check_unused=check_unused)
     for r in _reporters:
         r.close()
     how = "interpolated" if rep.kind == "registered" else "nearest frame"
     typer.echo(f"imported {rep.n_source} {rep.kind} mesh frames at {rep.source_fps:g} fps "
                f"({rep.units}) as {rep.n_frames} frames at {rep.fps:g} fps ({how}) into "
                f"{rep.out} in {rep.seconds:.1f} s ({rep.frames_per_second:.1f} frames/s)")
+    if rep.n_unused:
+        typer.echo(f"{rep.n_unused} source frame(s) no output frame uses: "
+                   + ("read and checked" if rep.unused_checked else
+                      "not read (--used-only): damage there would go unnoticed"))
     if not rep.textured:
         typer.secho("note: the meshes have no texture: the session's texture is shaded grey "
                     "(session.json \"texture\": \"shaded\"), and 'vss build' weighs texture "

@@ -245,11 +245,18 @@ class TransitionParams(Params):
         dropped and the rest renormalised.
     block : int
         Rows and columns per block (and zarr chunk) of the F x F matrix.
+    sigma_pairs : int
+        The mean distance is taken over this many seeded uniform pairs of frames when
+        the corpus has more ordered pairs (F (F - 1); 4 M is F > 2,000), and over
+        every pair otherwise or when 0.  The exact mean costs a pass over all F^2
+        pairs; the sample's relative error is 3e-4 at 18,000 frames (``bench/bench_build.py
+        --parts sigma``).
     """
 
     sigma_scale: float = 0.5
     diagonal_taps: tuple = (0.25, 0.5, 0.25)
     block: int = 2048
+    sigma_pairs: int = 4_000_000
 
     def __post_init__(self):
         if not self.sigma_scale > 0:
@@ -261,6 +268,10 @@ class TransitionParams(Params):
         object.__setattr__(self, "diagonal_taps", taps)
         if not isinstance(self.block, int) or self.block < 16:
             raise ValueError(f"block is {self.block!r}; expected an integer >= 16")
+        if isinstance(self.sigma_pairs, bool) or not isinstance(self.sigma_pairs, int) \
+                or self.sigma_pairs < 0:
+            raise ValueError(f"sigma_pairs is {self.sigma_pairs!r}; expected an integer >= 0 "
+                             "(0: every pair)")
 
 
 @dataclass(frozen=True)

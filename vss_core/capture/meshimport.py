@@ -129,6 +129,10 @@ class MeshImportReport:
         ``{"rotation": 3x3, "translation_mm": 3, "fit_rms_mm": float or None}``: mesh
         (converted to mm and camera axes) to camera.
     seconds : float
+    n_unused : int
+        Source frames no output frame uses.
+    unused_checked : bool
+        Whether those were read and checked too.
     """
 
     out: str
@@ -141,6 +145,8 @@ class MeshImportReport:
     units: str
     transform: dict = field(default_factory=dict)
     seconds: float = 0.0
+    n_unused: int = 0
+    unused_checked: bool = False
 
     @property
     def frames_per_second(self) -> float:
@@ -353,7 +359,8 @@ def import_meshes(src, out, *, fps: float | None = None, template=None,
                   registered: bool = False, params: MeshImportParams | None = None,
                   progress: Callable[[Progress], None] | None = None,
                   num_workers: int | None = None,
-                  processes: bool | None = None) -> MeshImportReport:
+                  processes: bool | None = None,
+                  check_unused: bool = True) -> MeshImportReport:
     """Turn a mesh sequence with its audio and labels into a capture session.
 
     Parameters
@@ -380,6 +387,11 @@ def import_meshes(src, out, *, fps: float | None = None, template=None,
         Parse per-frame mesh files in ``num_workers`` worker processes (the parsing
         holds the GIL); by default when there are files to parse, more than one worker
         and at least 100 output frames (the processes take ~1 s to start).
+    check_unused : bool
+        Also read the source frames no output frame uses (scans retimed to a lower
+        rate skip some; an array's rows between the instants) and refuse the import
+        if one is damaged, as a used one would be: a damaged file in a sequence says
+        something is wrong with the export.  False: read only what is used.
 
     Returns
     -------
@@ -497,6 +509,9 @@ def import_meshes(src, out, *, fps: float | None = None, template=None,
                 if progress and done < n_out:
                     progress(Progress(f"import {src.name}", done, n_out,
                                       time.perf_counter() - t0))
+        unused = _unused(seq.n_frames, lo, hi, nearest)
+        if check_unused and len(unused):
+            _check_unused(seq, unused, textured, procs, workers, progress, src.name)
         for p in copies:
             shutil.copyfile(p, tmp / p.name)
         px = (params.field_mm[0] / params.depth_shape[0], params.field_mm[1] / params.depth_shape[1])
@@ -532,4 +547,49 @@ def import_meshes(src, out, *, fps: float | None = None, template=None,
     return MeshImportReport(out=str(out), kind=seq.kind, n_source=seq.n_frames,
                             n_frames=n_out, source_fps=seq.fps, fps=params.fps_out,
                             textured=textured, units=units, transform=transform,
-                            seconds=time.perf_counter() - t0)
+                            seconds=time.perf_counter() - t0, n_unused=len(unused),
+                            unused_checked=bool(check_unused and len(unused)))
+
+
+def _unused(n_source: int, lo, hi, nearest) -> np.ndarray:
+    """(N,) int64: the source frames that no output frame reads."""
+    used = np.zeros(n_source, bool)
+    for idx in (lo, hi, nearest):
+        used[np.asarray(idx, dtype=np.int64)] = True
+    return np.flatnonzero(~used)
+
+
+def _check_unused(seq: MeshSequence, unused: np.ndarray, textured: bool, procs, workers: int,
+                  progress, label: str) -> None:
+    """Read every source frame in ``unused`` as an import would, raising
+    :class:`MeshFormatError` for the first damaged one (in frame order)."""
+    t0 = time.perf_counter()
+
+    def one(i: int) -> None:
+        if seq.from_array:
+            seq.vertices(i)
+            if textured and seq.textures is not None:
+                read_image(seq.textures[i])
+            return
+        if procs is not None:
+            m = seq.checked(i, procs.submit(read_mesh, seq.files[i], texture=textured).result())
+        else:
+            m = seq.frame(i, texture=textured)
+        if m.textured != textured:
+            raise MeshFormatError(
+                f"{m.path}: {'has' if m.textured else 'has no'} texture, but the first frame "
+                f"{seq.files[0].name} {'has' if textured else 'has none'}; expected every "
+                "frame alike", path=m.path)
+
+    with ThreadPoolExecutor(workers) as pool:
+        futs = [pool.submit(one, int(i)) for i in unused]
+        for k, fut in enumerate(futs):
+            try:
+                fut.result()  # in frame order: the first damaged frame is the one named
+            except BaseException:
+                for f in futs[k:]:
+                    f.cancel()
+                raise
+            if progress:
+                progress(Progress(f"check {label}: unused source frames", k + 1, len(unused),
+                                  time.perf_counter() - t0))

@@ -161,9 +161,10 @@ def _pass_task(kind, depth_arr, texture_arr, fill, span, wparams, mats, centres=
             xk = x[k]
             a[k] = xk.T @ y
             s1[k] = ones @ xk
-            if name.endswith("/A"):
+            if name.endswith("/A") and n:
                 # approximations have large means: square the span-centred values so
                 # float32 sees only small deviations and nothing cancels later
+                # (a span with no fit frame adds nothing)
                 mk = s1[k] / n
                 dev = (xk - mk.astype(np.float32)).reshape(-1)
                 s2 += float(np.dot(dev, dev)) + n * float(mk @ mk)

@@ -4,7 +4,10 @@ With ``y`` the (F, K) weighted coordinates of every frame in the similarity basi
 (:mod:`vss_core.similarity.pca`) and ``dist`` the L2 distance there:
 
 * ``sigma = sigma_scale * mean_{i != j} dist(i, j)``  (paper: half the mean distance),
-  a streaming reduction over row blocks;
+  a streaming reduction over row blocks, or, where there are more ordered pairs than
+  ``TransitionParams.sigma_pairs``, the mean over that many seeded uniform pairs
+  (its relative standard error is the distances' coefficient of variation over
+  sqrt(pairs): 3e-4 for 4 M pairs at 18,000 frames, measured; :func:`mean_distance`);
 * ``P0(a -> b) = exp(-dist(y[a + 1], y[b]) / sigma)`` (the Video Textures convention:
   a jump from a to b is smooth when a's successor resembles b, so playing on,
   b = a + 1, has P0 = 1 exactly); the last frame of a session has no successor and
@@ -37,7 +40,7 @@ from ..compute import run_tasks
 from ..params import TransitionParams
 from ..progress import Progress
 
-__all__ = ["session_ids", "mean_distance", "transition_block", "write_transitions",
+__all__ = ["session_ids", "mean_distance", "sampled_mean_distance", "transition_block", "write_transitions",
            "extend_transitions"]
 
 
@@ -61,18 +64,54 @@ def _distance_sum(y: np.ndarray, r0: int, r1: int) -> float:
     return float(_cdist(y[r0:r1], y).sum())
 
 
-def mean_distance(y: np.ndarray, block: int, *, num_workers=None, progress=None) -> float:
-    """Mean L2 distance over all ordered pairs i != j, summed over row blocks.
+def sampled_mean_distance(y: np.ndarray, pairs: int, seed: int = 0) -> float:
+    """Mean L2 distance over ``pairs`` ordered pairs ``i != j`` drawn uniformly (with
+    replacement) by a generator seeded with ``(seed, F)``.
 
     Parameters
     ----------
     y : (F, K) float32
+    pairs : int
 
     Returns
     -------
     float
     """
     n = len(y)
+    rng = np.random.default_rng([int(seed), n])
+    total, done, step = 0.0, 0, 1 << 20
+    while done < pairs:
+        m = min(step, pairs - done)
+        i = rng.integers(0, n, m)
+        j = rng.integers(0, n - 1, m)
+        j += j >= i  # uniform over j != i
+        d = y[i].astype(np.float64) - y[j].astype(np.float64)
+        total += float(np.sqrt(np.einsum("ij,ij->i", d, d)).sum())
+        done += m
+    return total / pairs
+
+
+def mean_distance(y: np.ndarray, block: int, *, pairs: int = 0, seed: int = 0,
+                  num_workers=None, progress=None) -> float:
+    """Mean L2 distance over all ordered pairs i != j, summed over row blocks; with
+    ``pairs`` > 0 and more ordered pairs than that, the seeded sample's mean
+    (:func:`sampled_mean_distance`) instead.
+
+    Parameters
+    ----------
+    y : (F, K) float32
+    block : int
+        Rows per task of the exact sum.
+    pairs : int
+        0: always exact.
+
+    Returns
+    -------
+    float
+    """
+    n = len(y)
+    if pairs and n * (n - 1) > pairs:
+        return sampled_mean_distance(y, pairs, seed)
     spans = [(r, min(r + block, n)) for r in range(0, n, block)]
     parts = run_tasks(_distance_sum, [(y, a, b) for a, b in spans], [b - a for a, b in spans],
                       stage="sigma", num_workers=num_workers, progress=progress)
@@ -193,7 +232,8 @@ def write_transitions(group, y: np.ndarray, sessions, params: TransitionParams |
     block = max(pool, (params.block // pool) * pool)
     mean = None
     if sigma is None:
-        mean = mean_distance(y, block, num_workers=num_workers, progress=progress)
+        mean = mean_distance(y, block, pairs=params.sigma_pairs, num_workers=num_workers,
+                             progress=progress)
         sigma = params.sigma_scale * mean if mean > 0 else 1.0
     sess = session_ids(sessions, n)
     arr = _create_p(group, n, block, sigma)
