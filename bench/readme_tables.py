@@ -82,7 +82,8 @@ def _source() -> str:
         path = RESULTS / f"{name}.json"
         raw = path.read_bytes()
         rec = _records(json.loads(raw))
-        shown = "; ".join(rec[:3]) + (f"; and {len(rec) - 3} more runs" if len(rec) > 3 else "")
+        shown = "; ".join(rec[:3]) + (f"; and {len(rec) - 3} more run{'s' if len(rec) > 4 else ''}"
+                                       if len(rec) > 3 else "")
         out.append(f"`bench/results/{name}.json` (sha256 {hashlib.sha256(raw).hexdigest()[:12]}"
                    + (f"; runs recorded in it: {shown}" if rec else "; no commit, date or machine recorded "
                       "in it: see `git log` of the file") + ")")
@@ -764,9 +765,26 @@ def _heldout(key: str) -> str:
 def heldout_summary() -> str:
     """The README's view of the held-out tables: per generator the default, greedy and
     the paper's Viterbi, their paired difference, and the lower bound."""
+    return _summary_rows(
+        (("rig-small-5400-s7", "the rig (tuned on its tuning split)"),
+         ("rig2-5400-s7", "rig2 (a second generator, never tuned on)")),
+        "python bench/bench_quality.py --generator rig --small --frames 5400 --parts "
+        "loo,variants,bound; the same with --generator rig2")
+
+
+def heldout_fresh() -> str:
+    """The same view on fresh corpora (seed 11) that no figure had been seen on when
+    the defaults were last chosen."""
+    return _summary_rows(
+        (("rig-small-5400-s11", "the rig, a fresh corpus (seed 11)"),
+         ("rig2-5400-s11", "rig2, a fresh corpus (seed 11)")),
+        "python bench/bench_quality.py --generator rig --small --frames 5400 --seed 11 "
+        "--parts loo,bound; the same with --generator rig2")
+
+
+def _summary_rows(keys, command: str) -> str:
     rows = []
-    for key, name in (("rig-small-5400-s7", "the rig (tuned on its tuning split)"),
-                      ("rig2-5400-s7", "rig2 (a second generator, never tuned on)")):
+    for key, name in keys:
         run = _load("quality_heldout")[key]
         proto = run["loo"]["protocol"]
         n = proto["viterbi"]["ratio"]["n"]
@@ -782,9 +800,7 @@ def heldout_summary() -> str:
     return _table(["test split of", "utterances", "vss default", "greedy tiles",
                    "paper's Viterbi", "default - greedy (paired)", "lower bound"], rows) + _note(
         "true mouth error of the frames played, as a ratio to random same-class units "
-        "(1 = random, lower is better), mean with a bootstrap 95 % interval",
-        "python bench/bench_quality.py --generator rig --small --frames 5400 --parts "
-        "loo,variants,bound; the same with --generator rig2")
+        "(1 = random, lower is better), mean with a bootstrap 95 % interval", command)
 
 
 def heldout_rig() -> str:
@@ -888,7 +904,7 @@ def cluster() -> str:
 TABLES = {f.__name__: f for f in (ingest, build, peers, side_by_side, graph, incremental,
                                   synthesize, plan, quality, speech, speech_checks, warm,
                                   viewer, faults, heldout_rig, heldout_rig2, heldout_summary,
-                                  cluster)}
+                                  heldout_fresh, cluster)}
 
 
 def render(text: str) -> tuple[str, list[str]]:
