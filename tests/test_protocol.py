@@ -317,3 +317,16 @@ def test_mouth_metric_depth_share_against_sklearn():
     only_depth = mouth_metric(play(1.0), y, box, frames, depth_share=1.0)
     np.testing.assert_allclose(mouth_metric(play(1.0, 0.0), y, box, frames, depth_share=1.0),
                                only_depth, rtol=1e-6, atol=1e-9)
+    # a depth hole is that pixel's mean over the other frames (no deviation), not 0 mm:
+    # the oracle regresses the pixels with the hole so filled
+    holed = depth + 600.0  # depth in mm in front of the camera
+    holed[[5, 17], 2, 3] = np.nan
+    filled = holed.reshape(n, -1).copy()
+    col = np.nanmean(filled, axis=0)
+    filled[np.isnan(filled)] = np.take(col, np.nonzero(np.isnan(filled))[1])
+    ref = LinearRegression().fit(y.astype(np.float64), filled).coef_.T
+    got = mouth_metric(lambda f: (holed[f], tex[f]), y, box, frames, depth_share=1.0)
+    np.testing.assert_allclose(got, ref @ ref.T / np.trace(ref @ ref.T), rtol=1e-6, atol=1e-9)
+    zero = np.nan_to_num(holed.reshape(n, -1))
+    bad = LinearRegression().fit(y.astype(np.float64), zero).coef_.T
+    assert not np.allclose(got, bad @ bad.T / np.trace(bad @ bad.T), atol=1e-3)

@@ -66,8 +66,14 @@ def mouth_metric(play, y: np.ndarray, box: tuple, frames: np.ndarray, *,
         h, w = d.shape
         dd = np.asarray(d[r0 * h // th:max(r1 * h // th, r0 * h // th + 1),
                           c0 * w // tw:max(c1 * w // tw, c0 * w // tw + 1)], np.float64)
-        rows.append((tex, np.nan_to_num(dd.reshape(-1))))
-    p = _blocks([r[0] for r in rows], [r[1] for r in rows], depth_share)
+        rows.append((tex, dd.reshape(-1)))
+    depth = np.asarray([r[1] for r in rows], np.float64)
+    holes = np.isnan(depth)
+    if holes.any():  # a hole is that pixel's mean over the sample: no deviation (read as
+        seen = (~holes).sum(axis=0)  # 0 mm, one hole outweighed the whole mouth's motion)
+        fill = np.where(holes, 0.0, depth).sum(axis=0) / np.maximum(seen, 1)
+        depth = np.where(holes, np.where(seen > 0, fill, 0.0), depth)
+    p = _blocks([r[0] for r in rows], list(depth), depth_share)
     yc = np.asarray(y[pick], np.float64)
     yc = yc - yc.mean(axis=0)
     b, *_ = np.linalg.lstsq(yc, p, rcond=None)
