@@ -404,11 +404,15 @@ def test_bad_scans_are_refused_naming_file_and_value(small_scans, tmp_path, case
 
 
 def _skipped_frame(n_source: int, kind: str) -> int:
-    """A source frame that 25 fps retiming of a 60 fps sequence does not read."""
-    from vss_core.capture.meshimport import _unused
-    unused = _unused(n_source, *[retime(n_source, 60.0, 25.0, kind)[i] for i in (0, 1, 3)])
-    assert len(unused) > 0
-    return int(unused[len(unused) // 2])
+    """A source frame that 25 fps retiming of a 60 fps sequence does not read, worked out
+    from the retiming rule itself: scans read the nearest frame; registered meshes the
+    frame before each instant and, when the instant falls between two, the one after."""
+    lo, hi, w, near = retime(n_source, 60.0, 25.0, kind)
+    read = set(near.tolist()) if kind == "scans" else \
+        set(lo.tolist()) | set(hi[w > 0].tolist())
+    unread = sorted(set(range(n_source)) - read)
+    assert unread
+    return unread[len(unread) // 2]
 
 
 def _skip_unreadable(src, n):
@@ -453,9 +457,52 @@ def test_clean_scans_report_their_unused_frames_checked(small_scans, tmp_path):
     assert rep.n_unused == 7 and rep.unused_checked
 
 
-def test_an_infinite_vertex_in_an_array_row_between_the_instants_is_refused(rig, tmp_path):
+def test_a_registered_array_counts_its_unread_rows_and_images(rig, tmp_path):
+    """Template + array with per-frame images at 60 -> 25 fps: rows no instant reads and
+    images no output frame shows (only the nearest frame's image is read) are counted
+    and checked; a missing unread image is refused by name."""
     root, _, _ = rig
-    n = _skipped_frame(N_SOURCE, "registered")
+    lo, hi, w, near = retime(N_SOURCE, 60.0, 25.0, "registered")
+    rows = set(range(N_SOURCE)) - set(lo.tolist()) - set(hi[w > 0].tolist())
+    images = set(range(N_SOURCE)) - set(near.tolist())
+    rep = import_meshes(root / "registered", tmp_path / "out", params=KEEP)
+    assert rep.n_unused == len(rows | images) and rep.unused_checked
+    src = tmp_path / "src"
+    shutil.copytree(root / "registered", src)
+    k = sorted(images - rows)[0]  # an image whose row is read but which is never shown
+    bad = src / "texture" / f"{k:05d}.png"
+    bad.write_bytes(b"not a png")
+    with pytest.raises(MeshFormatError) as info:
+        import_meshes(src, tmp_path / "out2", params=KEEP)
+    assert f"{k:05d}.png" in str(info.value), str(info.value)
+    assert not (tmp_path / "out2").exists()
+
+
+def test_cli_used_only_says_what_it_did_not_read(small_scans, tmp_path):
+    from vss_core.cli import app
+
+    src = tmp_path / "src"
+    shutil.copytree(small_scans, src)
+    n = _skipped_frame(12, "scans")
+    (src / f"frame_{n:05d}.obj").write_bytes(b"\x00garbage")
+    out = tmp_path / "out"
+    args = ["import-meshes", str(src), str(out), "--keep-position", "--depth-size", "40",
+            "--texture-size", "64"]
+    res = CliRunner().invoke(app, args)
+    assert res.exit_code != 0 and f"frame_{n:05d}.obj" in res.output and not out.exists()
+    res = CliRunner().invoke(app, [*args, "--used-only"])
+    assert res.exit_code == 0, res.output
+    assert "7 source frame(s) no output frame uses: not read (--used-only)" in res.output
+
+
+@pytest.mark.parametrize("which", ["between", "at-an-instant"])
+def test_an_infinite_vertex_in_an_array_row_no_instant_reads_is_refused(rig, tmp_path, which):
+    """Rows between the instants, and row 1: the instant t = 0 falls on row 0 exactly,
+    so its neighbour row 1 is never interpolated with (weight 0) and never read."""
+    root, _, _ = rig
+    n = _skipped_frame(N_SOURCE, "registered") if which == "between" else 1
+    lo, hi, w, _ = retime(N_SOURCE, 60.0, 25.0, "registered")
+    assert n not in set(lo.tolist()) | set(hi[w > 0].tolist())
     src = tmp_path / "src"
     shutil.copytree(root / "registered", src)
     v = np.load(src / "vertices.npy")

@@ -65,14 +65,19 @@ def test_sampled_mean_distance_is_within_its_standard_error_of_the_exact_mean():
     rng = np.random.default_rng(11)
     walk = np.cumsum(rng.normal(size=(400, 10)), axis=0).astype(np.float32)
     d = cdist(walk.astype(np.float64), walk.astype(np.float64))[~np.eye(400, dtype=bool)]
-    pairs = 20_000
+    pairs = 5_000  # 400 x 399 > 16 x 5,000: sampled
     est = mean_distance(walk, 64, pairs=pairs)
     assert est == sampled_mean_distance(walk, pairs) == mean_distance(walk, 64, pairs=pairs)
     se = d.std() / np.sqrt(pairs)
     assert abs(est - d.mean()) <= 4 * se, (est, d.mean(), se)
     assert est != pytest.approx(d.mean(), rel=1e-9)  # it is a sample, not the sum
-    assert mean_distance(walk, 64, pairs=400 * 399) == pytest.approx(d.mean(), rel=1e-9)
+    # where the exact sum is the faster (at most 16 x the pairs), it is taken
+    assert mean_distance(walk, 64, pairs=400 * 399 // 16) == pytest.approx(d.mean(), rel=1e-9)
     assert sampled_mean_distance(walk, pairs, seed=1) != est
+    with pytest.raises(ValueError, match="pairs is 0"):
+        sampled_mean_distance(walk, 0)
+    with pytest.raises(ValueError, match="1 frame"):
+        sampled_mean_distance(walk[:1], 10)
 
 
 def test_sigma_pairs_is_validated():

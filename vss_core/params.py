@@ -246,11 +246,11 @@ class TransitionParams(Params):
     block : int
         Rows and columns per block (and zarr chunk) of the F x F matrix.
     sigma_pairs : int
-        The mean distance is taken over this many seeded uniform pairs of frames when
-        the corpus has more ordered pairs (F (F - 1); 4 M is F > 2,000), and over
-        every pair otherwise or when 0.  The exact mean costs a pass over all F^2
-        pairs; the sample's relative error is 3e-4 at 18,000 frames (``bench/bench_build.py
-        --parts sigma``).
+        Where the corpus has more than 16 times this many ordered pairs of frames
+        (F (F - 1); F > 8,000 at 4 M), the mean distance is taken over this many
+        seeded uniform pairs instead of every pair (there the sample is the faster:
+        :data:`vss_core.similarity.transitions.SAMPLE_ABOVE`); 0: always every pair.
+        Its error is measured by ``bench/bench_build.py --parts sigma``.
     """
 
     sigma_scale: float = 0.5

@@ -430,6 +430,8 @@ def import_meshes(src, out, *, fps: float | None = None, template=None,
     if processes is None:
         processes = not seq.from_array and workers > 1 and n_out >= 100
     shared = seq.template is not None  # one topology: set once
+    unused_meshes, unused_images = _unused(seq, lo, hi, w, nearest, textured)
+    n_unused = len(np.union1d(unused_meshes, unused_images))
     tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
     if tmp.exists():
         shutil.rmtree(tmp)
@@ -442,6 +444,10 @@ def import_meshes(src, out, *, fps: float | None = None, template=None,
             from concurrent.futures import ProcessPoolExecutor
             procs = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
         frames = _Frames(seq, submit=procs.submit if procs is not None else None)
+        # first the source frames no output frame reads: a damaged one fails fast
+        if check_unused and n_unused:
+            _check_unused(seq, unused_meshes, unused_images, textured, procs, workers,
+                          progress, src.name)
         camera = MeshCamera(params.depth_shape, params.texture_shape, params.field_mm)
 
         def load(k: int):
@@ -509,9 +515,6 @@ def import_meshes(src, out, *, fps: float | None = None, template=None,
                 if progress and done < n_out:
                     progress(Progress(f"import {src.name}", done, n_out,
                                       time.perf_counter() - t0))
-        unused = _unused(seq.n_frames, lo, hi, nearest)
-        if check_unused and len(unused):
-            _check_unused(seq, unused, textured, procs, workers, progress, src.name)
         for p in copies:
             shutil.copyfile(p, tmp / p.name)
         px = (params.field_mm[0] / params.depth_shape[0], params.field_mm[1] / params.depth_shape[1])
@@ -547,42 +550,64 @@ def import_meshes(src, out, *, fps: float | None = None, template=None,
     return MeshImportReport(out=str(out), kind=seq.kind, n_source=seq.n_frames,
                             n_frames=n_out, source_fps=seq.fps, fps=params.fps_out,
                             textured=textured, units=units, transform=transform,
-                            seconds=time.perf_counter() - t0, n_unused=len(unused),
-                            unused_checked=bool(check_unused and len(unused)))
+                            seconds=time.perf_counter() - t0, n_unused=n_unused,
+                            unused_checked=bool(check_unused and n_unused))
 
 
-def _unused(n_source: int, lo, hi, nearest) -> np.ndarray:
-    """(N,) int64: the source frames that no output frame reads."""
-    used = np.zeros(n_source, bool)
-    for idx in (lo, hi, nearest):
-        used[np.asarray(idx, dtype=np.int64)] = True
-    return np.flatnonzero(~used)
+def _unused(seq: MeshSequence, lo, hi, w, nearest, textured: bool
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """What the import never reads: ``(meshes, images)`` (N,) int64 source frames.
+
+    ``meshes``: frames whose mesh (a file, or an array row) no output frame reads --
+    an output frame reads ``lo`` and, when it interpolates (``w > 0``), ``hi``; per-file
+    registered meshes also read the ``nearest`` frame's file for its image.
+    ``images``: for a template + array with per-frame texture images, the frames whose
+    image no output frame shows (only the ``nearest`` one's is read)."""
+    n = seq.n_frames
+    lo, hi = np.asarray(lo, np.int64), np.asarray(hi, np.int64)
+    used = np.zeros(n, bool)
+    used[lo] = True
+    used[hi[np.asarray(w) > 0]] = True
+    if not seq.from_array and seq.template is not None:
+        used[np.asarray(nearest, np.int64)] = True
+    images = np.zeros(0, np.int64)
+    if seq.from_array and textured and seq.textures is not None:
+        shown = np.zeros(n, bool)
+        shown[np.asarray(nearest, np.int64)] = True
+        images = np.flatnonzero(~shown)
+    return np.flatnonzero(~used), images
 
 
-def _check_unused(seq: MeshSequence, unused: np.ndarray, textured: bool, procs, workers: int,
-                  progress, label: str) -> None:
-    """Read every source frame in ``unused`` as an import would, raising
-    :class:`MeshFormatError` for the first damaged one (in frame order)."""
+def _check_unused(seq: MeshSequence, meshes: np.ndarray, images: np.ndarray, textured: bool,
+                  procs, workers: int, progress, label: str) -> None:
+    """Read every source frame in ``meshes`` (and every texture image in ``images``) as
+    an import reads a used one, raising :class:`MeshFormatError` for the first damaged
+    one (meshes, then images, each in frame order)."""
     t0 = time.perf_counter()
+    jobs = [("mesh", int(i)) for i in meshes] + [("image", int(i)) for i in images]
 
-    def one(i: int) -> None:
+    def one(job) -> None:
+        kind, i = job
+        if kind == "image":
+            read_image(seq.textures[i])
+            return
         if seq.from_array:
             seq.vertices(i)
-            if textured and seq.textures is not None:
-                read_image(seq.textures[i])
             return
         if procs is not None:
             m = seq.checked(i, procs.submit(read_mesh, seq.files[i], texture=textured).result())
         else:
             m = seq.frame(i, texture=textured)
-        if m.textured != textured:
+        # scans must agree on texture; registered files show the first one's image
+        # unless their own is there (as the import draws them)
+        if seq.template is None and m.textured != textured:
             raise MeshFormatError(
                 f"{m.path}: {'has' if m.textured else 'has no'} texture, but the first frame "
                 f"{seq.files[0].name} {'has' if textured else 'has none'}; expected every "
                 "frame alike", path=m.path)
 
     with ThreadPoolExecutor(workers) as pool:
-        futs = [pool.submit(one, int(i)) for i in unused]
+        futs = [pool.submit(one, job) for job in jobs]
         for k, fut in enumerate(futs):
             try:
                 fut.result()  # in frame order: the first damaged frame is the one named
@@ -591,5 +616,5 @@ def _check_unused(seq: MeshSequence, unused: np.ndarray, textured: bool, procs, 
                     f.cancel()
                 raise
             if progress:
-                progress(Progress(f"check {label}: unused source frames", k + 1, len(unused),
+                progress(Progress(f"check {label}: unused source frames", k + 1, len(jobs),
                                   time.perf_counter() - t0))

@@ -4,10 +4,9 @@ With ``y`` the (F, K) weighted coordinates of every frame in the similarity basi
 (:mod:`vss_core.similarity.pca`) and ``dist`` the L2 distance there:
 
 * ``sigma = sigma_scale * mean_{i != j} dist(i, j)``  (paper: half the mean distance),
-  a streaming reduction over row blocks, or, where there are more ordered pairs than
-  ``TransitionParams.sigma_pairs``, the mean over that many seeded uniform pairs
-  (its relative standard error is the distances' coefficient of variation over
-  sqrt(pairs): 3e-4 for 4 M pairs at 18,000 frames, measured; :func:`mean_distance`);
+  a streaming reduction over row blocks, or, where there are more than 16 times
+  ``TransitionParams.sigma_pairs`` ordered pairs (F > 8,000 by default), the mean over
+  that many seeded uniform pairs (:func:`mean_distance`);
 * ``P0(a -> b) = exp(-dist(y[a + 1], y[b]) / sigma)`` (the Video Textures convention:
   a jump from a to b is smooth when a's successor resembles b, so playing on,
   b = a + 1, has P0 = 1 exactly); the last frame of a session has no successor and
@@ -64,20 +63,43 @@ def _distance_sum(y: np.ndarray, r0: int, r1: int) -> float:
     return float(_cdist(y[r0:r1], y).sum())
 
 
+SAMPLE_ABOVE = 16
+"""The sample replaces the exact mean only above ``SAMPLE_ABOVE * pairs`` ordered pairs:
+a sampled pair costs about 14 times an exact one (97 against 7 ns at 18,000 frames,
+``bench/bench_build.py --parts sigma``), so below that the exact sum is the faster."""
+
+
 def sampled_mean_distance(y: np.ndarray, pairs: int, seed: int = 0) -> float:
     """Mean L2 distance over ``pairs`` ordered pairs ``i != j`` drawn uniformly (with
     replacement) by a generator seeded with ``(seed, F)``.
 
+    Independent pairs, not whole rows: a frame's mean distance to the others varies
+    with how far it lies from the rest, so a sample of rows is far noisier for the
+    same number of pairs (2.6e-3 off with 222 rows against 3.2e-4 with 4 M pairs at
+    18,000 frames, measured).
+
     Parameters
     ----------
     y : (F, K) float32
+        F >= 2.
     pairs : int
+        >= 1.
+    seed : int
 
     Returns
     -------
     float
+
+    Raises
+    ------
+    ValueError
+        ``pairs < 1`` or fewer than 2 frames.
     """
     n = len(y)
+    if isinstance(pairs, bool) or not isinstance(pairs, int | np.integer) or pairs < 1:
+        raise ValueError(f"pairs is {pairs!r}; expected an integer >= 1")
+    if n < 2:
+        raise ValueError(f"{n} frame(s); a mean distance between frames needs at least 2")
     rng = np.random.default_rng([int(seed), n])
     total, done, step = 0.0, 0, 1 << 20
     while done < pairs:
@@ -94,8 +116,8 @@ def sampled_mean_distance(y: np.ndarray, pairs: int, seed: int = 0) -> float:
 def mean_distance(y: np.ndarray, block: int, *, pairs: int = 0, seed: int = 0,
                   num_workers=None, progress=None) -> float:
     """Mean L2 distance over all ordered pairs i != j, summed over row blocks; with
-    ``pairs`` > 0 and more ordered pairs than that, the seeded sample's mean
-    (:func:`sampled_mean_distance`) instead.
+    ``pairs`` > 0 and more than :data:`SAMPLE_ABOVE` times as many ordered pairs, the
+    seeded sample's mean (:func:`sampled_mean_distance`) instead.
 
     Parameters
     ----------
@@ -104,13 +126,19 @@ def mean_distance(y: np.ndarray, block: int, *, pairs: int = 0, seed: int = 0,
         Rows per task of the exact sum.
     pairs : int
         0: always exact.
+    seed : int
+        Of the sample.
+    num_workers : int, optional
+        Threads of the exact sum.
+    progress : callable, optional
+        Receives :class:`~vss_core.progress.Progress` of the exact sum.
 
     Returns
     -------
     float
     """
     n = len(y)
-    if pairs and n * (n - 1) > pairs:
+    if pairs and n * (n - 1) > SAMPLE_ABOVE * pairs:
         return sampled_mean_distance(y, pairs, seed)
     spans = [(r, min(r + block, n)) for r in range(0, n, block)]
     parts = run_tasks(_distance_sum, [(y, a, b) for a, b in spans], [b - a for a, b in spans],
