@@ -327,3 +327,33 @@ def test_cli_build_and_info_show_versions(tmp_path):
     assert "v0002   incremental" in res.output and "v0003 * full" in res.output
     res = runner.invoke(app, args + ["--drift-threshold", "0"])
     assert res.exit_code == 1 and "drift_threshold" in res.output
+
+
+def test_a_version_built_before_a_parameter_existed_is_still_extended(corpus):
+    """A version whose recorded transition parameters lack a field added since (here
+    ``sigma_pairs``, as every version built before it) is extended by an incremental
+    build, not recomputed: the field takes its default."""
+    import json
+
+    from vss_core.corpus.versions import version_path
+
+    vpath = version_path(corpus, "v0001")
+    doc = vpath / "zarr.json"
+    meta = json.loads(doc.read_text())
+    rec = meta["attributes"]
+    assert "sigma_pairs" in rec["params"]["transitions"]
+    old = {k: v for k, v in rec["params"]["transitions"].items() if k != "sigma_pairs"}
+    from vss_core.build.plan import BuildPlan
+    plan = object.__new__(BuildPlan)  # frozen: its fields set as its constructor would
+
+    def put(**kw):
+        for k, v in kw.items():
+            object.__setattr__(plan, k, v)
+
+    put(mode="incremental", params=PARAMS,
+        current_attrs={"params": {**rec["params"], "transitions": old}})
+    assert plan.extends("transitions") and plan.extends("graph")
+    put(current_attrs={"params": {**rec["params"], "transitions": {**old, "block": 64}}})
+    assert not plan.extends("transitions") and not plan.extends("graph")
+    put(mode="full")
+    assert not plan.extends("transitions")

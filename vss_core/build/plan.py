@@ -193,9 +193,15 @@ class BuildPlan:
 
     def extends(self, stage: str) -> bool:
         """Whether this (incremental) build can extend the current version's ``stage``."""
-        return (self.mode == "incremental"
-                and self.current_attrs["params"][stage] == getattr(self.params, stage).to_dict()
-                and (stage == "transitions" or self.extends("transitions")))
+        if self.mode != "incremental":
+            return False
+        mine = getattr(self.params, stage)
+        # the current version's parameters read as this code reads them: a field added
+        # since (such as TransitionParams.sigma_pairs) takes its default, so an
+        # upgrade alone does not stop an extension (the kept metric's sigma is used)
+        theirs = type(mine).from_dict(self.current_attrs["params"][stage]).to_dict()
+        return theirs == mine.to_dict() and (stage == "transitions"
+                                             or self.extends("transitions"))
 
 
 def _metadata_decision(attrs: dict, params: BuildParams, cur: dict | None, *,
