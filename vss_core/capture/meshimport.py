@@ -130,7 +130,8 @@ class MeshImportReport:
         (converted to mm and camera axes) to camera.
     seconds : float
     n_unused : int
-        Source frames no output frame uses.
+        Source frames the import would not otherwise read (a mesh no output frame
+        reads, or a per-frame image no output frame shows).
     unused_checked : bool
         Whether those were read and checked too.
     """
@@ -388,10 +389,11 @@ def import_meshes(src, out, *, fps: float | None = None, template=None,
         holds the GIL); by default when there are files to parse, more than one worker
         and at least 100 output frames (the processes take ~1 s to start).
     check_unused : bool
-        Also read the source frames no output frame uses (scans retimed to a lower
-        rate skip some; an array's rows between the instants) and refuse the import
-        if one is damaged, as a used one would be: a damaged file in a sequence says
-        something is wrong with the export.  False: read only what is used.
+        First read what no output frame uses -- scans that retiming to a lower rate
+        skips, array rows no instant interpolates with, per-frame images no output
+        frame shows -- and refuse the import if one is damaged, as a used one would
+        be: a damaged file in a sequence says something is wrong with the export.
+        False: read only what is used.
 
     Returns
     -------
