@@ -607,3 +607,147 @@ def test_ply_scans_with_a_texture_file_import_as_the_same_obj_scans_do(small_sca
     with pytest.raises(MeshFormatError, match=r"frame_00000\.ply.*frame_00000\.png.*not there"):
         import_meshes(src, tmp_path / "missing", params=KEEP)
     assert not (tmp_path / "missing").exists()
+
+
+def _png_variants(tmp_path):
+    """PNG files of every colour type and bit depth PIL writes, one interlaced."""
+    from PIL import Image
+
+    rng = np.random.default_rng(3)
+    rgb = rng.integers(0, 256, (23, 31, 3), dtype=np.uint8)
+    grey16 = rng.integers(0, 65536, (17, 9), dtype=np.uint16)
+    images = {"rgb": Image.fromarray(rgb), "rgba": Image.fromarray(rgb).convert("RGBA"),
+              "grey": Image.fromarray(rgb[..., 0]), "palette": Image.fromarray(rgb).quantize(7),
+              "grey16": Image.fromarray(grey16), "bilevel": Image.fromarray(rgb[..., 0] > 99),
+              "grey_alpha": Image.fromarray(rgb[..., 0]).convert("LA")}
+    paths = {}
+    for name, im in images.items():
+        paths[name] = tmp_path / f"{name}.png"
+        im.save(paths[name])
+    paths["interlaced"] = tmp_path / "interlaced.png"  # PIL writes none: Adam7 by hand
+    paths["interlaced"].write_bytes(_adam7_png(rgb))
+    return paths
+
+
+def _adam7_png(rgb: np.ndarray) -> bytes:
+    """An interlaced (Adam7) 8-bit RGB PNG of ``rgb``, every row unfiltered."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, body: bytes) -> bytes:
+        return struct.pack(">I4s", len(body), kind) + body + struct.pack(
+            ">I", zlib.crc32(kind + body))
+
+    h, w = rgb.shape[:2]
+    raw = b""
+    for r0, c0, dr, dc in ((0, 0, 8, 8), (0, 4, 8, 8), (4, 0, 8, 4), (0, 2, 4, 4),
+                           (2, 0, 4, 2), (0, 1, 2, 2), (1, 0, 2, 1)):
+        sub = rgb[r0::dr, c0::dc]
+        if sub.size:
+            raw += b"".join(b"\x00" + row.tobytes() for row in sub)
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 1))
+            + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b""))
+
+
+def _reads(read, path) -> bool:
+    try:
+        read(path)
+    except MeshFormatError:
+        return False
+    return True
+
+
+def _with_idat(data: bytes, change) -> bytes:
+    """A PNG file with its image data replaced by ``change(data)``, every CRC
+    recomputed (so only the zlib stream or the sizes can tell)."""
+    import struct
+    import zlib
+
+    chunks, pos = [], 8
+    while pos < len(data):
+        n, kind = struct.unpack(">I4s", data[pos:pos + 8])
+        chunks.append((kind, data[pos + 8:pos + 8 + n]))
+        pos += 12 + n
+    idat = change(b"".join(b for k, b in chunks if k == b"IDAT"))
+    out, done = [data[:8]], False
+    for kind, body in chunks:
+        if kind == b"IDAT":
+            if done:
+                continue
+            body, done = idat, True
+        out.append(struct.pack(">I4s", len(body), kind) + body
+                   + struct.pack(">I", zlib.crc32(kind + body)))
+    return b"".join(out)
+
+
+def test_check_image_accepts_exactly_what_read_image_reads(tmp_path):
+    """The check of unread texture images (chunks, CRCs, zlib stream, sizes, filter
+    bytes; no unfiltering) against the decoder as oracle: on valid files of every colour
+    type and on damaged copies -- a flipped byte, cuts, damage inside the image data
+    with every CRC recomputed -- it refuses exactly what ``read_image`` (PIL) refuses,
+    with its message; and it vouches by itself for the valid non-interlaced files."""
+    import zlib
+
+    from vss_core.capture import meshes
+    from vss_core.capture.meshes import check_image, read_image
+
+    paths = _png_variants(tmp_path)
+    for name, p in paths.items():
+        assert _reads(read_image, p) and _reads(check_image, p), name
+        assert meshes._png_intact(p.read_bytes()) == (name != "interlaced"), name
+    assert np.array_equal(read_image(paths["interlaced"]), read_image(paths["rgb"]))
+    good = paths["rgb"].read_bytes()
+    cases = {
+        "flipped byte": good[:60] + bytes([good[60] ^ 0x40]) + good[61:],
+        "cut in half": good[:len(good) // 2],
+        "no IEND": good[:-12],
+        "zlib damage": _with_idat(good, lambda b: b[:20] + bytes([b[20] ^ 0xFF]) + b[21:]),
+        "short image data": _with_idat(good, lambda b: zlib.compress(zlib.decompress(b)[:-40])),
+        "unfinished zlib stream": _with_idat(good, lambda b: b[:-9]),
+        "bad filter type": _with_idat(good, lambda b: zlib.compress(
+            b"\x07" + zlib.decompress(b)[1:])),
+        "not a png": b"GIF89a" + good[6:],
+        "empty": b"",
+    }
+    refused = 0
+    for name, data in cases.items():
+        p = tmp_path / f"bad-{name.replace(' ', '_')}.png"
+        p.write_bytes(data)
+        assert not meshes._png_intact(data), name  # never vouched for
+        if _reads(read_image, p):
+            check_image(p)
+            continue
+        refused += 1
+        with pytest.raises(MeshFormatError) as info:
+            check_image(p)
+        with pytest.raises(MeshFormatError) as oracle:
+            read_image(p)
+        assert str(info.value) == str(oracle.value) and p.name in str(info.value), name
+    assert refused >= 6, refused  # most of the damage is what PIL refuses too
+    with pytest.raises(MeshFormatError, match="not found"):
+        check_image(tmp_path / "missing.png")
+
+
+def test_an_encoded_texture_image_renders_as_its_linear_decoding():
+    """The camera samples a uint8 sRGB image (as ``read_image(encoded=True)`` gives it),
+    decoding each texel as it reads it: bit for bit the texture of the float image
+    ``srgb_to_linear`` makes, on a mesh whose UVs reach the image's clamped edges."""
+    from vss_core.render.meshcam import MeshCamera, srgb_to_linear
+
+    rng = np.random.default_rng(5)
+    img = rng.integers(0, 256, (37, 53, 3), dtype=np.uint8)
+    n = 12
+    yy, xx = np.mgrid[0:n, 0:n] / (n - 1.0)
+    verts = np.c_[(xx.ravel() - 0.5) * 180, (yy.ravel() - 0.5) * 180,
+                  600 + 20 * np.sin(6 * xx.ravel())]
+    uv = np.c_[xx.ravel() * 1.2 - 0.1, 1.1 - yy.ravel() * 1.2]  # past both edges
+    q = (np.arange(n - 1)[:, None] * n + np.arange(n - 1)[None, :]).ravel()
+    faces = np.r_[np.c_[q, q + 1, q + n], np.c_[q + 1, q + n + 1, q + n]]
+    cam = MeshCamera((40, 40), (96, 96), (200.0, 200.0))
+    cam.set_mesh(faces, len(verts), uv=uv, image=srgb_to_linear(img))
+    d_float, t_float = cam.render(verts)
+    cam.set_image(img)
+    d_enc, t_enc = cam.render(verts)
+    assert (t_float > 0).mean() > 0.5
+    np.testing.assert_array_equal(t_enc, t_float)
+    np.testing.assert_array_equal(d_enc, d_float)

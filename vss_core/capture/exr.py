@@ -3,7 +3,7 @@
 Thin validating readers and writers over the OpenEXR 3 Python API
 (:class:`OpenEXR.File`).  Depth is millimetres, NaN where there is no surface;
 texture is linear RGB.  Files are written ZIP-compressed so that Debian's OpenEXR
-3.1 tools (``exrheader``) can read them.
+3.1 tools (``exrheader``) can read them, at zlib level :data:`ZIP_LEVEL`.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ import numpy as np
 import OpenEXR
 
 from ..errors import CaptureFormatError
+from ..jit import njit
 
 __all__ = [
     "FRAME_COMPRESSIONS",
@@ -27,6 +28,33 @@ __all__ = [
 ]
 
 _FLOAT_TYPES = {OpenEXR.HALF: "HALF", OpenEXR.FLOAT: "FLOAT"}
+
+#: zlib level of the ZIP-compressed files written in this process.  1, the fastest:
+#: a 512 x 512 HALF texture takes 11.8 ms against 16.8 ms at OpenEXR's default (4),
+#: for files 5 % larger; the format is the same, so every reader reads them.
+ZIP_LEVEL = 1
+
+
+def _set_zip_level(level: int) -> bool:
+    """Set OpenEXR's process-wide default ZIP level.
+
+    The Python API has no setting for it (a header's ``zipCompressionLevel`` is
+    ignored); the library's C function ``exr_set_default_zip_compression_level`` is
+    called in the extension module already loaded.  Returns False (the library's own
+    default stays) where the library does not have it.
+    """
+    import ctypes
+    try:
+        fn = ctypes.CDLL(OpenEXR.__file__).exr_set_default_zip_compression_level
+    except (OSError, AttributeError):
+        return False
+    fn.argtypes, fn.restype = [ctypes.c_int], None
+    fn(int(level))
+    return True
+
+
+#: Whether :data:`ZIP_LEVEL` is in effect.
+ZIP_LEVEL_SET = _set_zip_level(ZIP_LEVEL)
 
 
 def _open(path: Path, session: str, header_only: bool = False) -> OpenEXR.File:
@@ -140,6 +168,61 @@ def read_texture(path, shape=None, dtype=np.float16, *, session: str = "") -> np
     return out
 
 
+@njit(cache=True, nogil=True)
+def _half_planes_kernel(bits, out):  # pragma: no cover - compiled
+    """``out[ch, r, c]``: the IEEE half (as uint16 bits) nearest ``bits[r, c, ch]``
+    (float32 bits), ties to even -- numpy's float32 -> float16 cast, written channel
+    by channel; NaN stays NaN, overflow is infinity."""
+    H, W, C = bits.shape
+    for ch in range(C):
+        for r in range(H):
+            for c in range(W):
+                f = bits[r, c, ch]
+                sgn = (f >> 16) & 0x8000
+                e = f & 0x7F800000
+                if e >= 0x47800000:  # too large, infinite or NaN
+                    sig = f & 0x007FFFFF
+                    if e == 0x7F800000 and sig != 0:
+                        h = 0x7C00 + (sig >> 13)
+                        out[ch, r, c] = sgn | (h if h != 0x7C00 else 0x7C01)
+                    else:
+                        out[ch, r, c] = sgn | 0x7C00
+                elif e <= 0x38000000:  # a subnormal half, or zero
+                    if e < 0x33000000:
+                        out[ch, r, c] = sgn
+                    else:
+                        ex = e >> 23
+                        sig = (0x00800000 + (f & 0x007FFFFF)) >> (113 - ex)
+                        if (sig & 0x3FFF) != 0x1000 or (f & 0x7FF) != 0:
+                            sig += 0x1000
+                        out[ch, r, c] = sgn + (sig >> 13)
+                else:
+                    sig = f & 0x007FFFFF
+                    if (sig & 0x3FFF) != 0x1000:
+                        sig += 0x1000
+                    out[ch, r, c] = sgn + (((e - 0x38000000) >> 13) + (sig >> 13))
+
+
+#: Values below which numpy converts to half (the kernel's start costs more).
+_KERNEL_VALUES = 1 << 16
+
+
+def half_planes(texture: np.ndarray) -> np.ndarray:
+    """A ``(TH, TW, 3)`` texture as three contiguous float16 planes ``(3, TH, TW)``.
+
+    numpy's float32 -> float16 cast, bit for bit; large float32 textures are converted
+    by a compiled kernel that writes the planes directly (numpy's cast of the channels
+    of a 512 x 512 texture took 2.4 ms of its 13 ms EXR write, the kernel 1.35 ms).
+    """
+    t = np.asarray(texture)
+    if t.dtype != np.float32 or t.size < _KERNEL_VALUES or t.ndim != 3:
+        h = np.asarray(t, dtype=np.float16)
+        return np.ascontiguousarray(np.moveaxis(h, -1, 0))
+    out = np.empty((t.shape[2], t.shape[0], t.shape[1]), np.uint16)
+    _half_planes_kernel(np.ascontiguousarray(t).view(np.uint32), out)
+    return out.view(np.float16)
+
+
 def _header() -> dict:
     return {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
 
@@ -170,8 +253,12 @@ def write_texture(path, texture: np.ndarray, *, half: bool = True) -> None:
     half : bool
         Store as HALF (default) instead of FLOAT.
     """
-    dt = np.float16 if half else np.float32
-    chans = {c: np.ascontiguousarray(texture[..., i], dtype=dt) for i, c in enumerate("RGB")}
+    if half:
+        planes = half_planes(texture)
+        chans = {c: planes[i] for i, c in enumerate("RGB")}
+    else:
+        chans = {c: np.ascontiguousarray(texture[..., i], dtype=np.float32)
+                 for i, c in enumerate("RGB")}
     OpenEXR.File(_header(), chans, num_threads=1).write(str(path))
 
 
@@ -213,13 +300,13 @@ def write_frame(path, depth: np.ndarray, texture: np.ndarray, *, half: bool = Tr
     head = {"compression": FRAME_COMPRESSIONS[compression], "type": OpenEXR.scanlineimage}
     th, tw = texture.shape[:2]
     display = (np.zeros(2, np.int32), np.array([tw - 1, th - 1], np.int32))
-    dt = np.float16 if half else np.float32
+    planes = half_planes(texture) if half else np.ascontiguousarray(
+        np.moveaxis(np.asarray(texture, dtype=np.float32), -1, 0))
     parts = [
         OpenEXR.Part(head | {"name": "depth", "displayWindow": display},
                      {"Z": np.ascontiguousarray(depth, dtype=np.float32)}),
         OpenEXR.Part(head | {"name": "texture", "displayWindow": display},
-                     {c: np.ascontiguousarray(texture[..., i], dtype=dt)
-                      for i, c in enumerate("RGB")}),
+                     {c: planes[i] for i, c in enumerate("RGB")}),
     ]
     OpenEXR.File(parts).write(str(path))
 

@@ -32,7 +32,7 @@ import numpy as np
 from ..errors import MeshFormatError
 
 __all__ = ["MeshFrame", "MeshSequence", "open_mesh_sequence", "read_mesh", "read_image",
-           "MESH_SUFFIXES", "IMAGE_SUFFIXES"]
+           "check_image", "MESH_SUFFIXES", "IMAGE_SUFFIXES"]
 
 MESH_SUFFIXES = (".obj", ".ply")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".exr")
@@ -73,14 +73,22 @@ def _err(msg: str, path) -> MeshFormatError:
     return MeshFormatError(msg, path=str(path))
 
 
-def read_image(path) -> np.ndarray:
+def read_image(path, *, encoded: bool = False) -> np.ndarray:
     """A texture image as linear RGB.
 
     PNG and JPEG are taken as sRGB-encoded (8 or 16 bits), EXR as linear.
 
+    Parameters
+    ----------
+    path : path-like
+    encoded : bool
+        Return an 8-bit sRGB image as stored, uint8, for
+        :meth:`~vss_core.render.meshcam.MeshCamera.set_image` to decode as it samples
+        (other images are returned linear as without it).
+
     Returns
     -------
-    (h, w, 3) float32
+    (h, w, 3) float32, or uint8 (sRGB-encoded) with ``encoded``
 
     Raises
     ------
@@ -109,7 +117,83 @@ def read_image(path) -> np.ndarray:
     except Exception as err:
         raise _err(f"{path}: not a readable texture image ({type(err).__name__}: {err}); "
                    f"expected one of {list(IMAGE_SUFFIXES)}", path) from None
-    return srgb_to_linear(a)
+    return a if encoded and a.dtype == np.uint8 else srgb_to_linear(a)
+
+
+#: PNG colour type -> (channels, the bit depths it allows).
+_PNG_TYPES = {0: (1, (1, 2, 4, 8, 16)), 2: (3, (8, 16)), 3: (1, (1, 2, 4, 8)),
+              4: (2, (8, 16)), 6: (4, (8, 16))}
+
+
+def _png_intact(data: bytes) -> bool:
+    """Whether a PNG file's bytes are certainly intact: the signature, every chunk's
+    CRC-32 up to IEND, a valid IHDR (not interlaced), PLTE before the image data of a
+    palette image, the zlib stream of the IDAT chunks whole (its Adler-32 checked) and
+    exactly ``height`` rows of ``1 + ceil(width * bits / 8)`` bytes, each with filter
+    type 0..4.  What decoding checks, without the unfiltering, which cannot fail.
+    False says only that this check cannot vouch for the file."""
+    import struct
+    import zlib
+
+    if data[:8] != b"\x89PNG\r\n\x1a\n":
+        return False
+    pos, inflate, raw, head, palette = 8, zlib.decompressobj(), [], None, False
+    while True:
+        if pos + 12 > len(data):
+            return False
+        n, kind = struct.unpack(">I4s", data[pos:pos + 8])
+        if pos + 12 + n > len(data):
+            return False
+        body = data[pos + 8:pos + 8 + n]
+        if zlib.crc32(kind + body) != struct.unpack(">I", data[pos + 8 + n:pos + 12 + n])[0]:
+            return False
+        if kind == b"IHDR":
+            if n != 13 or head is not None:
+                return False
+            head = struct.unpack(">IIBBBBB", body)
+        elif kind == b"PLTE":
+            palette = True
+        elif kind == b"IDAT":
+            if head is None:
+                return False
+            try:
+                raw.append(inflate.decompress(body))
+            except zlib.error:
+                return False
+        elif kind == b"IEND":
+            break
+        pos += 12 + n
+    if head is None:
+        return False
+    w, h, bits, ctype, method, filters, interlace = head
+    if ctype not in _PNG_TYPES or bits not in _PNG_TYPES[ctype][1] or not 0 < w * h < 2 ** 26 \
+            or (method, filters, interlace) != (0, 0, 0) or (ctype == 3 and not palette) \
+            or not inflate.eof:
+        return False
+    row = 1 + (w * bits * _PNG_TYPES[ctype][0] + 7) // 8
+    buf = b"".join(raw)
+    return len(buf) == h * row and int(np.frombuffer(buf, np.uint8)[::row].max()) <= 4
+
+
+def check_image(path) -> None:
+    """Check that a texture image reads as :func:`read_image` reads it, without
+    converting its pixels: a PNG whose chunks, checksums and image data check out
+    (:func:`_png_intact`, about a third of the cost of decoding it) is taken as read;
+    any other file is read.
+
+    Raises
+    ------
+    MeshFormatError
+        What :func:`read_image` raises for the same file.
+    """
+    path = Path(path)
+    if path.suffix.lower() == ".png" and path.is_file():
+        try:
+            if _png_intact(path.read_bytes()):
+                return
+        except OSError:
+            pass  # read_image says what is wrong
+    read_image(path)
 
 
 _MTLLIB = re.compile(rb"^[ \t]*mtllib[ \t]+([^\r\n]+)", re.MULTILINE)

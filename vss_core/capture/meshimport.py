@@ -51,7 +51,7 @@ import numpy as np
 from ..errors import MeshFormatError
 from ..params import Params, check_bounded
 from ..progress import Progress
-from .meshes import MeshFrame, MeshSequence, open_mesh_sequence, read_image, read_mesh
+from .meshes import MeshFrame, MeshSequence, check_image, open_mesh_sequence, read_image, read_mesh
 
 __all__ = ["MeshImportParams", "MeshImportReport", "import_meshes", "detect_units",
            "rigid_fit", "icp_fit", "retime", "UNITS_MM"]
@@ -457,7 +457,7 @@ def import_meshes(src, out, *, fps: float | None = None, template=None,
             if seq.from_array:  # template + vertex array
                 a = seq.vertices(i)
                 v = a if wk == 0 else (1.0 - wk) * a + wk * seq.vertices(j)
-                img = read_image(seq.textures[int(nearest[k])]) \
+                img = read_image(seq.textures[int(nearest[k])], encoded=True) \
                     if textured and seq.textures is not None else None
                 return v @ lin + shift, seq.template, img
             a = frames.get(i, texture=textured)
@@ -591,7 +591,7 @@ def _check_unused(seq: MeshSequence, meshes: np.ndarray, images: np.ndarray, tex
     def one(job) -> None:
         kind, i = job
         if kind == "image":
-            read_image(seq.textures[i])
+            check_image(seq.textures[i])
             return
         if seq.from_array:
             seq.vertices(i)

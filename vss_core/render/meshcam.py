@@ -145,32 +145,57 @@ def _interpolate(tri, b1, b2, faces, attr, out):  # pragma: no cover - compiled
                 out[r, c, ch] = u0 * attr[i, ch] + u1 * attr[j, ch] + u2 * attr[k, ch]
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _texel_at(tri, b1, b2, faces, uv, h, w, r, c):  # pragma: no cover - compiled
+    """Bilinear taps of pixel ``(r, c)`` in an ``h x w`` image: the interpolated
+    ``(u, 1 - v)``, texel centres at ``(i + 0.5) / size``, edges clamped."""
+    f = tri[r, c]
+    i, j, k = faces[f, 0], faces[f, 1], faces[f, 2]
+    u1, u2 = b1[r, c], b2[r, c]
+    u0 = 1.0 - u1 - u2
+    u = u0 * uv[i, 0] + u1 * uv[j, 0] + u2 * uv[k, 0]
+    v = u0 * uv[i, 1] + u1 * uv[j, 1] + u2 * uv[k, 1]
+    x = min(max(u * w - 0.5, 0.0), w - 1.0)
+    y = min(max((1.0 - v) * h - 0.5, 0.0), h - 1.0)
+    xi, yi = min(int(x), w - 2) if w > 1 else 0, min(int(y), h - 2) if h > 1 else 0
+    return xi, yi, min(xi + 1, w - 1), min(yi + 1, h - 1), x - xi, y - yi
+
+
 @njit(cache=True, nogil=True)
 def _sample(tri, b1, b2, faces, uv, image, out):  # pragma: no cover - compiled
-    """``out[r, c]``: ``image`` (h, w, 3) bilinear at the interpolated ``(u, 1 - v)``,
-    texel centres at ``(i + 0.5) / size``, edges clamped; 0 where no triangle."""
+    """``out[r, c]``: ``image`` (h, w, 3) float bilinear at the interpolated
+    ``(u, 1 - v)`` (:func:`_texel_at`); 0 where no triangle."""
     H, W = tri.shape
     h, w = image.shape[0], image.shape[1]
     for r in range(H):
         for c in range(W):
-            f = tri[r, c]
-            if f < 0:
+            if tri[r, c] < 0:
                 for ch in range(3):
                     out[r, c, ch] = 0.0
                 continue
-            i, j, k = faces[f, 0], faces[f, 1], faces[f, 2]
-            u1, u2 = b1[r, c], b2[r, c]
-            u0 = 1.0 - u1 - u2
-            u = u0 * uv[i, 0] + u1 * uv[j, 0] + u2 * uv[k, 0]
-            v = u0 * uv[i, 1] + u1 * uv[j, 1] + u2 * uv[k, 1]
-            x = min(max(u * w - 0.5, 0.0), w - 1.0)
-            y = min(max((1.0 - v) * h - 0.5, 0.0), h - 1.0)
-            xi, yi = min(int(x), w - 2) if w > 1 else 0, min(int(y), h - 2) if h > 1 else 0
-            fx, fy = x - xi, y - yi
-            xj, yj = min(xi + 1, w - 1), min(yi + 1, h - 1)
+            xi, yi, xj, yj, fx, fy = _texel_at(tri, b1, b2, faces, uv, h, w, r, c)
             for ch in range(3):
                 top = image[yi, xi, ch] * (1.0 - fx) + image[yi, xj, ch] * fx
                 bot = image[yj, xi, ch] * (1.0 - fx) + image[yj, xj, ch] * fx
+                out[r, c, ch] = top * (1.0 - fy) + bot * fy
+
+
+@njit(cache=True, nogil=True)
+def _sample_encoded(tri, b1, b2, faces, uv, image, lut, out):  # pragma: no cover
+    """:func:`_sample` of a uint8 sRGB-encoded image, each texel decoded by ``lut``
+    (256,) float32 as it is read: the same values as sampling ``lut[image]``."""
+    H, W = tri.shape
+    h, w = image.shape[0], image.shape[1]
+    for r in range(H):
+        for c in range(W):
+            if tri[r, c] < 0:
+                for ch in range(3):
+                    out[r, c, ch] = 0.0
+                continue
+            xi, yi, xj, yj, fx, fy = _texel_at(tri, b1, b2, faces, uv, h, w, r, c)
+            for ch in range(3):
+                top = lut[image[yi, xi, ch]] * (1.0 - fx) + lut[image[yi, xj, ch]] * fx
+                bot = lut[image[yj, xi, ch]] * (1.0 - fx) + lut[image[yj, xj, ch]] * fx
                 out[r, c, ch] = top * (1.0 - fy) + bot * fy
 
 
@@ -213,8 +238,8 @@ class MeshCamera:
             With ``image``: texture coordinates (OBJ convention).
         colors : (n_vertices, 3) float, optional
             Linear RGB per vertex (used when there is no image).
-        image : (h, w, 3) float, optional
-            Linear RGB texture image, row 0 at the top.
+        image : (h, w, 3) float or uint8, optional
+            Texture image, row 0 at the top (as :meth:`set_image` takes it).
         """
         faces = np.ascontiguousarray(faces, dtype=np.int64)
         if faces.ndim != 2 or faces.shape[1] != 3 or (faces.size and (
@@ -230,8 +255,20 @@ class MeshCamera:
             self._colors = np.ascontiguousarray(colors, dtype=np.float64).reshape(n_vertices, 3)
 
     def set_image(self, image: np.ndarray) -> None:
-        """Replace the texture image (same topology and UVs): ``(h, w, 3)`` linear float."""
-        self._image = np.ascontiguousarray(image, dtype=np.float32)
+        """Replace the texture image (same topology and UVs).
+
+        Parameters
+        ----------
+        image : (h, w, 3) float or uint8
+            Linear RGB; or, uint8, sRGB-encoded as an 8-bit PNG stores it (decoded
+            texel by texel as it is sampled: the same texture as :func:`srgb_to_linear`
+            of it, without making the float image).
+        """
+        if isinstance(image, np.ndarray) and image.dtype == np.uint8:
+            srgb_to_linear(image[:0])  # makes the table
+            self._image = np.ascontiguousarray(image)
+        else:
+            self._image = np.ascontiguousarray(image, dtype=np.float32)
 
     def _raster(self, vertices: np.ndarray, shape):
         H, W = shape
@@ -273,7 +310,9 @@ class MeshCamera:
         depth = np.where(zbuf < np.inf, zbuf, np.float32(np.nan))
         _, tri, b1, b2 = self._raster(v, self.texture_shape)
         tex = np.empty((*self.texture_shape, 3), np.float32)
-        if self._image is not None:
+        if self._image is not None and self._image.dtype == np.uint8:
+            _sample_encoded(tri, b1, b2, self._faces, self._uv, self._image, _SRGB_LUT, tex)
+        elif self._image is not None:
             _sample(tri, b1, b2, self._faces, self._uv, self._image, tex)
         elif self._colors is not None:
             _interpolate(tri, b1, b2, self._faces, self._colors, tex)
