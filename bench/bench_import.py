@@ -11,7 +11,12 @@ lengths shows whether memory stays flat.  Scans are imported as by default (the 
 frames that 25 fps skips read and checked too) and with ``--used-only``.
 
     python bench/bench_import.py                     # figures, bench/results/import.json
-    python bench/bench_import.py --frames 120,480 --grid 96 --workers 2
+    python bench/bench_import.py --frames 120,480,1200 --grid 96 --workers 2
+    python bench/bench_import.py --baseline ../old   # + the CLI of another checkout beside
+
+With ``--baseline CHECKOUT``, whole ``vss import-meshes`` processes of this code and of
+the other checkout's alternate (3 each, median) on the middle length's registered array
+and scans (``--used-only``).
 
 Generated data lives under ``--workdir`` (default /tmp/vss-bench-import), never in git.
 """
@@ -29,7 +34,7 @@ ROOT = BENCH.parent
 sys.path.insert(0, str(BENCH))
 sys.path.insert(0, str(ROOT))
 
-from common import Bench, print_table, timed_child  # noqa: E402
+from common import Bench, baseline_info, print_table, run_vss, timed_child  # noqa: E402
 
 RIG_SEED, SESSION_SEED = 0, 1
 
@@ -123,6 +128,32 @@ def child_rig(n_frames: str, workers: str, out: str) -> dict:
     return {"n_frames": n, "seconds_in": time.perf_counter() - t0}
 
 
+def _beside(srcs: dict, m: int, work: Path, workers: int, baseline: Path,
+            repeat: int = 3) -> list[dict]:
+    """Median wall of whole ``vss import-meshes`` processes, this code and ``baseline``
+    alternating, on the registered array and the scans (``--used-only``) of length m."""
+    import statistics
+
+    runs = []
+    for route, extra in (("registered", []), ("scans", ["--used-only"])):
+        times = {"ours": [], "baseline": []}
+        for k in range(repeat + 1):  # the first of each untimed (compiled-kernel caches)
+            for who, checkout in (("ours", None), ("baseline", baseline)):
+                out = work / f"beside-{route}-{who}"
+                shutil.rmtree(out, ignore_errors=True)
+                t = run_vss(["import-meshes", str(srcs[(route, m)]), str(out),
+                             "--workers", str(workers), *extra], checkout)
+                if k:
+                    times[who].append(t)
+                shutil.rmtree(out, ignore_errors=True)
+        runs.append({"what": f"{route}, {m} source frames" + (" --used-only" if extra else ""),
+                     "ours_s": statistics.median(times["ours"]),
+                     "baseline_s": statistics.median(times["baseline"]), "times": times})
+        print(f"  beside {runs[-1]['what']}: ours {runs[-1]['ours_s']:.2f} s, baseline "
+              f"{runs[-1]['baseline_s']:.2f} s", flush=True)
+    return runs
+
+
 def _timed(target: str, *args) -> dict:
     """Wall seconds and CPU seconds of a whole fresh process running ``target``."""
     res, wall, cpu = timed_child(target, *args, env={"PYTHONPATH": str(ROOT)})
@@ -131,7 +162,9 @@ def _timed(target: str, *args) -> dict:
 
 def main(argv=None) -> dict:
     bench = Bench(__doc__, "import.json", workdir="/tmp/vss-bench-import", keep=False,
-                  quick={"frames": "10,20", "grid": 24})
+                  quick={"frames": "10,20", "grid": 24},
+                  baseline="Another vss checkout: its `vss import-meshes` alternates with "
+                           "this code's.")
     bench.add("--frames", default="120,480", help="Source frame counts at 60 fps.")
     bench.add("--grid", type=int, default=96, help="Depth grid of the exported face "
               "(96: ~5,000 vertices).")
@@ -151,7 +184,7 @@ def main(argv=None) -> dict:
                         | {"frames_per_s": r["n_frames"] / r["seconds"]})
             shutil.rmtree(out, ignore_errors=True)
     for m in lengths:
-        n = rows[0]["n_frames"] if m == lengths[0] else rows[1]["n_frames"]
+        n = next(r["n_frames"] for r in rows if r["source_frames"] == m)
         out = a.workdir / f"rig-{m}"
         shutil.rmtree(out, ignore_errors=True)
         r = _timed("bench_import:child_rig", n, a.workers, out)
@@ -161,6 +194,10 @@ def main(argv=None) -> dict:
     res = {"vertices": prep["vertices"], "texture_image": [512, 512], "session": [200, 512],
            "workers": a.workers, "cpus": os.cpu_count(), "load_average": os.getloadavg(),
            "rows": rows}
+    if a.baseline is not None:
+        res["baseline"] = baseline_info(a.baseline) | {
+            "runs": _beside(prep["srcs"], lengths[len(lengths) // 2], a.workdir, a.workers,
+                            a.baseline)}
     print(f"{prep['vertices']} vertices per frame, 512x512 texture images, 60 -> 25 fps, "
           f"{a.workers} workers, load average {res['load_average'][0]:.1f} on "
           f"{os.cpu_count()} CPUs")

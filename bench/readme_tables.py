@@ -901,10 +901,40 @@ def cluster() -> str:
                        + busy, "python bench/bench_cluster.py")
 
 
+def import_meshes() -> str:
+    """``vss import-meshes`` rates per route and sequence length, the rig's direct render
+    beside them, and the previous code's runs where the benchmark had a baseline."""
+    d = _load("import")
+    rows = []
+    for r in d["rows"]:
+        rows.append([r["what"], _n(r["source_frames"], 0), _n(r["n_frames"], 0),
+                     _n(r["seconds"], 2), f"**{_n(r['frames_per_s'])}**",
+                     _n(r["cpu_ms_per_frame"]), _n(r["frames_per_s_2_idle_cores"]),
+                     _n(r["peak_rss_mib"], 0)])
+    out = _table(["what", "source frames (60 fps)", "session frames (25 fps)", "wall s",
+                  "frames/s", "CPU ms/frame", "frames/s if both cores were free",
+                  "peak RSS MiB"], rows)
+    base = d.get("baseline")
+    if base:
+        out += "\n\n" + _table(
+            ["`vss import-meshes` (the CLI)", "this code, median wall", "previous code "
+             f"({base['commit'].split()[0]}), alternating", "speed-up"],
+            [[c["what"], f"{_n(c['ours_s'], 2)} s", f"{_n(c['baseline_s'], 2)} s",
+              _x(c["baseline_s"] / c["ours_s"])] for c in base["runs"]])
+    la = d.get("load_average", [0.0])[0]
+    return out + _note(
+        f"whole processes, {_n(d['vertices'], 0)}-vertex face with 512×512 PNG textures "
+        f"(per frame for scans and for the registered array), {d['workers']} workers, "
+        f"1-minute load average {la:.1f} at the end; the rate of a longer sequence spreads "
+        "the process's start (imports, the compiled kernels) over more frames",
+        "python bench/bench_import.py --frames 120,480,1200"
+        + (" --baseline CHECKOUT" if base else ""))
+
+
 TABLES = {f.__name__: f for f in (ingest, build, peers, side_by_side, graph, incremental,
                                   synthesize, plan, quality, speech, speech_checks, warm,
                                   viewer, faults, heldout_rig, heldout_rig2, heldout_summary,
-                                  heldout_fresh, cluster)}
+                                  heldout_fresh, cluster, import_meshes)}
 
 
 def render(text: str) -> tuple[str, list[str]]:

@@ -751,3 +751,25 @@ def test_an_encoded_texture_image_renders_as_its_linear_decoding():
     assert (t_float > 0).mean() > 0.5
     np.testing.assert_array_equal(t_enc, t_float)
     np.testing.assert_array_equal(d_enc, d_float)
+
+
+@pytest.mark.parametrize("layout", ["C", "fortran", "big-endian float64"])
+def test_a_vertex_array_row_reads_as_the_array_holds_it(rig, tmp_path, layout):
+    """Rows of the (T, V, 3) array are read from the file one at a time (a C-ordered
+    array: no pages of the map kept; others through the map), equal to numpy's rows."""
+    from vss_core.capture.meshes import open_mesh_sequence
+
+    root, _, _ = rig
+    src = tmp_path / "src"
+    shutil.copytree(root / "registered", src)
+    arr = np.load(src / "vertices.npy")
+    if layout == "fortran":
+        arr = np.asfortranarray(arr)
+    elif layout == "big-endian float64":
+        arr = arr.astype(">f8")
+    np.save(src / "vertices.npy", arr)
+    seq = open_mesh_sequence(src, registered=True)
+    for n in (0, 1, len(arr) // 2, len(arr) - 1):
+        got = seq.vertices(n)
+        assert got.dtype == np.float64
+        np.testing.assert_array_equal(got, arr[n].astype(np.float64))

@@ -387,7 +387,17 @@ class MeshSequence:
         """Frame ``n``'s vertices ``(V, 3) float64``, checked finite and of the template's
         count (registered)."""
         if self._array is not None:
-            v = np.asarray(self._array[n], dtype=np.float64)
+            a = self._array
+            if isinstance(a, np.memmap) and a.flags.c_contiguous:
+                # one row read from the file, not paged in through the map: the map's
+                # pages would count to the process's memory frame after frame
+                row = a.dtype.itemsize * a.shape[1] * a.shape[2]
+                with open(a.filename, "rb") as fh:
+                    fh.seek(a.offset + n * row)
+                    buf = fh.read(row)
+                v = np.frombuffer(buf, a.dtype).reshape(a.shape[1:]).astype(np.float64)
+            else:
+                v = np.asarray(a[n], dtype=np.float64)
             _check_finite(v, f"{self.files[1]} frame {n}")
             return v
         return self.frame(n, texture=False).vertices
