@@ -365,3 +365,46 @@ def test_no_frames_and_no_preview_reads_no_frame_and_writes_no_frame_folder(rig,
     assert res.exit_code == 0, res.output
     assert len(list((tmp_path / "frames" / "frames").glob("*.exr"))) == len(
         read_manifest(tmp_path / "frames"))
+
+
+def test_a_held_frame_is_written_once_and_copied_exactly(rig, tmp_path):
+    """A target slower than the capture holds frames (one corpus frame at several
+    output frames): its later files are copies of the first, and every file is the
+    captured frame stabilised, as a frame played once is."""
+    from vss_core.capture.labels import write_textgrid
+    from vss_core.corpus.versions import version_attrs
+    from vss_core.synthesis.playback import PlaybackFrames
+
+    caps, corpus = rig
+    sess = caps / "rig-s001"
+    lab = read_labels(sess / "phones.TextGrid", "arpabet")
+    slow = tmp_path / "slow.TextGrid"
+    write_textgrid(slow, [(1.6 * a, 1.6 * b, p) for a, b, p in
+                          zip(lab.start, lab.end, lab.phone)])
+    out = tmp_path / "out"
+    res = synth(["--corpus", corpus, "--phones", slow, "--out", out, "--no-preview"])
+    assert res.exit_code == 0, res.output
+    rows = read_manifest(out)
+    exrs = sorted((out / "frames").glob("*.exr"))
+    assert len(exrs) == len(rows)
+    src = [(r["session"], int(r["source_frame"])) for r in rows]
+    first = {}
+    held = 0
+    for k, key in enumerate(src):
+        if key in first:
+            held += 1
+            assert exrs[k].read_bytes() == exrs[first[key]].read_bytes()
+        else:
+            first[key] = k
+    assert held >= 5, held
+    meta = json.loads((out / "synthesis.json").read_text())
+    play = PlaybackFrames(corpus, meta["version"])
+    f0 = {s["name"]: s["frame_start"] for s in version_attrs(corpus, meta["version"])["sessions"]}
+    k = next(k for k, key in enumerate(src) if first[key] != k)  # a copied one
+    name, n = src[k]
+    d, t = read_frame(exrs[k])
+    want_d, want_t = play.stabilise(f0[name] + n, read_depth(caps / name / "depth" / f"{n:05d}.exr"),
+                                    read_texture(caps / name / "texture" / f"{n:05d}.exr"))
+    np.testing.assert_array_equal(d, want_d)
+    np.testing.assert_array_equal(t, np.asarray(want_t, np.float32).astype(np.float16)
+                                  .astype(np.float32))

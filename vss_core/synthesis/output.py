@@ -495,6 +495,12 @@ def _frames(job: _Target, planned: _Planned, opts: _Options, stage: Path,
             d, t = fetch.stabilise(f, d, t)
             return write_frame(path, d, t, compression=opts.exr_compression)
 
+        def again(path: Path, first, first_path: Path):
+            first.result()  # submitted earlier: running or done when this starts
+            shutil.copyfile(first_path, path)  # a held frame: the same file's bytes
+
+        written = {}  # corpus frame -> (future, path) of its first EXR
+
         # frames are read (and their surfaces prepared for drawing) ahead, in order,
         # by two threads (PlaybackFrames.stream); the EXR threads stabilise the maps
         # they write, while this one draws (the stabilisation as a rigid map of the
@@ -506,8 +512,12 @@ def _frames(job: _Target, planned: _Planned, opts: _Options, stage: Path,
             for k, (d, t, *ready) in enumerate(ahead):
                 f = int(p.source[k])
                 if opts.frames:
-                    pending.append(pool.submit(exr, stage / "frames" / f"{k:0{width}d}.exr",
-                                               f, d, t))
+                    path = stage / "frames" / f"{k:0{width}d}.exr"
+                    if f in written:
+                        pending.append(pool.submit(again, path, *written[f]))
+                    else:
+                        pending.append(pool.submit(exr, path, f, d, t))
+                        written[f] = (pending[-1], path)
                     while len(pending) > 8:
                         pending.pop(0).result()
                 if renderer is not None:
