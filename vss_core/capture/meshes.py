@@ -113,7 +113,8 @@ def read_image(path, *, encoded: bool = False) -> np.ndarray:
                 a = np.asarray(im).astype(np.uint16)
                 a = np.repeat(a[..., None], 3, axis=2)
             else:
-                a = np.asarray(im.convert("RGB"))
+                im.load()
+                a = np.asarray(im if im.mode == "RGB" else im.convert("RGB"))  # no copy
     except Exception as err:
         raise _err(f"{path}: not a readable texture image ({type(err).__name__}: {err}); "
                    f"expected one of {list(IMAGE_SUFFIXES)}", path) from None
