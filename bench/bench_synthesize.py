@@ -111,22 +111,38 @@ def part_plan(corpus: Path, repeat: int) -> dict:
 
 
 def part_exr(corpus: Path, tmp: Path) -> dict:
+    import OpenEXR
     import zarr
 
+    from vss_core.capture import exr
     from vss_core.capture.exr import FRAME_COMPRESSIONS, read_frame, write_frame
 
     d = zarr.open_array(f"{corpus}/depth", mode="r")[:16]
     t = zarr.open_array(f"{corpus}/texture", mode="r")[:16]
     tmp.mkdir(parents=True, exist_ok=True)
     out = {}
-    for name in FRAME_COMPRESSIONS:
+    # beside the choices: ZIP at OpenEXR's own default level (what vss wrote before it
+    # set level 1), and HTJ2K (OpenEXR 3.4's lossless JPEG 2000, measured, not offered)
+    runs = [(n, n, exr.ZIP_LEVEL) for n in FRAME_COMPRESSIONS] + [("zip level 4", "zip", 4)]
+    if hasattr(OpenEXR, "HTJ2K256_COMPRESSION"):
+        runs.append(("htj2k256", "htj2k256", exr.ZIP_LEVEL))
+    for name, comp, level in runs:
         times, sizes = [], []
-        for k in range(len(d)):
-            path = tmp / f"{name}-{k}.exr"
-            t0 = time.perf_counter()
-            write_frame(path, d[k], t[k], compression=name)
-            times.append(time.perf_counter() - t0)
-            sizes.append(path.stat().st_size)
+        added = comp not in FRAME_COMPRESSIONS
+        if added:
+            FRAME_COMPRESSIONS[comp] = OpenEXR.HTJ2K256_COMPRESSION
+        exr._set_zip_level(level)
+        try:
+            for k in range(len(d)):
+                path = tmp / f"{name}-{k}.exr"
+                t0 = time.perf_counter()
+                write_frame(path, d[k], t[k], compression=comp)
+                times.append(time.perf_counter() - t0)
+                sizes.append(path.stat().st_size)
+        finally:
+            exr._set_zip_level(exr.ZIP_LEVEL)
+            if added:
+                del FRAME_COMPRESSIONS[comp]
         dd, tt = read_frame(tmp / f"{name}-0.exr", np.float16)
         readers = {tool: subprocess.run([tool, *args, str(tmp / f"{name}-0.exr")],
                                         capture_output=True).returncode == 0

@@ -367,7 +367,10 @@ def synthesize() -> str:
     if "exr" in d:
         e = d["exr"]
         base = e.get("zip", {}).get("write_ms")
-        rows = [[name, f"{_n(v['write_ms'])} ms", f"{v['mb_per_frame']:.2f} MB",
+        label = {"zip": "zip (zlib level 1: vss's)",
+                 "zip level 4": "zip, zlib level 4 (OpenEXR's default; vss's before)",
+                 "htj2k256": "htj2k256 (OpenEXR 3.4 and later only; not offered)"}
+        rows = [[label.get(name, name), f"{_n(v['write_ms'])} ms", f"{v['mb_per_frame']:.2f} MB",
                  "yes" if v["exact"] else "**no**",
                  ", ".join(k for k, ok in v["readers"].items() if ok) or "—",
                  _x(base / v["write_ms"]) if base else ""] for name, v in e.items()]

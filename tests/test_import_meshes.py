@@ -709,6 +709,28 @@ def test_check_image_accepts_exactly_what_read_image_reads(tmp_path):
         "not a png": b"GIF89a" + good[6:],
         "empty": b"",
     }
+    # valid CRCs, damage only the decoder's own chunk checks see (the dangerous
+    # direction: a check that vouched for these would let a broken file through)
+    import struct as _st
+
+    def chunk(kind: bytes, body: bytes) -> bytes:
+        return _st.pack(">I4s", len(body), kind) + body + _st.pack(">I", zlib.crc32(kind + body))
+
+    head, idat_at = good[:33], good.index(b"IDAT") - 4
+    body = good[idat_at:-12]
+    n_idat = _st.unpack(">I", body[:4])[0]
+    idat = body[8:8 + n_idat]
+    split = head + chunk(b"IDAT", idat[:50]) + chunk(b"tEXt", b"a\x00b") \
+        + chunk(b"IDAT", idat[50:]) + good[-12:]
+    cases |= {
+        "short pHYs": head + chunk(b"pHYs", b"\x00" * 5) + body + good[-12:],
+        "empty sRGB": head + chunk(b"sRGB", b"") + body + good[-12:],
+        "short gAMA": head + chunk(b"gAMA", b"\x00\x01") + body + good[-12:],
+        "IDAT split by another chunk": split,
+        "chunk type not a name": head + chunk(b"a b!", b"xyz") + body + good[-12:],
+    }
+    bomb = _with_idat(good, lambda b: zlib.compress(zlib.decompress(b) + bytes(50_000_000)))
+    assert not meshes._png_intact(bomb)  # inflation stops at the image's size
     refused = 0
     for name, data in cases.items():
         p = tmp_path / f"bad-{name.replace(' ', '_')}.png"
@@ -723,7 +745,7 @@ def test_check_image_accepts_exactly_what_read_image_reads(tmp_path):
         with pytest.raises(MeshFormatError) as oracle:
             read_image(p)
         assert str(info.value) == str(oracle.value) and p.name in str(info.value), name
-    assert refused >= 6, refused  # most of the damage is what PIL refuses too
+    assert refused >= 10, refused  # most of the damage is what PIL refuses too
     with pytest.raises(MeshFormatError, match="not found"):
         check_image(tmp_path / "missing.png")
 
@@ -769,7 +791,17 @@ def test_a_vertex_array_row_reads_as_the_array_holds_it(rig, tmp_path, layout):
         arr = arr.astype(">f8")
     np.save(src / "vertices.npy", arr)
     seq = open_mesh_sequence(src, registered=True)
+
+    class Unindexed(np.memmap):
+        def __getitem__(self, key):
+            raise AssertionError("a C-ordered array's row read through the map")
+
+    if layout == "C":  # read from the file, not paged in through the map
+        seq._array = seq._array.view(Unindexed)
     for n in (0, 1, len(arr) // 2, len(arr) - 1):
         got = seq.vertices(n)
         assert got.dtype == np.float64
         np.testing.assert_array_equal(got, arr[n].astype(np.float64))
+    for n in (-1, len(arr)):
+        with pytest.raises(MeshFormatError, match=f"frame {n} asked of its {len(arr)}"):
+            seq.vertices(n)

@@ -367,7 +367,7 @@ def test_no_frames_and_no_preview_reads_no_frame_and_writes_no_frame_folder(rig,
         read_manifest(tmp_path / "frames"))
 
 
-def test_a_held_frame_is_written_once_and_copied_exactly(rig, tmp_path):
+def test_a_held_frame_is_written_once_and_copied_exactly(rig, tmp_path, monkeypatch):
     """A target slower than the capture holds frames (one corpus frame at several
     output frames): its later files are copies of the first, and every file is the
     captured frame stabilised, as a frame played once is."""
@@ -382,12 +382,19 @@ def test_a_held_frame_is_written_once_and_copied_exactly(rig, tmp_path):
     write_textgrid(slow, [(1.6 * a, 1.6 * b, p) for a, b, p in
                           zip(lab.start, lab.end, lab.phone)])
     out = tmp_path / "out"
+    from vss_core.synthesis import output
+
+    encoded = []
+    real = output.write_frame
+    monkeypatch.setattr(output, "write_frame", lambda path, *a, **k: (encoded.append(path),
+                                                                      real(path, *a, **k)))
     res = synth(["--corpus", corpus, "--phones", slow, "--out", out, "--no-preview"])
     assert res.exit_code == 0, res.output
     rows = read_manifest(out)
     exrs = sorted((out / "frames").glob("*.exr"))
     assert len(exrs) == len(rows)
     src = [(r["session"], int(r["source_frame"])) for r in rows]
+    assert len(encoded) == len(set(src))  # each corpus frame encoded once
     first = {}
     held = 0
     for k, key in enumerate(src):

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import warnings
 from dataclasses import dataclass
@@ -127,19 +128,24 @@ _PNG_TYPES = {0: (1, (1, 2, 4, 8, 16)), 2: (3, (8, 16)), 3: (1, (1, 2, 4, 8)),
 
 
 def _png_intact(data: bytes) -> bool:
-    """Whether a PNG file's bytes are certainly intact: the signature, every chunk's
-    CRC-32 up to IEND, a valid IHDR (not interlaced), PLTE before the image data of a
-    palette image, the zlib stream of the IDAT chunks whole (its Adler-32 checked) and
-    exactly ``height`` rows of ``1 + ceil(width * bits / 8)`` bytes, each with filter
-    type 0..4.  What decoding checks, without the unfiltering, which cannot fail.
-    False says only that this check cannot vouch for the file."""
+    """Whether a PNG file's bytes are certainly intact and plain: the signature; the
+    chunks IHDR (valid, not interlaced, at most 2**25 pixels), PLTE (a palette image
+    needs it) and one unbroken run of IDAT, then IEND, each with its CRC-32; the zlib
+    stream of the IDAT chunks whole (its Adler-32 checked), inflating to exactly
+    ``height`` rows of ``1 + ceil(width * bits / 8)`` bytes (never more: inflation
+    stops there), each row with filter type 0..4.  What decoding checks, without the
+    unfiltering, which cannot fail.  Any other chunk (metadata, transparency,
+    animation), whose checks are the decoder's own, makes it False: False says only
+    that this check does not vouch for the file."""
     import struct
     import zlib
 
     if data[:8] != b"\x89PNG\r\n\x1a\n":
         return False
-    pos, inflate, raw, head, palette = 8, zlib.decompressobj(), [], None, False
-    while True:
+    pos, inflate, raw, palette = 8, zlib.decompressobj(), [], False
+    expect = got = 0
+    state = "start"  # -> header -> data -> done
+    while state != "done":
         if pos + 12 > len(data):
             return False
         n, kind = struct.unpack(">I4s", data[pos:pos + 8])
@@ -148,32 +154,35 @@ def _png_intact(data: bytes) -> bool:
         body = data[pos + 8:pos + 8 + n]
         if zlib.crc32(kind + body) != struct.unpack(">I", data[pos + 8 + n:pos + 12 + n])[0]:
             return False
-        if kind == b"IHDR":
-            if n != 13 or head is not None:
+        if kind == b"IHDR" and state == "start" and n == 13:
+            w, h, bits, ctype, method, filters, interlace = struct.unpack(">IIBBBBB", body)
+            if ctype not in _PNG_TYPES or bits not in _PNG_TYPES[ctype][1] \
+                    or not 0 < w * h <= 2 ** 25 or (method, filters, interlace) != (0, 0, 0):
                 return False
-            head = struct.unpack(">IIBBBBB", body)
-        elif kind == b"PLTE":
+            row = 1 + (w * bits * _PNG_TYPES[ctype][0] + 7) // 8
+            expect, state = h * row, "header"
+        elif kind == b"PLTE" and state == "header":
             palette = True
-        elif kind == b"IDAT":
-            if head is None:
+        elif kind == b"IDAT" and state in ("header", "data"):
+            if state == "header" and ctype == 3 and not palette:
                 return False
+            state = "data"
             try:
-                raw.append(inflate.decompress(body))
+                out = inflate.decompress(body, expect - got + 1)
             except zlib.error:
                 return False
-        elif kind == b"IEND":
-            break
+            got += len(out)
+            if got > expect or inflate.unconsumed_tail:
+                return False
+            raw.append(out)
+        elif kind == b"IEND" and state == "data":
+            state = "done"
+        else:
+            return False
         pos += 12 + n
-    if head is None:
+    if not inflate.eof or got != expect:
         return False
-    w, h, bits, ctype, method, filters, interlace = head
-    if ctype not in _PNG_TYPES or bits not in _PNG_TYPES[ctype][1] or not 0 < w * h < 2 ** 26 \
-            or (method, filters, interlace) != (0, 0, 0) or (ctype == 3 and not palette) \
-            or not inflate.eof:
-        return False
-    row = 1 + (w * bits * _PNG_TYPES[ctype][0] + 7) // 8
-    buf = b"".join(raw)
-    return len(buf) == h * row and int(np.frombuffer(buf, np.uint8)[::row].max()) <= 4
+    return int(np.frombuffer(b"".join(raw), np.uint8)[::row].max()) <= 4
 
 
 def check_image(path) -> None:
@@ -372,6 +381,12 @@ class MeshSequence:
     meta: dict | None = None
     _template: MeshFrame | None = None
     _array: np.ndarray | None = None
+    _fd: int | None = None  # the array's file, opened on the first row read
+
+    def __del__(self):
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
 
     @property
     def from_array(self) -> bool:
@@ -389,13 +404,20 @@ class MeshSequence:
         count (registered)."""
         if self._array is not None:
             a = self._array
+            if not 0 <= n < a.shape[0]:
+                raise _err(f"{self.files[1]}: frame {n} asked of its {a.shape[0]} frames",
+                           self.files[1])
             if isinstance(a, np.memmap) and a.flags.c_contiguous:
                 # one row read from the file, not paged in through the map: the map's
                 # pages would count to the process's memory frame after frame
                 row = a.dtype.itemsize * a.shape[1] * a.shape[2]
-                with open(a.filename, "rb") as fh:
-                    fh.seek(a.offset + n * row)
-                    buf = fh.read(row)
+                if self._fd is None:
+                    self._fd = os.open(a.filename, os.O_RDONLY)
+                buf = os.pread(self._fd, row, a.offset + n * row)
+                if len(buf) != row:
+                    raise _err(f"{self.files[1]}: frame {n} is cut short ({len(buf)} of "
+                               f"{row} bytes); expected the file as it was opened",
+                               self.files[1])
                 v = np.frombuffer(buf, a.dtype).reshape(a.shape[1:]).astype(np.float64)
             else:
                 v = np.asarray(a[n], dtype=np.float64)
