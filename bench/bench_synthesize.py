@@ -12,6 +12,10 @@ Parts (``--parts``, default all; default corpus: the 18,000-frame direct-mode co
                (dictionary timing); median of ``--repeat`` runs each; with
                ``--baseline DIR`` the same runs of another checkout's code alternate
                with ours (the machine's speed drifts: compare only side by side);
+* ``breakdown`` the cold synthesis's steps one after another on one thread in a fresh
+               process (imports, integrity check, speech, plan, reading, stabilising,
+               EXR with ZIP and with none, the preview's preparation, drawing and MP4),
+               median of 2, the baseline's beside it;
 * ``plan``     in-process: the first plan of a fresh :class:`Planner` (graph read,
                stored selection, context model) and repeated plans of the same
                sentence (selection + timing);
@@ -34,7 +38,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-from common import Bench, baseline_info, run_vss
+from common import Bench, baseline_info, child, run_vss
+
+ROOT = Path(__file__).resolve().parent.parent
 
 # the "5-second sentence" of the targets: 5.14 s spoken by eSpeak NG (and bench_speech's)
 TEXT = ("The quick brown fox jumps over the lazy dog, then sleeps in the warm sun until the "
@@ -158,6 +164,115 @@ def part_exr(corpus: Path, tmp: Path) -> dict:
     return out
 
 
+def breakdown(corpus: str, text: str) -> dict:
+    """The steps of one cold synthesis, each alone and on one thread, in this (fresh)
+    process: seconds per step (run with ``PYTHONPATH`` of another checkout, that
+    checkout's code: ``vss_core`` says which)."""
+    import tempfile
+    from dataclasses import replace
+
+    t, t0 = {}, time.perf_counter()
+
+    def lap(name, since):
+        t[name] = round(time.perf_counter() - since, 4)
+        return time.perf_counter()
+
+    s = time.perf_counter()
+    import vss_core
+    import vss_core.cli  # noqa: F401
+    from vss_core.synthesis.output import synthesize  # noqa: F401
+    from vss_core.synthesis.targets import prepare_target
+    s = lap("imports", s)
+    from vss_core.corpus.verify import require_intact
+    from vss_core.corpus.versions import current_version
+
+    corpus = Path(corpus)
+    v = current_version(corpus)
+    require_intact(corpus, v)
+    s = lap("integrity check", s)
+    work = Path(tempfile.mkdtemp(prefix="vss-breakdown-"))
+    v, target, info, _ = prepare_target(corpus, version=v, text=text, tts=True,
+                                        keep_audio=True, tts_dir=str(work))
+    s = lap("speech (eSpeak NG and its events)", s)
+    from vss_core.synthesis.planning import plan
+
+    p = plan(corpus, target, "viterbi", version=v)
+    s = lap("plan", s)
+    src = [int(f) for f in p.source]
+    from vss_core.synthesis.playback import PlaybackFrames
+
+    fetch = PlaybackFrames(corpus, v)
+    s = time.perf_counter()
+    frames = list(fetch.stream(src, stabilise=False, workers=1))
+    s = lap("read the played frames", s)
+    stab = [fetch.stabilise(f, d, x) for f, (d, x) in zip(src, frames)]
+    s = lap("stabilise every played frame", s)
+    from vss_core.capture.exr import write_frame
+
+    out = work / "exr"
+    out.mkdir()
+    for comp in ("zip", "none"):
+        s = time.perf_counter()
+        for k, (d, x) in enumerate(stab):
+            write_frame(out / f"{k}.exr", d, x, compression=comp)
+        s = lap(f"EXR {comp}, every played frame", s)
+    from vss_core.corpus.store import pixel_mm
+    from vss_core.corpus.versions import version_attrs
+    from vss_core.geometry import field_mm
+    from vss_core.params import RenderParams
+    from vss_core.render.renderer import FaceRenderer
+    from vss_core.render.video import encode_mp4
+
+    snap = version_attrs(corpus, v)
+    rp = replace(RenderParams(), field_mm=field_mm(snap["depth_shape"], pixel_mm(snap)))
+    s = time.perf_counter()
+    r = FaceRenderer(fetch.depth.shape[1:], fetch.texture.shape[1:3], rp)
+    prep = [r.prepare(d) for d, _ in frames]
+    s = lap("preview: surfaces prepared", s)
+    pivot = float(np.nanmedian(frames[0][0]))
+    imgs = [r.render(d, x, (0.0, 0.0, 0.0), pivot_depth_mm=pivot,
+                     surface_map=fetch.surface_map(f), prepared=pp)
+            for f, (d, x), pp in zip(src, frames, prep)]
+    s = lap("preview: drawn", s)
+    encode_mp4(iter(imgs), work / "p.mp4", p.fps, audio=info["path"],
+               duration=len(src) / p.fps, size=(rp.width, rp.height))
+    s = lap("preview: MP4 encoded", s)
+    r.close()
+    shutil.rmtree(work, ignore_errors=True)
+    return {"seconds": t, "total_s": round(time.perf_counter() - t0, 3),
+            "frames_played": len(src), "distinct_frames": len(set(src)),
+            "vss_core": vss_core.__file__}
+
+
+def part_breakdown(corpus: Path, baseline: Path | None, repeat: int = 2) -> dict:
+    """:func:`breakdown` in fresh processes, this code and ``baseline`` alternating;
+    the median of each step."""
+    runs = {"ours": [], "baseline": []}
+    for _ in range(repeat):
+        runs["ours"].append(child("bench_synthesize:breakdown", corpus, TEXT,
+                                  env={"PYTHONPATH": str(ROOT)}))
+        if baseline is not None:
+            r = child("bench_synthesize:breakdown", corpus, TEXT,
+                      env={"PYTHONPATH": str(Path(baseline).resolve())})
+            if not Path(r["vss_core"]).resolve().is_relative_to(Path(baseline).resolve()):
+                raise RuntimeError(f"the baseline breakdown ran {r['vss_core']}")
+            runs["baseline"].append(r)
+    out = {}
+    for who, rs in runs.items():
+        if rs:
+            out[who] = {"seconds": {k: float(np.median([r["seconds"][k] for r in rs]))
+                                    for k in rs[0]["seconds"]},
+                        "frames_played": rs[0]["frames_played"],
+                        "distinct_frames": rs[0]["distinct_frames"], "runs": rs}
+    if baseline is not None:
+        out["baseline"]["commit"] = baseline_info(baseline)["commit"]
+    for k, v in out["ours"]["seconds"].items():
+        b = out.get("baseline", {}).get("seconds", {}).get(k)
+        print(f"  {k:40s} {v:6.2f} s" + (f"   previous code {b:6.2f} s" if b is not None
+                                          else ""), flush=True)
+    return out
+
+
 def naive(corpus: Path, target, out: Path, version: str):
     """Serial baseline: per-frame xarray reads, EXR, render, then encode."""
     from vss_core.capture.exr import write_frame
@@ -210,9 +325,10 @@ def part_pipeline(corpus: Path, out: Path, repeat: int) -> dict:
 
 
 def main(argv=None):
-    bench = Bench(__doc__, "synthesize.json", parts="cold,plan,exr,pipeline", indent=1,
+    bench = Bench(__doc__, "synthesize.json", parts="cold,breakdown,plan,exr,pipeline",
+                  indent=1,
                   baseline="another vss checkout (e.g. 'git worktree add /tmp/base <commit>'): "
-                           "part cold runs its code alternately with ours")
+                           "parts cold and breakdown run its code alternately with ours")
     bench.add("--corpus", type=Path, default=Path("/tmp/vss-bench/corpus-direct-18k"))
     bench.add("--synth-dir", type=Path, default=Path("/tmp/vss-bench/synth"),
               help="where the syntheses are written (default: %(default)s)")
@@ -229,6 +345,7 @@ def main(argv=None):
     corpus, synth = args.corpus, args.synth_dir
     bench.run_parts({
         "cold": lambda: part_cold(corpus, synth / "cold", args.repeat, args.baseline),
+        "breakdown": lambda: part_breakdown(corpus, args.baseline),
         "plan": lambda: part_plan(corpus, 10 * args.repeat),
         "exr": lambda: part_exr(corpus, synth / "exr"),
         "pipeline": lambda: part_pipeline(corpus, synth / "pipeline", args.repeat)},

@@ -354,6 +354,19 @@ def synthesize() -> str:
                            f"{_n(d['frames'], 0)}-frame corpus",
                            "python bench/bench_synthesize.py --parts cold"
                            + (" --baseline CHECKOUT" if base else "")))
+    if "breakdown" in d:
+        b = d["breakdown"]
+        ours, base = b["ours"], b.get("baseline")
+        head = [f"one cold synthesis, step by step ({ours['frames_played']} frames played, "
+                f"{ours['distinct_frames']} distinct)", "this code"]
+        if base:
+            head.append(f"previous code ({base['commit'].split()[0]})")
+        rows = [[k, f"{_n(v, 2)} s"] + ([f"{_n(base['seconds'][k], 2)} s"] if base else [])
+                for k, v in ours["seconds"].items()]
+        out.append(_table(head, rows) + _note(
+            "in-process, each step alone on one thread in a fresh process (the command "
+            "overlaps them on two), median of 2, the two codes alternating",
+            "python bench/bench_synthesize.py --parts breakdown --baseline CHECKOUT"))
     if "plan" in d:
         p = d["plan"]
         out.append(_table(["plan (selection + timing)", "time"], [
