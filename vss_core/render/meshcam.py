@@ -162,9 +162,11 @@ def _texel_at(tri, b1, b2, faces, uv, h, w, r, c):  # pragma: no cover - compile
 
 
 @njit(cache=True, nogil=True)
-def _sample(tri, b1, b2, faces, uv, image, out):  # pragma: no cover - compiled
-    """``out[r, c]``: ``image`` (h, w, 3) float bilinear at the interpolated
-    ``(u, 1 - v)`` (:func:`_texel_at`); 0 where no triangle."""
+def _sample(tri, b1, b2, faces, uv, image, lut, out):  # pragma: no cover - compiled
+    """``out[r, c]``: ``image`` (h, w, 3) bilinear at the interpolated ``(u, 1 - v)``
+    (:func:`_texel_at`); 0 where no triangle.  ``image`` is float with ``lut`` None, or a
+    uint8 sRGB-encoded image with ``lut`` (256,) float32 decoding each texel as it is
+    read: the same values as sampling ``lut[image]``."""
     H, W = tri.shape
     h, w = image.shape[0], image.shape[1]
     for r in range(H):
@@ -175,27 +177,14 @@ def _sample(tri, b1, b2, faces, uv, image, out):  # pragma: no cover - compiled
                 continue
             xi, yi, xj, yj, fx, fy = _texel_at(tri, b1, b2, faces, uv, h, w, r, c)
             for ch in range(3):
-                top = image[yi, xi, ch] * (1.0 - fx) + image[yi, xj, ch] * fx
-                bot = image[yj, xi, ch] * (1.0 - fx) + image[yj, xj, ch] * fx
-                out[r, c, ch] = top * (1.0 - fy) + bot * fy
-
-
-@njit(cache=True, nogil=True)
-def _sample_encoded(tri, b1, b2, faces, uv, image, lut, out):  # pragma: no cover
-    """:func:`_sample` of a uint8 sRGB-encoded image, each texel decoded by ``lut``
-    (256,) float32 as it is read: the same values as sampling ``lut[image]``."""
-    H, W = tri.shape
-    h, w = image.shape[0], image.shape[1]
-    for r in range(H):
-        for c in range(W):
-            if tri[r, c] < 0:
-                for ch in range(3):
-                    out[r, c, ch] = 0.0
-                continue
-            xi, yi, xj, yj, fx, fy = _texel_at(tri, b1, b2, faces, uv, h, w, r, c)
-            for ch in range(3):
-                top = lut[image[yi, xi, ch]] * (1.0 - fx) + lut[image[yi, xj, ch]] * fx
-                bot = lut[image[yj, xi, ch]] * (1.0 - fx) + lut[image[yj, xj, ch]] * fx
+                if lut is None:  # (numba compiles only the branch the types allow)
+                    p00, p01 = image[yi, xi, ch], image[yi, xj, ch]
+                    p10, p11 = image[yj, xi, ch], image[yj, xj, ch]
+                else:
+                    p00, p01 = lut[image[yi, xi, ch]], lut[image[yi, xj, ch]]
+                    p10, p11 = lut[image[yj, xi, ch]], lut[image[yj, xj, ch]]
+                top = p00 * (1.0 - fx) + p01 * fx
+                bot = p10 * (1.0 - fx) + p11 * fx
                 out[r, c, ch] = top * (1.0 - fy) + bot * fy
 
 
@@ -310,10 +299,9 @@ class MeshCamera:
         depth = np.where(zbuf < np.inf, zbuf, np.float32(np.nan))
         _, tri, b1, b2 = self._raster(v, self.texture_shape)
         tex = np.empty((*self.texture_shape, 3), np.float32)
-        if self._image is not None and self._image.dtype == np.uint8:
-            _sample_encoded(tri, b1, b2, self._faces, self._uv, self._image, _SRGB_LUT, tex)
-        elif self._image is not None:
-            _sample(tri, b1, b2, self._faces, self._uv, self._image, tex)
+        if self._image is not None:
+            _sample(tri, b1, b2, self._faces, self._uv, self._image,
+                    _SRGB_LUT if self._image.dtype == np.uint8 else None, tex)
         elif self._colors is not None:
             _interpolate(tri, b1, b2, self._faces, self._colors, tex)
         else:
